@@ -1,0 +1,46 @@
+# edgeflow — `make help` lists the targets.
+SHELL := /bin/bash
+VENV  ?= .venv
+PY    := $(VENV)/bin/python
+BIN   := $(VENV)/bin
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+export PYTHONUNBUFFERED := 1
+
+.DEFAULT_GOAL := help
+.PHONY: help setup params run test test-fast bench ui lint format clean
+
+help: ## list the targets
+	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  \033[1m%-10s\033[0m %s\n", $$1, $$2}' $(MAKEFILE_LIST)
+
+setup: ## create .venv with Python 3.12 and the pinned packages (idempotent, quick when done)
+	@bash scripts/setup.sh
+
+params: setup ## recompose params.yaml from conf/ (OVERRIDES="profile=smoke ...")
+	@$(BIN)/edgeflow config compose $(OVERRIDES)
+
+run: setup ## run the whole pipeline on the default profile (dvc repro) and print the report's path
+	@$(BIN)/edgeflow config compose --check || $(BIN)/edgeflow config compose
+	@PATH=$(abspath $(BIN)):$$PATH $(BIN)/dvc repro
+	@test -f artifacts/report/report.html && echo "report: $(abspath artifacts/report/report.html)" || true
+
+test: setup ## run the test suite (what CI runs)
+	@$(BIN)/pytest -q $(PYTEST_ARGS)
+
+test-fast: setup ## the tests not marked slow
+	@$(BIN)/pytest -q -m "not slow" $(PYTEST_ARGS)
+
+bench: setup ## run the benchmarks; JSON lands in artifacts/bench/
+	@$(BIN)/edgeflow bench all --out artifacts/bench
+
+ui: setup ## start the MLflow UI on the local store (http://127.0.0.1:5000)
+	@$(BIN)/mlflow ui --backend-store-uri sqlite:///$(abspath mlflow.db) --host 127.0.0.1 --port 5000
+
+lint: setup ## ruff check and format check
+	@$(BIN)/ruff check src stages tests && $(BIN)/ruff format --check src stages tests
+
+format: setup ## apply ruff's formatting and autofixes
+	@$(BIN)/ruff format src stages tests && $(BIN)/ruff check --fix src stages tests
+
+clean: ## remove artifacts, the MLflow store and DVC's run cache (keeps .venv)
+	rm -rf artifacts mlflow.db mlartifacts .dvc/cache .dvc/tmp

@@ -1,0 +1,2 @@
+# LeRobot's ACT (filled in by the training stage's config).
+name: act

@@ -1,0 +1,2 @@
+# The precision deployed (deploy, sweeps); build-engine builds every precision in engines.precisions.
+name: fp32

@@ -1,0 +1,9 @@
+# @package _global_
+# The seed's full-size configuration: three 480x640 cameras (train on a GPU).
+base:
+  profile: paper
+task:
+  image_height_px: 480
+  image_width_px: 640
+collect:
+  episodes: 50

@@ -1,0 +1,49 @@
+base:
+  profile: default
+  seed: 0
+  experiment: edgeflow
+paths:
+  artifacts: artifacts
+task:
+  name: sim_transfer_cube
+  robot: sim_aloha
+  description: Pick up the cube with the right arm and transfer it to the left arm.
+  env_id: gym_aloha/AlohaTransferCube-v0
+  state_dim: 14
+  action_dim: 14
+  cameras:
+  - top
+  - left_wrist
+  - right_wrist
+  image_height_px: 96
+  image_width_px: 128
+  record_fps: 50
+  sim_fps: 50
+  episode_length_s: 8.0
+  success_reward: 4.0
+  extra: {}
+policy:
+  act:
+    name: act
+  diffusion:
+    name: diffusion
+precision:
+  name: int8
+device:
+  kind: local
+  memory_budget_mb: 8192
+camera:
+  backend: gstreamer
+collect:
+  episodes: 20
+  max_attempts_per_episode: 3
+  keep_failed: false
+  workers: 2
+  use_videos: true
+  render:
+    shadows: false
+    multisample: false
+    shadow_size_px: 1024
+dataset:
+  heldout_fraction: 0.2
+  min_heldout_episodes: 1

@@ -1,0 +1,47 @@
+"""``edgeflow config``: compose params.yaml from conf/ and inspect it."""
+
+from __future__ import annotations
+
+import argparse
+
+import yaml
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("config", help="compose params.yaml from conf/ and inspect it")
+    csub = p.add_subparsers(dest="config_command", metavar="ACTION", required=True)
+    c = csub.add_parser("compose", help="write params.yaml from conf/ (what `dvc exp run` does)")
+    c.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. profile=smoke collect.episodes=5")
+    c.add_argument("-o", "--output", default="params.yaml", help="file to write (default: params.yaml)")
+    c.add_argument("--check", action="store_true", help="exit 1 if the file differs from the composition")
+    c.set_defaults(func=_compose)
+    s = csub.add_parser("show", help="print one section of params.yaml")
+    s.add_argument("section", help="top-level section, e.g. collect")
+    s.add_argument("--params", default="params.yaml")
+    s.set_defaults(func=_show)
+
+
+def _compose(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from edgeflow.core.compose import compose_params, write_params
+
+    if args.check:
+        current = Path(args.output).read_text(encoding="utf-8") if Path(args.output).exists() else ""
+        if current != compose_params(args.overrides):
+            print(f"{args.output} is out of date with conf/; run 'edgeflow config compose'")
+            return 1
+        return 0
+    print(write_params(args.output, args.overrides))
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    from edgeflow.core.config import read_params
+    from edgeflow.core.errors import ConfigError
+
+    params = read_params(args.params)
+    if args.section not in params:
+        raise ConfigError(f"section '{args.section}' not in {args.params}; sections: {', '.join(params)}")
+    print(yaml.safe_dump({args.section: params[args.section]}, sort_keys=False), end="")
+    return 0

@@ -1,0 +1,89 @@
+"""The frame every DVC stage entry point shares: typed config in, one atomic output folder out,
+one MLflow run recorded.
+
+A stage script (``stages/<name>.py``) is about this much::
+
+    from edgeflow.core.stage import stage_main
+    from edgeflow.data.collect import CollectStageConfig, collect_stage
+
+    if __name__ == "__main__":
+        stage_main("collect", CollectStageConfig, collect_stage)
+
+and ``collect_stage(cfg, ctx)`` writes only into ``ctx.out_dir`` (a temporary sibling of the real
+output, renamed into place on success) and reports metrics through ``ctx.tracker``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
+
+from edgeflow.core.artifacts import stage_output
+from edgeflow.core.config import PARAMS_FILE, load_stage_config, to_dict
+from edgeflow.core.entry import run_main
+
+C = TypeVar("C")
+
+
+@dataclass
+class StageContext:
+    """What a stage body gets besides its config."""
+
+    # The DVC stage name, with the matrix item if any (``build-engine@int8``).
+    stage: str
+    # Temporary output folder; becomes the stage's output folder when the body returns.
+    out_dir: Path
+    # Records metrics (MLflow + metrics.json). See edgeflow.tracking.StageRun.
+    tracker: Any
+    # The final output folder (for messages; write into out_dir).
+    final_dir: Path
+
+
+def run_stage(
+    stage: str,
+    cfg: Any,
+    body: Callable[[Any, StageContext], None],
+    *,
+    out_dir: str | os.PathLike[str],
+    inputs: Mapping[str, str | os.PathLike[str]] | None = None,
+    experiment: str = "edgeflow",
+) -> Path:
+    """Run ``body(cfg, ctx)`` inside an atomic output folder and an MLflow run; returns ``out_dir``."""
+    from edgeflow.tracking import stage_run
+
+    params = to_dict(cfg)
+    out_dir = Path(out_dir)
+    with stage_output(out_dir, stage=stage, inputs=dict(inputs or {}), params=params) as tmp:
+        with stage_run(stage, experiment=experiment, params=params, inputs=inputs,
+                       metrics_path=tmp / "metrics.json") as tracker:
+            body(cfg, StageContext(stage=stage, out_dir=tmp, tracker=tracker, final_dir=out_dir))
+            tracker.set_tags({"mlflow_run_id_file": "mlflow_run.json"})
+            if tracker.run_id:
+                (tmp / "mlflow_run.json").write_text(f'{{"run_id": "{tracker.run_id}"}}\n', encoding="utf-8")
+    return out_dir
+
+
+def stage_main(
+    stage: str,
+    cfg_cls: type[C],
+    fn: Callable[[C, argparse.Namespace], None],
+    *,
+    item_arg: str | None = None,
+) -> None:
+    """Entry point for ``stages/<name>.py``: parse ``--params`` (and a matrix item), load the typed
+    config, call ``fn(cfg, args)``, and turn EdgeflowErrors into one line and exit code 2."""
+
+    def _main() -> None:
+        p = argparse.ArgumentParser(prog=f"stages/{stage.replace('-', '_')}.py", description=f"DVC stage {stage}")
+        p.add_argument("--params", default=PARAMS_FILE, help="params file (default: params.yaml)")
+        if item_arg:
+            p.add_argument(item_arg, help=f"matrix item of {stage}")
+        args = p.parse_args()
+        cfg = load_stage_config(cfg_cls, args.params)
+        fn(cfg, args)
+
+    run_main(_main, prog=stage)

@@ -1,0 +1,20 @@
+"""Which typed config each DVC stage reads (``dvc.yaml`` stage name → config class).
+
+Tests use this to check that every stage's ``params:`` in ``dvc.yaml`` lists exactly the sections
+its config reads, and that every conf/ group option validates for every stage.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+# DVC stage name (without matrix item) → "module:Class" of its stage config.
+STAGE_CONFIGS: dict[str, str] = {
+}
+
+
+def stage_config_class(stage: str) -> type:
+    """The config class of DVC stage ``stage`` (``build-engine@int8`` → ``build-engine``)."""
+    name = stage.split("@")[0]
+    module, cls = STAGE_CONFIGS[name].split(":")
+    return getattr(importlib.import_module(module), cls)

@@ -1,0 +1,69 @@
+"""Shared fixtures. Every test writes under tmp_path; the MLflow store is a per-session SQLite file."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+VENV_BIN = Path(sys.executable).parent
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
+os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+os.environ.setdefault("GIT_PYTHON_REFRESH", "quiet")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _mlflow_store(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """Point MLflow at a throwaway SQLite store for the whole session (real MLflow, not a mock)."""
+    db = tmp_path_factory.mktemp("mlflow") / "mlflow.db"
+    uri = f"sqlite:///{db}"
+    os.environ["MLFLOW_TRACKING_URI"] = uri
+    return uri
+
+
+@pytest.fixture
+def mlflow_uri(_mlflow_store: str) -> str:
+    return _mlflow_store
+
+
+def copy_project(dest: Path) -> Path:
+    """A copy of the project's pipeline definition (conf, stages, dvc.yaml, params.yaml) as a fresh
+    git + DVC repo, for tests that run real `dvc repro` / `dvc exp run`."""
+    for name in ("conf", "stages", "src", "dvc.yaml", "params.yaml", ".dvcignore", "pyproject.toml"):
+        src = REPO / name
+        if src.is_dir():
+            shutil.copytree(src, dest / name, ignore=shutil.ignore_patterns("__pycache__"))
+        elif src.exists():
+            shutil.copy2(src, dest / name)
+    shutil.copytree(REPO / ".dvc", dest / ".dvc", ignore=shutil.ignore_patterns("tmp", "cache", "config.local"))
+    (dest / ".gitignore").write_text("/artifacts/\nmlflow.db\nmlartifacts/\n")
+    env = {**os.environ, "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t",
+           "GIT_COMMITTER_EMAIL": "t@t"}
+    subprocess.run(["git", "init", "-q", "-b", "main"], cwd=dest, check=True)
+    subprocess.run(["git", "add", "-A"], cwd=dest, check=True, env=env)
+    subprocess.run(["git", "commit", "-q", "-m", "init"], cwd=dest, check=True, env=env)
+    return dest
+
+
+@pytest.fixture
+def project(tmp_path: Path) -> Path:
+    """A fresh git + DVC copy of the pipeline in tmp_path (library code comes from the installed package)."""
+    return copy_project(tmp_path / "proj")
+
+
+def run_cmd(args: list[str], cwd: Path, timeout: float = 600, check: bool = True, env: dict | None = None):
+    """Run a command with the venv's bin first on PATH; returns CompletedProcess (text)."""
+    full_env = {**os.environ, "PATH": f"{VENV_BIN}:{os.environ.get('PATH', '')}", **(env or {})}
+    proc = subprocess.run(args, cwd=cwd, capture_output=True, text=True, timeout=timeout, env=full_env)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{args} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    return proc
