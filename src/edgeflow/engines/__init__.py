@@ -1,0 +1,76 @@
+"""Engines: one folder per (backend, precision), loadable on the device with numpy + a runtime.
+
+An engine folder (``artifacts/build-engine/<precision>/`` or ``…/<backend>-<precision>/``) holds:
+
+- the model file: ``model.onnx`` (ONNX Runtime) or ``model.engine`` (TensorRT, serialized plan);
+- ``engine.json``, the contract read by :func:`load_engine_policy` (schema 1)::
+
+    {
+      "schema": 1,
+      "backend": "onnxruntime" | "tensorrt",
+      "precision": "fp32" | "fp16" | "int8",
+      "model_file": "model.onnx",
+      "policy": {"type": "act", "chunk_size": 100, "action_dim": 14, "n_action_steps": 100},
+      "inputs":  [{"name": "observation.state", "shape": [1, 14], "dtype": "float32", "kind": "state"},
+                  {"name": "observation.images.top", "shape": [1, 3, H, W], "dtype": "float32",
+                   "kind": "image"}, ...],
+      "outputs": [{"name": "action", "shape": [1, 100, 14], "dtype": "float32"}],
+      "normalization": {"observation.state": {"mode": "MEAN_STD", "mean": [...], "std": [...], "eps": 1e-8},
+                        "observation.images.top": {...per channel...}, "action": {...}},
+      "source_onnx_sha256": "...", "calibration_sha256": "..." | null,
+      "build": {...the settings it was built with...}, "versions": {"onnxruntime": "1.32.0", ...}
+    }
+
+  I/O is always float32 (fp16 and int8 engines keep FP32 inputs and outputs). Inputs are the
+  *normalized* observation, batch 1, images CHW; the output is the normalized chunk. The
+  normalization (LeRobot's, copied from the checkpoint's processors at export) lives in the
+  manifest, so the folder is self-contained; :mod:`edgeflow.engines.normalization` applies it.
+- ``layers.json``: the per-layer precision report (:mod:`edgeflow.engines.layers`).
+
+Device-safe: this package imports neither torch, lerobot nor mlflow at module load, runs on
+Python 3.10, and imports onnxruntime / tensorrt only when an engine of that backend is opened.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from edgeflow.core.registry import Registry
+from edgeflow.engines.manifest import ENGINE_MANIFEST, read_engine_manifest
+from edgeflow.engines.policy import EnginePolicy
+
+# Runtime backends by engine.json "backend": (folder, manifest, threads) -> runner(feeds) -> outputs.
+RUNTIMES: Registry = Registry("engine backend")
+
+
+def _ort_runner(folder, manifest, threads):
+    from edgeflow.engines.ort import make_runner
+
+    return make_runner(folder, manifest, threads)
+
+
+def _trt_runner(folder, manifest, threads):
+    from edgeflow.engines.tensorrt import make_runner
+
+    return make_runner(folder, manifest)
+
+
+RUNTIMES.add("onnxruntime", _ort_runner)
+RUNTIMES.add("tensorrt", _trt_runner)
+
+
+def load_engine_policy(folder: str | os.PathLike[str], threads: int | None = None) -> EnginePolicy:
+    """Open an engine folder as a ChunkPolicy.
+
+    Args:
+        folder: an engine folder (holds ``engine.json`` and the model file).
+        threads: intra-op threads for ONNX Runtime (None: ``EDGEFLOW_ORT_THREADS`` or ORT's default).
+    """
+    folder = Path(folder)
+    manifest = read_engine_manifest(folder)
+    runner = RUNTIMES.get(manifest["backend"])(folder, manifest, threads)
+    return EnginePolicy(manifest, runner)
+
+
+__all__ = ["ENGINE_MANIFEST", "RUNTIMES", "EnginePolicy", "load_engine_policy", "read_engine_manifest"]
