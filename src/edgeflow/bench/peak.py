@@ -1,0 +1,122 @@
+"""This machine's measured peak matrix-multiply rate per precision, measured in the same run as the
+engines so that "fraction of peak" compares like with like.
+
+fp32: the better of ONNX Runtime's ``MatMul`` (float) and numpy's BLAS ``@``; fp16: ONNX Runtime
+``MatMul`` on float16; int8: ONNX Runtime ``MatMulInteger`` (uint8 × int8 → int32, the kernel QDQ
+graphs lower to). Square matrices of each configured size; the best sustained rate is the peak.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from edgeflow.core.errors import EdgeflowError
+from edgeflow.core.optional import require
+
+log = logging.getLogger(__name__)
+
+PEAK_PRECISIONS: tuple[str, ...] = ("fp32", "fp16", "int8")
+
+
+class PeakUnavailableError(EdgeflowError):
+    """The runtime has no kernel for the requested precision's matrix multiply."""
+
+
+def _matmul_session(precision: str, n: int, threads: int) -> Any:
+    require("onnx", "the peak matrix-multiply measurement")
+    ort = require("onnxruntime", "the peak matrix-multiply measurement")
+    from onnx import TensorProto, helper
+
+    if precision == "int8":
+        node = helper.make_node("MatMulInteger", ["A", "B"], ["Y"])
+        types = (TensorProto.UINT8, TensorProto.INT8, TensorProto.INT32)
+    else:
+        node = helper.make_node("MatMul", ["A", "B"], ["Y"])
+        t = TensorProto.FLOAT16 if precision == "fp16" else TensorProto.FLOAT
+        types = (t, t, t)
+    graph = helper.make_graph(
+        [node],
+        f"peak_{precision}",
+        [
+            helper.make_tensor_value_info("A", types[0], [n, n]),
+            helper.make_tensor_value_info("B", types[1], [n, n]),
+        ],
+        [helper.make_tensor_value_info("Y", types[2], [n, n])],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    try:
+        return ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # no kernel for this type on this build
+        raise PeakUnavailableError(f"ONNX Runtime has no CPU MatMul kernel for {precision} ({exc})") from exc
+
+
+def _operands(precision: str, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    if precision == "int8":
+        return (rng.integers(0, 256, (n, n), dtype=np.uint8), rng.integers(-128, 128, (n, n), dtype=np.int8))
+    dt = np.float16 if precision == "fp16" else np.float32
+    return rng.standard_normal((n, n)).astype(dt), rng.standard_normal((n, n)).astype(dt)
+
+
+def _rate(fn: Any, flops: float, min_duration_s: float, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    best = 0.0
+    start = time.perf_counter()
+    # Best of many short timings: the sustained rate this machine can deliver between interruptions.
+    while True:
+        t0 = time.perf_counter()
+        fn()
+        dt = time.perf_counter() - t0
+        best = max(best, flops / dt)
+        if time.perf_counter() - start >= min_duration_s:
+            return best
+
+
+def measure_peak(
+    precision: str,
+    *,
+    sizes: Sequence[int] = (512, 1024, 2048),
+    min_duration_s: float = 1.0,
+    threads: int = 0,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Peak GFLOP/s (GOP/s for int8) of ``precision`` matrix multiply on this machine.
+
+    Returns ``{"precision", "peak_gflops", "method", "by_method": {method: {size: gflops}}}``.
+    Raises PeakUnavailableError when no kernel exists (no silent substitute).
+    """
+    if precision not in PEAK_PRECISIONS:
+        raise ValueError(f"precision={precision!r} is not valid; valid: {', '.join(PEAK_PRECISIONS)}")
+    rng = np.random.default_rng(seed)
+    by_method: dict[str, dict[int, float]] = {}
+    for n in sizes:
+        a, b = _operands(precision, n, rng)
+        flops = 2.0 * n**3
+        sess = _matmul_session(precision, n, threads)
+        feeds = {"A": a, "B": b}
+        by_method.setdefault(f"onnxruntime_{'MatMulInteger' if precision == 'int8' else 'MatMul'}", {})[n] = (
+            _rate(lambda s=sess, f=feeds: s.run(None, f), flops, min_duration_s) / 1e9
+        )
+        if precision == "fp32":
+            by_method.setdefault("numpy_matmul", {})[n] = (
+                _rate(lambda a=a, b=b: a @ b, flops, min_duration_s) / 1e9
+            )
+        del sess
+    method, size_rates = max(by_method.items(), key=lambda kv: max(kv[1].values()))
+    peak = max(size_rates.values())
+    log.info("peak %s matmul: %.1f G/s (%s)", precision, peak, method)
+    return {
+        "precision": precision,
+        "peak_gflops": peak,
+        "method": method,
+        "by_method": {m: {str(k): v for k, v in r.items()} for m, r in by_method.items()},
+    }

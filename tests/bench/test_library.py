@@ -1,0 +1,152 @@
+"""The bench library on real ONNX Runtime engines: FLOPs, peak, golden round trip, fidelity, timing."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from edgeflow.bench.fidelity import GOLDEN_NPZ, engine_fidelity, load_golden
+from edgeflow.bench.flops import graph_flops
+from edgeflow.bench.peak import measure_peak
+from edgeflow.bench.timing import BenchmarkError, Candidate, Protocol, measure_candidates, speedups
+from edgeflow.core.errors import DataError
+from tests.bench import tiny
+
+
+@pytest.fixture(scope="module")
+def engines(tmp_path_factory):
+    return tiny.make_engines(tmp_path_factory.mktemp("engines"))
+
+
+@pytest.fixture(scope="module")
+def golden(tmp_path_factory, engines):
+    return tiny.make_golden(tmp_path_factory.mktemp("golden"), engines["fp32"])
+
+
+def test_flops_of_a_known_graph_for_every_precision(engines):
+    f = graph_flops(tiny.fp32_model())
+    assert f["total_flops"] == tiny.expected_flops()
+    assert f["by_op"] == {"Conv": 2 * 4 * 64 * 27, "MatMul": 2 * 8 * 15} and f["nodes_unknown_shape"] == 0
+    # The fp16 and QDQ int8 graphs do the same arithmetic.
+    for p in ("fp16", "int8"):
+        assert graph_flops(engines[p] / "model.onnx")["total_flops"] == tiny.expected_flops(), p
+
+
+def test_flops_of_gemm_and_batched_matmul():
+    from onnx import TensorProto, helper
+
+    g = helper.make_graph(
+        [
+            helper.make_node("MatMul", ["a", "b"], ["c"]),
+            helper.make_node("Gemm", ["c2", "w"], ["d"], transB=1),
+        ],
+        "g",
+        [
+            helper.make_tensor_value_info("a", TensorProto.FLOAT, [8, 16, 32]),
+            helper.make_tensor_value_info("b", TensorProto.FLOAT, [32, 4]),
+            helper.make_tensor_value_info("c2", TensorProto.FLOAT, [5, 7]),
+            helper.make_tensor_value_info("w", TensorProto.FLOAT, [3, 7]),
+        ],
+        [
+            helper.make_tensor_value_info("c", TensorProto.FLOAT, [8, 16, 4]),
+            helper.make_tensor_value_info("d", TensorProto.FLOAT, [5, 3]),
+        ],
+    )
+    f = graph_flops(helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)]))
+    assert f["by_op"] == {"MatMul": 2 * 8 * 16 * 32 * 4, "Gemm": 2 * 5 * 7 * 3}
+
+
+def test_flops_of_a_corrupt_file_is_one_line(tmp_path):
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"\x08garbage")
+    with pytest.raises(DataError, match="not a readable ONNX model") as exc:
+        graph_flops(bad)
+    assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("precision", ["fp32", "fp16", "int8"])
+def test_peak_matmul_is_measured_for_each_precision(precision):
+    r = measure_peak(precision, sizes=[64, 128], min_duration_s=0.05, threads=1)
+    assert r["peak_gflops"] > 0.05 and r["precision"] == precision
+    assert set(r["by_method"][r["method"]]) == {"64", "128"}
+
+
+def test_golden_round_trip_and_tamper_detection(golden, tmp_path):
+    g = load_golden(golden)
+    assert g.frames == 6 and g.reference.shape == (6, tiny.CHUNK, tiny.ADIM)
+    assert g.observation(0)[tiny.IMG].dtype == np.uint8 and g.observation(0)[tiny.IMG].shape == (
+        tiny.H,
+        tiny.W,
+        3,
+    )
+    import shutil
+
+    bad = tmp_path / "g"
+    shutil.copytree(golden, bad)
+    with open(bad / GOLDEN_NPZ, "ab") as f:
+        f.write(b"x")
+    with pytest.raises(DataError, match="differs from golden.json"):
+        load_golden(bad)
+    with pytest.raises(DataError, match="run 'dvc repro fidelity-golden'"):
+        load_golden(tmp_path / "nowhere")
+
+
+def test_fidelity_of_real_engines_against_golden(engines, golden):
+    from edgeflow.engines import load_engine_policy
+
+    g = load_golden(golden)
+    reps = {p: engine_fidelity(load_engine_policy(engines[p]), g, 5.0) for p in engines}
+    assert reps["fp32"]["max_abs_diff"] == 0.0 and reps["fp32"]["within_tolerance"]
+    assert 0 < reps["fp16"]["max_abs_diff"] < reps["int8"]["max_abs_diff"]
+    assert all(r["output_shape"] == [tiny.CHUNK, tiny.ADIM] for r in reps.values())
+    assert len(reps["int8"]["per_dim_max_pct"]) == tiny.ADIM
+
+
+def test_timing_protocol_measures_each_engine_in_its_own_process(engines, golden):
+    cands = [
+        Candidate(p, "edgeflow.engines:load_engine_policy", (str(engines[p]),), {"threads": 1})
+        for p in ("fp32", "int8")
+    ]
+    res = measure_candidates(
+        cands, golden, Protocol(warmup_iters=3, min_duration_s=0.2, min_iters=5, repeats=2), progress=False
+    )
+    for p in ("fp32", "int8"):
+        r = res[p]
+        assert len(r["latencies_ms"]) == 2 and all(len(x) >= 5 for x in r["latencies_ms"])
+        assert r["summary"]["p50_ms"] > 0 and r["mean_ms_95"]["runs"] == 2
+        assert r["peak_rss_mb"] >= r["loaded_rss_mb"] > 0 and r["output_shape"] == [tiny.CHUNK, tiny.ADIM]
+        assert r["golden_sha256"] == load_golden(golden).sha256
+    sp = speedups(res, "fp32")
+    assert set(sp) == {"int8"} and sp["int8"]["mean"] > 0
+
+
+def test_a_candidate_that_cannot_load_fails_instead_of_being_skipped(golden, tmp_path):
+    cands = [Candidate("missing", "edgeflow.engines:load_engine_policy", (str(tmp_path / "none"),))]
+    with pytest.raises(BenchmarkError, match="missing: DataError: .*engine.json: not found"):
+        measure_candidates(
+            cands, golden, Protocol(warmup_iters=0, min_duration_s=0, min_iters=1, repeats=1), progress=False
+        )
+
+
+def test_device_half_imports_without_torch_lerobot_or_mlflow():
+    code = (
+        "import sys\n"
+        "import edgeflow.bench.stages, edgeflow.bench.fidelity, edgeflow.bench.timing, edgeflow.bench.inference\n"
+        "import edgeflow.bench.feasibility, edgeflow.bench.flops, edgeflow.bench.peak, edgeflow.engines\n"
+        "bad = [m for m in ('torch', 'lerobot', 'mlflow') if m in sys.modules]\n"
+        "assert not bad, bad\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_device_half_is_python_310_syntax():
+    import ast
+    from pathlib import Path
+
+    import edgeflow.bench
+
+    for f in Path(edgeflow.bench.__file__).parent.glob("*.py"):
+        ast.parse(f.read_text(), feature_version=(3, 10))
