@@ -1,1 +1,68 @@
-stages: {}
+stages:
+  fidelity-golden:
+    cmd: python stages/fidelity_golden.py
+    deps:
+      - stages/fidelity_golden.py
+      - src/edgeflow/core
+      - src/edgeflow/bench
+      - src/edgeflow/export
+      - artifacts/train/${fidelity_golden.policy}/pretrained_model
+      - artifacts/collect/dataset
+      - artifacts/dataset/split.json
+      - artifacts/dataset/stats.json
+    params:
+      - base
+      - paths
+      - fidelity_golden
+    outs:
+      - artifacts/fidelity-golden
+  fidelity:
+    matrix:
+      precision: [fp32, fp16, int8]
+    cmd: python stages/fidelity.py ${item.precision}
+    deps:
+      - stages/fidelity.py
+      - src/edgeflow/core
+      - src/edgeflow/bench
+      - src/edgeflow/engines
+      - artifacts/fidelity-golden
+      - artifacts/build-engine/${item.precision}
+    params:
+      - base
+      - paths
+      - fidelity
+    outs:
+      - artifacts/fidelity/${item.precision}
+  benchmark:
+    matrix:
+      precision: [fp32, fp16, int8]
+    cmd: python stages/benchmark.py ${item.precision}
+    deps:
+      - stages/benchmark.py
+      - src/edgeflow/core
+      - src/edgeflow/bench
+      - src/edgeflow/engines
+      - src/edgeflow/export
+      - artifacts/fidelity-golden
+      - artifacts/build-engine/${item.precision}
+    params:
+      - base
+      - paths
+      - benchmark
+    outs:
+      - artifacts/benchmark/${item.precision}
+  feasibility:
+    cmd: python stages/feasibility.py
+    deps:
+      - stages/feasibility.py
+      - src/edgeflow/core
+      - src/edgeflow/bench
+      - artifacts/benchmark/fp32
+      - artifacts/benchmark/fp16
+      - artifacts/benchmark/int8
+    params:
+      - base
+      - paths
+      - feasibility
+    outs:
+      - artifacts/feasibility

@@ -47,3 +47,35 @@ collect:
 dataset:
   heldout_fraction: 0.2
   min_heldout_episodes: 1
+fidelity_golden:
+  frames: 30
+  policy: act
+fidelity:
+  max_dim_deviation_pct: 5.0
+  threads: 0
+benchmark:
+  baseline: pytorch
+  torch_device: cpu
+  warmup_iters: 5
+  min_duration_s: 2.0
+  min_iters: 10
+  repeats: 3
+  threads: 0
+  peak:
+    sizes:
+    - 256
+    - 512
+    - 1024
+    min_duration_s: 0.5
+feasibility:
+  control_rate_hz: 10.0
+  n_action_steps_grid:
+  - 1
+  - 10
+  - 25
+  - 50
+  - 100
+  execution: pipelined
+  max_miss_fraction: 0.01
+  precision: int8
+  n_action_steps: null

@@ -11,6 +11,10 @@ defaults:
   - camera: gstreamer
   - stages/collect
   - stages/dataset
+  - stages/fidelity_golden
+  - stages/fidelity
+  - stages/benchmark
+  - stages/feasibility
   - profile: default
 
 base:

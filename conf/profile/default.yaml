@@ -7,3 +7,13 @@ task:
   image_width_px: 128
 collect:
   episodes: 20
+fidelity_golden:
+  frames: 30
+benchmark:
+  warmup_iters: 5
+  min_duration_s: 2.0
+  min_iters: 10
+  repeats: 3
+  peak:
+    sizes: [256, 512, 1024]
+    min_duration_s: 0.5

@@ -7,3 +7,10 @@ task:
   image_width_px: 640
 collect:
   episodes: 50
+fidelity_golden:
+  frames: 30
+benchmark:
+  warmup_iters: 20
+  min_duration_s: 15.0
+  min_iters: 10
+  repeats: 3

@@ -10,3 +10,13 @@ collect:
   episodes: 2
   workers: 1
   use_videos: false
+fidelity_golden:
+  frames: 4
+benchmark:
+  warmup_iters: 2
+  min_duration_s: 0.3
+  min_iters: 3
+  repeats: 2
+  peak:
+    sizes: [128, 256]
+    min_duration_s: 0.1

@@ -10,6 +10,10 @@ import importlib
 
 # DVC stage name (without matrix item) → "module:Class" of its stage config.
 STAGE_CONFIGS: dict[str, str] = {
+    "fidelity-golden": "edgeflow.bench.config:FidelityGoldenStageConfig",
+    "fidelity": "edgeflow.bench.config:FidelityStageConfig",
+    "benchmark": "edgeflow.bench.config:BenchmarkStageConfig",
+    "feasibility": "edgeflow.bench.config:FeasibilityStageConfig",
 }
 
 

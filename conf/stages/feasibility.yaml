@@ -1,0 +1,14 @@
+# @package _global_
+feasibility:
+  # Control rate in Hz (the seed: 10; the control loop's control.rate_hz).
+  control_rate_hz: 10.0
+  # n_action_steps assessed for every engine (the seed: 1 and 100).
+  n_action_steps_grid: [1, 10, 25, 50, 100]
+  # pipelined: the next chunk is inferred while the current executes (edgeflow.control's loop);
+  # blocking: the step that empties the queue waits for the inference (LeRobot's select_action).
+  execution: pipelined
+  # Fraction of control steps allowed to miss their deadline at a sustainable point.
+  max_miss_fraction: 0.01
+  # The deployed point, what a sweep varies: -S precision=... (the group) and -S control.n_action_steps=...
+  precision: ${precision.name}
+  n_action_steps: null

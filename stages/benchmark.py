@@ -1,0 +1,12 @@
+"""DVC stage benchmark@<precision> (device-bound): the timing protocol on the engine and, in the same run,
+the PyTorch eager baseline and the peak matrix-multiply rate (artifacts/benchmark/<precision>/).
+
+    python stages/benchmark.py int8
+"""
+
+from edgeflow.bench.config import BenchmarkStageConfig
+from edgeflow.bench.stages import benchmark_stage
+from edgeflow.core.stage import stage_main
+
+if __name__ == "__main__":
+    stage_main("benchmark", BenchmarkStageConfig, benchmark_stage, item_arg="precision")
