@@ -1,0 +1,15 @@
+"""Device-side control: the fixed-rate loop, its safety filter, robot targets, ``edgeflow deploy``.
+
+- :mod:`edgeflow.control.loop`: :class:`~edgeflow.control.loop.ControlLoop` (observe → infer on a
+  worker thread → act, deadline accounting, safe stops).
+- :mod:`edgeflow.control.ensemble`: ACT temporal ensembling (LeRobot's arithmetic, numpy).
+- :mod:`edgeflow.control.safety`: joint limits from the dataset, per-step change limit.
+- :mod:`edgeflow.control.robots`: the ``sim`` and ``so101`` targets behind one interface.
+- :mod:`edgeflow.control.deploy`: ``edgeflow deploy``; :mod:`edgeflow.control.eval`: the ``eval`` stage.
+
+No torch, lerobot or mlflow at import (Python 3.10, numpy + ONNX Runtime / TensorRT).
+"""
+
+from edgeflow.control.config import ControlConfig, SafetyConfig
+
+__all__ = ["ControlConfig", "SafetyConfig"]

@@ -1,0 +1,86 @@
+"""Typed config of the control loop (the ``control`` section), shared by ``edgeflow deploy`` and ``eval``.
+
+Kept free of numpy-heavy or optional imports so it loads anywhere a config is validated.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from edgeflow.core.config import require_positive
+
+OnLate = Literal["continue", "hold"]
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Limits every command passes through before it reaches the robot."""
+
+    # Dataset statistics whose per-joint action min/max bound every command (artifacts/dataset/stats.json).
+    stats_path: str = "artifacts/dataset/stats.json"
+    # Margin beyond the dataset's min/max, as a fraction of each joint's range (0.05: 5 % each side).
+    joint_margin_fraction: float = 0.05
+    # Largest change of one joint's command per control step, as a fraction of its dataset range
+    # (LeRobot's max_relative_target idea, made unit-free); null turns the rate limit off.
+    max_step_change_fraction: float | None = 0.1
+
+    def __post_init__(self) -> None:
+        if not self.joint_margin_fraction >= 0:
+            raise ValueError(f"joint_margin_fraction must be >= 0, got {self.joint_margin_fraction}")
+        if self.max_step_change_fraction is not None:
+            require_positive(max_step_change_fraction=self.max_step_change_fraction)
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """The fixed-rate loop: observe → infer (when due) → act, with deadlines and safety."""
+
+    # Control rate in Hz: one observation and one command per period (the seed's cell: 10 Hz).
+    rate_hz: float = 10.0
+    # Actions executed from each chunk before the next inference (LeRobot's n_action_steps);
+    # null: the policy's whole chunk. Must be 1 with temporal ensembling.
+    n_action_steps: int | None = None
+    # ACT temporal ensembling coefficient (LeRobot's temporal_ensemble_coeff; ACT's paper: 0.01);
+    # null: no ensembling. With it the loop infers every step and averages overlapping chunks.
+    temporal_ensemble_coeff: float | None = None
+    # When a chunk is not back in time: keep executing what is left of the current chunk (or the
+    # ensemble) and hold only when nothing is left ("continue"), or hold the last command ("hold").
+    on_late: OnLate = "continue"
+    # Fraction of one control period the loop waits, in the tick that asked, for a chunk before
+    # falling back (the rest of the period is left for sending the command).
+    inference_budget_fraction: float = 0.7
+    # A camera whose newest frame is older than this many seconds stops the loop (safe hold).
+    camera_timeout_s: float = 0.5
+    # Seconds to wait for a running inference to finish before an episode can start or the loop close.
+    inference_drain_timeout_s: float = 30.0
+    # Command limits (joint limits from the dataset, per-step change).
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+
+    def __post_init__(self) -> None:
+        require_positive(
+            rate_hz=self.rate_hz,
+            camera_timeout_s=self.camera_timeout_s,
+            inference_drain_timeout_s=self.inference_drain_timeout_s,
+        )
+        if self.n_action_steps is not None:
+            require_positive(n_action_steps=self.n_action_steps)
+        if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
+            raise ValueError(
+                "temporal_ensemble_coeff needs n_action_steps=1 (the loop infers every step); "
+                f"got n_action_steps={self.n_action_steps}: set control.n_action_steps=1 or "
+                "control.temporal_ensemble_coeff=null"
+            )
+        if not 0 < self.inference_budget_fraction < 1:
+            raise ValueError(
+                f"inference_budget_fraction must be in (0, 1), got {self.inference_budget_fraction}"
+            )
+
+    @property
+    def period_s(self) -> float:
+        """One control period in seconds."""
+        return 1.0 / self.rate_hz
+
+    @property
+    def ensembling(self) -> bool:
+        return self.temporal_ensemble_coeff is not None

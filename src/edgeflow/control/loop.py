@@ -1,0 +1,493 @@
+"""The fixed-rate control loop: observe → infer when due → act, on a deadline, behind a safety filter.
+
+One tick per control period (``control.rate_hz``), scheduled on absolute times ``t0 + k·period``:
+
+1. **observe** the robot; a camera whose newest frame is older than ``camera_timeout_s`` (or that
+   raises :class:`~edgeflow.control.robots.base.CameraStaleError`) stops the loop.
+2. **infer** on a worker thread, so a slow inference never blocks the loop. A chunk is asked for
+   when the action queue is empty (``n_action_steps`` actions per chunk, LeRobot's queue), or every
+   tick with temporal ensembling. The tick that asked waits for it until
+   ``inference_budget_fraction`` of the period has passed; a chunk that comes back later is used
+   from the tick it arrives in, shifted by the ticks it missed (its first actions are stale).
+   While no fresh action exists the loop keeps executing what is left of the current chunk (or of
+   the ensemble), or holds the last command (``on_late``).
+3. **act**: the action passes :class:`~edgeflow.control.safety.SafetyFilter` (joint limits from
+   the dataset + margin, per-step change); a non-finite action stops the loop before it is sent.
+
+Every tick records its schedule and timestamps (:class:`StepRecord`), so overruns, lateness,
+achieved rate and inference time come from the loop's own clock; fault tests assert against them.
+Ctrl-C, a stop event, a stale camera or a non-finite action end the episode with a safe hold and a
+``stop_reason``. With fast inference the actions are exactly those of LeRobot's synchronous
+``select_action`` (queue or ``ACTTemporalEnsembler``).
+
+Device side: numpy and the standard library only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from edgeflow.control.config import ControlConfig
+from edgeflow.control.ensemble import TemporalEnsembler
+from edgeflow.control.robots.base import CameraStaleError, Robot, RobotObservation, now_s
+from edgeflow.control.safety import SafetyFilter, UnsafeActionError
+from edgeflow.core.errors import ConfigError, EdgeflowError
+from edgeflow.core.policy import STATE_KEY, ChunkPolicy, Observation
+
+log = logging.getLogger(__name__)
+
+# Why an episode ended.
+STOP_REASONS = (
+    "success",
+    "max_steps",
+    "robot_done",
+    "interrupted",
+    "stop_requested",
+    "camera_stale",
+    "non_finite_action",
+    "inference_error",
+)
+# Reasons that are faults (the loop stopped the robot), as opposed to an episode's normal end.
+FAULT_REASONS = ("camera_stale", "non_finite_action", "inference_error")
+
+
+class InferenceStalledError(EdgeflowError):
+    """An inference did not finish within ``control.inference_drain_timeout_s``."""
+
+
+@dataclass
+class InferenceResult:
+    """One chunk back from the worker."""
+
+    # Tick whose observation the chunk was computed from (its row 0 is meant for that tick).
+    tick: int
+    # ``[chunk_size, action_dim]`` float32 robot units, or None on an error.
+    chunk: np.ndarray | None
+    # Worker's clock: when the job was handed over and when it finished.
+    t_submit_s: float
+    t_done_s: float
+    # The policy's exception text, if it raised.
+    error: str | None = None
+
+    @property
+    def inference_ms(self) -> float:
+        return (self.t_done_s - self.t_submit_s) * 1e3
+
+
+class InferenceWorker:
+    """One thread that runs ``policy.predict_chunk``; one job at a time, never blocking the caller."""
+
+    def __init__(self, policy: ChunkPolicy) -> None:
+        self.policy = policy
+        self._jobs: queue.Queue[tuple[int, Observation, float] | None] = queue.Queue(maxsize=1)
+        self._results: queue.Queue[InferenceResult] = queue.Queue()
+        self._busy = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="edgeflow-inference", daemon=True)
+        self._thread.start()
+
+    @property
+    def busy(self) -> bool:
+        """A job is queued or running."""
+        return self._busy.is_set()
+
+    def submit(self, tick: int, obs: Observation) -> bool:
+        """Hand an observation over; False (and nothing queued) if the previous job is not done."""
+        if self._busy.is_set():
+            return False
+        self._busy.set()
+        self._jobs.put((tick, obs, now_s()))
+        return True
+
+    def get(self, timeout_s: float | None) -> InferenceResult | None:
+        """The next finished result, waiting up to ``timeout_s`` (0: no wait); None if none."""
+        try:
+            if timeout_s is None or timeout_s <= 0:
+                return self._results.get_nowait()
+            return self._results.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+    def drain(self, timeout_s: float) -> None:
+        """Wait for a running job to finish and discard every result (between episodes)."""
+        deadline = now_s() + timeout_s
+        while self._busy.is_set():
+            if now_s() > deadline:
+                raise InferenceStalledError(
+                    f"an inference has not finished after {timeout_s:.0f} s; the engine is stuck "
+                    "(raise control.inference_drain_timeout_s if it is only slow)"
+                )
+            self.get(0.01)
+        while self.get(0) is not None:
+            pass
+
+    def close(self) -> None:
+        """Stop the thread (after its current job)."""
+        with contextlib.suppress(queue.Full):
+            self._jobs.put(None, timeout=0.1)
+        self._thread.join(timeout=0.5)
+
+    def _run(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            tick, obs, t_submit = job
+            try:
+                chunk = np.asarray(self.policy.predict_chunk(obs), dtype=np.float32)
+                res = InferenceResult(tick, chunk, t_submit, now_s())
+            except Exception as exc:  # any engine error; reported to the loop, which stops safely
+                res = InferenceResult(tick, None, t_submit, now_s(), error=f"{type(exc).__name__}: {exc}")
+            # Clear busy before publishing: whoever sees the result may submit the next job at once.
+            self._busy.clear()
+            self._results.put(res)
+
+
+@dataclass
+class StepRecord:
+    """What happened in one tick (times in seconds since the episode's first scheduled tick)."""
+
+    # Tick index (one command per tick).
+    tick: int
+    # When the tick was scheduled to start, and when it did.
+    t_sched_s: float
+    t_start_s: float
+    # When the command was handed to the robot (None if the tick stopped the loop instead).
+    t_act_s: float | None
+    # t_act_s minus the tick's deadline (t_sched_s + period) in ms; > 0 is an overrun.
+    lateness_ms: float
+    # Where the command came from: chunk (the queue), ensemble, tail (rest of a chunk while a new
+    # one is late), hold (last command repeated), stop (no command: the loop stopped).
+    source: str
+    # Inference times (ms) of the chunks that arrived in this tick.
+    inference_ms: list[float] = field(default_factory=list)
+    # Ticks between the chunk's observation and its use (0 = on time), per arrived chunk.
+    chunk_delay_ticks: list[int] = field(default_factory=list)
+    # A chunk was asked for in this tick.
+    requested: bool = False
+    # Joints clipped to the joint limits / slowed by the rate limit.
+    clamped_joints: int = 0
+    rate_limited_joints: int = 0
+    # The robot's success flag after the command.
+    success: bool = False
+    # How long the robot took to take the command (sim: physics and the next frame's rendering).
+    act_ms: float = 0.0
+
+    @property
+    def overrun(self) -> bool:
+        return self.lateness_ms > 0
+
+
+@dataclass
+class EpisodeResult:
+    """One episode of the loop: its ticks, how it ended, and the deadline accounting."""
+
+    # Seed the robot started the episode from (sim: the initial object pose).
+    seed: int | None
+    # Control rate asked for, Hz.
+    rate_hz: float
+    # Per-tick records.
+    steps: list[StepRecord]
+    # Why the episode ended (one of STOP_REASONS).
+    stop_reason: str
+    # The task's success criterion was met.
+    success: bool
+    # When the loop stopped, seconds since the first scheduled tick.
+    t_stop_s: float
+    # Wall-clock time the loop started (time.time()), for logs.
+    started_unix_s: float
+    # The loop's time origin on :data:`~edgeflow.control.robots.base.now_s`'s clock (the first tick).
+    t0_s: float = 0.0
+    # A short description of a fault (camera, NaN, engine error), else "".
+    detail: str = ""
+    # When the fault was detected (for faults: stale frame's age crossing, NaN chunk's arrival).
+    t_fault_s: float | None = None
+
+    @property
+    def n_steps(self) -> int:
+        """Commands sent."""
+        return sum(1 for s in self.steps if s.t_act_s is not None)
+
+    def summary(self) -> dict[str, Any]:
+        """Deadline accounting: achieved rate, overruns, worst lateness, inference times."""
+        acted = [s for s in self.steps if s.t_act_s is not None]
+        starts = [s.t_start_s for s in self.steps]
+        period = 1.0 / self.rate_hz
+        rate = (
+            (len(starts) - 1) / (starts[-1] - starts[0])
+            if len(starts) > 1 and starts[-1] > starts[0]
+            else 0.0
+        )
+        inf = [ms for s in self.steps for ms in s.inference_ms]
+        gaps = np.diff([s.t_act_s for s in acted]) if len(acted) > 1 else np.zeros(0)
+        return {
+            "seed": self.seed,
+            "success": self.success,
+            "stop_reason": self.stop_reason,
+            "detail": self.detail,
+            "steps": self.n_steps,
+            "rate_hz": self.rate_hz,
+            "achieved_rate_hz": rate,
+            "overruns": sum(1 for s in acted if s.overrun),
+            "worst_lateness_ms": max((s.lateness_ms for s in acted), default=0.0),
+            "max_command_gap_ms": float(gaps.max() * 1e3) if gaps.size else 0.0,
+            "period_ms": period * 1e3,
+            "inferences": len(inf),
+            "inference_ms_mean": float(np.mean(inf)) if inf else None,
+            "inference_ms_p50": float(np.percentile(inf, 50)) if inf else None,
+            "inference_ms_p95": float(np.percentile(inf, 95)) if inf else None,
+            "inference_ms_max": float(np.max(inf)) if inf else None,
+            "act_ms_mean": float(np.mean([s.act_ms for s in acted])) if acted else None,
+            "late_chunks": sum(1 for s in self.steps for d in s.chunk_delay_ticks if d > 0),
+            "held_steps": sum(1 for s in acted if s.source == "hold"),
+            "tail_steps": sum(1 for s in acted if s.source == "tail"),
+            "clamped_steps": sum(1 for s in acted if s.clamped_joints),
+            "rate_limited_steps": sum(1 for s in acted if s.rate_limited_joints),
+            "duration_s": self.t_stop_s,
+        }
+
+    def step_dicts(self) -> list[dict[str, Any]]:
+        return [asdict(s) for s in self.steps]
+
+
+class ControlLoop:
+    """Runs episodes of one policy on robots at a fixed rate (see the module docstring)."""
+
+    def __init__(self, policy: ChunkPolicy, cfg: ControlConfig, safety: SafetyFilter) -> None:
+        self.policy = policy
+        self.cfg = cfg
+        self.safety = safety
+        self.chunk_size = int(policy.chunk_size)
+        self.n_action_steps = cfg.n_action_steps or self.chunk_size
+        if self.n_action_steps > self.chunk_size:
+            raise ConfigError(
+                f"control.n_action_steps={self.n_action_steps} exceeds the policy's chunk "
+                f"size {self.chunk_size}; valid: 1..{self.chunk_size}"
+            )
+        if int(policy.action_dim) != safety.limits.dim:
+            raise ConfigError(
+                f"the policy acts on {policy.action_dim} joints but the dataset limits have "
+                f"{safety.limits.dim}; use the statistics of the dataset it was trained on"
+            )
+        self.worker = InferenceWorker(policy)
+
+    def close(self) -> None:
+        self.worker.close()
+
+    def __enter__(self) -> ControlLoop:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def run_episode(
+        self,
+        robot: Robot,
+        *,
+        max_steps: int,
+        seed: int | None = None,
+        stop_event: threading.Event | None = None,
+        on_step: Callable[[StepRecord], None] | None = None,
+    ) -> EpisodeResult:
+        """Run one episode of at most ``max_steps`` commands; never raises for a fault it can stop on.
+
+        Args:
+            robot: the target (already built); ``start_episode(seed)`` is called first.
+            max_steps: commands before the episode ends (``max_steps`` stop reason).
+            seed: the episode's initial-state seed.
+            stop_event: set from anywhere to end the episode at the next tick (``stop_requested``).
+            on_step: called after every tick (status line, logs); must be quick.
+        """
+        cfg = self.cfg
+        period = cfg.period_s
+        self.worker.drain(cfg.inference_drain_timeout_s)
+        self.policy.reset()
+        robot.start_episode(seed)
+        first = robot.observe()
+        self.safety.reset(first.obs.get(STATE_KEY))
+        ens = (
+            TemporalEnsembler(cfg.temporal_ensemble_coeff, self.chunk_size, int(self.policy.action_dim))
+            if cfg.ensembling
+            else None
+        )
+        action_queue: deque[np.ndarray] = deque()
+        tail: deque[np.ndarray] = deque()
+        last_cmd = self.safety.last_command
+        pending_tick: int | None = None  # the tick of the job the worker holds
+        steps: list[StepRecord] = []
+        stop_reason, detail, success, t_fault = "max_steps", "", False, None
+        started_unix = time.time()
+        t0 = now_s()
+        next_t = t0
+        obs_cache: RobotObservation | None = first
+
+        def rel(t: float) -> float:
+            return t - t0
+
+        tick = 0
+        try:
+            while tick < max_steps:
+                # ---- wait for the tick's start (absolute schedule; re-anchor after an overrun) ----
+                now = now_s()
+                if now < next_t:
+                    time.sleep(next_t - now)
+                t_sched = next_t
+                t_start = now_s()
+                rec = StepRecord(
+                    tick=tick,
+                    t_sched_s=rel(t_sched),
+                    t_start_s=rel(t_start),
+                    t_act_s=None,
+                    lateness_ms=0.0,
+                    source="stop",
+                )
+                if stop_event is not None and stop_event.is_set():
+                    stop_reason = "stop_requested"
+                    break
+                # ---- observe ----
+                try:
+                    ro = obs_cache if obs_cache is not None else robot.observe()
+                except CameraStaleError as exc:
+                    stop_reason, detail, t_fault = "camera_stale", str(exc), rel(now_s())
+                    steps.append(rec)
+                    break
+                obs_cache = None
+                t_obs = now_s()
+                if ro.frame_time_s:
+                    oldest_cam, oldest = min(ro.frame_time_s.items(), key=lambda kv: kv[1])
+                    age = t_obs - oldest
+                    if age > cfg.camera_timeout_s:
+                        stop_reason = "camera_stale"
+                        detail = f"camera '{oldest_cam}' delivered no frame for {age * 1e3:.0f} ms"
+                        t_fault = rel(oldest + cfg.camera_timeout_s)
+                        steps.append(rec)
+                        break
+                # ---- infer (on the worker) ----
+                need = ens is not None or not action_queue
+                if need and pending_tick is None and self.worker.submit(tick, ro.obs):
+                    pending_tick = tick
+                    rec.requested = True
+                wait_until = t_sched + cfg.inference_budget_fraction * period
+                results: list[InferenceResult] = []
+                while True:
+                    waiting_for_this_tick = pending_tick == tick
+                    timeout = wait_until - now_s() if waiting_for_this_tick else 0
+                    res = self.worker.get(timeout)
+                    if res is None:
+                        break
+                    results.append(res)
+                    if res.tick == pending_tick:
+                        pending_tick = None
+                fault = None
+                for res in results:
+                    rec.inference_ms.append(res.inference_ms)
+                    rec.chunk_delay_ticks.append(tick - res.tick)
+                    if res.error is not None:
+                        fault = ("inference_error", res.error, rel(res.t_done_s))
+                        break
+                    chunk = res.chunk
+                    if chunk.ndim != 2 or chunk.shape[0] < self.n_action_steps:
+                        fault = (
+                            "inference_error",
+                            f"policy returned a chunk of shape {chunk.shape}",
+                            rel(res.t_done_s),
+                        )
+                        break
+                    if not np.all(np.isfinite(chunk)):
+                        fault = (
+                            "non_finite_action",
+                            "policy returned NaN/Inf in its action chunk",
+                            rel(res.t_done_s),
+                        )
+                        break
+                    delay = tick - res.tick
+                    if ens is not None:
+                        ens.add(chunk[: self.chunk_size], res.tick)
+                    else:
+                        action_queue = deque(chunk[delay : self.n_action_steps])
+                        tail = deque(chunk[max(delay, self.n_action_steps) :])
+                if fault is not None:
+                    stop_reason, detail, t_fault = fault
+                    steps.append(rec)
+                    break
+                # ---- choose the action ----
+                if ens is not None:
+                    action = ens.pop()
+                    source = "ensemble"
+                    if cfg.on_late == "hold" and 0 not in rec.chunk_delay_ticks:
+                        action = None  # this tick's chunk is late: hold rather than average older ones
+                elif action_queue:
+                    action, source = action_queue.popleft(), "chunk"
+                elif tail and cfg.on_late == "continue":
+                    action, source = tail.popleft(), "tail"
+                else:
+                    action = None
+                if action is None:
+                    source = "hold"
+                    action = last_cmd if last_cmd is not None else ro.obs[STATE_KEY]
+                # ---- act ----
+                try:
+                    cmd = self.safety.apply(action)
+                except UnsafeActionError as exc:  # defence in depth: chunks are checked above
+                    stop_reason, detail, t_fault = "non_finite_action", str(exc), rel(now_s())
+                    steps.append(rec)
+                    break
+                t_act = now_s()
+                out = robot.act(cmd.action)
+                rec.act_ms = (now_s() - t_act) * 1e3
+                last_cmd = cmd.action
+                rec.t_act_s = rel(t_act)
+                rec.lateness_ms = (t_act - (t_sched + period)) * 1e3
+                rec.source = source
+                rec.clamped_joints = cmd.clamped_joints
+                rec.rate_limited_joints = cmd.rate_limited_joints
+                rec.success = out.success
+                steps.append(rec)
+                if on_step is not None:
+                    on_step(rec)
+                tick += 1
+                if out.success:
+                    success = True
+                if out.success or out.done:
+                    stop_reason = "success" if out.success else "robot_done"
+                    break
+                next_t = t_sched + period
+                if now_s() > next_t:  # overran: start the next tick now, do not burst to catch up
+                    next_t = now_s()
+        except KeyboardInterrupt:
+            stop_reason, detail = "interrupted", "Ctrl-C"
+        t_stop = now_s()
+        try:
+            robot.hold()
+        except Exception as exc:  # a hold that fails is logged; the caller still gets the record
+            log.error("robot hold after %s failed: %s", stop_reason, exc)
+        result = EpisodeResult(
+            seed=seed,
+            rate_hz=cfg.rate_hz,
+            steps=steps,
+            stop_reason=stop_reason,
+            success=success,
+            t_stop_s=rel(t_stop),
+            started_unix_s=started_unix,
+            t0_s=t0,
+            detail=detail,
+            t_fault_s=t_fault,
+        )
+        if stop_reason in FAULT_REASONS:
+            log.warning("episode (seed %s) stopped: %s: %s", seed, stop_reason, detail)
+        return result
+
+
+def finite_or_none(x: float | None) -> float | None:
+    """JSON-friendly: NaN/Inf → None."""
+    return None if x is None or not math.isfinite(x) else x

@@ -1,0 +1,90 @@
+"""The ``sim`` robot target: gym-aloha through :func:`edgeflow.sim.make_sim_env`.
+
+One command = one ``SimEnv.step`` (``1 / task.record_fps`` of simulated time, gym-aloha's 50 Hz
+physics underneath); the control loop paces the commands at its own rate in wall-clock time, so
+inference latency counts in control periods exactly as on the robot, while the simulated world
+advances one recorded frame per command (the policy was trained on frames at ``record_fps``).
+Frames are rendered synchronously in ``act``, so they are always fresh; the camera-timeout path is
+exercised by the SO-101 target and by the fault tests.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from edgeflow.control.robots.base import ActResult, RobotObservation, now_s
+from edgeflow.core.errors import ConfigError
+from edgeflow.core.policy import IMAGE_PREFIX, Observation
+from edgeflow.core.sections import TaskConfig
+
+
+class SimRobot:
+    """gym-aloha as a robot target; optionally keeps one camera's frames for a video."""
+
+    name = "sim"
+
+    def __init__(self, task: TaskConfig, render: Any = None, record_camera: str | None = None) -> None:
+        from edgeflow.sim import make_sim_env
+
+        if record_camera is not None and record_camera not in task.cameras:
+            raise ConfigError(
+                f"video camera '{record_camera}' is not one of the task's cameras: {', '.join(task.cameras)}"
+            )
+        self.task = task
+        self.env = make_sim_env(task, render)
+        self.state_dim = task.state_dim
+        self.action_dim = task.action_dim
+        self.cameras = list(task.cameras)
+        self.record_camera = record_camera
+        self.recording = False
+        self.frames: list[np.ndarray] = []
+        self._obs: Observation | None = None
+        self._t_frame = 0.0
+        self._last_command: np.ndarray | None = None
+
+    @classmethod
+    def from_options(cls, task: TaskConfig, options: Mapping[str, Any]) -> SimRobot:
+        unknown = set(options) - {"render", "record_camera"}
+        if unknown:
+            raise ConfigError(
+                f"sim robot: unknown option '{sorted(unknown)[0]}'; valid: render, record_camera"
+            )
+        return cls(task, options.get("render"), options.get("record_camera"))
+
+    def start_episode(self, seed: int | None) -> None:
+        self._obs = self.env.reset(seed=seed)
+        self._t_frame = now_s()
+        self._last_command = None
+        self.frames = []
+        self._keep_frame()
+
+    def _keep_frame(self) -> None:
+        if self.recording and self.record_camera and self._obs is not None:
+            self.frames.append(self._obs[IMAGE_PREFIX + self.record_camera])
+
+    def observe(self) -> RobotObservation:
+        if self._obs is None:
+            raise RuntimeError("start_episode() before observe()")
+        return RobotObservation(obs=self._obs, frame_time_s=dict.fromkeys(self.cameras, self._t_frame))
+
+    def act(self, action: np.ndarray) -> ActResult:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._obs = obs
+        self._t_frame = now_s()
+        self._last_command = np.asarray(action, dtype=np.float32)
+        self._keep_frame()
+        return ActResult(
+            success=bool(info["is_success"]),
+            done=bool(terminated or truncated),
+            info={"reward": float(reward), "step": int(info["step"])},
+        )
+
+    def hold(self) -> None:
+        # The sim's position actuators keep the last target; nothing advances until the next step.
+        pass
+
+    def close(self) -> None:
+        self.env.close()

@@ -1,0 +1,204 @@
+"""The ``so101`` robot target: a bimanual SO-101 follower pair through LeRobot's ``BiSOFollower``.
+
+Cannot run without the arms; everything up to the serial ports is built and tested here
+(tests/control/test_robots.py): the LeRobot config (ports, cameras, calibration id, LeRobot's own
+``max_relative_target``), and the mapping between edgeflow's 12-joint vectors and LeRobot's
+``left_<motor>.pos`` / ``right_<motor>.pos`` dicts, in the order LeRobot records them.
+
+On the robot (the ports and cameras come from the task, ``conf/task/so101_beanbag.yaml``'s
+``extra``)::
+
+    lerobot-calibrate --robot.type=bi_so_follower --robot.id=edgeflow_bi_so101 \\
+        --robot.left_arm_config.port=/dev/ttyACM0 --robot.right_arm_config.port=/dev/ttyACM1
+    edgeflow deploy --engine artifacts/build-engine/int8 --robot so101 -S task=so101_beanbag
+
+Calibrate first: ``connect`` never starts LeRobot's interactive calibration; it refuses an
+uncalibrated arm. A safe stop holds the present position with torque on; torque is released on
+close only when ``disable_torque_on_disconnect`` is set (LeRobot's default: the arms go limp).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edgeflow.control.robots.base import CameraStaleError, RobotError, RobotObservation, now_s
+from edgeflow.core.errors import ConfigError
+from edgeflow.core.optional import require
+from edgeflow.core.policy import IMAGE_PREFIX, STATE_KEY
+from edgeflow.core.sections import TaskConfig
+
+# LeRobot's SO follower motors, in the order its bus (and so its datasets) lists them.
+SO_MOTORS = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper")
+ARMS = ("left", "right")
+# Options the target accepts (deploy's --robot-option KEY=VALUE), beside the task's extra.
+_OPTIONS = (
+    "robot_id",
+    "calibration_dir",
+    "max_relative_target",
+    "disable_torque_on_disconnect",
+    "camera_fps",
+    "camera_timeout_s",
+)
+
+
+def joint_keys() -> list[str]:
+    """LeRobot's action/state keys of the pair, in vector order (left arm, then right)."""
+    return [f"{arm}_{m}.pos" for arm in ARMS for m in SO_MOTORS]
+
+
+def vector_to_action(vec: np.ndarray) -> dict[str, float]:
+    """edgeflow's ``[12]`` command → LeRobot's action dict."""
+    vec = np.asarray(vec, dtype=np.float64).reshape(-1)
+    keys = joint_keys()
+    if vec.shape[0] != len(keys):
+        raise ValueError(f"SO-101 pair takes {len(keys)} joints, got {vec.shape[0]}")
+    return {k: float(v) for k, v in zip(keys, vec, strict=True)}
+
+
+def observation_to_vector(obs: Mapping[str, Any]) -> np.ndarray:
+    """LeRobot's observation dict → edgeflow's ``[12]`` state (float32)."""
+    missing = [k for k in joint_keys() if k not in obs]
+    if missing:
+        raise RobotError(f"SO-101 observation lacks {missing[0]}; is the robot the bimanual follower pair?")
+    return np.asarray([obs[k] for k in joint_keys()], dtype=np.float32)
+
+
+def build_lerobot_config(task: TaskConfig, options: Mapping[str, Any]) -> Any:
+    """LeRobot's ``BiSOFollowerConfig`` for ``task`` (ports and cameras from ``task.extra``)."""
+    require("lerobot", "the SO-101 robot target")
+    from lerobot.cameras.opencv.configuration_opencv import OpenCVCameraConfig
+    from lerobot.robots.bi_so_follower import BiSOFollowerConfig
+    from lerobot.robots.so_follower import SOFollowerConfig
+
+    unknown = set(options) - set(_OPTIONS)
+    if unknown:
+        raise ConfigError(f"so101 robot: unknown option '{sorted(unknown)[0]}'; valid: {', '.join(_OPTIONS)}")
+    extra = task.extra
+    for key in ("left_follower_port", "right_follower_port"):
+        if not extra.get(key):
+            raise ConfigError(
+                f"task.extra.{key}: missing; the so101 target needs both follower ports (task=so101_beanbag)"
+            )
+    fps = int(options.get("camera_fps", task.record_fps))
+
+    def cam(name: str) -> Any:
+        path = extra.get(f"{name}_camera")
+        if not path:
+            raise ConfigError(
+                f"task.extra.{name}_camera: missing; give the device of camera '{name}' (e.g. /dev/video0)"
+            )
+        source: int | Path = int(path) if str(path).isdigit() else Path(path)
+        return OpenCVCameraConfig(
+            index_or_path=source, fps=fps, width=task.image_width_px, height=task.image_height_px
+        )
+
+    mrt = options.get("max_relative_target")
+    mrt = None if mrt in (None, "", "none", "null") else float(mrt)
+    torque_off = str(options.get("disable_torque_on_disconnect", "true")).lower() in ("1", "true", "yes")
+    # Per-arm "wrist" cameras come back from LeRobot as left_wrist / right_wrist; the rest are top-level.
+    top = {c: cam(c) for c in task.cameras if c not in ("left_wrist", "right_wrist")}
+    arms = {}
+    for arm in ARMS:
+        arm_cams = {"wrist": cam(f"{arm}_wrist")} if f"{arm}_wrist" in task.cameras else {}
+        arms[arm] = SOFollowerConfig(
+            port=extra[f"{arm}_follower_port"],
+            max_relative_target=mrt,
+            disable_torque_on_disconnect=torque_off,
+            cameras=arm_cams,
+        )
+    cal = options.get("calibration_dir")
+    return BiSOFollowerConfig(
+        id=str(options.get("robot_id", "edgeflow_bi_so101")),
+        calibration_dir=Path(cal) if cal else None,
+        left_arm_config=arms["left"],
+        right_arm_config=arms["right"],
+        cameras=top,
+    )
+
+
+class SO101Robot:
+    """LeRobot's bimanual SO follower as an edgeflow robot target."""
+
+    name = "so101"
+
+    def __init__(self, task: TaskConfig, options: Mapping[str, Any]) -> None:
+        if task.state_dim != 12 or task.action_dim != 12:
+            raise ConfigError(
+                f"so101 robot: the pair has 12 joints; task {task.name} has "
+                f"{task.state_dim}/{task.action_dim} (use task=so101_beanbag)"
+            )
+        self.task = task
+        self.state_dim = self.action_dim = 12
+        self.cameras = list(task.cameras)
+        self.camera_timeout_s = float(options.get("camera_timeout_s", 0.5))
+        self.config = build_lerobot_config(task, options)
+        from lerobot.robots.bi_so_follower import BiSOFollower
+
+        self.robot = BiSOFollower(self.config)
+        self._connected = False
+
+    @classmethod
+    def from_options(cls, task: TaskConfig, options: Mapping[str, Any]) -> SO101Robot:
+        return cls(task, options)
+
+    def connect(self) -> None:
+        """Open both buses and the cameras; an uncalibrated arm is an error, never a prompt."""
+        if self._connected:
+            return
+        try:
+            self.robot.connect(calibrate=False)
+        except Exception as exc:  # serial/camera errors from LeRobot and pyserial, many types
+            raise RobotError(
+                f"cannot connect the SO-101 pair ({self.config.left_arm_config.port}, "
+                f"{self.config.right_arm_config.port}): {exc}; check the cables and ports "
+                "in task.extra"
+            ) from exc
+        if not self.robot.is_calibrated:
+            self.robot.disconnect()
+            raise RobotError(
+                f"SO-101 pair '{self.config.id}' is not calibrated; run lerobot-calibrate "
+                "--robot.type=bi_so_follower first (see edgeflow.control.robots.so101)"
+            )
+        self._connected = True
+
+    def start_episode(self, seed: int | None) -> None:
+        # The real scene is reset by the operator; the seed only labels the trial.
+        self.connect()
+
+    def observe(self) -> RobotObservation:
+        try:
+            raw = self.robot.get_observation()
+        except TimeoutError as exc:  # LeRobot's camera read_latest: the newest frame is too old
+            raise CameraStaleError(f"a camera stopped delivering: {exc}") from exc
+        t = now_s()
+        obs = {STATE_KEY: observation_to_vector(raw)}
+        for c in self.cameras:
+            if c not in raw:
+                raise RobotError(f"SO-101 observation lacks camera '{c}'; LeRobot returned {sorted(raw)}")
+            obs[IMAGE_PREFIX + c] = np.asarray(raw[c])
+        # LeRobot's read_latest refuses frames older than its max age, so what it returns is fresh.
+        return RobotObservation(obs=obs, frame_time_s=dict.fromkeys(self.cameras, t))
+
+    def act(self, action: np.ndarray) -> Any:
+        from edgeflow.control.robots.base import ActResult
+
+        self.robot.send_action(vector_to_action(action))
+        # Success on the real cell is judged by the operator (recorded with the trial).
+        return ActResult()
+
+    def hold(self) -> None:
+        if not self._connected:
+            return
+        # Straight to the buses: a stale camera must not prevent the hold.
+        for arm in (self.robot.left_arm, self.robot.right_arm):
+            present = arm.bus.sync_read("Present_Position", num_retry=arm.config.num_read_retries)
+            arm.bus.sync_write("Goal_Position", present)
+
+    def close(self) -> None:
+        if self._connected:
+            self.robot.disconnect()
+            self._connected = False

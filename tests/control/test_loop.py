@@ -1,0 +1,131 @@
+"""The fixed-rate loop on the real simulator: holds its rate, and stops or holds safely within one
+control period on an inference stall, a camera that stops, NaN actions, Ctrl-C — asserted from the
+loop's own timestamps."""
+
+from __future__ import annotations
+
+import _thread
+import threading
+
+import numpy as np
+import pytest
+
+from edgeflow.control.config import ControlConfig
+from edgeflow.control.loop import ControlLoop
+from edgeflow.control.robots.base import now_s
+from edgeflow.core.errors import ConfigError
+
+from .conftest import CHUNK, FaultPolicy, RecordingRobot, wide_safety
+
+pytestmark = pytest.mark.sim
+RATE_HZ = 10.0
+PERIOD_S = 1 / RATE_HZ
+
+
+def _run(policy, robot, max_steps, **cfg_kw):
+    cfg = ControlConfig(rate_hz=RATE_HZ, **cfg_kw)
+    with ControlLoop(policy, cfg, wide_safety()) as loop:
+        return loop.run_episode(robot, max_steps=max_steps, seed=0)
+
+
+def test_holds_its_rate_with_a_fast_policy_and_runs_lerobots_queue(onnx_policy, sim_robot):
+    policy = FaultPolicy(onnx_policy, fault_call=-1)
+    robot = RecordingRobot(sim_robot)
+    res = _run(policy, robot, 25, n_action_steps=10)
+    s = res.summary()
+    assert res.stop_reason == "max_steps" and s["steps"] == 25
+    assert s["achieved_rate_hz"] == pytest.approx(RATE_HZ, rel=0.05)
+    assert s["overruns"] <= 1 and s["inferences"] == 3  # ticks 0, 10, 20
+    # LeRobot's queue: commands 0-9 are chunk 0's first 10 actions, 10-19 chunk 1's, ...
+    expected = np.concatenate([c[:10] for c in policy.chunks])[:25]
+    np.testing.assert_allclose(np.stack(robot.commands), expected, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize(("on_late", "fallback"), [("continue", {"tail", "hold"}), ("hold", {"hold"})])
+def test_an_inference_stall_never_blocks_the_loop(onnx_policy, sim_robot, on_late, fallback):
+    # The 2nd inference (due at tick 5) sleeps 1.2 s = 12 periods; the tail has 15 actions left.
+    policy = FaultPolicy(onnx_policy, fault_call=2, stall_s=1.2)
+    robot = RecordingRobot(sim_robot)
+    res = _run(policy, robot, 24, n_action_steps=5, on_late=on_late)
+    assert res.stop_reason == "max_steps" and res.n_steps == 24
+    stalled = [s for s in res.steps if 5 <= s.tick < 17]
+    # Every tick of the stall still sent its command within one control period of its start...
+    assert all(s.t_act_s - s.t_sched_s <= PERIOD_S for s in stalled), [
+        s.t_act_s - s.t_sched_s for s in stalled
+    ]
+    # ...from the fallback, not from a chunk,
+    assert {s.source for s in stalled} <= fallback
+    if on_late == "continue":
+        assert stalled[0].source == "tail"
+        np.testing.assert_allclose(robot.commands[5], policy.chunks[0][5], atol=1e-6)
+    else:
+        np.testing.assert_allclose(robot.commands[5], robot.commands[4], atol=1e-6)
+    # ...and the late chunk was used, shifted by the ticks it missed, once it came back.
+    arrived = next(s for s in res.steps if s.chunk_delay_ticks and s.chunk_delay_ticks[0] > 0)
+    assert arrived.chunk_delay_ticks[0] >= 10
+    assert res.summary()["late_chunks"] == 1
+
+
+def test_a_camera_that_stops_delivering_stops_the_loop_within_one_period(onnx_policy, sim_robot):
+    robot = RecordingRobot(sim_robot, freeze_after=8)
+    res = _run(policy := FaultPolicy(onnx_policy, fault_call=-1), robot, 40, camera_timeout_s=0.25)
+    assert policy.calls >= 1
+    assert res.stop_reason == "camera_stale" and "camera" in res.detail
+    # Stopped within one period of the frame becoming too old; nothing was sent after that.
+    assert 0 <= res.t_stop_s - res.t_fault_s <= PERIOD_S
+    last_act = max(s.t_act_s for s in res.steps if s.t_act_s is not None)
+    assert last_act <= res.t_fault_s + PERIOD_S
+    assert robot.held == 1 and 8 <= len(robot.commands) < 40
+
+
+def test_nan_actions_stop_the_loop_before_they_are_sent(onnx_policy, sim_robot):
+    policy = FaultPolicy(onnx_policy, fault_call=3, nan=True)
+    robot = RecordingRobot(sim_robot)
+    res = _run(policy, robot, 40, n_action_steps=4)
+    assert res.stop_reason == "non_finite_action"
+    assert len(robot.commands) == 8 and all(np.all(np.isfinite(c)) for c in robot.commands)
+    assert 0 <= res.t_stop_s - res.t_fault_s <= PERIOD_S
+    assert robot.held == 1
+
+
+def test_ctrl_c_and_a_stop_request_end_in_a_hold(onnx_policy, sim_robot):
+    robot = RecordingRobot(sim_robot)
+    pressed = []
+
+    def ctrl_c():
+        pressed.append(now_s())
+        _thread.interrupt_main()
+
+    timer = threading.Timer(0.8, ctrl_c)
+    timer.start()
+    try:
+        res = _run(onnx_policy, robot, 40)
+    finally:
+        timer.cancel()
+    assert res.stop_reason == "interrupted" and robot.held == 1
+    assert 0 <= res.t0_s + res.t_stop_s - pressed[0] <= PERIOD_S
+    stop = threading.Event()
+    stop.set()
+    cfg = ControlConfig(rate_hz=RATE_HZ)
+    with ControlLoop(onnx_policy, cfg, wide_safety()) as loop:
+        res = loop.run_episode(robot, max_steps=10, stop_event=stop)
+    assert res.stop_reason == "stop_requested" and res.n_steps == 0
+
+
+def test_ensembling_with_a_stall_keeps_popping_the_ensemble(onnx_policy, sim_robot):
+    policy = FaultPolicy(onnx_policy, fault_call=4, stall_s=0.6)
+    res = _run(policy, RecordingRobot(sim_robot), 16, n_action_steps=1, temporal_ensemble_coeff=0.01)
+    assert res.stop_reason == "max_steps"
+    sources = [s.source for s in res.steps]
+    assert sources[3:8] == ["ensemble"] * 5  # older chunks still cover the stalled ticks
+    assert all(s.t_act_s - s.t_sched_s <= PERIOD_S for s in res.steps)
+
+
+def test_n_action_steps_beyond_the_chunk_is_a_config_error(onnx_policy):
+    with pytest.raises(ConfigError, match=f"1..{CHUNK}"):
+        ControlLoop(onnx_policy, ControlConfig(n_action_steps=CHUNK + 1), wide_safety())
+
+
+def test_ensembling_demands_one_action_step():
+    with pytest.raises(ValueError, match="n_action_steps=1"):
+        ControlConfig(temporal_ensemble_coeff=0.01, n_action_steps=5)
