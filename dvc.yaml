@@ -1,4 +1,20 @@
 stages:
+  camera-bench:
+    # Device-bound (no upstream data): capture cost of each backend on the seed's 3 x 640x480 @ 10 fps.
+    matrix:
+      backend: [legacy, gstreamer]
+    cmd: python stages/camera_bench.py ${item.backend}
+    deps:
+      - stages/camera_bench.py
+      - src/edgeflow/core
+      - src/edgeflow/sensing
+    params:
+      - base
+      - paths
+      - camera
+      - camera_bench
+    outs:
+      - artifacts/camera-bench/${item.backend}
   fidelity-golden:
     cmd: python stages/fidelity_golden.py
     deps:

@@ -34,6 +34,20 @@ device:
   memory_budget_mb: 8192
 camera:
   backend: gstreamer
+  source: http_mjpeg
+  device: ''
+  fps: 10
+  width_px: 640
+  height_px: 480
+  pixel_format: mjpeg
+  color_mode: rgb
+  stale_after_ms: 250.0
+  stall_timeout_ms: 1000.0
+  connect_timeout_ms: 5000.0
+  reconnect_attempts: 3
+  reconnect_interval_ms: 500.0
+  reconnect_after_stall_ms: 3000.0
+  max_buffers: 2
 collect:
   episodes: 20
   max_attempts_per_episode: 3
@@ -79,3 +93,15 @@ feasibility:
   max_miss_fraction: 0.01
   precision: int8
   n_action_steps: null
+camera_bench:
+  cameras: 3
+  frames_per_run: 120
+  runs: 3
+  warmup_frames: 10
+  sample_interval_ms: 500.0
+  tegrastats: auto
+  devices: []
+  source_jpeg_quality: 80
+  backends:
+  - legacy
+  - gstreamer

@@ -15,6 +15,7 @@ defaults:
   - stages/fidelity
   - stages/benchmark
   - stages/feasibility
+  - stages/camera_bench
   - profile: default
 
 base:

@@ -17,3 +17,8 @@ benchmark:
   peak:
     sizes: [256, 512, 1024]
     min_duration_s: 0.5
+camera_bench:
+  # about 40 s per backend
+  frames_per_run: 120
+  runs: 3
+  warmup_frames: 10

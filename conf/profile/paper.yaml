@@ -14,3 +14,8 @@ benchmark:
   min_duration_s: 15.0
   min_iters: 10
   repeats: 3
+camera_bench:
+  # the seed's workload, ~15 min per backend
+  frames_per_run: 1800
+  runs: 5
+  warmup_frames: 10

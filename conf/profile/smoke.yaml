@@ -20,3 +20,8 @@ benchmark:
   peak:
     sizes: [128, 256]
     min_duration_s: 0.1
+camera_bench:
+  # seconds
+  frames_per_run: 15
+  runs: 2
+  warmup_frames: 3

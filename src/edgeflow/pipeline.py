@@ -10,6 +10,7 @@ import importlib
 
 # DVC stage name (without matrix item) → "module:Class" of its stage config.
 STAGE_CONFIGS: dict[str, str] = {
+    "camera-bench": "edgeflow.sensing.bench:CameraBenchStageConfig",
     "fidelity-golden": "edgeflow.bench.config:FidelityGoldenStageConfig",
     "fidelity": "edgeflow.bench.config:FidelityStageConfig",
     "benchmark": "edgeflow.bench.config:BenchmarkStageConfig",
