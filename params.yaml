@@ -31,7 +31,20 @@ precision:
   name: int8
 device:
   kind: local
+  host: ''
   memory_budget_mb: 8192
+  ssh_config: ''
+  ssh_options: []
+  host_key_checking: 'yes'
+  connect_timeout_s: 10
+  keepalive_s: 10
+  workdir: edgeflow
+  python: python3
+  venv: venv
+  retries: 4
+  backoff_s: 1.0
+  backoff_max_s: 30.0
+  keep_runs: 3
 camera:
   backend: gstreamer
   source: http_mjpeg
@@ -61,6 +74,45 @@ collect:
 dataset:
   heldout_fraction: 0.2
   min_heldout_episodes: 1
+export_onnx:
+  policy: ''
+  opset: 17
+  exporter: legacy
+  parity_frames: 16
+  max_parity_dev_of_range: 0.0001
+  diffusion_denoiser: true
+calibrate:
+  samples: 100
+  method: entropy
+  num_bins: 512
+  num_quantized_bins: 128
+  percentile: 99.999
+  symmetric: false
+  op_types:
+  - Conv
+  - Gemm
+  - MatMul
+  batch_size: 4
+build_engine:
+  backend: onnxruntime
+  threads: 0
+  fp16:
+    block_nodes: []
+    block_ops: []
+  int8:
+    op_types:
+    - Conv
+    - Gemm
+    - MatMul
+    exclude_scopes: []
+    include_scopes: []
+    per_channel: false
+    activation_type: QUInt8
+    tensorrt_mode: explicit
+  tensorrt:
+    workspace_mb: 1024
+    optimization_level: 3
+    cache_dir: ~/.cache/edgeflow/tensorrt
 fidelity_golden:
   frames: 30
   policy: act
@@ -105,3 +157,11 @@ camera_bench:
   backends:
   - legacy
   - gstreamer
+report:
+  mlflow_ui_url: http://127.0.0.1:5000
+  alpha: 0.05
+  reference_condition: fp32
+  camera_cpu_tolerance_pct: 0.0
+  max_dim_deviation_pct: 5.0
+  probe_int4: true
+  plot_dpi: 110

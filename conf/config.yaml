@@ -11,11 +11,15 @@ defaults:
   - camera: gstreamer
   - stages/collect
   - stages/dataset
+  - stages/export_onnx
+  - stages/calibrate
+  - stages/build_engine
   - stages/fidelity_golden
   - stages/fidelity
   - stages/benchmark
   - stages/feasibility
   - stages/camera_bench
+  - stages/report
   - profile: default
 
 base:

@@ -22,3 +22,9 @@ camera_bench:
   frames_per_run: 120
   runs: 3
   warmup_frames: 10
+export_onnx:
+  parity_frames: 16
+calibrate:
+  samples: 100
+  # entropy threshold search is O(bins^2) per tensor: 512 bins keeps it to minutes on 2 cores
+  num_bins: 512

@@ -19,3 +19,10 @@ camera_bench:
   frames_per_run: 1800
   runs: 5
   warmup_frames: 10
+export_onnx:
+  parity_frames: 16
+calibrate:
+  samples: 100
+  num_bins: 2048
+  # 3x480x640 activations are large: feed the calibrator 2 samples at a time
+  batch_size: 2

@@ -10,6 +10,8 @@ collect:
   episodes: 2
   workers: 1
   use_videos: false
+  # A 2 s episode is too short for the expert's 8 s plan: keep what it records.
+  keep_failed: true
 fidelity_golden:
   frames: 4
 benchmark:
@@ -25,3 +27,9 @@ camera_bench:
   frames_per_run: 15
   runs: 2
   warmup_frames: 3
+export_onnx:
+  parity_frames: 4
+calibrate:
+  samples: 8
+  # a real (small) bin count keeps entropy real and the test fast
+  num_bins: 128

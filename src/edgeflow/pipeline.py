@@ -10,12 +10,22 @@ import importlib
 
 # DVC stage name (without matrix item) → "module:Class" of its stage config.
 STAGE_CONFIGS: dict[str, str] = {
+    "collect": "edgeflow.data.config:CollectStageConfig",
+    "dataset": "edgeflow.data.config:DatasetStageConfig",
+    "export-onnx": "edgeflow.export.stage:ExportOnnxStageConfig",
+    "calibrate": "edgeflow.export.calibrate:CalibrateStageConfig",
+    "build-engine": "edgeflow.engines.build:BuildEngineStageConfig",
     "camera-bench": "edgeflow.sensing.bench:CameraBenchStageConfig",
     "fidelity-golden": "edgeflow.bench.config:FidelityGoldenStageConfig",
     "fidelity": "edgeflow.bench.config:FidelityStageConfig",
     "benchmark": "edgeflow.bench.config:BenchmarkStageConfig",
     "feasibility": "edgeflow.bench.config:FeasibilityStageConfig",
 }
+
+
+# Stages that run on the device (DESIGN.md "Host side and device side"): with a remote `device` their
+# stage_main sends inputs, runs there and brings verified outputs back (edgeflow.remote.dispatch).
+DEVICE_STAGES: frozenset[str] = frozenset({"build-engine", "fidelity", "benchmark", "eval", "camera-bench"})
 
 
 def stage_config_class(stage: str) -> type:
