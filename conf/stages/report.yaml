@@ -1,0 +1,16 @@
+# @package _global_
+report:
+  # Base URL of the MLflow UI that every number links to (`make ui` serves this one).
+  mlflow_ui_url: http://127.0.0.1:5000
+  # Significance level of the paired success test (McNemar); intervals cover 1 - alpha.
+  alpha: 0.05
+  # Eval condition every other condition's success is compared against (the FP32 reference).
+  reference_condition: fp32
+  # Peak single-core CPU (percentage points) a camera backend may exceed the cheapest by and still win on drops.
+  camera_cpu_tolerance_pct: 0.0
+  # Largest per-dimension deviation vs FP32 (% of range) a recommended precision may have.
+  max_dim_deviation_pct: 5.0
+  # Probe ONNX Runtime's INT4 weight-only path (quantize and run a tiny MatMul) when building the report.
+  probe_int4: true
+  # Resolution of the embedded plots (dots per inch).
+  plot_dpi: 110

@@ -1,0 +1,109 @@
+"""Assemble the report from the stage outputs under the artifacts root (pure: no files written)."""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+
+from edgeflow.report.config import ReportConfig
+from edgeflow.report.int4 import int4_audit
+from edgeflow.report.model import Report, Section
+from edgeflow.report.plots import (
+    camera_cpu_plot,
+    deviation_plot,
+    duty_plot,
+    latency_plot,
+    loss_plot,
+    success_plot,
+)
+from edgeflow.report.rules import recommend, recommendation_table
+from edgeflow.report.sources import PipelineOutputs, RunLinker
+from edgeflow.report.tables import (
+    camera_table,
+    convergence_table,
+    feasibility_table,
+    fidelity_table,
+    inference_table,
+    layers_table,
+    select_table,
+    system_table,
+    trials_table,
+)
+
+log = logging.getLogger(__name__)
+
+
+def build_report(
+    outs: PipelineOutputs, cfg: ReportConfig, linker: RunLinker | None = None, profile: str | None = None
+) -> Report:
+    """Every section of the report, from whatever subset of the pipeline has run.
+
+    Args:
+        outs: the discovered stage outputs, their ``url`` already filled (see ``link_outputs``).
+        cfg: the report's settings.
+        linker: for the runs' tags (git commit); None skips them.
+        profile: the profile the report itself was composed with.
+    """
+    any_run = next((o.run_id for o in outs.outputs.values() if o.run_id), None)
+    tags = linker.tags(any_run) if linker and any_run else {}
+    choices = recommend(outs, cfg)
+    layers, sentence = layers_table(outs)
+    int4, _ = int4_audit(outs, run_probes=cfg.probe_int4)
+    sel, chosen = select_table(outs)
+    sections = [
+        Section(
+            "summary",
+            "Recommended on-device configuration",
+            "Derived by the rule beside each choice from this run's measured numbers.",
+            tables=[recommendation_table(choices)],
+        ),
+        Section("system", "System configuration", tables=[system_table(outs, tags)]),
+        Section(
+            "sensing", "Camera pipeline", tables=[camera_table(outs)], plots=[camera_cpu_plot(outs, cfg)]
+        ),
+        Section(
+            "training",
+            "Training and selection: ACT vs Diffusion Policy",
+            tables=[convergence_table(outs), sel],
+            plots=[loss_plot(outs, cfg)],
+        ),
+        Section(
+            "trials",
+            "Closed-loop trial results",
+            tables=[trials_table(outs, cfg)],
+            plots=[success_plot(outs, cfg)],
+        ),
+        Section(
+            "inference",
+            "Inference performance",
+            tables=[inference_table(outs)],
+            plots=[latency_plot(outs, cfg)],
+        ),
+        Section("layers", "Layer-level INT8 outcome", intro=sentence or "", tables=[layers]),
+        Section(
+            "fidelity",
+            "Action-output deviation vs FP32",
+            tables=[fidelity_table(outs, cfg)],
+            plots=[deviation_plot(outs, cfg)],
+        ),
+        Section(
+            "feasibility",
+            "Control-loop feasibility",
+            tables=[feasibility_table(outs)],
+            plots=[duty_plot(outs, cfg)],
+        ),
+        Section("int4", "INT4 feasibility audit", tables=[int4]),
+    ]
+    now = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    context = [
+        f"Built {now} from {len(outs.outputs)} stage outputs under `{outs.root}`"
+        + (f", profile `{profile}`" if profile else "")
+        + "."
+    ]
+    if tags.get("git_commit"):
+        context.append(f"Code: git {tags['git_commit']}.")
+    if outs.missing:
+        context.append("Not run (their tables are empty or partial): " + ", ".join(outs.missing) + ".")
+    else:
+        context.append("Every stage of the pipeline has run.")
+    return Report("edgeflow report", context, sections, list(outs.missing))

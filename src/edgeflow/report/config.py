@@ -1,0 +1,47 @@
+"""Typed config of the ``report`` stage (``params.yaml`` section ``report``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from edgeflow.core.config import require_positive
+from edgeflow.core.sections import BaseConfig, PathsConfig
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    # Base URL of the MLflow UI that every number links to (`make ui` serves this one).
+    mlflow_ui_url: str = "http://127.0.0.1:5000"
+    # Significance level of the paired success test (McNemar) and 1 - coverage of every interval.
+    alpha: float = 0.05
+    # Condition of eval whose success every other condition is compared against (the FP32 reference).
+    reference_condition: str = "fp32"
+    # Tolerated increase of peak single-core CPU (percentage points) before a camera backend with
+    # fewer drops is still preferred over a cheaper one (sensing rule).
+    camera_cpu_tolerance_pct: float = 0.0
+    # Largest per-dimension deviation against FP32 (% of the dimension's range) a precision may have
+    # to be recommended; the seed's fidelity finding is that this alone does not predict success.
+    max_dim_deviation_pct: float = 5.0
+    # Run the INT4 probes (build a tiny MatMul, quantize it to 4 bits with ONNX Runtime, run it).
+    probe_int4: bool = True
+    # Resolution of the embedded PNG plots (dots per inch).
+    plot_dpi: int = 110
+
+    def __post_init__(self) -> None:
+        if not self.mlflow_ui_url.startswith(("http://", "https://")):
+            raise ValueError(f"mlflow_ui_url must start with http:// or https://, got {self.mlflow_ui_url!r}")
+        if not 0.0 < self.alpha < 0.5:
+            raise ValueError(f"alpha must be in (0, 0.5), got {self.alpha}")
+        if self.camera_cpu_tolerance_pct < 0:
+            raise ValueError(f"camera_cpu_tolerance_pct must be >= 0, got {self.camera_cpu_tolerance_pct}")
+        require_positive(max_dim_deviation_pct=self.max_dim_deviation_pct, plot_dpi=self.plot_dpi)
+
+
+@dataclass(frozen=True)
+class ReportStageConfig:
+    # Profile, seed and MLflow experiment.
+    base: BaseConfig
+    # Where the stages' outputs are (artifacts/<stage>/).
+    paths: PathsConfig
+    # This stage's own settings.
+    report: ReportConfig

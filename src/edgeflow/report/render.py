@@ -1,0 +1,133 @@
+"""Render a :class:`~edgeflow.report.model.Report` as Markdown (plots as PNG files beside it) and as
+one self-contained HTML page (plots embedded as base64 PNG, no external assets)."""
+
+from __future__ import annotations
+
+import base64
+import html
+
+from edgeflow.report.model import EMPTY, Cell, Plot, Report, Table
+
+
+def _md_escape(s: str) -> str:
+    return s.replace("|", "\\|").replace("\n", " ")
+
+
+def _md_cell(c: Cell) -> str:
+    t = _md_escape(c.text)
+    return f"[{t}]({c.url})" if c.url and c.text != EMPTY else t
+
+
+def table_markdown(t: Table) -> str:
+    lines = [f"### {t.title}", ""]
+    if t.missing:
+        lines += [f"> Missing: {', '.join(t.missing)} — run `dvc repro` (or the named stage) to fill it.", ""]
+    if t.rows:
+        lines.append("| " + " | ".join(_md_escape(c) for c in t.columns) + " |")
+        lines.append("| " + " | ".join("---" for _ in t.columns) + " |")
+        for r in t.rows:
+            lines.append("| " + " | ".join(_md_cell(c) for c in r) + " |")
+        lines.append("")
+    lines += [f"_{n}_" if i == 0 else n for i, n in enumerate(t.notes)]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def plot_markdown(p: Plot, rel_dir: str = "plots") -> str:
+    if p.png is None:
+        return f"**{p.title}**: not drawn — missing {', '.join(p.missing) or 'data'}.\n"
+    extra = f" (partial: missing {', '.join(p.missing)})" if p.missing else ""
+    return f"![{p.title}]({rel_dir}/{p.key}.png)\n\n_{p.caption}{extra}_\n"
+
+
+def to_markdown(report: Report) -> str:
+    out = [f"# {report.title}", "", *report.context, ""]
+    for s in report.sections:
+        out += [f"## {s.title}", ""]
+        if s.intro:
+            out += [f"**{s.intro}**", ""]
+        for t in s.tables:
+            out += [table_markdown(t), ""]
+        for p in s.plots:
+            out += [plot_markdown(p), ""]
+        out += [*s.paragraphs]
+    return "\n".join(out).rstrip() + "\n"
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1150px;margin:24px auto;padding:0 16px;
+color:#222;line-height:1.4}
+h1{border-bottom:2px solid #444}h2{margin-top:2em;border-bottom:1px solid #ccc}
+table{border-collapse:collapse;margin:.6em 0;font-size:13px}
+th,td{border:1px solid #ccc;padding:3px 7px;text-align:left;vertical-align:top}
+th{background:#f0f0f0}tr:nth-child(even) td{background:#fafafa}
+td a{color:#0645ad;text-decoration:none;border-bottom:1px dotted #0645ad}
+.missing{background:#fff4e5;border-left:4px solid #f0a020;padding:4px 10px;margin:.5em 0;font-size:13px}
+.note{font-size:12px;color:#555;margin:.2em 0}.caption{font-size:12px;color:#555}
+.context{font-size:13px;color:#444}img{max-width:100%;border:1px solid #eee}
+nav a{margin-right:12px;font-size:13px}
+"""
+
+
+def _html_cell(c: Cell) -> str:
+    t = html.escape(c.text)
+    if c.url and c.text != EMPTY:
+        title = html.escape(f"MLflow run of {c.source}" if c.source else "MLflow run")
+        return f'<td><a href="{html.escape(c.url)}" title="{title}">{t}</a></td>'
+    return f"<td>{t}</td>"
+
+
+def table_html(t: Table) -> str:
+    parts = [f'<h3 id="{t.key}">{html.escape(t.title)}</h3>']
+    if t.missing:
+        parts.append(
+            f'<div class="missing">Missing: {html.escape(", ".join(t.missing))} — run <code>dvc repro</code> '
+            "(or the named stage) to fill it.</div>"
+        )
+    if t.rows:
+        parts.append(
+            "<table><thead><tr>"
+            + "".join(f"<th>{html.escape(c)}</th>" for c in t.columns)
+            + "</tr></thead><tbody>"
+        )
+        for r in t.rows:
+            parts.append("<tr>" + "".join(_html_cell(c) for c in r) + "</tr>")
+        parts.append("</tbody></table>")
+    parts += [f'<p class="note">{html.escape(n)}</p>' for n in t.notes]
+    return "\n".join(parts)
+
+
+def plot_html(p: Plot) -> str:
+    if p.png is None:
+        return (
+            f'<h3 id="plot-{p.key}">{html.escape(p.title)}</h3><div class="missing">Not drawn — missing '
+            f"{html.escape(', '.join(p.missing) or 'data')}.</div>"
+        )
+    b64 = base64.b64encode(p.png).decode("ascii")
+    extra = f" (partial: missing {', '.join(p.missing)})" if p.missing else ""
+    return (
+        f'<h3 id="plot-{p.key}">{html.escape(p.title)}</h3>'
+        f'<img alt="{html.escape(p.title)}" src="data:image/png;base64,{b64}">'
+        f'<p class="caption">{html.escape(p.caption + extra)}</p>'
+    )
+
+
+def to_html(report: Report) -> str:
+    nav = " ".join(f'<a href="#{s.key}">{html.escape(s.title)}</a>' for s in report.sections)
+    body = [
+        f"<h1>{html.escape(report.title)}</h1>",
+        *[f'<p class="context">{html.escape(c)}</p>' for c in report.context],
+        f"<nav>{nav}</nav>",
+    ]
+    for s in report.sections:
+        body.append(f'<h2 id="{s.key}">{html.escape(s.title)}</h2>')
+        if s.intro:
+            body.append(f"<p><strong>{html.escape(s.intro)}</strong></p>")
+        body += [table_html(t) for t in s.tables]
+        body += [plot_html(p) for p in s.plots]
+        body += [f"<p>{html.escape(x)}</p>" for x in s.paragraphs]
+    return (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        f"<title>{html.escape(report.title)}</title><style>{_CSS}</style></head>\n<body>\n"
+        + "\n".join(body)
+        + "\n</body></html>\n"
+    )

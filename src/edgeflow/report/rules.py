@@ -1,0 +1,260 @@
+"""The recommended on-device configuration, derived by explicit rules from the measured numbers.
+
+Each choice is a :class:`Choice`: the value, the rule that picked it (shown beside it in the report)
+and the numbers it rested on. A rule whose inputs are missing says so and picks nothing; it never
+falls back to a default.
+
+Rules (in order; later ones use earlier choices):
+
+1. **sensing**: the camera backend with the fewest dropped frames; among those within
+   ``camera_cpu_tolerance_pct`` of it, the lowest peak single-core CPU (the loop's bottleneck on a
+   small ARM core), then lowest peak all-core CPU.
+2. **policy**: the policy ``select`` chose (its own rule: converged within budget, fits memory,
+   ties on success).
+3. **n_action_steps and precision**: a precision is *admissible* when its closed-loop success is not
+   worse than the reference's at the measured confidence (exact McNemar on paired trials:
+   not [p < alpha and fewer successes]) and its worst per-dimension deviation is within
+   ``max_dim_deviation_pct``. Take the smallest ``n_action_steps`` of the feasibility grid at which
+   some admissible precision is ``feasible`` (re-planning more often reacts faster; ``n = 1`` allows
+   temporal ensembling), and at it the admissible feasible precision with the lowest mean latency.
+4. **achieved control rate**: the rate the eval loop achieved with that precision, else the
+   highest sustainable rate from feasibility (labelled as a prediction).
+5. **task success**: the chosen condition's success with its Wilson interval.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from edgeflow.report.config import ReportConfig
+from edgeflow.report.model import EMPTY, Cell, Table, cell
+from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, lookup
+from edgeflow.report.stats import wilson_interval
+from edgeflow.report.tables import (
+    PRECISIONS,
+    bench_rows,
+    camera_stat,
+    conditions,
+    feasibility_rows,
+    fidelity_rows,
+    mcnemar_vs,
+    select_table,
+)
+
+
+@dataclass
+class Choice:
+    """One recommended setting."""
+
+    item: str
+    # The chosen value (None: not derivable from what ran).
+    value: str | None
+    # The rule, in words.
+    rule: str
+    # The measured numbers it rested on, in words.
+    basis: str
+    src: StageOutput | None = None
+    # Stage outputs the rule needed and did not find.
+    missing: list[str] = field(default_factory=list)
+
+
+def _camera_value(o: StageOutput, key: str, scale: float = 1.0) -> float | None:
+    st = camera_stat(o, key, scale)
+    return None if st is None else st["mean"]
+
+
+def choose_sensing(outs: PipelineOutputs, cfg: ReportConfig) -> Choice:
+    rule = (
+        f"fewest dropped frames; within {cfg.camera_cpu_tolerance_pct:g} pp of it, lowest peak single-core CPU, then lowest peak "
+        "all-core CPU"
+    )
+    cams = outs.items("camera-bench")
+    if len(cams) < 2:
+        missing = [f"camera-bench@{n}" for n in ("legacy", "gstreamer") if n not in cams]
+        return Choice("sensing", None, rule, "needs both camera backends measured", missing=missing)
+    stats = {}
+    for name, o in cams.items():
+        drops = _camera_value(o, "drop_rate", 100.0)
+        single = _camera_value(o, "cpu_peak_core_pct")
+        allc = _camera_value(o, "cpu_all_core_pct_peak")
+        stats[name] = (drops if drops is not None else 0.0, single, allc)
+    if any(s[1] is None for s in stats.values()):
+        return Choice("sensing", None, rule, "peak single-core CPU not measured for every backend")
+    best_drop = min(s[0] for s in stats.values())
+    pool = [n for n, s in stats.items() if s[0] <= best_drop + 1e-9]
+    lowest = min(stats[n][1] for n in pool)
+    pool = [n for n in pool if stats[n][1] <= lowest + cfg.camera_cpu_tolerance_pct]
+    pick = min(pool, key=lambda n: (stats[n][1], stats[n][2] if stats[n][2] is not None else 0.0))
+    basis = "; ".join(
+        f"{n}: drops {s[0]:.2f} %, peak single-core {s[1]:.3g} %, peak all-core "
+        f"{'—' if s[2] is None else f'{s[2]:.3g}'} %"
+        for n, s in stats.items()
+    )
+    return Choice("sensing", pick, rule, basis, src=cams[pick])
+
+
+def choose_policy(outs: PipelineOutputs) -> Choice:
+    rule = "the policy select chose: converged within its own budget, fits the device memory budget, ties on success"
+    table, chosen = select_table(outs)
+    if table.missing:
+        return Choice("policy", None, rule, "select has not run", missing=table.missing)
+    if not chosen:
+        return Choice("policy", None, rule, "select found no qualifying policy", src=outs.get("select"))
+    row = next((r for r in table.rows if r[0].text.startswith(chosen)), None)
+    basis = f"qualifies; success {row[2].text}; {row[5].text}" if row else "selected.json"
+    return Choice("policy", chosen, rule, basis, src=outs.get("select"))
+
+
+def _precision_of(name: str) -> str | None:
+    return next(
+        (p for p in PRECISIONS if name == p or name.endswith(f"-{p}") or name.endswith(f"_{p}")), None
+    )
+
+
+def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, Choice, str | None]:
+    """(n_action_steps choice, precision choice, eval condition of the chosen precision)."""
+    rule_n = "smallest n_action_steps of the feasibility grid at which an admissible precision is feasible"
+    rule_p = (
+        f"cheapest (lowest mean latency) precision feasible at that n_action_steps whose success is not worse "
+        f"than {cfg.reference_condition}'s (exact McNemar, alpha = {cfg.alpha:g}) and whose worst "
+        f"per-dimension deviation is ≤ {cfg.max_dim_deviation_pct:g} % of range"
+    )
+    fo, rows, _ = feasibility_rows(outs)
+    conds = conditions(outs)
+    fid = fidelity_rows(outs)
+    benches = outs.items("benchmark")
+    missing = []
+    if fo is None:
+        missing.append("feasibility")
+    if not conds:
+        missing.append("eval")
+    if not benches:
+        missing.append("benchmark")
+    ref = conds.get(cfg.reference_condition)
+    admissible: dict[str, str] = {}
+    reasons: list[str] = []
+    cond_of: dict[str, str] = {}
+    for p in PRECISIONS:
+        name = next((n for n in conds if _precision_of(n) == p), None)
+        if name is None:
+            reasons.append(f"{p}: no eval condition")
+            continue
+        cond_of[p] = name
+        c = conds[name]
+        if ref is None:
+            reasons.append(f"{p}: reference condition {cfg.reference_condition!r} not evaluated")
+            continue
+        why = []
+        if c is not ref:
+            m = mcnemar_vs(ref, c)
+            if m is None:
+                reasons.append(f"{p}: trials not paired with the reference")
+                continue
+            worse = m[3] < cfg.alpha and m[1] > m[2]
+            why.append(f"McNemar b/c = {m[1]}/{m[2]}, p = {m[3]:.3g}" + (" (worse)" if worse else ""))
+            if worse:
+                reasons.append(f"{p}: " + "; ".join(why))
+                continue
+        f = next((r for k, (_, r) in fid.items() if _precision_of(k) == p), None)
+        dev = as_float(lookup(f, "worst_dim_max_pct")) if f is not None else (0.0 if p == "fp32" else None)
+        if dev is None:
+            reasons.append(f"{p}: no fidelity measured")
+            continue
+        if dev > cfg.max_dim_deviation_pct:
+            reasons.append(f"{p}: worst dimension deviates {dev:.3g} % of range")
+            continue
+        why.append(f"worst dim {dev:.3g} % of range")
+        admissible[p] = "; ".join(why)
+    lat = {}
+    for p, r in bench_rows(outs)[0].items():
+        v = as_float(r.summary.get("mean_ms"))
+        if v is not None:
+            lat[p] = (v, r.src)
+    for n in sorted({int(r["n_action_steps"]) for r in rows}):
+        feas = [
+            r["precision"] for r in rows if int(r["n_action_steps"]) == n and r.get("verdict") == "feasible"
+        ]
+        pool = [p for p in feas if p in admissible and p in lat]
+        if pool:
+            pick = min(pool, key=lambda p: lat[p][0])
+            basis_n = f"feasible and admissible at n = {n}: {', '.join(pool)}"
+            basis_p = (
+                f"{pick}: mean latency {lat[pick][0]:.3g} ms, {admissible[pick]}; candidates "
+                + ", ".join(f"{p} {lat[p][0]:.3g} ms" for p in pool)
+            )
+            if reasons:
+                basis_p += "; excluded: " + "; ".join(reasons)
+            return (
+                Choice("n_action_steps", str(n), rule_n, basis_n, src=fo),
+                Choice("precision", pick, rule_p, basis_p, src=lat[pick][1]),
+                cond_of.get(pick),
+            )
+    basis = "; ".join(reasons) or "no admissible precision is feasible at any n_action_steps"
+    return (
+        Choice("n_action_steps", None, rule_n, basis, src=fo, missing=missing),
+        Choice("precision", None, rule_p, basis, missing=missing),
+        None,
+    )
+
+
+def recommend(outs: PipelineOutputs, cfg: ReportConfig) -> list[Choice]:
+    """Every recommended setting with its rule and basis."""
+    sensing = choose_sensing(outs, cfg)
+    policy = choose_policy(outs)
+    n_choice, prec, cond_name = choose_precision(outs, cfg)
+    conds = conditions(outs)
+    rate_rule = "the control rate the closed-loop eval achieved with the chosen precision (else feasibility's sustainable rate)"
+    if cond_name and conds[cond_name].achieved_rate_hz is not None:
+        c = conds[cond_name]
+        rate = Choice(
+            "achieved control rate",
+            f"{c.achieved_rate_hz:.3g} Hz",
+            rate_rule,
+            f"eval condition {cond_name}" + (f", {c.overruns:g} overruns" if c.overruns is not None else ""),
+            src=c.src,
+        )
+    elif prec.value and n_choice.value:
+        fo, rows, _ = feasibility_rows(outs)
+        r = next(
+            (r for r in rows if r["precision"] == prec.value and str(r["n_action_steps"]) == n_choice.value),
+            None,
+        )
+        mr = as_float(r.get("max_rate_hz")) if r else None
+        rate = Choice(
+            "achieved control rate",
+            None if mr is None else f"≤ {mr:.3g} Hz (predicted)",
+            rate_rule,
+            "eval recorded no achieved rate; highest sustainable rate from the measured latency",
+            src=fo,
+        )
+    else:
+        rate = Choice("achieved control rate", None, rate_rule, "no precision chosen", missing=prec.missing)
+    succ_rule = "closed-loop success of the chosen condition, Wilson interval"
+    if cond_name and conds[cond_name].trials:
+        c = conds[cond_name]
+        lo, hi = wilson_interval(c.successes or 0, c.trials, cfg.alpha)
+        success = Choice(
+            "task success",
+            f"{c.successes}/{c.trials} ({100 * c.rate:.0f} %)",
+            succ_rule,
+            f"Wilson {100 * (1 - cfg.alpha):g} % [{100 * lo:.0f} %, {100 * hi:.0f} %], condition {cond_name}",
+            src=c.src,
+        )
+    else:
+        success = Choice(
+            "task success", None, succ_rule, "no chosen condition was evaluated", missing=prec.missing
+        )
+    return [sensing, policy, n_choice, prec, rate, success]
+
+
+def recommendation_table(choices: list[Choice]) -> Table:
+    t = Table("recommendation", "Recommended on-device configuration", ["setting", "choice", "rule", "basis"])
+    for c in choices:
+        value = cell(c.value, "{}", c.src) if c.value else Cell(f"{EMPTY} (not derivable)")
+        t.add(c.item, value, c.rule, c.basis)
+        t.missing += [m for m in c.missing if m not in t.missing]
+    t.notes.append(
+        "Each choice follows from the rule beside it and the numbers in its basis; a rule whose inputs "
+        "are missing picks nothing."
+    )
+    return t

@@ -1,0 +1,44 @@
+"""The seed study's published values, for the "seed" column beside ours.
+
+Only values the seed states (as quoted in the project's issues and design card) are here; where the
+seed gave no number the column says so rather than inventing one. The seed ran on a Jetson Orin
+Nano class 8 GB device with TensorRT, three USB cameras at 640×480, a bimanual SO-101 at 10 Hz.
+"""
+
+from __future__ import annotations
+
+# Where each value comes from, shown under the tables.
+SOURCE = "seed study as quoted in edgeflow issues 3, 4, 5, 6, 7 and DESIGN.md"
+
+SYSTEM = {
+    "machine": "Jetson Orin Nano class, 8 GB",
+    "backend": "TensorRT (FP32 / FP16 / INT8 entropy calibration)",
+    "robot": "bimanual SO-101, leader→follower teleoperation",
+    "cameras": "3 USB cameras, 640×480, 10 fps",
+    "control_rate_hz": 10.0,
+    "policy": "ACT (LeRobot), 52,609,484 parameters",
+}
+
+# Camera pipeline comparison (issue 7): legacy (OpenCV) → GStreamer/NVMM, means of five runs.
+CAMERA = {
+    "cpu_peak_single_core_pct": (98.0, 77.0),
+    "cpu_peak_all_core_pct": (73.8, 33.2),
+    "pipeline_latency_max_ms": (117.31, 101.52),
+}
+
+# Physical trials (issues 3, 6): successes / trials at each policy's own training budget.
+TRIALS = {
+    "act": {"successes": 19, "trials": 20, "budget_steps": 100_000},
+    "diffusion": {"successes": 0, "trials": 10, "budget_steps": 200_000},
+}
+
+# Inference performance (issues 5, 10): the seed's INT8 speed-up over PyTorch eager FP32 on the
+# Jetson, and its best FP16 ratio.
+SPEEDUP_VS_EAGER = {"int8": 9.0, "fp16": 6.4}
+
+# Layer-level INT8 outcome (issue 4): entropy calibration quantized the ResNet18 backbone and
+# accepted none of the transformer layers.
+LAYERS = {"transformer_int8": 0, "transformer_total": 145, "backbone": "quantized (INT8)"}
+
+# Control loop (issues 5, 6): 10 Hz; n_action_steps 1 (temporal ensembling) and 100 (full chunk).
+N_ACTION_STEPS = (1, 100)

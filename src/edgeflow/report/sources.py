@@ -1,0 +1,273 @@
+"""What the report reads: each stage's small outputs, found on disk, with the MLflow run behind them.
+
+A stage output folder (``artifacts/<stage>/`` or ``artifacts/<stage>/<item>/`` for a DVC matrix)
+holds ``metrics.json`` (the final metrics, nested), ``manifest.json`` (files, inputs, params,
+versions, host — :mod:`edgeflow.core.artifacts`), ``mlflow_run.json`` (``{"run_id": …}``,
+:func:`edgeflow.core.stage.run_stage`) and whatever small JSON/CSV the stage writes beside them
+(``selected.json``, loss curves, per-trial records …). The report loads only those: never a model,
+a dataset or a video.
+
+Matrix items are discovered on disk (any sub-folder holding ``metrics.json`` or ``manifest.json``),
+so a new precision or eval condition shows up without a code change; :data:`EXPECTED` names what a
+full pipeline produces, so what did not run is listed as missing instead of silently absent.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import os
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from edgeflow.core.errors import DataError
+
+log = logging.getLogger(__name__)
+
+METRICS = "metrics.json"
+MANIFEST = "manifest.json"
+MLFLOW_RUN = "mlflow_run.json"
+# Small files only: a JSON or CSV above this size is a data artifact, not a report input.
+MAX_SMALL_FILE_BYTES = 4 << 20
+
+# What the full pipeline produces: DVC stage name → expected matrix items (() for a plain stage).
+# Eval conditions are open-ended (one per engine plus the references), so only discovered ones count.
+EXPECTED: dict[str, tuple[str, ...]] = {
+    "collect": (),
+    "dataset": (),
+    "train": ("act", "diffusion"),
+    "select": (),
+    "export-onnx": (),
+    "calibrate": (),
+    "build-engine": ("fp32", "fp16", "int8"),
+    "fidelity": ("fp32", "fp16", "int8"),
+    "fidelity-golden": (),
+    "benchmark": ("fp32", "fp16", "int8"),
+    "feasibility": (),
+    "eval": (),
+    "camera-bench": ("legacy", "gstreamer"),
+}
+# Which stage produces what the report needs, for the "missing" note (how to get it).
+MATRIX_STAGES = {name for name, items in EXPECTED.items() if items} | {"eval"}
+
+
+@dataclass
+class StageOutput:
+    """One stage output folder as the report sees it."""
+
+    # DVC name with the matrix item (``benchmark@int8``).
+    name: str
+    # Folder on disk.
+    folder: Path
+    # metrics.json, nested as the stage wrote it ({} when absent).
+    metrics: dict[str, Any] = field(default_factory=dict)
+    # manifest.json (None when absent: the stage never finished).
+    manifest: dict[str, Any] | None = None
+    # MLflow run id from mlflow_run.json (None when tracking was off).
+    run_id: str | None = None
+    # Link to the run in the MLflow UI (None when the run is unknown).
+    url: str | None = None
+    # Other small JSON files by file name (selected.json, layers.json …).
+    json: dict[str, Any] = field(default_factory=dict)
+    # Small CSV files by file name, each a list of rows (dicts of column → string).
+    csv: dict[str, list[dict[str, str]]] = field(default_factory=dict)
+
+    @property
+    def stage(self) -> str:
+        return self.name.split("@")[0]
+
+    @property
+    def item(self) -> str | None:
+        return self.name.split("@", 1)[1] if "@" in self.name else None
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """The resolved config sections the stage ran with (from its manifest)."""
+        return (self.manifest or {}).get("params", {})
+
+    def files(self) -> Iterable[str]:
+        return [*self.json, *self.csv]
+
+
+@dataclass
+class PipelineOutputs:
+    """Every stage output found under the artifacts root, and what a full pipeline would add."""
+
+    root: Path
+    outputs: dict[str, StageOutput]
+    # Stage names (with items) expected but not found, in pipeline order.
+    missing: list[str]
+
+    def get(self, name: str) -> StageOutput | None:
+        return self.outputs.get(name)
+
+    def items(self, stage: str) -> dict[str, StageOutput]:
+        """Outputs of matrix stage ``stage`` by item, in discovery order."""
+        return {o.item: o for o in self.outputs.values() if o.stage == stage and o.item is not None}
+
+    def has(self, name: str) -> bool:
+        return name in self.outputs
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+    except (OSError, ValueError) as exc:
+        raise DataError(f"{path}: unreadable JSON ({exc}); rerun the stage that wrote it") from exc
+
+
+def _read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path, encoding="utf-8", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def load_stage_output(folder: str | os.PathLike[str], name: str) -> StageOutput:
+    """Load one stage output folder's small files."""
+    folder = Path(folder)
+    out = StageOutput(name=name, folder=folder)
+    for p in sorted(folder.iterdir()):
+        if not p.is_file() or p.stat().st_size > MAX_SMALL_FILE_BYTES:
+            continue
+        if p.name == METRICS:
+            out.metrics = _read_json(p)
+        elif p.name == MANIFEST:
+            out.manifest = _read_json(p)
+        elif p.name == MLFLOW_RUN:
+            out.run_id = _read_json(p).get("run_id")
+        elif p.suffix == ".json":
+            out.json[p.name] = _read_json(p)
+        elif p.suffix == ".csv":
+            out.csv[p.name] = _read_csv(p)
+    return out
+
+
+def _is_output(folder: Path) -> bool:
+    return folder.is_dir() and ((folder / METRICS).is_file() or (folder / MANIFEST).is_file())
+
+
+def discover(root: str | os.PathLike[str], exclude: Iterable[str] = ("report",)) -> PipelineOutputs:
+    """Find every stage output under ``root`` (``artifacts/``).
+
+    Args:
+        root: the artifacts root (``paths.artifacts``).
+        exclude: stage folders to skip (the report's own).
+    """
+    root = Path(root)
+    outputs: dict[str, StageOutput] = {}
+    skip = set(exclude)
+    if root.is_dir():
+        for stage_dir in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+            if stage_dir.name in skip:
+                continue
+            stage = stage_dir.name
+            if _is_output(stage_dir):
+                outputs[stage] = load_stage_output(stage_dir, stage)
+            for sub in sorted(p for p in stage_dir.iterdir() if not p.name.startswith(".")):
+                if _is_output(sub):
+                    name = f"{stage}@{sub.name}"
+                    outputs[name] = load_stage_output(sub, name)
+    missing = []
+    for stage, items in EXPECTED.items():
+        if items:
+            missing += [f"{stage}@{i}" for i in items if f"{stage}@{i}" not in outputs]
+        elif stage not in outputs and not any(o.stage == stage for o in outputs.values()):
+            missing.append(stage)
+    return PipelineOutputs(root=root, outputs=outputs, missing=missing)
+
+
+class RunLinker:
+    """Turns a stage's MLflow run id into a link to the MLflow UI.
+
+    The UI's address is ``<ui>/#/experiments/<experiment_id>/runs/<run_id>``; the experiment id is
+    looked up in the tracking store (the one the stages wrote to), so a link is given only for a run
+    that exists there.
+    """
+
+    def __init__(self, ui_url: str, tracking_uri: str | None = None) -> None:
+        self.ui_url = ui_url.rstrip("/")
+        self._client: Any = None
+        self._cache: dict[str, str | None] = {}
+        try:
+            from mlflow.tracking import MlflowClient
+
+            from edgeflow.tracking import default_tracking_uri
+
+            self._client = MlflowClient(tracking_uri=tracking_uri or default_tracking_uri())
+        except ImportError:  # the report still renders; numbers just carry no link
+            log.warning("mlflow is not installed: the report's numbers will not link to MLflow runs")
+
+    def experiment_id(self, run_id: str) -> str | None:
+        if run_id not in self._cache:
+            exp = None
+            if self._client is not None:
+                try:
+                    exp = self._client.get_run(run_id).info.experiment_id
+                except Exception as exc:  # unknown run, other store: no link rather than a wrong one
+                    log.debug("MLflow run %s not found: %s", run_id, exc)
+            self._cache[run_id] = exp
+        return self._cache[run_id]
+
+    def url(self, run_id: str | None) -> str | None:
+        if not run_id:
+            return None
+        exp = self.experiment_id(run_id)
+        return f"{self.ui_url}/#/experiments/{exp}/runs/{run_id}" if exp is not None else None
+
+    def tags(self, run_id: str | None) -> dict[str, str]:
+        """The run's tags (git commit, params hash …); {} when unknown."""
+        if not run_id or self._client is None or self.experiment_id(run_id) is None:
+            return {}
+        try:
+            return dict(self._client.get_run(run_id).data.tags)
+        except Exception:
+            return {}
+
+
+def link_outputs(outputs: PipelineOutputs, linker: RunLinker) -> None:
+    """Fill every output's MLflow ``url``."""
+    for o in outputs.outputs.values():
+        o.url = linker.url(o.run_id)
+
+
+# ---- reading values out of nested metrics ----------------------------------------------------------
+
+
+def lookup(data: Mapping[str, Any] | None, *keys: str, default: Any = None) -> Any:
+    """The first of ``keys`` (dotted paths) present in ``data``; ``default`` when none is.
+
+    Candidate keys let the report read a value whichever way a stage nests it (``latency.mean_ms``
+    or ``mean_ms``) without guessing silently: the order is the preference.
+    """
+    if not data:
+        return default
+    for key in keys:
+        node: Any = data
+        for part in key.split("."):
+            if isinstance(node, Mapping) and part in node:
+                node = node[part]
+            else:
+                node = _MISSING
+                break
+        if node is not _MISSING:
+            return node
+    return default
+
+
+_MISSING = object()
+
+
+def as_float(value: Any) -> float | None:
+    """A finite float from a metric value (a number, a numeric string, or ``{"mean": …}``)."""
+    if isinstance(value, Mapping):
+        value = lookup(value, "mean", "value", "_")
+    if isinstance(value, bool) or value is None:
+        return None
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        return None
+    return f if f == f and abs(f) != float("inf") else None

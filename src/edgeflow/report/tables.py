@@ -1,0 +1,849 @@
+"""The seed's tables, filled from this pipeline's stage outputs.
+
+Every builder takes the discovered :class:`~edgeflow.report.sources.PipelineOutputs` and returns a
+:class:`~edgeflow.report.model.Table`; a value a stage did not produce is ``—`` and the stage is
+named in ``Table.missing``. Numbers link to the MLflow run of the stage output they came from.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from edgeflow.report import seed
+from edgeflow.report.config import ReportConfig
+from edgeflow.report.model import EMPTY, Cell, Table, cell, num, text
+from edgeflow.report.series import trial_records
+from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, lookup
+from edgeflow.report.stats import mcnemar_exact, paired_counts, wilson_interval
+
+PRECISIONS = ("fp32", "fp16", "int8")
+
+
+def _order(names: list[str]) -> list[str]:
+    """Precisions first in fp32 → fp16 → int8 order, then the rest alphabetically."""
+
+    def key(n: str) -> tuple[int, str]:
+        for i, p in enumerate(PRECISIONS):
+            if n == p or n.endswith(f"-{p}") or n.endswith(f"_{p}"):
+                return i, n
+        return len(PRECISIONS), n
+
+    return sorted(names, key=key)
+
+
+def _pm(value: Any, fmt: str = "{:.3g}") -> str | None:
+    """``mean ± half-width`` (or ± std) of a metric that is a dict of repeated-run statistics."""
+    mean = as_float(value)
+    if mean is None:
+        return None
+    s = fmt.format(mean)
+    if isinstance(value, Mapping):
+        spread = as_float(lookup(value, "half_width", "ci95_half_width"))
+        label = "95 % CI"
+        lo, hi = as_float(value.get("lo")), as_float(value.get("hi"))
+        if spread is None and lo is not None and hi is not None:
+            return f"{s} [{fmt.format(lo)}, {fmt.format(hi)}]"
+        if spread is None:
+            spread, label = as_float(lookup(value, "std", "spread")), "sd"
+        if spread is not None:
+            s += f" ± {fmt.format(spread)} ({label})"
+    return s
+
+
+def spread_cell(value: Any, src: StageOutput | None, fmt: str = "{:.3g}") -> Cell:
+    s = _pm(value, fmt)
+    return cell(s, "{}", src) if s is not None else Cell(EMPTY)
+
+
+# ---- system configuration ----------------------------------------------------------------------------
+
+_VERSION_KEYS = (
+    "python",
+    "edgeflow",
+    "torch",
+    "lerobot",
+    "onnx",
+    "onnxruntime",
+    "tensorrt",
+    "mujoco",
+    "gym-aloha",
+    "opencv-python-headless",
+    "dvc",
+    "mlflow",
+    "hydra-core",
+    "numpy",
+)
+
+
+def system_table(outs: PipelineOutputs, tags: Mapping[str, str]) -> Table:
+    """Machine, backend, profile, dataset, seeds and versions, from the stages' manifests."""
+    t = Table("system", "System configuration", ["item", "this run", "seed"])
+    manifests = [o for o in outs.outputs.values() if o.manifest]
+    if not manifests:
+        t.missing.append("any stage (no manifest.json under the artifacts root)")
+    first = manifests[0] if manifests else None
+    host = (first.manifest or {}).get("host", {}) if first else {}
+    machine = None
+    if host:
+        machine = (
+            f"{host.get('hostname', '?')} · {host.get('platform', '?')} · {host.get('cpu_count', '?')} CPUs"
+        )
+    t.add("machine", cell(machine, "{}", first), seed.SYSTEM["machine"])
+    engines = outs.items("build-engine")
+    backends = sorted(
+        {str(lookup(o.json.get("engine.json"), "backend") or "") for o in engines.values()} - {""}
+    )
+    eng = next(iter(engines.values()), None)
+    t.add("inference backend", cell(", ".join(backends) or None, "{}", eng), seed.SYSTEM["backend"])
+    params = first.params if first else {}
+    t.add("profile", cell(lookup(params, "base.profile"), "{}", first), "—")
+    collect = outs.get("collect")
+    task = lookup(collect.params if collect else params, "task") or {}
+    if task:
+        cams = ", ".join(task.get("cameras", []))
+        ds = (
+            f"{task.get('name')} ({task.get('env_id') or task.get('robot')}); cameras {cams} at "
+            f"{task.get('image_height_px')}×{task.get('image_width_px')}, {task.get('record_fps')} Hz"
+        )
+    else:
+        ds = None
+    t.add(
+        "task and cameras",
+        cell(ds, "{}", collect or first),
+        f"{seed.SYSTEM['robot']}; {seed.SYSTEM['cameras']}",
+    )
+    dataset = outs.get("dataset")
+    split = (dataset.json.get("split.json") if dataset else None) or {}
+    episodes = lookup(collect.metrics if collect else None, "collect.episodes", "episodes")
+    frames = lookup(collect.metrics if collect else None, "collect.frames", "frames")
+    if split:
+        parts = [
+            f"{len(split.get('train_episodes', []))} train / {len(split.get('heldout_episodes', []))} held-out episodes"
+        ]
+    else:
+        parts = [f"{as_float(episodes):g} episodes" if as_float(episodes) is not None else ""]
+    if as_float(frames) is not None:
+        parts.append(f"{as_float(frames):g} frames")
+    dtext = ", ".join(p for p in parts if p) or None
+    t.add("dataset", cell(dtext, "{}", dataset or collect), "—")
+    t.add("seeds", cell(_seeds(outs, params), "{}", outs.get("eval") or first), "—")
+    versions: dict[str, str] = {}
+    for o in manifests:
+        for k, v in (o.manifest or {}).get("versions", {}).items():
+            versions.setdefault(k, v)
+    vtext = ", ".join(f"{k} {versions[k]}" for k in _VERSION_KEYS if k in versions) or None
+    t.add("versions", cell(vtext, "{}", first), "JetPack 6, TensorRT 10.x")
+    t.add("git commit", text(tags.get("git_commit")), "—")
+    t.notes.append("From each stage's manifest.json (host, versions, params) and its MLflow run's tags.")
+    return t
+
+
+def _seeds(outs: PipelineOutputs, params: Mapping[str, Any]) -> str | None:
+    base = lookup(params, "base.seed")
+    parts = [f"base.seed = {base}"] if base is not None else []
+    for o in _eval_outputs(outs).values():
+        recs = trial_records(o)
+        seeds = sorted(
+            {int(float(r["seed"])) for r in recs if "seed" in r and as_float(r["seed"]) is not None}
+        )
+        if seeds:
+            parts.append(f"eval initial states: {len(seeds)} seeds ({seeds[0]}…{seeds[-1]})")
+            break
+    return "; ".join(parts) or None
+
+
+# ---- camera pipeline comparison -----------------------------------------------------------------------
+
+# (label, metric key in camera-bench's summary, format, scale, seed key) in the seed's order:
+# frames, memory, CPU, latency (edgeflow.sensing.bench.TABLE_ROWS). Each value is {mean, std, min, max}
+# across the bench's runs.
+CAMERA_ROWS: tuple[tuple[str, str, str, float, str | None], ...] = (
+    ("frames attempted", "frames_attempted", "{:.0f}", 1.0, None),
+    ("frames received", "frames_received", "{:.0f}", 1.0, None),
+    ("drop rate (%)", "drop_rate", "{:.2f}", 100.0, None),
+    ("avg system RAM (MB)", "ram_used_mb_avg", "{:.0f}", 1.0, None),
+    ("peak system RAM (MB)", "ram_used_mb_peak", "{:.0f}", 1.0, None),
+    ("avg swap (MB)", "swap_used_mb_avg", "{:.0f}", 1.0, None),
+    ("peak swap (MB)", "swap_used_mb_peak", "{:.0f}", 1.0, None),
+    ("avg process RSS (MB)", "rss_mb_avg", "{:.1f}", 1.0, None),
+    ("peak process RSS (MB)", "rss_mb_peak", "{:.1f}", 1.0, None),
+    ("avg CPU, all-core (%)", "cpu_all_core_pct_avg", "{:.1f}", 1.0, None),
+    ("peak CPU, all-core (%)", "cpu_all_core_pct_peak", "{:.1f}", 1.0, "cpu_peak_all_core_pct"),
+    ("peak single-core CPU (%)", "cpu_peak_core_pct", "{:.1f}", 1.0, "cpu_peak_single_core_pct"),
+    ("avg capture process CPU (% of one core)", "process_cpu_pct_avg", "{:.1f}", 1.0, None),
+    ("avg hand-off latency (ms)", "handoff_ms_avg", "{:.3f}", 1.0, None),
+    ("p95 hand-off latency (ms)", "handoff_ms_p95", "{:.3f}", 1.0, None),
+    ("max hand-off latency (ms)", "handoff_ms_max", "{:.3f}", 1.0, None),
+    ("avg pipeline latency, blocking read (ms)", "read_ms_avg", "{:.2f}", 1.0, None),
+    ("p95 pipeline latency, blocking read (ms)", "read_ms_p95", "{:.2f}", 1.0, None),
+    ("worst-case pipeline latency (ms)", "read_ms_max", "{:.2f}", 1.0, "pipeline_latency_max_ms"),
+    ("avg capture-to-hand-off age (ms)", "capture_age_ms_avg", "{:.2f}", 1.0, None),
+    ("max capture-to-hand-off age (ms)", "capture_age_ms_max", "{:.2f}", 1.0, None),
+)
+
+
+def camera_stat(o: StageOutput | None, key: str, scale: float = 1.0) -> dict[str, float] | None:
+    """``{mean, std, min, max}`` of one camera-bench metric across runs, scaled; None if absent."""
+    if o is None:
+        return None
+    v = _metric_root(o).get(key)
+    if isinstance(v, Mapping) and as_float(v.get("mean")) is not None:
+        return {k: float(x) * scale for k, x in v.items() if as_float(x) is not None}
+    f = as_float(v)
+    return None if f is None else {"mean": f * scale}
+
+
+def _metric_root(o: StageOutput) -> Mapping[str, Any]:
+    """A stage's metrics below its own namespace (``{"camera_bench": {...}}`` → ``{...}``)."""
+    m = o.metrics
+    for ns in (o.stage.replace("-", "_"), o.stage):
+        if isinstance(m.get(ns), Mapping) and len(m) == 1:
+            return m[ns]
+    return m
+
+
+def _delta(a: float | None, b: float | None, fmt: str) -> str:
+    if a is None or b is None:
+        return EMPTY
+    d = b - a
+    rel = f" ({100 * d / a:+.0f} %)" if a else ""
+    return ("{:+" + fmt[2:]).format(d) + rel if fmt.startswith("{:") else f"{d:+g}{rel}"
+
+
+def camera_table(outs: PipelineOutputs) -> Table:
+    """Legacy (OpenCV) vs GStreamer capture, the seed's layout, with Delta, and the seed beside it."""
+    cams = outs.items("camera-bench")
+    legacy, gst = cams.get("legacy"), cams.get("gstreamer")
+    t = Table(
+        "camera",
+        "Camera pipeline comparison",
+        ["metric", "legacy (OpenCV)", "GStreamer", "Delta", "seed legacy", "seed GStreamer", "seed Delta"],
+    )
+    t.missing += [f"camera-bench@{n}" for n, o in (("legacy", legacy), ("gstreamer", gst)) if o is None]
+    for label, key, fmt, scale, seed_key in CAMERA_ROWS:
+        a, b = camera_stat(legacy, key, scale), camera_stat(gst, key, scale)
+        if a is None and b is None and seed_key is None:
+            continue
+        s = seed.CAMERA.get(seed_key) if seed_key else None
+        t.add(
+            label,
+            spread_cell(a, legacy, fmt),
+            spread_cell(b, gst, fmt),
+            _delta(a and a["mean"], b and b["mean"], fmt),
+            f"{s[0]:g}" if s else EMPTY,
+            f"{s[1]:g}" if s else EMPTY,
+            _delta(s[0], s[1], "{:.2f}") if s else EMPTY,
+        )
+    runs = camera_stat(legacy or gst, "runs")
+    setup = next(
+        (o.json["runs.json"].get("setup", {}) for o in (legacy, gst) if o and "runs.json" in o.json), {}
+    )
+    where = ", ".join(
+        f"{k} {setup[k]}" for k in ("cameras", "width_px", "height_px", "fps", "frames_per_run") if k in setup
+    )
+    t.notes.append(
+        ("Mean ± sd across {:g} runs per backend".format(runs["mean"]) if runs else "Means across runs")
+        + (f" ({where})" if where else "")
+        + "; Delta = GStreamer − legacy (relative change in brackets)."
+    )
+    t.notes.append(
+        "Seed: Jetson Orin Nano, three USB cameras at 640×480 and 10 fps, GStreamer/NVMM path, tegrastats, "
+        "means of five runs without dispersion."
+    )
+    return t
+
+
+# ---- closed-loop trials --------------------------------------------------------------------------------
+
+
+@dataclass
+class Condition:
+    """One eval condition's outcome."""
+
+    name: str
+    successes: int | None
+    trials: int | None
+    # Per-trial outcomes by initial-state seed (for the paired test); {} when not recorded.
+    by_seed: dict[int, bool]
+    src: StageOutput
+    # The stage's own numbers, to cross-check ours.
+    reported_rate: float | None = None
+    achieved_rate_hz: float | None = None
+    overruns: float | None = None
+
+    @property
+    def rate(self) -> float | None:
+        if self.successes is None or not self.trials:
+            return None
+        return self.successes / self.trials
+
+
+def _eval_outputs(outs: PipelineOutputs) -> dict[str, StageOutput]:
+    items = outs.items("eval")
+    if items:
+        return items
+    single = outs.get("eval")
+    return {"eval": single} if single else {}
+
+
+def conditions(outs: PipelineOutputs) -> dict[str, Condition]:
+    """Every eval condition found: one per ``eval@<condition>`` output, or the conditions inside one
+    ``eval`` output (per-trial records with a ``condition`` column, or metrics keyed by condition)."""
+    found: dict[str, Condition] = {}
+    for name, o in _eval_outputs(outs).items():
+        recs = trial_records(o)
+        grouped: dict[str, list[dict[str, Any]]] = {}
+        for r in recs:
+            grouped.setdefault(str(r.get("condition", name)), []).append(r)
+        root = _metric_root(o)
+        names = set(grouped)
+        if not names:  # no records: metrics keyed by condition, or this output is one condition
+            sub = lookup(root, "conditions") or {}
+            names = set(sub) if isinstance(sub, Mapping) and sub else {name}
+        for cname in sorted(names):
+            m = lookup(root, f"conditions.{cname}") or (
+                root.get(cname) if isinstance(root.get(cname), Mapping) else root
+            )
+            rs = grouped.get(cname, [])
+            by_seed = {
+                int(float(r["seed"])): bool(r["success"]) for r in rs if as_float(r.get("seed")) is not None
+            }
+            succ = (
+                sum(1 for r in rs if r["success"])
+                if rs
+                else as_float(lookup(m, "successes", "success_count"))
+            )
+            trials = len(rs) if rs else as_float(lookup(m, "trials", "episodes", "n_trials"))
+            found[cname] = Condition(
+                name=cname,
+                successes=None if succ is None else int(succ),
+                trials=None if trials is None else int(trials),
+                by_seed=by_seed,
+                src=o,
+                reported_rate=as_float(lookup(m, "success_rate", "success.rate")),
+                achieved_rate_hz=as_float(
+                    lookup(m, "achieved_rate_hz", "control.achieved_rate_hz", "rate_hz")
+                ),
+                overruns=as_float(lookup(m, "overruns", "overrun_steps", "control.overruns")),
+            )
+    return {k: found[k] for k in _order(list(found))}
+
+
+def mcnemar_vs(ref: Condition, cand: Condition) -> tuple[int, int, int, float] | None:
+    """(pairs, b, c, p) of the exact McNemar test on the seeds both conditions ran; None unpaired."""
+    common = sorted(set(ref.by_seed) & set(cand.by_seed))
+    if not common:
+        return None
+    b, c = paired_counts([ref.by_seed[s] for s in common], [cand.by_seed[s] for s in common])
+    return len(common), b, c, mcnemar_exact(b, c)
+
+
+def trials_table(outs: PipelineOutputs, cfg: ReportConfig) -> Table:
+    """Closed-loop trial results: success with Wilson intervals and the paired McNemar test."""
+    conds = conditions(outs)
+    t = Table(
+        "trials",
+        "Closed-loop trial results",
+        [
+            "condition",
+            "trials",
+            "successes",
+            "success rate",
+            f"Wilson {100 * (1 - cfg.alpha):g} %",
+            f"McNemar vs {cfg.reference_condition} (b / c, p)",
+            "achieved rate (Hz)",
+            "seed",
+        ],
+    )
+    if not conds:
+        t.missing.append("eval")
+    ref = conds.get(cfg.reference_condition)
+    for name, c in conds.items():
+        if c.trials:
+            lo, hi = wilson_interval(c.successes or 0, c.trials, cfg.alpha)
+            wil = cell(f"[{100 * lo:.0f} %, {100 * hi:.0f} %]", "{}", c.src)
+        else:
+            wil = Cell(EMPTY)
+        test = Cell(EMPTY)
+        if ref is not None and c is not ref:
+            m = mcnemar_vs(ref, c)
+            test = (
+                cell(f"{m[1]} / {m[2]}, p = {m[3]:.3g} ({m[0]} pairs)", "{}", c.src)
+                if m
+                else Cell("unpaired")
+            )
+        elif c is ref:
+            test = Cell("reference")
+        s = _seed_trials(name)
+        t.add(
+            name,
+            num(c.trials, "{:.0f}", c.src),
+            num(c.successes, "{:.0f}", c.src),
+            num(None if c.rate is None else 100 * c.rate, "{:.0f} %", c.src),
+            wil,
+            test,
+            num(c.achieved_rate_hz, "{:.3g}", c.src),
+            s,
+        )
+    t.notes.append(
+        "Conditions interleaved by a seeded schedule over the same initial states (paired design). "
+        "Wilson score interval; McNemar exact two-sided test on the discordant pairs "
+        "(b: reference succeeded, candidate failed; c: the reverse)."
+    )
+    t.notes.append(
+        "Seed: physical SO-101 trials (beanbag in the zone, both grippers released), no intervals."
+    )
+    return t
+
+
+def _seed_trials(condition: str) -> str:
+    if "diffusion" in condition or condition.startswith("dp"):
+        s = seed.TRIALS["diffusion"]
+    elif condition in ("fp32", "act", "torch-fp32", "act-fp32", "pytorch-fp32", "act-torch-fp32"):
+        s = seed.TRIALS["act"]
+    else:
+        return EMPTY
+    return f"{s['successes']}/{s['trials']} at {s['budget_steps'] // 1000}k steps"
+
+
+# ---- inference performance -----------------------------------------------------------------------------
+
+
+@dataclass
+class BenchRow:
+    """One candidate of a benchmark@<precision> run (``benchmark.json``'s ``results`` entry)."""
+
+    name: str
+    src: StageOutput
+    result: Mapping[str, Any]
+
+    @property
+    def summary(self) -> Mapping[str, Any]:
+        return self.result.get("summary", {})
+
+    def latencies(self) -> list[float]:
+        return [x for run in self.result.get("latencies_ms", []) for x in run]
+
+
+def bench_rows(outs: PipelineOutputs) -> tuple[dict[str, BenchRow], dict[str, BenchRow]]:
+    """(engine rows by precision, PyTorch eager rows by the precision whose run measured them)."""
+    engines: dict[str, BenchRow] = {}
+    eager: dict[str, BenchRow] = {}
+    for item, o in outs.items("benchmark").items():
+        rep = o.json.get("benchmark.json") or {}
+        results = rep.get("results", {})
+        for name, r in results.items():
+            if name == rep.get("baseline") or r.get("backend") == "pytorch":
+                eager[item] = BenchRow("PyTorch eager fp32", o, r)
+            else:
+                engines[item] = BenchRow(name, o, r)
+        if not results:  # an older benchmark without benchmark.json: the headline metrics only
+            m = _metric_root(o)
+            if isinstance(m.get("engine"), Mapping):
+                engines[item] = BenchRow(item, o, {"summary": m["engine"], "headline": m["engine"]})
+            if isinstance(m.get("eager"), Mapping):
+                eager[item] = BenchRow(
+                    "PyTorch eager fp32", o, {"summary": m["eager"], "headline": m["eager"]}
+                )
+    return {k: engines[k] for k in _order(list(engines))}, eager
+
+
+def _size_mb(r: BenchRow) -> float | None:
+    b = as_float(r.result.get("file_size_bytes"))
+    return b / 2**20 if b is not None else as_float(lookup(r.result, "headline.file_size_mb"))
+
+
+def _speedup(r: BenchRow) -> Any:
+    sp = r.result.get("speedup_vs_eager")
+    return sp if sp is not None else lookup(r.result, "headline.speedup_vs_eager")
+
+
+def inference_table(outs: PipelineOutputs) -> Table:
+    """PyTorch eager and FP32/FP16/INT8 engines: timed calls, mean/p95/max latency, throughput,
+    speed-ups, latency reduction, file size and size reduction — the seed's layout plus memory."""
+    engines, eager = bench_rows(outs)
+    t = Table(
+        "inference",
+        "Inference performance",
+        [
+            "engine",
+            "timed calls",
+            "mean (ms)",
+            "p95 (ms)",
+            "max (ms)",
+            "throughput (/s)",
+            "speedup vs eager",
+            "speedup vs fp32",
+            "latency reduction vs fp32",
+            "file size (MB)",
+            "size reduction vs fp32",
+            "peak RSS (MB)",
+            "seed speedup vs eager",
+        ],
+    )
+    if not engines:
+        t.missing.append("benchmark")
+    t.missing += [f"benchmark@{p}" for p in PRECISIONS if engines and p not in engines]
+    base = eager.get("fp32") or next(iter(eager.values()), None)
+    if base is not None:
+        s = base.summary
+        t.add(
+            base.name,
+            num(s.get("n"), "{:.0f}", base.src),
+            spread_cell(_mean_stat(base), base.src),
+            num(s.get("p95_ms"), "{:.3g}", base.src),
+            num(s.get("max_ms"), "{:.3g}", base.src),
+            num(s.get("throughput_per_s"), "{:.3g}", base.src),
+            Cell("1.00×"),
+            EMPTY,
+            EMPTY,
+            num(_size_mb(base), "{:.1f}", base.src),
+            EMPTY,
+            num(base.result.get("peak_rss_mb"), "{:.0f}", base.src),
+            "1×",
+        )
+    ref = engines.get("fp32")
+    for prec, r in engines.items():
+        s = r.summary
+        mean = as_float(s.get("mean_ms"))
+        sp = as_float(_speedup(r))
+        sp_ref = as_float(_speedup(ref)) if ref else None
+        # Against fp32: ratio of the two speed-ups over their own run's eager baseline (cancels the
+        # machine-load drift between the two runs); the plain ratio of means when no baseline ran.
+        if sp is not None and sp_ref:
+            vs32 = sp / sp_ref
+        else:
+            ref_mean = as_float(ref.summary.get("mean_ms")) if ref else None
+            vs32 = ref_mean / mean if ref_mean and mean else None
+        size, ref_size = _size_mb(r), _size_mb(ref) if ref else None
+        t.add(
+            f"{r.result.get('backend', '')} {prec}".strip(),
+            num(s.get("n"), "{:.0f}", r.src),
+            spread_cell(_mean_stat(r), r.src),
+            num(s.get("p95_ms"), "{:.3g}", r.src),
+            num(s.get("max_ms"), "{:.3g}", r.src),
+            num(s.get("throughput_per_s"), "{:.3g}", r.src),
+            spread_cell(_speedup(r), r.src, "{:.2f}×"),
+            num(vs32, "{:.2f}×", r.src),
+            num(100 * (1 - 1 / vs32) if vs32 else None, "{:.0f} %", r.src),
+            num(size, "{:.1f}", r.src),
+            num(100 * (1 - size / ref_size) if size and ref_size else None, "{:.0f} %", r.src),
+            num(r.result.get("peak_rss_mb"), "{:.0f}", r.src),
+            f"{seed.SPEEDUP_VS_EAGER[prec]:g}×" if prec in seed.SPEEDUP_VS_EAGER else EMPTY,
+        )
+    proto = next(
+        (o.json.get("benchmark.json", {}).get("protocol") for o in outs.items("benchmark").values()), None
+    )
+    if proto:
+        t.notes.append(
+            f"Protocol: {proto.get('warmup_iters')} warm-up calls, ≥ {proto.get('min_duration_s')} s and "
+            f"≥ {proto.get('min_iters')} calls per repeat, {proto.get('repeats')} interleaved repeats, "
+            f"{proto.get('threads')} threads, one process per candidate, byte-identical golden inputs."
+        )
+    t.notes.append(
+        "Mean ± the 95 % interval of the per-repeat means; speed-up vs eager is paired with the PyTorch "
+        "eager FP32 baseline measured in the same run (95 % interval over paired repeats). "
+        "Speed-up vs fp32 = the ratio of the two engines' speed-ups over their own runs' baselines, which "
+        "cancels load drift between runs; eager → fp32 is the compilation effect, fp32 → fp16/int8 the "
+        "precision effect."
+    )
+    t.notes.append("Seed: TensorRT on the Jetson; only its speed-up ratios are comparable across machines.")
+    return t
+
+
+def _mean_stat(r: BenchRow) -> Any:
+    """The mean latency with its 95 % interval over repeats when measured (``mean_ms_95``)."""
+    m95 = r.result.get("mean_ms_95")
+    if isinstance(m95, Mapping) and as_float(m95.get("mean")) is not None:
+        return m95
+    return r.summary.get("mean_ms")
+
+
+# ---- layer-level INT8 outcome --------------------------------------------------------------------------
+
+
+def _component_counts(o: StageOutput) -> dict[str, tuple[float | None, float | None]]:
+    """component → (int8 layers, total layers) from layers.json or the stage's metrics."""
+    out: dict[str, tuple[float | None, float | None]] = {}
+    layers = o.json.get("layers.json")
+    comps = lookup(layers, "components", "summary", "by_component")
+    if isinstance(comps, Mapping):
+        for name, c in comps.items():
+            if isinstance(c, Mapping):
+                out[name] = (
+                    as_float(lookup(c, "int8", "int8_layers", "quantized")),
+                    as_float(lookup(c, "total", "layers", "count")),
+                )
+    if not out:
+        m = _metric_root(o)
+        for name, c in (lookup(m, "layers", "components") or {}).items():
+            if isinstance(c, Mapping):
+                out[name] = (
+                    as_float(lookup(c, "int8", "int8_layers")),
+                    as_float(lookup(c, "total", "layers")),
+                )
+    return out
+
+
+def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
+    """Per-component INT8 layer counts of the int8 engine, and the "transformer layers running INT8:
+    X of Y" sentence."""
+    engines = outs.items("build-engine")
+    o = next((engines[k] for k in engines if k == "int8" or k.endswith("int8")), None)
+    t = Table(
+        "layers",
+        "Layer-level INT8 outcome",
+        ["component", "layers running INT8", "layers", "share INT8", "seed"],
+    )
+    if o is None:
+        t.missing.append("build-engine@int8")
+        return t, None
+    counts = _component_counts(o)
+    seed_by = {
+        "backbone": seed.LAYERS["backbone"],
+        "transformer": f"{seed.LAYERS['transformer_int8']} of {seed.LAYERS['transformer_total']}",
+    }
+    tr_int8 = tr_total = 0.0
+    for name, (q, n) in counts.items():
+        share = 100 * q / n if q is not None and n else None
+        t.add(
+            name,
+            num(q, "{:.0f}", o),
+            num(n, "{:.0f}", o),
+            num(share, "{:.0f} %", o),
+            next((v for k, v in seed_by.items() if k in name), EMPTY),
+        )
+        if "encoder" in name or "decoder" in name or "transformer" in name:
+            tr_int8 += q or 0
+            tr_total += n or 0
+    sentence = f"transformer layers running INT8: {tr_int8:.0f} of {tr_total:.0f}" if tr_total else None
+    if sentence:
+        t.notes.append(
+            f"This run: {sentence} (seed: {seed.LAYERS['transformer_int8']} of "
+            f"{seed.LAYERS['transformer_total']}, ResNet18 backbone quantized)."
+        )
+    t.notes.append(
+        "Read from the int8 engine's per-layer precision report (layers.json): for ONNX Runtime, the "
+        "nodes wrapped in Q/DQ pairs; for TensorRT, the engine inspector's layer precisions."
+    )
+    return t, sentence
+
+
+# ---- action-output deviation ---------------------------------------------------------------------------
+
+
+def fidelity_rows(outs: PipelineOutputs) -> dict[str, tuple[StageOutput, Mapping[str, Any]]]:
+    """precision → (output, deviation report) for every fidelity output."""
+    rows = {}
+    for name, o in outs.items("fidelity").items():
+        m = _metric_root(o)
+        rep = next((v for v in o.json.values() if isinstance(v, Mapping) and "per_dim_max_pct" in v), None)
+        rows[name] = (o, rep or m)
+    return {k: rows[k] for k in _order(list(rows))}
+
+
+def fidelity_table(outs: PipelineOutputs, cfg: ReportConfig) -> Table:
+    """Action-output deviation against FP32 per precision (the seed's protocol)."""
+    t = Table(
+        "fidelity",
+        "Action-output deviation vs FP32",
+        [
+            "engine",
+            "frames",
+            "max abs diff",
+            "mean abs diff",
+            "avg dim max (% range)",
+            "avg dim mean (% range)",
+            "worst dim",
+            "worst dim max (% range)",
+            f"within {cfg.max_dim_deviation_pct:g} %",
+            "seed",
+        ],
+    )
+    rows = fidelity_rows(outs)
+    if not rows:
+        t.missing.append("fidelity")
+    for name, (o, r) in rows.items():
+        worst = as_float(lookup(r, "worst_dim_max_pct"))
+        t.add(
+            name,
+            num(lookup(r, "frames"), "{:.0f}", o),
+            num(lookup(r, "max_abs_diff"), "{:.3g}", o),
+            num(lookup(r, "mean_abs_diff"), "{:.3g}", o),
+            num(lookup(r, "avg_dim_max_pct"), "{:.3g}", o),
+            num(lookup(r, "avg_dim_mean_pct"), "{:.3g}", o),
+            num(lookup(r, "worst_dim"), "{:.0f}", o),
+            num(worst, "{:.3g}", o),
+            text(None if worst is None else ("yes" if worst <= cfg.max_dim_deviation_pct else "no")),
+            EMPTY,
+        )
+    t.notes.append(
+        "Deviation per action dimension = |engine − FP32 PyTorch| / (max − min of that dimension in the "
+        "dataset statistics), over every frame and chunk step of the golden held-out observations."
+    )
+    return t
+
+
+# ---- feasibility ---------------------------------------------------------------------------------------
+
+
+def feasibility_rows(
+    outs: PipelineOutputs,
+) -> tuple[StageOutput | None, list[Mapping[str, Any]], dict[str, Any]]:
+    """(output, rows, context) of the feasibility table, from the feasibility stage or benchmark."""
+    for o in [outs.get("feasibility"), *outs.items("benchmark").values()]:
+        if o is None:
+            continue
+        for data in o.json.values():
+            rows = data.get("rows") if isinstance(data, Mapping) else data
+            if isinstance(rows, list) and rows and isinstance(rows[0], Mapping) and "verdict" in rows[0]:
+                ctx = dict(data) if isinstance(data, Mapping) else {}
+                ctx.pop("rows", None)
+                return o, rows, ctx
+    return None, [], {}
+
+
+def feasibility_table(outs: PipelineOutputs) -> Table:
+    o, rows, ctx = feasibility_rows(outs)
+    t = Table(
+        "feasibility",
+        "Control-loop feasibility (precision × n_action_steps)",
+        [
+            "precision",
+            "n_action_steps",
+            "duty cycle",
+            "missed steps",
+            "worst overrun (ms)",
+            "max rate (Hz)",
+            "verdict",
+        ],
+    )
+    if o is None:
+        t.missing.append("feasibility")
+        return t
+    for r in sorted(
+        rows,
+        key=lambda r: (
+            int(r["n_action_steps"]),
+            _order(list(PRECISIONS)).index(r["precision"]) if r["precision"] in PRECISIONS else 9,
+        ),
+    ):
+        t.add(
+            text(r["precision"]),
+            text(r["n_action_steps"]),
+            num(r.get("duty_cycle"), "{:.3f}", o),
+            num(100 * r["missed_fraction"] if "missed_fraction" in r else None, "{:.2f} %", o),
+            num(r.get("worst_overrun_ms"), "{:.1f}", o),
+            num(r.get("max_rate_hz"), "{:.3g}", o),
+            cell(r.get("verdict"), "{}", o),
+        )
+    rate = as_float(lookup(ctx, "control_rate_hz"))
+    te = [r["precision"] for r in rows if int(r["n_action_steps"]) == 1 and r.get("sustainable")]
+    if rate:
+        t.notes.append(
+            f"Control rate {rate:g} Hz (period {1000 / rate:g} ms), execution: {ctx.get('execution', '?')}."
+        )
+    t.notes.append(
+        "Temporal ensembling (n_action_steps = 1) is affordable with: "
+        + (", ".join(te) if te else "no measured precision")
+        + "."
+    )
+    t.notes.append(
+        "Verdict: feasible when duty cycle ≤ 1 and the missed fraction is within bound; needs quantization "
+        "when only a lower precision is; infeasible when none is."
+    )
+    return t
+
+
+# ---- select and convergence ----------------------------------------------------------------------------
+
+
+def _selected(outs: PipelineOutputs) -> tuple[StageOutput | None, Mapping[str, Any]]:
+    o = outs.get("select")
+    if o is None:
+        return None, {}
+    return o, o.json.get("selected.json") or next(iter(o.json.values()), {})
+
+
+def select_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
+    """The select decision: each candidate policy, whether it qualified, and why."""
+    o, sel = _selected(outs)
+    t = Table(
+        "select",
+        "Policy selection",
+        ["policy", "qualifies", "closed-loop success", "converged", "fits memory budget", "reasons"],
+    )
+    if o is None:
+        t.missing.append("select")
+        return t, None
+    chosen = lookup(sel, "selected", "policy", "name")
+    cands = lookup(sel, "candidates", "policies") or {}
+    if isinstance(cands, list):
+        cands = {str(c.get("policy") or c.get("name")): c for c in cands}
+    for name, c in cands.items():
+        reasons = lookup(c, "reasons", "reason", "why") or []
+        if isinstance(reasons, str):
+            reasons = [reasons]
+        succ = as_float(lookup(c, "success_rate", "success.rate", "eval.success_rate"))
+        t.add(
+            name + (" (selected)" if name == chosen else ""),
+            text(_yn(lookup(c, "qualifies", "qualified"))),
+            num(None if succ is None else 100 * succ, "{:.0f} %", o),
+            text(_yn(lookup(c, "converged"))),
+            text(_yn(lookup(c, "fits_memory", "memory_fits", "fits_memory_budget"))),
+            text("; ".join(map(str, reasons))),
+        )
+    t.notes.append(
+        f"Selected: {chosen or 'none qualified'}. Criterion: converged within its own budget "
+        "(held-out closed-loop success above the threshold, loss flattened) and fits the device memory "
+        "budget; ties broken on success."
+    )
+    return t, chosen
+
+
+def _yn(v: Any) -> str | None:
+    return None if v is None else ("yes" if bool(v) else "no")
+
+
+def convergence_table(outs: PipelineOutputs) -> Table:
+    """ACT vs Diffusion Policy at their own budgets: steps, final loss, throughput, success."""
+    trains = outs.items("train")
+    _, sel = _selected(outs)
+    cands = lookup(sel, "candidates", "policies") or {}
+    if isinstance(cands, list):
+        cands = {str(c.get("policy") or c.get("name")): c for c in cands}
+    t = Table(
+        "convergence",
+        "ACT vs Diffusion Policy at their own budgets",
+        [
+            "policy",
+            "budget (steps)",
+            "steps run",
+            "final loss",
+            "steps/s",
+            "device",
+            "closed-loop success at budget",
+            "seed",
+        ],
+    )
+    t.missing += [f"train@{p}" for p in ("act", "diffusion") if p not in trains]
+    for name in sorted(set(trains) | set(cands)):
+        o = trains.get(name)
+        m = _metric_root(o) if o else {}
+        c = cands.get(name, {})
+        succ = as_float(lookup(c, "success_rate", "success.rate", "eval.success_rate"))
+        budget = lookup(o.params if o else {}, f"policy.{name}.steps", "train.steps")
+        s = seed.TRIALS.get(name)
+        t.add(
+            name,
+            num(budget, "{:.0f}", o),
+            num(lookup(m, "steps", "final_step", "step"), "{:.0f}", o),
+            num(lookup(m, "final_loss", "loss", "loss_final"), "{:.4g}", o),
+            num(lookup(m, "steps_per_s", "throughput.steps_per_s"), "{:.3g}", o),
+            text(lookup(m, "device")),
+            num(None if succ is None else 100 * succ, "{:.0f} %", outs.get("select")),
+            f"{s['successes']}/{s['trials']} at {s['budget_steps'] // 1000}k steps" if s else EMPTY,
+        )
+    return t
