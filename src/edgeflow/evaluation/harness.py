@@ -1,0 +1,272 @@
+"""Closed-loop evaluation of any :class:`~edgeflow.core.policy.ChunkPolicy` in the simulator.
+
+For each seed: reset the sim to gym-aloha's initial condition for that seed, query the policy for a
+chunk, execute ``n_action_steps`` of it (then query again), until the task's success criterion is
+met (``info["is_success"]``: the episode reached gym-aloha's max reward) or the episode's length
+runs out. Per episode: seed, success, return, max reward, steps, inference count and latency.
+Aggregate: success rate with a Wilson 95 % interval.
+
+Policies come from a *factory* (a picklable zero-argument callable, e.g.
+``functools.partial(load_torch_policy, dir)`` or ``partial(load_engine_policy, folder)``), so worker
+processes build their own; with ``workers > 1`` episodes run in a spawn-started process pool (one
+sim + one policy per worker, the CPU's threads split between them). Policies that need every
+observation (Diffusion Policy's history) expose ``observe(obs)``; it is called on each step the
+policy is not queried.
+
+Device-safe: numpy only at import (no torch, lerobot, mlflow); MuJoCo when an env is built.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edgeflow.core.errors import ConfigError
+from edgeflow.core.policy import ChunkPolicy, image_keys
+from edgeflow.core.sections import TaskConfig
+from edgeflow.evaluation.stats import wilson_interval
+from edgeflow.sim.config import RenderConfig
+
+log = logging.getLogger(__name__)
+
+PolicyFactory = Callable[[], ChunkPolicy]
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One closed-loop episode."""
+
+    # Seed of the initial condition (gym-aloha's object pose sampler).
+    seed: int
+    # Whether the task's success criterion was met.
+    success: bool
+    # Sum of the per-step rewards.
+    episode_return: float
+    # Highest reward reached (gym-aloha: 4 = success).
+    max_reward: float
+    # Control steps executed.
+    steps: int
+    # Policy queries (chunks predicted).
+    inferences: int
+    # Mean wall time of one policy query in milliseconds.
+    inference_mean_ms: float
+    # Wall time of the whole episode in seconds.
+    wall_s: float
+    # Video of the episode (relative to the video folder), "" when none was recorded.
+    video: str = ""
+
+
+@dataclass
+class EvalResult:
+    """All episodes of an evaluation and their aggregate."""
+
+    episodes: list[EpisodeRecord]
+    # Actions executed per chunk.
+    n_action_steps: int
+    # Wall time of the whole evaluation in seconds.
+    wall_s: float
+    # Worker processes used (1 = in process).
+    workers: int
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_episodes(self) -> int:
+        return len(self.episodes)
+
+    @property
+    def successes(self) -> int:
+        return sum(e.success for e in self.episodes)
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / self.n_episodes if self.episodes else 0.0
+
+    @property
+    def success_ci95(self) -> tuple[float, float]:
+        return wilson_interval(self.successes, self.n_episodes)
+
+    @property
+    def episodes_per_s(self) -> float:
+        return self.n_episodes / self.wall_s if self.wall_s > 0 else 0.0
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-able aggregate (no per-episode rows)."""
+        low, high = self.success_ci95
+        return {
+            "n_episodes": self.n_episodes, "successes": self.successes, "success_rate": self.success_rate,
+            "success_ci95_low": low, "success_ci95_high": high,
+            "mean_return": float(np.mean([e.episode_return for e in self.episodes])) if self.episodes else 0.0,
+            "mean_steps": float(np.mean([e.steps for e in self.episodes])) if self.episodes else 0.0,
+            "inference_mean_ms": float(np.mean([e.inference_mean_ms for e in self.episodes])) if self.episodes else 0.0,
+            "n_action_steps": self.n_action_steps, "wall_s": self.wall_s, "episodes_per_s": self.episodes_per_s,
+            "workers": self.workers, "seeds": [e.seed for e in self.episodes],
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**self.summary(), "episodes": [asdict(e) for e in self.episodes], **self.extra}
+
+
+def _executed_steps(policy: ChunkPolicy, n_action_steps: int | None) -> int:
+    n = n_action_steps if n_action_steps is not None else int(getattr(policy, "n_action_steps", policy.chunk_size))
+    if not 1 <= n <= policy.chunk_size:
+        raise ConfigError(f"n_action_steps={n} must be in 1..{policy.chunk_size} (the policy's chunk size)")
+    return n
+
+
+def _video_frame(obs: dict[str, np.ndarray]) -> np.ndarray:
+    """All camera images side by side (same height), HWC uint8."""
+    return np.concatenate([obs[k] for k in image_keys(obs)], axis=1)
+
+
+def write_video(path: str | os.PathLike[str], frames: Sequence[np.ndarray], fps: int) -> Path:
+    """Write frames as an H.264 mp4 through imageio's ffmpeg (imageio-ffmpeg)."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    # Even sizes for yuv420p; macro_block_size=2 pads by at most one pixel instead of resizing to 16s.
+    with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=2,
+                            ffmpeg_log_level="error", pixelformat="yuv420p") as w:
+        for f in frames:
+            w.append_data(f)
+    os.replace(tmp, path)
+    return path
+
+
+def run_episode(env: Any, policy: ChunkPolicy, seed: int, n_action_steps: int | None = None,
+                video_path: str | os.PathLike[str] | None = None, video_fps: int = 10) -> EpisodeRecord:
+    """One closed-loop episode of ``policy`` in ``env`` (a :class:`edgeflow.sim.SimEnv`) from ``seed``."""
+    n_exec = _executed_steps(policy, n_action_steps)
+    observe = getattr(policy, "observe", None)
+    t0 = time.perf_counter()
+    obs = env.reset(seed=seed)
+    policy.reset()
+    frames = [_video_frame(obs)] if video_path else []
+    queue: list[np.ndarray] = []
+    ret, max_reward, steps, inferences, infer_s = 0.0, 0.0, 0, 0, 0.0
+    success = False
+    while True:
+        if not queue:
+            t = time.perf_counter()
+            chunk = np.asarray(policy.predict_chunk(obs), dtype=np.float32)
+            infer_s += time.perf_counter() - t
+            inferences += 1
+            if chunk.ndim != 2 or chunk.shape[1] != env.action_dim or chunk.shape[0] < n_exec:
+                raise ValueError(f"policy returned a chunk of shape {chunk.shape}; expected "
+                                 f"[>= {n_exec}, {env.action_dim}]")
+            queue = list(chunk[:n_exec])
+        elif observe is not None:
+            observe(obs)
+        obs, reward, terminated, truncated, info = env.step(queue.pop(0))
+        steps += 1
+        ret += float(reward)
+        max_reward = max(max_reward, float(reward))
+        success = success or bool(info.get("is_success", False))
+        if video_path:
+            frames.append(_video_frame(obs))
+        if terminated or truncated or success:
+            break
+    video = ""
+    if video_path:
+        write_video(video_path, frames, video_fps)
+        video = Path(video_path).name
+    return EpisodeRecord(seed=int(seed), success=success, episode_return=ret, max_reward=max_reward, steps=steps,
+                         inferences=inferences, inference_mean_ms=1000 * infer_s / max(1, inferences),
+                         wall_s=time.perf_counter() - t0, video=video)
+
+
+# -- worker processes -------------------------------------------------------------------------------
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(factory: PolicyFactory, task: TaskConfig, render: RenderConfig, threads: int) -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+    from edgeflow.sim import make_sim_env
+
+    _WORKER["policy"] = factory()
+    if "torch" in sys.modules:  # a PyTorch policy: share the cores between the workers
+        sys.modules["torch"].set_num_threads(threads)
+    _WORKER["env"] = make_sim_env(task, render)
+
+
+def _worker_episode(seed: int, n_action_steps: int | None, video_path: str | None,
+                    video_fps: int) -> tuple[EpisodeRecord, int]:
+    policy = _WORKER["policy"]
+    n_exec = _executed_steps(policy, n_action_steps)
+    return run_episode(_WORKER["env"], policy, seed, n_exec, video_path, video_fps), n_exec
+
+
+def evaluate_policy(policy_factory: PolicyFactory, task: TaskConfig, render: RenderConfig | None,
+                    seeds: Sequence[int], *, n_action_steps: int | None = None, workers: int = 1,
+                    video_dir: str | os.PathLike[str] | None = None, n_videos: int = 0,
+                    progress: bool = True) -> EvalResult:
+    """Run ``len(seeds)`` closed-loop episodes and aggregate them.
+
+    Args:
+        policy_factory: zero-argument callable returning a ChunkPolicy (picklable when workers > 1).
+        task: the task section (sim task, cameras, image size, rates, episode length).
+        render: the simulator's render quality (match what the dataset was recorded with).
+        seeds: one episode per seed, in this order in the result.
+        n_action_steps: actions executed per chunk; None = the policy's own ``n_action_steps``
+            (or its whole chunk).
+        workers: episodes in parallel, each worker with its own sim and policy (1 = in process).
+        video_dir: where episode videos go (``episode_<seed>.mp4``).
+        n_videos: record the first this many episodes.
+        progress: tqdm bar over episodes.
+    """
+    from tqdm import tqdm
+
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ConfigError("evaluation needs at least one seed")
+    if workers < 1:
+        raise ConfigError(f"workers must be >= 1, got {workers}")
+    render = render or RenderConfig()
+    fps = task.record_fps
+    videos = {s: str(Path(video_dir) / f"episode_{s}.mp4") for s in seeds[:n_videos]} if video_dir and n_videos else {}
+    workers = min(workers, len(seeds))
+    t0 = time.perf_counter()
+    records: list[EpisodeRecord] = []
+    bar = tqdm(total=len(seeds), desc="eval", unit="episode", disable=not progress, dynamic_ncols=True)
+    try:
+        if workers == 1:
+            from edgeflow.sim import make_sim_env
+
+            policy = policy_factory()
+            n_exec = _executed_steps(policy, n_action_steps)
+            with make_sim_env(task, render) as env:
+                for s in seeds:
+                    records.append(run_episode(env, policy, s, n_exec, videos.get(s), fps))
+                    bar.update(1)
+                    bar.set_postfix(success=f"{sum(r.success for r in records)}/{len(records)}", refresh=False)
+        else:
+            threads = max(1, (os.cpu_count() or 1) // workers)
+            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_worker_init,
+                                     initargs=(policy_factory, task, render, threads)) as pool:
+                futures = [pool.submit(_worker_episode, s, n_action_steps, videos.get(s), fps) for s in seeds]
+                for f in futures:
+                    record, n_exec = f.result()
+                    records.append(record)
+                    bar.update(1)
+    finally:
+        bar.close()
+    result = EvalResult(episodes=records, n_action_steps=n_exec, wall_s=time.perf_counter() - t0, workers=workers)
+    low, high = result.success_ci95
+    log.info("evaluated %d episodes: success %d/%d (%.0f %%, 95 %% CI %.0f–%.0f %%), %.2f episodes/s",
+             result.n_episodes, result.successes, result.n_episodes, 100 * result.success_rate, 100 * low,
+             100 * high, result.episodes_per_s)
+    return result
+

@@ -1,0 +1,260 @@
+"""Typed configs of the ``train`` stage: one per LeRobot policy, and the loop's own settings.
+
+``params.yaml`` holds ``policy.act`` and ``policy.diffusion`` (conf/policy/*, sized by the profile)
+and the ``train`` section (conf/stages/train.yaml). The ``train@<policy>`` stage reads ``base``,
+``paths``, ``train`` and only its own ``policy.<name>`` subsection, so ``-S policy.act.steps=…``
+reruns ``train@act`` and nothing of ``train@diffusion``.
+
+No torch or lerobot here: configs load and validate on any machine in milliseconds; they become
+LeRobot's own ``ACTConfig`` / ``DiffusionConfig`` in :mod:`edgeflow.training.build`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from edgeflow.core.config import from_dict, require_positive, validate_choice
+from edgeflow.core.errors import ConfigError
+from edgeflow.core.sections import BaseConfig, PathsConfig
+
+PolicyName = Literal["act", "diffusion"]
+POLICY_NAMES: tuple[str, ...] = ("act", "diffusion")
+_BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
+
+
+def _check_backbone(vision_backbone: str, backbone_weights_path: str | None) -> None:
+    validate_choice("vision_backbone", vision_backbone, _BACKBONES)
+    if backbone_weights_path is not None and not backbone_weights_path:
+        raise ValueError("backbone_weights_path must be a file path or null (random init)")
+
+
+@dataclass(frozen=True)
+class ACTPolicyConfig:
+    """LeRobot's ACT (``lerobot.policies.act.ACTConfig``) at its training budget."""
+
+    # The conf/policy option (must be act).
+    name: Literal["act"]
+    # Optimizer steps of the training budget (the seed: 100k).
+    steps: int
+    # Samples per optimizer step (the seed: 8).
+    batch_size: int
+    # Actions predicted per inference, in control steps (the seed: 100).
+    chunk_size: int
+    # Actions executed from each chunk before the policy is queried again (≤ chunk_size).
+    n_action_steps: int
+    # torchvision ResNet of the image encoder.
+    vision_backbone: str = "resnet18"
+    # Local torchvision state-dict file (.pth or .safetensors) for the backbone; null = random init.
+    backbone_weights_path: str | None = None
+    # Transformer width.
+    dim_model: int = 512
+    # Attention heads (must divide dim_model).
+    n_heads: int = 8
+    # Feed-forward width of the transformer layers.
+    dim_feedforward: int = 3200
+    # Transformer encoder layers.
+    n_encoder_layers: int = 4
+    # Transformer decoder layers (LeRobot/original ACT: effectively 1).
+    n_decoder_layers: int = 1
+    # Train with the CVAE objective (the VAE encoder is training-only; inference drops it).
+    use_vae: bool = True
+    # CVAE latent size.
+    latent_dim: int = 32
+    # Layers of the VAE encoder.
+    n_vae_encoder_layers: int = 4
+    # Weight of the KL term in the loss.
+    kl_weight: float = 10.0
+    # Dropout of the transformer layers.
+    dropout: float = 0.1
+    # AdamW learning rate (LeRobot preset: 1e-5).
+    lr: float = 1e-5
+    # Learning rate of the backbone parameters.
+    lr_backbone: float = 1e-5
+    # AdamW weight decay.
+    weight_decay: float = 1e-4
+
+    def __post_init__(self) -> None:
+        require_positive(steps=self.steps, batch_size=self.batch_size, chunk_size=self.chunk_size,
+                         n_action_steps=self.n_action_steps, dim_model=self.dim_model, n_heads=self.n_heads,
+                         dim_feedforward=self.dim_feedforward, n_encoder_layers=self.n_encoder_layers,
+                         n_decoder_layers=self.n_decoder_layers, latent_dim=self.latent_dim,
+                         n_vae_encoder_layers=self.n_vae_encoder_layers, lr=self.lr, lr_backbone=self.lr_backbone)
+        if self.n_action_steps > self.chunk_size:
+            raise ValueError(f"n_action_steps ({self.n_action_steps}) must be <= chunk_size ({self.chunk_size})")
+        if self.dim_model % self.n_heads:
+            raise ValueError(f"n_heads ({self.n_heads}) must divide dim_model ({self.dim_model})")
+        _check_backbone(self.vision_backbone, self.backbone_weights_path)
+
+    @property
+    def executed_steps(self) -> int:
+        """Actions executed per inference in closed loop."""
+        return self.n_action_steps
+
+    def lerobot_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of LeRobot's ``ACTConfig`` (backbone always built without a download)."""
+        return {
+            "chunk_size": self.chunk_size, "n_action_steps": self.n_action_steps,
+            "vision_backbone": self.vision_backbone, "pretrained_backbone_weights": None,
+            "dim_model": self.dim_model, "n_heads": self.n_heads, "dim_feedforward": self.dim_feedforward,
+            "n_encoder_layers": self.n_encoder_layers, "n_decoder_layers": self.n_decoder_layers,
+            "use_vae": self.use_vae, "latent_dim": self.latent_dim,
+            "n_vae_encoder_layers": self.n_vae_encoder_layers, "kl_weight": self.kl_weight,
+            "dropout": self.dropout, "optimizer_lr": self.lr, "optimizer_lr_backbone": self.lr_backbone,
+            "optimizer_weight_decay": self.weight_decay,
+        }
+
+
+@dataclass(frozen=True)
+class DiffusionPolicyConfig:
+    """LeRobot's Diffusion Policy (``lerobot.policies.diffusion.DiffusionConfig``) at its budget."""
+
+    # The conf/policy option (must be diffusion).
+    name: Literal["diffusion"]
+    # Optimizer steps of the training budget (the seed: 200k).
+    steps: int
+    # Samples per optimizer step (the seed: 8).
+    batch_size: int
+    # Observations (current + past frames) the policy is conditioned on.
+    n_obs_steps: int
+    # Actions the diffusion model generates, from the oldest observation on (multiple of 2**len(down_dims)).
+    horizon: int
+    # Actions executed per inference (≤ horizon - n_obs_steps + 1); the policy's "chunk".
+    n_action_steps: int
+    # torchvision ResNet of the image encoder.
+    vision_backbone: str = "resnet18"
+    # Local torchvision state-dict file (.pth or .safetensors) for the backbone; null = random init.
+    backbone_weights_path: str | None = None
+    # Crop side as a fraction of the image (random crop in training, center crop at inference); 1 = none.
+    crop_ratio: float = 1.0
+    # Replace the backbone's batch norm with group norm (LeRobot: only without pretrained weights).
+    use_group_norm: bool = False
+    # Keypoints of the spatial-softmax image pooling.
+    spatial_softmax_num_keypoints: int = 32
+    # Channels of each U-Net downsampling stage.
+    down_dims: list[int] = dataclasses.field(default_factory=lambda: [512, 1024, 2048])
+    # 1-D convolution kernel of the U-Net.
+    kernel_size: int = 5
+    # Group-norm groups of the U-Net blocks.
+    n_groups: int = 8
+    # Width of the diffusion-timestep embedding.
+    diffusion_step_embed_dim: int = 128
+    # Noise scheduler: DDPM or DDIM.
+    noise_scheduler_type: Literal["DDPM", "DDIM"] = "DDPM"
+    # Forward-diffusion steps.
+    num_train_timesteps: int = 100
+    # Reverse-diffusion steps at inference; null = num_train_timesteps.
+    num_inference_steps: int | None = None
+    # Adam learning rate (LeRobot preset: 1e-4).
+    lr: float = 1e-4
+    # Adam weight decay.
+    weight_decay: float = 1e-6
+    # Linear warm-up of the cosine schedule, in steps.
+    warmup_steps: int = 500
+
+    def __post_init__(self) -> None:
+        require_positive(steps=self.steps, batch_size=self.batch_size, n_obs_steps=self.n_obs_steps,
+                         horizon=self.horizon, n_action_steps=self.n_action_steps, kernel_size=self.kernel_size,
+                         n_groups=self.n_groups, num_train_timesteps=self.num_train_timesteps, lr=self.lr,
+                         spatial_softmax_num_keypoints=self.spatial_softmax_num_keypoints,
+                         diffusion_step_embed_dim=self.diffusion_step_embed_dim)
+        if not self.down_dims or any(d <= 0 for d in self.down_dims):
+            raise ValueError(f"down_dims must be a non-empty list of positive widths, got {self.down_dims}")
+        factor = 2 ** len(self.down_dims)
+        if self.horizon % factor:
+            raise ValueError(f"horizon ({self.horizon}) must be a multiple of 2**len(down_dims) = {factor}")
+        if self.n_action_steps > self.horizon - self.n_obs_steps + 1:
+            raise ValueError(f"n_action_steps ({self.n_action_steps}) must be <= horizon - n_obs_steps + 1 "
+                             f"({self.horizon - self.n_obs_steps + 1})")
+        if not 0 < self.crop_ratio <= 1:
+            raise ValueError(f"crop_ratio must be in (0, 1], got {self.crop_ratio}")
+        if self.num_inference_steps is not None and not 0 < self.num_inference_steps <= self.num_train_timesteps:
+            raise ValueError(f"num_inference_steps must be in 1..num_train_timesteps ({self.num_train_timesteps})")
+        if self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
+        _check_backbone(self.vision_backbone, self.backbone_weights_path)
+
+    @property
+    def chunk_size(self) -> int:
+        """Actions one inference yields to the controller (Diffusion Policy's executed slice)."""
+        return self.n_action_steps
+
+    @property
+    def executed_steps(self) -> int:
+        return self.n_action_steps
+
+    def lerobot_kwargs(self, image_hw: tuple[int, int]) -> dict[str, Any]:
+        """Keyword arguments of LeRobot's ``DiffusionConfig`` for images of ``image_hw``."""
+        crop = None
+        if self.crop_ratio < 1:
+            crop = (int(image_hw[0] * self.crop_ratio), int(image_hw[1] * self.crop_ratio))
+        return {
+            "n_obs_steps": self.n_obs_steps, "horizon": self.horizon, "n_action_steps": self.n_action_steps,
+            "drop_n_last_frames": max(0, self.horizon - self.n_action_steps - self.n_obs_steps + 1),
+            "vision_backbone": self.vision_backbone, "pretrained_backbone_weights": None,
+            "crop_shape": crop, "crop_is_random": True, "use_group_norm": self.use_group_norm,
+            "spatial_softmax_num_keypoints": self.spatial_softmax_num_keypoints,
+            "down_dims": tuple(self.down_dims), "kernel_size": self.kernel_size, "n_groups": self.n_groups,
+            "diffusion_step_embed_dim": self.diffusion_step_embed_dim,
+            "noise_scheduler_type": self.noise_scheduler_type, "num_train_timesteps": self.num_train_timesteps,
+            "num_inference_steps": self.num_inference_steps, "optimizer_lr": self.lr,
+            "optimizer_weight_decay": self.weight_decay, "scheduler_warmup_steps": self.warmup_steps,
+        }
+
+
+PolicyConfig = ACTPolicyConfig | DiffusionPolicyConfig
+_POLICY_CLASSES: dict[str, type] = {"act": ACTPolicyConfig, "diffusion": DiffusionPolicyConfig}
+
+
+def policy_config(name: str, params: dict[str, Any]) -> PolicyConfig:
+    """The typed config of ``policy.<name>`` from the params mapping (``read_params()``)."""
+    if name not in _POLICY_CLASSES:
+        raise ConfigError(f"policy '{name}' is not known; valid: {', '.join(POLICY_NAMES)}")
+    section = params.get("policy", {}).get(name)
+    if section is None:
+        raise ConfigError(f"policy.{name}: section missing from params.yaml; recompose it with 'edgeflow config compose'")
+    return from_dict(_POLICY_CLASSES[name], section, prefix=f"policy.{name}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The training loop: cadence of checkpoints and logs, device, data loading."""
+
+    # Save a resumable checkpoint every this many optimizer steps (and always at the last step).
+    checkpoint_every_steps: int = 1000
+    # Log the loss (averaged over the interval) and throughput every this many steps.
+    log_every_steps: int = 100
+    # Resumable checkpoints kept per run (older ones are deleted after a newer one is complete).
+    keep_checkpoints: int = 2
+    # Resume from the newest complete checkpoint of the same run (same config and data) if one exists.
+    resume: bool = True
+    # Where training runs: auto = CUDA when present, else CPU.
+    device: Literal["auto", "cuda", "cpu"] = "auto"
+    # DataLoader worker processes (0 = load in the training process; sample-exact resume either way).
+    num_workers: int = 0
+    # Torch intra-op threads on CPU (0 = torch's default).
+    torch_threads: int = 0
+    # Folder for resumable checkpoints, outside the stage's DVC out (DVC deletes outs before a run).
+    checkpoints_dir: str = "artifacts/train/checkpoints"
+
+    def __post_init__(self) -> None:
+        require_positive(checkpoint_every_steps=self.checkpoint_every_steps, log_every_steps=self.log_every_steps,
+                         keep_checkpoints=self.keep_checkpoints)
+        if self.num_workers < 0 or self.torch_threads < 0:
+            raise ValueError("num_workers and torch_threads must be >= 0")
+        if not self.checkpoints_dir:
+            raise ValueError("checkpoints_dir must name a folder")
+
+    def checkpoint_root(self, policy: str) -> Path:
+        return Path(self.checkpoints_dir, policy)
+
+
+@dataclass(frozen=True)
+class TrainStageConfig:
+    """What ``train@<policy>`` reads: these sections plus its own ``policy.<name>`` subsection."""
+
+    base: BaseConfig
+    paths: PathsConfig
+    train: TrainConfig

@@ -1,0 +1,293 @@
+"""edgeflow's training loop around LeRobot's policies: resumable, tracked, with a progress bar.
+
+One step is exactly ``lerobot_train.update_policy`` without accelerate: forward, backward, gradient
+clipping at the preset's norm, optimizer step, zero-grad, scheduler step. Around it:
+
+- **Checkpoints** every ``train.checkpoint_every_steps`` (and at the last step) in LeRobot's
+  checkpoint layout (``pretrained_model/`` + ``training_state/``, safetensors), each written into a
+  temporary folder and renamed into place, then ``last.json`` replaced atomically, so a ``kill -9``
+  at any instant leaves the previous checkpoint intact. They live under
+  ``train.checkpoints_dir/<policy>/<run key>/`` — outside the stage's DVC out, which DVC deletes
+  before a run — and the run key hashes the policy config, seed and dataset, so only a run of the
+  same thing is resumed.
+- **Resume** restores weights, optimizer, scheduler, RNG state and the sampler's position
+  (``compute_sampler_state``), so an interrupted and resumed run ends at the same step with the same
+  weights as an uninterrupted one (DataLoader with ``num_workers=0``; with workers the data order
+  is still sample-exact).
+- **Loss curve** (mean loss over each log interval) and **throughput** (steps/s, samples/s) go to
+  MLflow and into the returned history (the stage writes it as ``loss.csv`` for ``dvc plots``).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import logging
+import math
+import os
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from edgeflow.core.artifacts import read_json, sha256_file, write_json
+from edgeflow.core.errors import DataError
+from edgeflow.training.build import TrainingParts, build_training, prepare_batch
+from edgeflow.training.config import PolicyConfig, TrainConfig
+
+log = logging.getLogger(__name__)
+
+LAST = "last.json"
+HISTORY = "history.csv"
+PRETRAINED = "pretrained_model"
+HISTORY_FIELDS = ("step", "loss", "lr", "grad_norm", "steps_per_s", "samples_per_s", "wall_s")
+
+
+@dataclass
+class TrainResult:
+    """What a finished training run reports."""
+
+    # Final optimizer step reached.
+    step: int
+    # Step the run resumed from (0 = fresh start).
+    resumed_from_step: int
+    # Device the run trained on ("cpu", "cuda").
+    device: str
+    # Logged curve: one dict per log interval (HISTORY_FIELDS).
+    history: list[dict[str, float]] = field(default_factory=list)
+    # Mean steps/s and samples/s of this process's steps (excluding resumed ones).
+    steps_per_s: float = 0.0
+    samples_per_s: float = 0.0
+    # Wall time of this process's training steps, seconds.
+    train_wall_s: float = 0.0
+    # Parameters of the trained policy (all, and trainable).
+    n_parameters: int = 0
+    # Bytes of the newest checkpoint folder (weights + optimizer + RNG state).
+    checkpoint_bytes: int = 0
+    # Folder of the newest checkpoint.
+    checkpoint_dir: str = ""
+
+
+def run_key(policy_cfg: PolicyConfig, seed: int, dataset_root: str | os.PathLike[str],
+            split_path: str | os.PathLike[str] | None, stats_path: str | os.PathLike[str] | None) -> str:
+    """A short hash naming one training run: policy config, seed and dataset (metadata + split + stats)."""
+    h = hashlib.sha256(json.dumps({"policy": asdict(policy_cfg), "seed": seed}, sort_keys=True).encode())
+    meta = Path(dataset_root, "meta")
+    for p in sorted(meta.rglob("*")) if meta.is_dir() else []:
+        if p.is_file():
+            h.update(f"{p.relative_to(meta)}:{sha256_file(p)}".encode())
+    for p in (split_path, stats_path):
+        if p is not None and Path(p).is_file():
+            h.update(sha256_file(p).encode())
+    return h.hexdigest()[:16]
+
+
+def _dir_bytes(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def save_checkpoint(run_dir: Path, step: int, parts: TrainingParts, history: list[dict[str, float]],
+                    batch_size: int, keep: int) -> Path:
+    """Write LeRobot's checkpoint layout for ``step`` atomically; update ``last.json``; prune old ones."""
+    from lerobot.common.train_utils import save_training_state
+
+    name = f"{step:09d}"
+    final = run_dir / name
+    tmp = run_dir / f".tmp-{name}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    parts.policy.save_pretrained(tmp / PRETRAINED)
+    parts.preprocessor.save_pretrained(tmp / PRETRAINED)
+    parts.postprocessor.save_pretrained(tmp / PRETRAINED)
+    save_training_state(tmp, step, parts.optimizer, parts.scheduler, num_processes=1, batch_size=batch_size)
+    _write_history(tmp / HISTORY, history)
+    for p in tmp.rglob("*"):  # make the bytes durable before the rename publishes them
+        if p.is_file():
+            with open(p, "rb") as f:
+                os.fsync(f.fileno())
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    write_json(run_dir / LAST, {"step": step, "dir": name})
+    done = sorted(p for p in run_dir.iterdir() if p.is_dir() and p.name.isdigit())
+    for old in done[:-keep]:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def last_checkpoint(run_dir: Path) -> Path | None:
+    """The newest complete checkpoint of a run (named by ``last.json``), or None."""
+    last = run_dir / LAST
+    if not last.is_file():
+        return None
+    try:
+        ckpt = run_dir / read_json(last)["dir"]
+    except (ValueError, KeyError):
+        return None
+    return ckpt if (ckpt / "training_state").is_dir() else None
+
+
+def _write_history(path: Path, history: list[dict[str, float]]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, fieldnames=HISTORY_FIELDS)
+        w.writeheader()
+        for row in history:
+            w.writerow({k: row.get(k, "") for k in HISTORY_FIELDS})
+
+
+def read_history(path: str | os.PathLike[str]) -> list[dict[str, float]]:
+    """A loss curve written by the loop (``history.csv`` / the stage's ``loss.csv``)."""
+    with open(path, encoding="utf-8") as f:
+        return [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
+
+
+def _resume(ckpt: Path, parts: TrainingParts, batch_size: int) -> tuple[int, list[dict[str, float]]]:
+    from lerobot.common.train_utils import load_training_batch_size, load_training_state
+    from lerobot.datasets.sampler import compute_sampler_state
+    from safetensors.torch import load_file
+
+    state = load_file(str(ckpt / PRETRAINED / "model.safetensors"), device=str(parts.device))
+    parts.policy.load_state_dict(state, strict=True)
+    step, parts.optimizer, parts.scheduler = load_training_state(ckpt, parts.optimizer, parts.scheduler)
+    saved_batch = load_training_batch_size(ckpt) or batch_size
+    if saved_batch != batch_size:
+        raise DataError(f"{ckpt}: written with batch_size={saved_batch}, not {batch_size}; "
+                        "delete the run's checkpoints or set train.resume=false")
+    parts.sampler.load_state_dict(compute_sampler_state(step, len(parts.sampler), batch_size, 1))
+    history = read_history(ckpt / HISTORY) if (ckpt / HISTORY).is_file() else []
+    return step, history
+
+
+def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root: str | os.PathLike[str], *,
+                 split_path: str | os.PathLike[str] | None = None,
+                 stats_path: str | os.PathLike[str] | None = None, seed: int = 0,
+                 out_dir: str | os.PathLike[str] | None = None,
+                 log_metrics: Callable[[dict[str, float], int], None] | None = None,
+                 progress: bool = True) -> TrainResult:
+    """Train ``policy_cfg`` on the train split for ``policy_cfg.steps`` steps, resuming if possible.
+
+    Args:
+        policy_cfg: ``policy.act`` / ``policy.diffusion``.
+        train_cfg: the ``train`` section (checkpoints, logging, device).
+        dataset_root: the LeRobotDataset root.
+        split_path: ``split.json`` (train episodes); None = all episodes.
+        stats_path: ``stats.json`` of the dataset stage.
+        seed: master seed of the run.
+        out_dir: where the final ``pretrained_model/`` (LeRobot's save_pretrained layout) goes.
+        log_metrics: ``(metrics, step)`` callback for curves (the stage passes MLflow's).
+        progress: show a tqdm bar (step, loss, ETA).
+    """
+    import torch
+    from tqdm import tqdm
+
+    if train_cfg.torch_threads:
+        torch.set_num_threads(train_cfg.torch_threads)
+    parts = build_training(policy_cfg, dataset_root, split_path=split_path, stats_path=stats_path,
+                           device=train_cfg.device, seed=seed)
+    key = run_key(policy_cfg, seed, dataset_root, split_path, stats_path)
+    run_dir = train_cfg.checkpoint_root(policy_cfg.name) / key
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for stale in run_dir.glob(".tmp-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    step, history = 0, []
+    ckpt = last_checkpoint(run_dir) if train_cfg.resume else None
+    if ckpt is not None:
+        step, history = _resume(ckpt, parts, policy_cfg.batch_size)
+        log.info("resumed %s from step %d (%s)", policy_cfg.name, step, ckpt)
+    resumed_from = step
+    total = policy_cfg.steps
+    if step > total:
+        raise DataError(f"{ckpt}: checkpoint is at step {step}, past the budget of {total}; "
+                        "delete the run's checkpoints or set train.resume=false")
+    loader = torch.utils.data.DataLoader(
+        parts.dataset, batch_size=policy_cfg.batch_size, sampler=parts.sampler, num_workers=train_cfg.num_workers,
+        pin_memory=parts.device.type == "cuda", drop_last=False,
+        persistent_workers=train_cfg.num_workers > 0,
+    )
+    n_params = sum(p.numel() for p in parts.policy.parameters())
+    log.info("training %s on %s: %d parameters, %d frames of %d episodes, steps %d→%d, batch %d",
+             policy_cfg.name, parts.device, n_params, parts.dataset.num_frames, parts.dataset.num_episodes,
+             step, total, policy_cfg.batch_size)
+
+    def batches():
+        while True:
+            yield from loader
+
+    it = batches()
+    policy = parts.policy
+    policy.train()
+    window_loss, window_grad, window_n = 0.0, 0.0, 0
+    window_t0 = time.perf_counter()
+    run_t0 = time.perf_counter()
+    last_ckpt = ckpt
+    bar = tqdm(total=total, initial=step, desc=f"train {policy_cfg.name}", unit="step", disable=not progress,
+               dynamic_ncols=True)
+    try:
+        while step < total:
+            batch = prepare_batch(next(it), parts)
+            loss, _ = policy.forward(batch)
+            loss.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), parts.grad_clip_norm,
+                                                       error_if_nonfinite=False)
+            parts.optimizer.step()
+            parts.optimizer.zero_grad()
+            if parts.scheduler is not None:
+                parts.scheduler.step()
+            if hasattr(policy, "update"):
+                policy.update()
+            step += 1
+            loss_v = float(loss.item())
+            if not math.isfinite(loss_v):
+                raise DataError(f"{policy_cfg.name}: loss became {loss_v} at step {step}; lower policy."
+                                f"{policy_cfg.name}.lr or check the dataset statistics")
+            window_loss += loss_v
+            window_grad += float(grad_norm)
+            window_n += 1
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss_v:.4f}", refresh=False)
+            if step % train_cfg.log_every_steps == 0 or step == total:
+                dt = time.perf_counter() - window_t0
+                row = {
+                    "step": step, "loss": window_loss / window_n, "lr": float(parts.optimizer.param_groups[0]["lr"]),
+                    "grad_norm": window_grad / window_n, "steps_per_s": window_n / dt,
+                    "samples_per_s": window_n * policy_cfg.batch_size / dt,
+                    "wall_s": time.perf_counter() - run_t0,
+                }
+                history.append(row)
+                if log_metrics is not None:
+                    log_metrics({f"train.{k}": v for k, v in row.items() if k != "step"}, step)
+                window_loss, window_grad, window_n = 0.0, 0.0, 0
+                window_t0 = time.perf_counter()
+            if step % train_cfg.checkpoint_every_steps == 0 or step == total:
+                t_pause = time.perf_counter()
+                last_ckpt = save_checkpoint(run_dir, step, parts, history, policy_cfg.batch_size,
+                                            train_cfg.keep_checkpoints)
+                window_t0 += time.perf_counter() - t_pause  # checkpoint I/O is not step time
+                run_t0 += time.perf_counter() - t_pause
+    finally:
+        bar.close()
+    wall = time.perf_counter() - run_t0
+    done = step - resumed_from
+    if out_dir is not None:
+        dest = Path(out_dir) / PRETRAINED
+        if last_ckpt is not None and (last_ckpt / PRETRAINED).is_dir():
+            shutil.copytree(last_ckpt / PRETRAINED, dest, dirs_exist_ok=True)
+        else:  # zero-step budget left and no checkpoint: save what we have
+            policy.save_pretrained(dest)
+            parts.preprocessor.save_pretrained(dest)
+            parts.postprocessor.save_pretrained(dest)
+    return TrainResult(
+        step=step, resumed_from_step=resumed_from, device=parts.device.type, history=history,
+        steps_per_s=done / wall if done and wall > 0 else 0.0,
+        samples_per_s=done * policy_cfg.batch_size / wall if done and wall > 0 else 0.0,
+        train_wall_s=wall, n_parameters=n_params,
+        checkpoint_bytes=_dir_bytes(last_ckpt) if last_ckpt is not None else 0,
+        checkpoint_dir=str(last_ckpt or ""),
+    )
+
+
+def write_loss_csv(path: str | os.PathLike[str], history: list[dict[str, float]]) -> None:
+    """The loss curve as CSV (``dvc plots`` reads ``step`` and ``loss``)."""
+    _write_history(Path(path), history)
