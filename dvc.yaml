@@ -30,6 +30,45 @@ stages:
       - dataset
     outs:
       - artifacts/dataset
+  train:
+    # LeRobot's ACT and Diffusion Policy, each at its own budget (policy.<name>), on the train split.
+    # Resumable checkpoints live in train.checkpoints_dir, outside this out (DVC deletes outs first).
+    matrix:
+      policy: [act, diffusion]
+    cmd: python stages/train.py ${item.policy}
+    deps:
+      - stages/train.py
+      - src/edgeflow/core
+      - src/edgeflow/training
+      - artifacts/collect/dataset
+      - artifacts/dataset/split.json
+      - artifacts/dataset/stats.json
+    params:
+      - base
+      - paths
+      - train
+      - params.yaml:
+          - policy.${item.policy}
+    outs:
+      - artifacts/train/${item.policy}
+  select:
+    # Held-out closed-loop success, loss flatness and inference memory of each policy -> selected.json.
+    cmd: python stages/select.py
+    deps:
+      - stages/select.py
+      - src/edgeflow/core
+      - src/edgeflow/training
+      - src/edgeflow/evaluation
+      - src/edgeflow/sim
+      - artifacts/train/act
+      - artifacts/train/diffusion
+    params:
+      - base
+      - paths
+      - task
+      - select
+    outs:
+      - artifacts/select
   export-onnx:
     # The selected policy's inference graph (no VAE encoder), opset 17, parity vs PyTorch on held-out frames.
     cmd: python stages/export_onnx.py
@@ -107,7 +146,8 @@ stages:
       - src/edgeflow/core
       - src/edgeflow/bench
       - src/edgeflow/export
-      - artifacts/train/${fidelity_golden.policy}/pretrained_model
+      - src/edgeflow/engines
+      - artifacts/export-onnx/export.json
       - artifacts/collect/dataset
       - artifacts/dataset/split.json
       - artifacts/dataset/stats.json
@@ -167,11 +207,106 @@ stages:
       - feasibility
     outs:
       - artifacts/feasibility
+  eval:
+    # One stage for all conditions: they run interleaved (randomized blocks) from the same initial
+    # states, which separate matrix items could not do (see edgeflow.control.trials).
+    cmd: python stages/eval.py
+    deps:
+      - stages/eval.py
+      - src/edgeflow/core
+      - src/edgeflow/control
+      - src/edgeflow/sim
+      - src/edgeflow/engines
+      - src/edgeflow/training
+      - ${eval.conditions.act_torch_fp32.policy}
+      - ${eval.conditions.engine_fp32.policy}
+      - ${eval.conditions.engine_fp16.policy}
+      - ${eval.conditions.engine_int8.policy}
+      - ${eval.conditions.diffusion_torch_fp32.policy}
+      - ${control.safety.stats_path}
+    params:
+      - base
+      - paths
+      - task
+      - control
+      - eval
+    outs:
+      - artifacts/eval
+  report:
+    # Last: the seed's tables and plots from every stage's small outputs (metrics, manifests, result
+    # JSON), never models or data; outputs of stages not in this file are read if present (see
+    # edgeflow.report.stage).
+    cmd: python stages/report.py
+    deps:
+      - stages/report.py
+      - src/edgeflow/core
+      - src/edgeflow/report
+      - ${paths.artifacts}/collect/metrics.json
+      - ${paths.artifacts}/collect/manifest.json
+      - ${paths.artifacts}/dataset/metrics.json
+      - ${paths.artifacts}/dataset/manifest.json
+      - ${paths.artifacts}/dataset/split.json
+      - ${paths.artifacts}/export-onnx/metrics.json
+      - ${paths.artifacts}/export-onnx/manifest.json
+      - ${paths.artifacts}/calibrate/metrics.json
+      - ${paths.artifacts}/calibrate/manifest.json
+      - ${paths.artifacts}/build-engine/fp32/metrics.json
+      - ${paths.artifacts}/build-engine/fp32/manifest.json
+      - ${paths.artifacts}/build-engine/fp32/engine.json
+      - ${paths.artifacts}/build-engine/fp32/layers.json
+      - ${paths.artifacts}/build-engine/fp16/metrics.json
+      - ${paths.artifacts}/build-engine/fp16/manifest.json
+      - ${paths.artifacts}/build-engine/fp16/engine.json
+      - ${paths.artifacts}/build-engine/fp16/layers.json
+      - ${paths.artifacts}/build-engine/int8/metrics.json
+      - ${paths.artifacts}/build-engine/int8/manifest.json
+      - ${paths.artifacts}/build-engine/int8/engine.json
+      - ${paths.artifacts}/build-engine/int8/layers.json
+      - ${paths.artifacts}/fidelity/fp32/fidelity.json
+      - ${paths.artifacts}/fidelity/fp32/manifest.json
+      - ${paths.artifacts}/fidelity/fp16/fidelity.json
+      - ${paths.artifacts}/fidelity/fp16/manifest.json
+      - ${paths.artifacts}/fidelity/int8/fidelity.json
+      - ${paths.artifacts}/fidelity/int8/manifest.json
+      - ${paths.artifacts}/benchmark/fp32/benchmark.json
+      - ${paths.artifacts}/benchmark/fp32/manifest.json
+      - ${paths.artifacts}/benchmark/fp16/benchmark.json
+      - ${paths.artifacts}/benchmark/fp16/manifest.json
+      - ${paths.artifacts}/benchmark/int8/benchmark.json
+      - ${paths.artifacts}/benchmark/int8/manifest.json
+      - ${paths.artifacts}/feasibility/feasibility.json
+      - ${paths.artifacts}/feasibility/manifest.json
+      - ${paths.artifacts}/eval/summary.json
+      - ${paths.artifacts}/eval/trials.csv
+      - ${paths.artifacts}/eval/manifest.json
+      - ${paths.artifacts}/camera-bench/legacy/metrics.json
+      - ${paths.artifacts}/camera-bench/legacy/runs.json
+      - ${paths.artifacts}/camera-bench/legacy/manifest.json
+      - ${paths.artifacts}/camera-bench/gstreamer/metrics.json
+      - ${paths.artifacts}/camera-bench/gstreamer/runs.json
+      - ${paths.artifacts}/camera-bench/gstreamer/manifest.json
+    params:
+      - base
+      - paths
+      - report
+    outs:
+      - ${paths.artifacts}/report
 metrics:
   - artifacts/collect/metrics.json
   - artifacts/dataset/metrics.json
+  - artifacts/train/act/metrics.json
+  - artifacts/train/diffusion/metrics.json
+  - artifacts/select/metrics.json
   - artifacts/export-onnx/metrics.json
   - artifacts/calibrate/metrics.json
   - artifacts/build-engine/fp32/metrics.json
   - artifacts/build-engine/fp16/metrics.json
   - artifacts/build-engine/int8/metrics.json
+  - artifacts/eval/metrics.json
+plots:
+  - Training loss (mean over each log interval):
+      template: linear
+      x: step
+      y:
+        artifacts/train/act/loss.csv: loss
+        artifacts/train/diffusion/loss.csv: loss

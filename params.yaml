@@ -25,8 +25,50 @@ task:
 policy:
   act:
     name: act
+    steps: 150
+    batch_size: 8
+    chunk_size: 50
+    n_action_steps: 50
+    vision_backbone: resnet18
+    backbone_weights_path: null
+    dim_model: 256
+    n_heads: 8
+    dim_feedforward: 1024
+    n_encoder_layers: 2
+    n_decoder_layers: 1
+    use_vae: true
+    latent_dim: 32
+    n_vae_encoder_layers: 2
+    kl_weight: 10.0
+    dropout: 0.1
+    lr: 1.0e-05
+    lr_backbone: 1.0e-05
+    weight_decay: 0.0001
   diffusion:
     name: diffusion
+    steps: 80
+    batch_size: 8
+    n_obs_steps: 2
+    horizon: 16
+    n_action_steps: 8
+    vision_backbone: resnet18
+    backbone_weights_path: null
+    crop_ratio: 1.0
+    use_group_norm: true
+    spatial_softmax_num_keypoints: 32
+    down_dims:
+    - 64
+    - 128
+    - 256
+    kernel_size: 5
+    n_groups: 8
+    diffusion_step_embed_dim: 64
+    noise_scheduler_type: DDPM
+    num_train_timesteps: 100
+    num_inference_steps: 10
+    lr: 0.0001
+    weight_decay: 1.0e-06
+    warmup_steps: 10
 precision:
   name: int8
 device:
@@ -74,6 +116,34 @@ collect:
 dataset:
   heldout_fraction: 0.2
   min_heldout_episodes: 1
+train:
+  checkpoint_every_steps: 50
+  keep_checkpoints: 2
+  log_every_steps: 5
+  resume: true
+  device: auto
+  num_workers: 0
+  torch_threads: 0
+  checkpoints_dir: artifacts/train/checkpoints
+select:
+  policies:
+  - act
+  - diffusion
+  eval_episodes: 4
+  first_seed: 200000
+  min_success_rate: 0.8
+  flat_window_fraction: 0.2
+  min_window_points: 5
+  max_relative_drop: 0.05
+  memory_budget_mb: 8192
+  allow_unqualified: true
+  n_action_steps: null
+  workers: 2
+  videos: 1
+  render:
+    shadows: false
+    multisample: false
+    shadow_size_px: 1024
 export_onnx:
   policy: ''
   opset: 17
@@ -115,7 +185,6 @@ build_engine:
     cache_dir: ~/.cache/edgeflow/tensorrt
 fidelity_golden:
   frames: 30
-  policy: act
 fidelity:
   max_dim_deviation_pct: 5.0
   threads: 0
@@ -160,8 +229,49 @@ camera_bench:
 report:
   mlflow_ui_url: http://127.0.0.1:5000
   alpha: 0.05
-  reference_condition: fp32
+  reference_condition: act_torch_fp32
   camera_cpu_tolerance_pct: 0.0
   max_dim_deviation_pct: 5.0
   probe_int4: true
   plot_dpi: 110
+control:
+  rate_hz: 10.0
+  n_action_steps: null
+  temporal_ensemble_coeff: null
+  on_late: continue
+  inference_budget_fraction: 0.7
+  camera_timeout_s: 0.5
+  inference_drain_timeout_s: 30.0
+  safety:
+    stats_path: artifacts/dataset/stats.json
+    joint_margin_fraction: 0.05
+    max_step_change_fraction: 0.1
+eval:
+  conditions:
+    act_torch_fp32:
+      policy: artifacts/train/act/pretrained_model
+      trials: 2
+    engine_fp32:
+      policy: artifacts/build-engine/fp32
+      trials: 2
+    engine_fp16:
+      policy: artifacts/build-engine/fp16
+      trials: 2
+    engine_int8:
+      policy: artifacts/build-engine/int8
+      trials: 2
+    diffusion_torch_fp32:
+      policy: artifacts/train/diffusion/pretrained_model
+      trials: 2
+  first_seed: 100000
+  schedule_seed: 0
+  max_steps: null
+  workers: 0
+  videos_per_condition: 1
+  video_camera: top
+  render:
+    shadows: false
+    multisample: false
+    shadow_size_px: 1024
+  torch_device: cpu
+  inference_threads: null

@@ -11,6 +11,8 @@ defaults:
   - camera: gstreamer
   - stages/collect
   - stages/dataset
+  - stages/train
+  - stages/select
   - stages/export_onnx
   - stages/calibrate
   - stages/build_engine
@@ -20,6 +22,8 @@ defaults:
   - stages/feasibility
   - stages/camera_bench
   - stages/report
+  - stages/control
+  - stages/eval
   - profile: default
 
 base:

@@ -28,3 +28,38 @@ calibrate:
   samples: 100
   # entropy threshold search is O(bins^2) per tensor: 512 bins keeps it to minutes on 2 cores
   num_bins: 512
+eval:
+  # a few paired trials per condition: ~40 s each at 10 Hz (400 commands of the 8 s episode)
+  conditions:
+    act_torch_fp32: {trials: 2}
+    engine_fp32: {trials: 2}
+    engine_fp16: {trials: 2}
+    engine_int8: {trials: 2}
+    diffusion_torch_fp32: {trials: 2}
+policy:
+  # about 3 minutes of training per policy on a 2-core CPU (shared/MEASURED.md: ~1.2 s per batch-8 step)
+  act:
+    steps: 150
+    chunk_size: 50
+    n_action_steps: 50
+    dim_model: 256
+    n_heads: 8
+    dim_feedforward: 1024
+    n_encoder_layers: 2
+    n_vae_encoder_layers: 2
+  diffusion:
+    steps: 80
+    horizon: 16
+    n_action_steps: 8
+    down_dims: [64, 128, 256]
+    diffusion_step_embed_dim: 64
+    num_inference_steps: 10
+    warmup_steps: 10
+train:
+  checkpoint_every_steps: 50
+  log_every_steps: 5
+select:
+  eval_episodes: 4
+  videos: 1
+  # CPU-sized policies at these budgets do not succeed: continue with the best one, recorded as a fallback
+  allow_unqualified: true

@@ -33,3 +33,48 @@ calibrate:
   samples: 8
   # a real (small) bin count keeps entropy real and the test fast
   num_bins: 128
+control:
+  # 20 Hz keeps a smoke trial to about a second (the sim step is ~25 ms here)
+  rate_hz: 20.0
+eval:
+  conditions:
+    act_torch_fp32: {trials: 2}
+    engine_fp32: {trials: 2}
+    engine_fp16: {trials: 2}
+    engine_int8: {trials: 2}
+    diffusion_torch_fp32: {trials: 2}
+  max_steps: 20
+  workers: 1
+policy:
+  act:
+    steps: 20
+    batch_size: 2
+    chunk_size: 10
+    n_action_steps: 10
+    dim_model: 32
+    n_heads: 2
+    dim_feedforward: 64
+    n_encoder_layers: 1
+    n_vae_encoder_layers: 1
+    latent_dim: 8
+  diffusion:
+    steps: 20
+    batch_size: 2
+    horizon: 8
+    n_action_steps: 4
+    down_dims: [16, 32]
+    kernel_size: 3
+    n_groups: 4
+    diffusion_step_embed_dim: 16
+    spatial_softmax_num_keypoints: 8
+    num_train_timesteps: 10
+    warmup_steps: 2
+train:
+  checkpoint_every_steps: 10
+  log_every_steps: 2
+select:
+  eval_episodes: 2
+  workers: 1
+  videos: 1
+  # tiny CPU-trained policies never succeed: continue with the best one, recorded as a fallback
+  allow_unqualified: true

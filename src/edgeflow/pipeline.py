@@ -12,6 +12,8 @@ import importlib
 STAGE_CONFIGS: dict[str, str] = {
     "collect": "edgeflow.data.config:CollectStageConfig",
     "dataset": "edgeflow.data.config:DatasetStageConfig",
+    "train": "edgeflow.training.config:TrainStageConfig",
+    "select": "edgeflow.training.select:SelectStageConfig",
     "export-onnx": "edgeflow.export.stage:ExportOnnxStageConfig",
     "calibrate": "edgeflow.export.calibrate:CalibrateStageConfig",
     "build-engine": "edgeflow.engines.build:BuildEngineStageConfig",
@@ -20,6 +22,8 @@ STAGE_CONFIGS: dict[str, str] = {
     "fidelity": "edgeflow.bench.config:FidelityStageConfig",
     "benchmark": "edgeflow.bench.config:BenchmarkStageConfig",
     "feasibility": "edgeflow.bench.config:FeasibilityStageConfig",
+    "eval": "edgeflow.control.trials:EvalStageConfig",
+    "report": "edgeflow.report.config:ReportStageConfig",
 }
 
 

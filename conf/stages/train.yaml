@@ -1,0 +1,18 @@
+# @package _global_
+# The training loop of train@act / train@diffusion (each policy's size and budget: conf/policy/*).
+train:
+  # Resumable checkpoint cadence (steps) and how many to keep per run.
+  checkpoint_every_steps: 5000
+  keep_checkpoints: 2
+  # Loss / throughput logging cadence (steps): MLflow curves and loss.csv for dvc plots.
+  log_every_steps: 200
+  # Resume from the newest checkpoint of the same run (same policy config, seed and dataset).
+  resume: true
+  # auto = CUDA when present, else CPU.
+  device: auto
+  # DataLoader worker processes (0: in the training process).
+  num_workers: 0
+  # Torch intra-op threads on CPU (0: torch's default).
+  torch_threads: 0
+  # Resumable checkpoints live outside the stage's DVC out (DVC deletes outs before it runs a stage).
+  checkpoints_dir: ${paths.artifacts}/train/checkpoints
