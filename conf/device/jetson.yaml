@@ -1,4 +1,30 @@
-# Device-bound stages run on a Jetson reached by an SSH host alias from ~/.ssh/config.
+# Device-bound stages (build-engine, fidelity, benchmark, eval, camera-bench) run on a Jetson reached
+# by an SSH host alias: user, port, key and ProxyJump come from its `Host jetson` entry in ~/.ssh/config.
+# First: `edgeflow device check`, then `edgeflow device setup` (see src/edgeflow/remote/__init__.py).
 kind: ssh
+# SSH host alias from ~/.ssh/config.
 host: jetson
+# Memory the policy may use at inference on the device (Orin Nano: 8 GB shared by CPU and GPU).
 memory_budget_mb: 8192
+# ssh client config file (ssh -F); empty: your ~/.ssh/config.
+ssh_config: ""
+# Extra `ssh -o Key=Value` options; ones that weaken host-key checking are refused.
+ssh_options: []
+# yes: the device's host key must be in known_hosts; accept-new: trusted on first connection.
+host_key_checking: "yes"
+# Seconds for the TCP connect + SSH handshake.
+connect_timeout_s: 10
+# Seconds between SSH keepalives (3 missed = connection dropped, then retried).
+keepalive_s: 10
+# Work folder on the device (relative: to the login's home): store/, runs/, wheels/, the venv.
+workdir: edgeflow
+# Python the device venv is made with (JetPack 6: /usr/bin/python3 is 3.10, with TensorRT's bindings).
+python: python3
+# The device venv, made by `edgeflow device setup` (relative: inside workdir).
+venv: venv
+# Retries of a transient SSH failure per step, with exponential backoff from backoff_s to backoff_max_s.
+retries: 4
+backoff_s: 1.0
+backoff_max_s: 30.0
+# Finished runs kept on the device per stage (for debugging).
+keep_runs: 3

@@ -1,4 +1,20 @@
 # Device-bound stages run in place on this machine.
 kind: local
+# SSH host alias of the device (unused when local).
+host: ""
 # Memory the device may use for the policy at inference (the seed's Orin Nano: 8 GB shared).
 memory_budget_mb: 8192
+# The remote-only keys (see conf/device/jetson.yaml) keep their defaults here so that
+# `-S device.kind=ssh -S device.host=…` works without switching the group.
+ssh_config: ""
+ssh_options: []
+host_key_checking: "yes"
+connect_timeout_s: 10
+keepalive_s: 10
+workdir: edgeflow
+python: python3
+venv: venv
+retries: 4
+backoff_s: 1.0
+backoff_max_s: 30.0
+keep_runs: 3

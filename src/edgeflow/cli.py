@@ -18,6 +18,7 @@ from edgeflow.core.entry import run_main
 # Modules that add subcommands: each defines add_parser(subparsers). Keep their imports light.
 COMMAND_MODULES = [
     "edgeflow.core.cli_config",
+    "edgeflow.remote.cli",
 ]
 
 

@@ -73,9 +73,13 @@ def stage_main(
     fn: Callable[[C, argparse.Namespace], None],
     *,
     item_arg: str | None = None,
+    device_bound: bool | None = None,
 ) -> None:
     """Entry point for ``stages/<name>.py``: parse ``--params`` (and a matrix item), load the typed
-    config, call ``fn(cfg, args)``, and turn EdgeflowErrors into one line and exit code 2."""
+    config, call ``fn(cfg, args)``, and turn EdgeflowErrors into one line and exit code 2.
+
+    A device-bound stage (``device_bound``, default: listed in ``edgeflow.pipeline.DEVICE_STAGES``)
+    runs on the device instead when ``device.kind`` is remote (``edgeflow.remote.dispatch``)."""
 
     def _main() -> None:
         p = argparse.ArgumentParser(prog=f"stages/{stage.replace('-', '_')}.py", description=f"DVC stage {stage}")
@@ -84,6 +88,19 @@ def stage_main(
             p.add_argument(item_arg, help=f"matrix item of {stage}")
         args = p.parse_args()
         cfg = load_stage_config(cfg_cls, args.params)
+        if device_bound if device_bound is not None else _is_device_stage(stage):
+            from edgeflow.remote.dispatch import maybe_run_on_device
+
+            if maybe_run_on_device(stage, cfg, args):
+                return
         fn(cfg, args)
 
     run_main(_main, prog=stage)
+
+
+def _is_device_stage(stage: str) -> bool:
+    try:
+        from edgeflow.pipeline import DEVICE_STAGES
+    except ImportError:
+        return False
+    return stage.split("@")[0] in DEVICE_STAGES

@@ -1,0 +1,560 @@
+"""The device half of edgeflow's remote execution: one self-contained file, standard library only.
+
+The host runs it over SSH as ``<python> -c <this file's source> <command>`` (the source travels with
+every call, so the device always runs the host's version and needs nothing installed to be probed or
+set up). Requests come as JSON on stdin; answers are lines on stdout:
+
+    R<json>              the result (last line)
+    X<json>              an error the host shows the user ({"kind": …, "message": …}; exit status 3)
+    L<offset>\\t<text>   a log line of the remote stage (offset: bytes of its log read so far)
+    F<json>              a file frame header ({"path", "offset", "size"}), followed by the raw bytes
+
+Commands: ``probe`` (what `edgeflow device check` reports), ``have`` (which blobs the content store
+already holds, and partial ones' sizes), ``put`` (receive blobs, resuming partial ones; each is
+sha256-checked before it is renamed into the store), ``run`` (materialise a run folder from the store
+and start the stage under a detached supervisor, or re-attach to it after a dropped connection, and
+follow its log), ``ls`` / ``get`` (list and send a finished run's outputs, resuming at an offset),
+``install`` (create the device venv and pip-install wheels from the store).
+
+Runs on Python 3.10 with nothing but the standard library; it never imports edgeflow, torch or mlflow.
+"""
+
+import contextlib
+import errno
+import hashlib
+import json
+import os
+import platform
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+PROTOCOL = 1
+_CHUNK = 1 << 20
+
+
+class AgentError(Exception):
+    def __init__(self, kind, message):
+        super().__init__(message)
+        self.kind = kind
+
+
+def _emit(tag, payload):
+    out = sys.stdout.buffer
+    out.write(tag.encode() + json.dumps(payload, sort_keys=True).encode() + b"\n")
+    out.flush()
+
+
+def _path(p):
+    """A device path as the host wrote it: ``~/`` is the login's home, relative is from the login dir."""
+    return os.path.expanduser(p) if p.startswith("~") else p
+
+
+def _read_request():
+    data = sys.stdin.buffer.readline()
+    if not data:
+        raise AgentError("protocol", "empty request")
+    return json.loads(data)
+
+
+def _sha256(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(_CHUNK), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _disk_full(where, exc):
+    try:
+        free = shutil.disk_usage(where).free
+    except OSError:
+        free = -1
+    return AgentError(
+        "disk_full", f"the device's disk is full at {where} ({free / 1e6:.1f} MB free): {exc.strerror}"
+    )
+
+
+def _write_text(path, text):
+    tmp = f"{path}.tmp-{os.getpid()}"
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def _write_json(path, data):
+    tmp = f"{path}.tmp-{os.getpid()}"
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump(data, f, sort_keys=True)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------------------------------------- probe
+
+
+def _version(dist):
+    try:
+        from importlib import metadata
+
+        return metadata.version(dist)
+    except Exception:
+        return None
+
+
+def _meminfo():
+    out = {}
+    with contextlib.suppress(OSError), open("/proc/meminfo", encoding="ascii") as f:
+        for line in f:
+            key, _, rest = line.partition(":")
+            if key in ("MemTotal", "MemAvailable", "SwapTotal", "SwapFree"):
+                out[key] = int(rest.split()[0]) // 1024  # kB → MB
+    return {
+        "total_mb": out.get("MemTotal"),
+        "available_mb": out.get("MemAvailable"),
+        "swap_total_mb": out.get("SwapTotal"),
+        "swap_free_mb": out.get("SwapFree"),
+    }
+
+
+def _read_text(path):
+    try:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            return f.read().strip("\0\n ")
+    except OSError:
+        return None
+
+
+def probe(req):
+    import importlib.util
+
+    info = {
+        "protocol": PROTOCOL,
+        "python": platform.python_version(),
+        "python_executable": sys.executable,
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "hostname": platform.node(),
+        "cpu_count": os.cpu_count(),
+        "memory": _meminfo(),
+        "tegrastats": shutil.which("tegrastats")
+        or ("/usr/bin/tegrastats" if os.path.exists("/usr/bin/tegrastats") else None),
+        "jetson_model": _read_text("/proc/device-tree/model"),
+        "l4t_release": (_read_text("/etc/nv_tegra_release") or "").splitlines()[0:1] or None,
+        "edgeflow": _version("edgeflow"),
+        "packages": {
+            d: _version(d)
+            for d in (
+                "numpy",
+                "onnx",
+                "onnxruntime",
+                "onnxruntime-gpu",
+                "tensorrt",
+                "opencv-python-headless",
+                "PyGObject",
+                "psutil",
+                "pyyaml",
+            )
+        },
+        "torch_importable": importlib.util.find_spec("torch") is not None,
+        "lerobot_importable": importlib.util.find_spec("lerobot") is not None,
+        "gst_launch": shutil.which("gst-launch-1.0"),
+    }
+    workdir = _path(req.get("workdir") or ".")
+    probe_dir = workdir if os.path.isdir(workdir) else os.path.dirname(os.path.abspath(workdir)) or "/"
+    with contextlib.suppress(OSError):
+        info["disk_free_mb"] = shutil.disk_usage(probe_dir).free // 1_000_000
+    # Imports that answer "which backends work here" (each in isolation: one broken package must not
+    # hide the others).
+    try:
+        import onnxruntime as ort
+
+        info["onnxruntime_providers"] = list(ort.get_available_providers())
+    except Exception as exc:
+        info["onnxruntime_providers"] = None
+        info["onnxruntime_error"] = f"{type(exc).__name__}: {exc}"
+    try:
+        import tensorrt as trt
+
+        info["tensorrt"] = trt.__version__
+    except Exception:
+        info["tensorrt"] = None
+    try:
+        import gi
+
+        gi.require_version("Gst", "1.0")
+        from gi.repository import Gst
+
+        Gst.init(None)
+        info["gstreamer"] = Gst.version_string()
+        info["gstreamer_appsink"] = Gst.ElementFactory.find("appsink") is not None
+    except Exception as exc:
+        info["gstreamer"] = None
+        info["gstreamer_error"] = f"{type(exc).__name__}: {exc}"[:200]
+    try:
+        import cv2
+
+        build = cv2.getBuildInformation()
+        info["opencv"] = cv2.__version__
+        info["opencv_gstreamer"] = any("GStreamer" in ln and "YES" in ln for ln in build.splitlines())
+    except Exception:
+        info["opencv"] = None
+    return info
+
+
+# ------------------------------------------------------------------------------------- content store
+
+
+def _store(workdir):
+    d = os.path.join(_path(workdir), "store")
+    try:
+        os.makedirs(d, exist_ok=True)
+    except OSError as exc:
+        if exc.errno == errno.ENOSPC:
+            raise _disk_full(_path(workdir), exc) from exc
+        raise AgentError("workdir", f"cannot create the device work folder {d}: {exc.strerror}") from exc
+    return d
+
+
+def have(req):
+    store = _store(req["workdir"])
+    complete, partial = [], {}
+    for sha in req["shas"]:
+        if os.path.exists(os.path.join(store, sha)):
+            complete.append(sha)
+        else:
+            with contextlib.suppress(OSError):
+                partial[sha] = os.path.getsize(os.path.join(store, ".part-" + sha))
+    return {"complete": complete, "partial": partial, "free_bytes": shutil.disk_usage(store).free}
+
+
+def put(req):
+    """Receive frames ``F{"sha", "size", "offset"}`` + bytes until ``{"end": true}``."""
+    store = _store(req["workdir"])
+    src = sys.stdin.buffer
+    stored = 0
+    while True:
+        line = src.readline()
+        if not line:
+            raise AgentError("protocol", "transfer ended early")  # the connection dropped: host retries
+        head = json.loads(line)
+        if head.get("end"):
+            return {"stored": stored}
+        sha, size, offset = head["sha"], head["size"], head["offset"]
+        part = os.path.join(store, ".part-" + sha)
+        final = os.path.join(store, sha)
+        try:
+            with open(part, "ab") as f:
+                if f.tell() < offset:
+                    raise AgentError("protocol", f"resume offset {offset} beyond partial blob {sha[:12]}")
+                f.truncate(offset)
+                f.seek(offset)
+                left = size - offset
+                while left > 0:
+                    block = src.read(min(_CHUNK, left))
+                    if not block:
+                        raise AgentError("protocol", "transfer ended early")
+                    f.write(block)
+                    left -= len(block)
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as exc:
+            if exc.errno == errno.ENOSPC:
+                with contextlib.suppress(OSError):
+                    os.unlink(part)
+                raise _disk_full(store, exc) from exc
+            raise
+        if _sha256(part) != sha:
+            os.unlink(part)
+            raise AgentError(
+                "corrupt", f"blob {sha[:12]} arrived corrupted (sha256 mismatch); it will be resent"
+            )
+        os.chmod(part, 0o444)
+        os.replace(part, final)
+        stored += 1
+
+
+def _materialise(store, tree, dest):
+    """Fill ``dest`` with ``tree`` (relative path → sha256) from the store: hard links, else copies."""
+    tmp = f"{dest}.tmp-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        for rel, sha in sorted(tree.items()):
+            if rel.startswith("/") or ".." in rel.split("/"):
+                raise AgentError("protocol", f"refusing path outside the run folder: {rel!r}")
+            target = os.path.join(tmp, rel)
+            os.makedirs(os.path.dirname(target), exist_ok=True)
+            blob = os.path.join(store, sha)
+            if not os.path.exists(blob):
+                raise AgentError("missing", f"blob {sha[:12]} for {rel} is not in the device store")
+            try:
+                os.link(blob, target)
+            except OSError:
+                shutil.copyfile(blob, target)
+        os.replace(tmp, dest)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if exc.errno == errno.ENOSPC:
+            raise _disk_full(os.path.dirname(dest), exc) from exc
+        raise
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+# ----------------------------------------------------------------------------------------------- run
+
+
+def _pid_alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    # A zombie is not alive; /proc tells (Linux).
+    stat = _read_text(f"/proc/{pid}/stat")
+    return not (stat and stat.rsplit(")", 1)[-1].split()[0] == "Z")
+
+
+def _prune_runs(runs, prefix, keep, current):
+    names = sorted(
+        (n for n in os.listdir(runs) if n.startswith(prefix) and n != current and ".tmp-" not in n),
+        key=lambda n: os.path.getmtime(os.path.join(runs, n)),
+    )
+    finished = [n for n in names if os.path.exists(os.path.join(runs, n, "exit.json"))]
+    for name in finished[: max(0, len(finished) - keep)]:
+        shutil.rmtree(os.path.join(runs, name), ignore_errors=True)
+
+
+def run(req):
+    workdir = _path(req["workdir"])
+    store = _store(workdir)
+    runs = os.path.join(workdir, "runs")
+    os.makedirs(runs, exist_ok=True)
+    run_dir = os.path.join(runs, req["run"])
+    if not os.path.isdir(run_dir):
+        _materialise(store, req["tree"], run_dir)
+        _write_json(os.path.join(run_dir, "spec.json"), {"argv": req["argv"], "env": req.get("env", {})})
+        _prune_runs(runs, req["stage_prefix"], req.get("keep_runs", 3), req["run"])
+    if not os.path.exists(os.path.join(run_dir, "exit.json")):
+        _ensure_started(run_dir)
+    return _follow(run_dir, req.get("offset", 0))
+
+
+def _ensure_started(run_dir):
+    started = os.path.join(run_dir, "started")
+    try:
+        fd = os.open(started, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    except FileExistsError:
+        return  # a supervisor owns this run (or did: _follow notices a dead one)
+    os.close(fd)
+    # Double fork: the supervisor is re-parented away from this SSH session at once, so a dropped
+    # connection (or a killed sshd) does not take the running stage with it.
+    sys.stdout.flush()
+    child = os.fork()
+    if child == 0:
+        try:
+            os.setsid()
+            if os.fork() == 0:
+                devnull = os.open(os.devnull, os.O_RDWR)
+                for fd in (0, 1, 2):
+                    os.dup2(devnull, fd)
+                _supervise(run_dir)
+        finally:
+            os._exit(0)
+    os.waitpid(child, 0)
+    for _ in range(200):
+        if os.path.exists(os.path.join(run_dir, "supervisor.pid")):
+            return
+        time.sleep(0.01)
+
+
+def _supervise(run_dir):
+    with open(os.path.join(run_dir, "spec.json"), encoding="utf-8") as f:
+        spec = json.load(f)
+    _write_text(os.path.join(run_dir, "supervisor.pid"), str(os.getpid()))
+    env = dict(os.environ)
+    env.update(spec.get("env", {}))
+    env["PYTHONPATH"] = os.path.join(run_dir, "src")
+    rc = 127
+    with open(os.path.join(run_dir, "stage.log"), "ab", buffering=0) as log:
+        try:
+            rc = subprocess.call(
+                spec["argv"],
+                cwd=run_dir,
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+            )
+        except OSError as exc:
+            log.write(f"edgeflow device agent: cannot start {spec['argv'][0]}: {exc}\n".encode())
+        if rc < 0:
+            with contextlib.suppress(ValueError):
+                log.write(
+                    f"edgeflow device agent: the stage was killed by {signal.Signals(-rc).name}\n".encode()
+                )
+    _write_json(os.path.join(run_dir, "exit.json"), {"returncode": rc, "finished_unix_s": time.time()})
+
+
+def _follow(run_dir, offset):
+    """Stream the stage's log from ``offset`` until its exit status is written."""
+    log_path = os.path.join(run_dir, "stage.log")
+    exit_path = os.path.join(run_dir, "exit.json")
+    pid_path = os.path.join(run_dir, "supervisor.pid")
+    out = sys.stdout.buffer
+    pending = b""
+    dead_checks = 0
+    while True:
+        finished = os.path.exists(exit_path)
+        with contextlib.suppress(FileNotFoundError), open(log_path, "rb") as f:
+            f.seek(offset + len(pending))
+            pending += f.read()
+        *lines, rest = pending.split(b"\n")
+        for line in lines:
+            offset += len(line) + 1
+            out.write(b"L%d\t" % offset + line.replace(b"\r", b"") + b"\n")
+        pending = rest
+        if finished:
+            if pending:
+                offset += len(pending)
+                out.write(b"L%d\t" % offset + pending + b"\n")
+            out.flush()
+            with open(exit_path, encoding="utf-8") as f:
+                status = json.load(f)
+            status["log_bytes"] = offset
+            return status
+        out.flush()
+        pid_text = _read_text(pid_path)
+        if pid_text and not _pid_alive(int(pid_text)) and not os.path.exists(exit_path):
+            dead_checks += 1
+            if dead_checks > 3:
+                raise AgentError(
+                    "supervisor",
+                    "the stage's supervisor on the device died without an exit status "
+                    "(device rebooted or out of memory?)",
+                )
+        time.sleep(0.05)
+
+
+# ------------------------------------------------------------------------------------------- outputs
+
+
+def ls(req):
+    run_dir = _path(req["run_dir"])
+    outs = {}
+    for rel in req["outs"]:
+        d = os.path.join(run_dir, rel)
+        if not os.path.isdir(d):
+            outs[rel] = {"exists": False}
+            continue
+        files = {}
+        for root, dirs, names in os.walk(d):
+            dirs.sort()
+            for name in sorted(names):
+                p = os.path.join(root, name)
+                files[os.path.relpath(p, d).replace(os.sep, "/")] = os.path.getsize(p)
+        manifest = os.path.join(d, "manifest.json")
+        entry = {"exists": True, "files": files}
+        if os.path.isfile(manifest):
+            entry["manifest_sha256"] = _sha256(manifest)
+        outs[rel] = entry
+    return {"outs": outs}
+
+
+def get(req):
+    run_dir = _path(req["run_dir"])
+    out = sys.stdout.buffer
+    for rel, offset in req["files"]:
+        if rel.startswith("/") or ".." in rel.split("/"):
+            raise AgentError("protocol", f"refusing path outside the run folder: {rel!r}")
+        p = os.path.join(run_dir, rel)
+        size = os.path.getsize(p)
+        offset = min(offset, size)
+        out.write(b"F" + json.dumps({"path": rel, "offset": offset, "size": size}).encode() + b"\n")
+        with open(p, "rb") as f:
+            f.seek(offset)
+            left = size - offset
+            while left > 0:
+                block = f.read(min(_CHUNK, left))
+                out.write(block)
+                left -= len(block)
+    out.flush()
+    return {"sent": len(req["files"])}
+
+
+# ------------------------------------------------------------------------------------------- install
+
+
+def install(req):
+    """Create the venv with the device's Python if missing; pip-install the given wheels into it."""
+    workdir = _path(req["workdir"])
+    store = _store(workdir)
+    venv = _path(req["venv"])
+    wheels_dir = os.path.join(workdir, "wheels")
+    tmp_tree = {name: sha for name, sha in req["wheels"].items()}
+    shutil.rmtree(wheels_dir, ignore_errors=True)
+    _materialise(store, tmp_tree, wheels_dir)
+    steps = []
+    if not os.path.exists(os.path.join(venv, "bin", "python")):
+        steps.append([_path(req["python"]), "-m", "venv", venv])
+    py = os.path.join(venv, "bin", "python")
+    pip = [py, "-m", "pip", "install", "--disable-pip-version-check", "--no-input"]
+    if req.get("offline"):
+        pip += ["--no-index", "--find-links", wheels_dir]
+    main_wheel = os.path.join(wheels_dir, req["edgeflow_wheel"])
+    steps.append(pip + [main_wheel + "[" + req.get("extras", "device") + "]"])
+    # Same version, new code: reinstall edgeflow itself without touching its dependencies.
+    steps.append(pip + ["--no-deps", "--force-reinstall", main_wheel])
+    out = sys.stdout.buffer
+    for argv in steps:
+        out.write(b"L0\t$ " + " ".join(argv).encode() + b"\n")
+        out.flush()
+        env = dict(os.environ, PIP_CONFIG_FILE=os.devnull) if req.get("offline") else None
+        proc = subprocess.Popen(
+            argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env
+        )
+        tail = []
+        for line in proc.stdout:
+            out.write(b"L0\t" + line.rstrip(b"\n") + b"\n")
+            out.flush()
+            tail = (tail + [line.decode(errors="replace").strip()])[-5:]
+        if proc.wait() != 0:
+            kind = "disk_full" if any("No space left" in t for t in tail) else "install"
+            hint = " (Debian/JetPack: apt-get install python3-venv)" if "ensurepip" in " ".join(tail) else ""
+            raise AgentError(
+                kind, f"`{' '.join(argv[:4])} …` failed on the device{hint}: {tail[-1] if tail else ''}"
+            )
+    return {"venv": venv, "python": py}
+
+
+COMMANDS = {"probe": probe, "have": have, "put": put, "run": run, "ls": ls, "get": get, "install": install}
+
+
+def main(argv):
+    try:
+        if not argv or argv[0] not in COMMANDS:
+            raise AgentError("protocol", f"unknown agent command {argv[:1]}; known: {', '.join(COMMANDS)}")
+        req = _read_request()
+        result = COMMANDS[argv[0]](req)
+        _emit("R", result)
+        return 0
+    except AgentError as exc:
+        _emit("X", {"kind": exc.kind, "message": str(exc)})
+        return 3
+    except BrokenPipeError:
+        return 4  # the host went away; it retries and resumes
+    except OSError as exc:
+        if exc.errno == errno.ENOSPC:
+            _emit("X", {"kind": "disk_full", "message": f"the device's disk is full: {exc}"})
+        else:
+            _emit("X", {"kind": "os", "message": f"{type(exc).__name__}: {exc}"})
+        return 3
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

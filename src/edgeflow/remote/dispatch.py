@@ -1,0 +1,344 @@
+"""Run a device-bound stage on the device, so that DVC sees an ordinary local stage.
+
+``edgeflow.core.stage.stage_main`` calls :func:`maybe_run_on_device` for device-bound stages. When
+``device.kind`` is ``ssh`` it:
+
+1. reads the stage's ``deps`` and ``outs`` from ``dvc.yaml`` (DVC's own parser: matrix items and
+   ``${}`` resolved);
+2. sends the run's tree — ``params.yaml``, the stage script, the ``edgeflow`` package this process
+   runs, and the data deps — into the device's content store (blobs the device holds are skipped by
+   sha256; a partial blob resumes at its size);
+3. runs the same stage script there with the device venv's Python, ``EDGEFLOW_ON_DEVICE=1`` (so it
+   runs in place) and ``EDGEFLOW_TRACKING=0``, under a supervisor that outlives a dropped connection,
+   and streams its log here with a ``[device] `` prefix;
+4. fetches each out into a temporary sibling (``artifacts/.tmp-<name>-remote-<pid>``), checks every
+   file against the remote manifest's sha256 and that nothing else is there, then renames it into
+   place — an out is either the verified whole or untouched;
+5. records the host's MLflow run for the stage with the returned ``metrics.json``.
+
+Transient SSH failures are retried with backoff at every step; each step resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import secrets
+import shlex
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import edgeflow
+from edgeflow.core.artifacts import MANIFEST, clean_stale_tmp, read_json, sha256_file, verify_manifest
+from edgeflow.core.config import from_dict, read_params, to_dict
+from edgeflow.core.errors import ConfigError, DataError
+from edgeflow.remote.config import DeviceConfig
+from edgeflow.remote.session import DeviceSession, LogTail, blob_index
+from edgeflow.remote.ssh import RemoteStageError
+
+log = logging.getLogger("edgeflow.remote")
+
+ON_DEVICE_ENV = "EDGEFLOW_ON_DEVICE"
+# Environment variables forwarded to the remote stage when set here.
+_FORWARD_ENV = ("EDGEFLOW_LOG_LEVEL", "OMP_NUM_THREADS", "DVC_EXP_NAME")
+
+
+@dataclass(frozen=True)
+class StageSpec:
+    """What a DVC stage reads and writes, as dvc.yaml says (paths relative to the repo root)."""
+
+    # DVC's address of the stage, matrix item included (build-engine@int8).
+    address: str
+    # Its resolved command.
+    cmd: str
+    # dvc.yaml deps (files or folders).
+    deps: tuple[str, ...]
+    # dvc.yaml outs (each a folder the stage frame writes atomically, with a manifest).
+    outs: tuple[str, ...]
+
+
+def device_config(cfg: Any, params_path: str | os.PathLike[str]) -> DeviceConfig:
+    """The stage's ``device`` section: from its config if it reads one, else from params.yaml."""
+    dev = getattr(cfg, "device", None)
+    if isinstance(dev, DeviceConfig):
+        return dev
+    params = read_params(params_path)
+    return from_dict(DeviceConfig, params.get("device") or {}, prefix="device")
+
+
+def maybe_run_on_device(stage: str, cfg: Any, args: argparse.Namespace) -> bool:
+    """Run the stage on the remote device if ``device.kind`` says so; False when it runs here."""
+    if os.environ.get(ON_DEVICE_ENV) == "1":
+        return False
+    device = device_config(cfg, args.params)
+    if not device.is_remote:
+        return False
+    run_on_device(stage, cfg, device, params_path=Path(args.params), argv=sys.argv)
+    return True
+
+
+def find_stage(stage: str, argv: list[str], root: Path) -> StageSpec:
+    """The dvc.yaml stage this process is (matched by name, then by its command's arguments)."""
+    try:
+        from dvc.repo import Repo
+    except ImportError as exc:  # the host side always has DVC
+        raise ConfigError(f"running {stage} on a remote device needs DVC on the host ({exc})") from exc
+    if not (root / "dvc.yaml").is_file():
+        raise ConfigError(
+            f"{root}/dvc.yaml not found: run device-bound stages from the repo root (dvc repro)"
+        )
+    repo = Repo(str(root))
+    try:
+        found = [s for s in repo.index.stages if s.name == stage or s.name.startswith(f"{stage}@")]
+    finally:
+        repo.close()
+    if not found:
+        raise ConfigError(f"stage {stage!r} is not in dvc.yaml; stages: add it before running it on a device")
+    if len(found) > 1:
+        mine = [s for s in found if shlex.split(s.cmd or "")[2:] == argv[1:]]
+        if len(mine) != 1:
+            raise ConfigError(
+                f"cannot tell which of {', '.join(s.addressing for s in found)} this is "
+                f"(arguments {argv[1:]}); run it through dvc repro"
+            )
+        found = mine
+    s = found[0]
+    return StageSpec(
+        address=s.addressing,
+        cmd=s.cmd,
+        deps=tuple(d.def_path for d in s.deps),
+        outs=tuple(o.def_path for o in s.outs),
+    )
+
+
+def _inside(path: str, root: Path) -> Path:
+    p = (root / path).resolve()
+    if not p.is_relative_to(root.resolve()):
+        raise ConfigError(f"{path}: outside the repo; a remote stage can only read and write inside it")
+    return p
+
+
+def build_tree(spec: StageSpec, script: Path, params_path: Path, root: Path) -> dict[str, Path | bytes]:
+    """Run-relative path → local file (data) or bytes (code, params) of everything the device needs.
+
+    Code and params are read once, here: what the device runs is this snapshot even if someone edits
+    the checkout meanwhile.
+    """
+    tree: dict[str, Path | bytes] = {"params.yaml": params_path.read_bytes()}
+    # The code: the edgeflow package this very process runs (whatever dvc.yaml lists of it), and the script.
+    pkg = Path(edgeflow.__file__).resolve().parent
+    for p in sorted(pkg.rglob("*")):
+        if p.is_file() and "__pycache__" not in p.parts and p.suffix not in (".pyc", ".pyo"):
+            tree[f"src/edgeflow/{p.relative_to(pkg).as_posix()}"] = p.read_bytes()
+    tree[script.relative_to(root.resolve()).as_posix()] = script.read_bytes()
+    outs = [_inside(o, root) for o in spec.outs]
+    for dep in spec.deps:
+        if dep.startswith("src/") or dep == "params.yaml":
+            continue
+        p = _inside(dep, root)
+        if any(p == o or p.is_relative_to(o) for o in outs):
+            continue
+        rel = p.relative_to(root.resolve()).as_posix()
+        if rel in tree:
+            continue
+        if p.is_file():
+            tree[rel] = p
+        elif p.is_dir():
+            for f in sorted(p.rglob("*")):
+                if f.is_file() and "__pycache__" not in f.parts:
+                    tree[f.relative_to(root.resolve()).as_posix()] = f
+        else:
+            raise DataError(f"{dep}: dependency of {spec.address} is missing; run its producing stage first")
+    return tree
+
+
+def _slug(address: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in address)
+
+
+def run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: Path, argv: list[str]) -> None:
+    """Send, run, fetch, verify and promote one stage execution on ``device`` (see module docs)."""
+    from edgeflow.tracking import stage_run
+
+    root = Path.cwd()
+    script = _inside(argv[0], root)
+    spec = find_stage(stage, argv, root)
+    params = to_dict(cfg)
+    paths = params.get("paths", {})
+    if str(paths.get("artifacts", "artifacts")).startswith("/"):
+        raise ConfigError("paths.artifacts must be relative to run stages on a remote device")
+    experiment = params.get("base", {}).get("experiment", "edgeflow")
+    started = time.time()
+    tree = build_tree(spec, script, params_path, root)
+    rel_to_sha, blobs = blob_index(tree)
+    data_inputs = {
+        d: root / d for d in spec.deps if not d.startswith(("src/", "stages/")) and d != "params.yaml"
+    }
+    session = DeviceSession(device)
+    outs = [Path(o) for o in spec.outs]
+    staging: dict[Path, Path] = {}
+    try:
+        with stage_run(spec.address, experiment=experiment, params=params, inputs=data_inputs) as tracker:
+            tracker.set_tags({"device.kind": device.kind, "device.host": device.host})
+            log.info("running %s on device %s", spec.address, device.host)
+            session.push(blobs)
+            pushed = time.time()
+            run_name = f"{_slug(spec.address)}-{time.strftime('%Y%m%dT%H%M%S')}-{secrets.token_hex(4)}"
+            run_dir = f"{device.workdir.rstrip('/')}/runs/{run_name}"
+            env = {ON_DEVICE_ENV: "1", "EDGEFLOW_TRACKING": "0", "PYTHONUNBUFFERED": "1"}
+            env.update({k: os.environ[k] for k in _FORWARD_ENV if k in os.environ})
+            remote_argv = [
+                device.venv_python,
+                script.relative_to(root.resolve()).as_posix(),
+                "--params",
+                "params.yaml",
+                *_item_args(argv),
+            ]
+            tail = LogTail()
+            status = session.run_stage(
+                {
+                    "workdir": device.workdir,
+                    "run": run_name,
+                    "stage_prefix": f"{_slug(spec.address)}-",
+                    "tree": rel_to_sha,
+                    "argv": remote_argv,
+                    "env": env,
+                    "keep_runs": device.keep_runs,
+                },
+                tail,
+            )
+            ran = time.time()
+            if status.get("returncode") != 0:
+                for line in list(tail.lines)[-12:]:
+                    log.error("[device] %s", line)
+                raise RemoteStageError(
+                    f"{spec.address} failed on device '{device.host}' (exit {status.get('returncode')}): "
+                    f"{tail.last_error()} (remote run folder: {run_dir})"
+                )
+            listing = session.list_outputs(run_dir, list(spec.outs))
+            for out in outs:
+                clean_stale_tmp(out)
+                staging[out] = out.parent / f".tmp-{out.name}-remote-{os.getpid()}"
+            _fetch_verified(session, run_dir, spec, listing, staging)
+            manifests = {out: read_json(staging[out] / MANIFEST) for out in outs}
+            for out in outs:
+                _promote(staging.pop(out), out)
+            for out, manifest in manifests.items():
+                if (out / "metrics.json").is_file():
+                    tracker.log_metrics(read_json(out / "metrics.json"))
+                versions = manifest.get("versions", {})
+                tracker.set_tags(
+                    {
+                        "device.python": str(versions.get("python", "")),
+                        "device.hostname": str(manifest.get("host", {}).get("hostname", "")),
+                    }
+                )
+            done = time.time()
+            tracker.log_metrics(
+                {
+                    "remote": {
+                        "send_s": pushed - started,
+                        "run_s": ran - pushed,
+                        "fetch_s": done - ran,
+                        "sent_bytes": session.bytes_sent,
+                        "fetched_bytes": session.bytes_fetched,
+                        "ssh_retries": session.client.retries_used,
+                    }
+                }
+            )
+            log.info(
+                "%s done on %s: sent %.1f MB, fetched %.1f MB, %d retr%s, %.1f s",
+                spec.address,
+                device.host,
+                session.bytes_sent / 1e6,
+                session.bytes_fetched / 1e6,
+                session.client.retries_used,
+                "y" if session.client.retries_used == 1 else "ies",
+                done - started,
+            )
+    finally:
+        for tmp in staging.values():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _item_args(argv: list[str]) -> list[str]:
+    """The stage script's own arguments minus ``--params`` (the device gets params.yaml at its root)."""
+    out, skip = [], False
+    for a in argv[1:]:
+        if skip:
+            skip = False
+            continue
+        if a == "--params":
+            skip = True
+            continue
+        if a.startswith("--params="):
+            continue
+        out.append(a)
+    return out
+
+
+def _fetch_verified(
+    session: DeviceSession, run_dir: str, spec: StageSpec, listing: dict[str, Any], staging: dict[Path, Path]
+) -> None:
+    """Fetch every out into its staging folder and check it against the remote manifest."""
+    for out_rel in spec.outs:
+        entry = listing.get(out_rel, {})
+        if not entry.get("exists"):
+            raise RemoteStageError(
+                f"{spec.address} ran on device '{session.device.host}' but wrote no {out_rel}"
+            )
+        if "manifest_sha256" not in entry:
+            raise DataError(
+                f"{out_rel} on the device has no {MANIFEST}: is {spec.address} written with the stage frame?"
+            )
+    for out_rel in spec.outs:
+        entry = listing[out_rel]
+        dest = staging[Path(out_rel)]
+        files = {f"{out_rel}/{rel}": (size, dest / rel) for rel, size in entry["files"].items()}
+        for attempt in range(2):
+            session.pull(run_dir, files)
+            if sha256_file(dest / MANIFEST) != entry["manifest_sha256"]:
+                bad = [MANIFEST]
+            else:
+                manifest = read_json(dest / MANIFEST)
+                extra = sorted(set(entry["files"]) - set(manifest["files"]) - {MANIFEST})
+                if extra:
+                    raise DataError(
+                        f"{out_rel} on the device holds files its manifest does not list ({extra[0]} …); "
+                        "nothing was written to artifacts/"
+                    )
+                bad = verify_manifest(dest)
+            if not bad:
+                break
+            if attempt == 0:  # damaged in transit? fetch those files once more from scratch
+                log.warning(
+                    "%s: %d file(s) failed the sha256 check (%s); fetching them again",
+                    out_rel,
+                    len(bad),
+                    bad[0],
+                )
+                for rel in bad:
+                    (dest / rel).unlink(missing_ok=True)
+                continue
+            raise DataError(
+                f"{out_rel}/{bad[0]} from device '{session.device.host}' does not match the sha256 in its "
+                f"remote manifest ({len(bad)} file(s)); the device copy is corrupt — nothing was written to "
+                "artifacts/; rerun the stage"
+            )
+
+
+def _promote(tmp: Path, out: Path) -> None:
+    """Rename the verified staging folder into place (the old out, if any, goes aside first)."""
+    old = None
+    if out.exists():
+        old = out.parent / f".tmp-{out.name}-old-{os.getpid()}"
+        os.replace(out, old)
+    os.replace(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+    log.info("wrote %s (verified against the device's manifest)", out)

@@ -1,0 +1,188 @@
+"""``edgeflow device check`` and ``edgeflow device setup``: what the device has, and giving it the
+device runtime (a venv with edgeflow's wheel and only its ``device`` extra: no torch, no lerobot)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import edgeflow
+from edgeflow.core.artifacts import sha256_file
+from edgeflow.remote.config import DeviceConfig
+from edgeflow.remote.session import AgentError, AgentStream, DeviceSession, LogTail
+from edgeflow.remote.ssh import DeviceError
+
+log = logging.getLogger("edgeflow.remote")
+
+MIN_PYTHON = (3, 10)
+
+
+def source_root() -> Path:
+    """The checkout edgeflow runs from (the folder holding pyproject.toml above ``src/edgeflow``)."""
+    root = Path(edgeflow.__file__).resolve().parents[2]
+    if not (root / "pyproject.toml").is_file():
+        raise DeviceError(
+            f"edgeflow is not running from a source checkout ({root}); run device setup from one"
+        )
+    return root
+
+
+def build_wheel(dest: Path) -> Path:
+    """Build edgeflow's wheel (``pip wheel --no-deps``) from a copy of the checkout into ``dest``."""
+    root = source_root()
+    with tempfile.TemporaryDirectory(prefix="edgeflow-wheel-") as tmp:
+        # A copy, so the shared work tree gets no build/ or *.egg-info.
+        for name in ("pyproject.toml", "README.md"):
+            if (root / name).exists():
+                shutil.copy2(root / name, Path(tmp) / name)
+        shutil.copytree(
+            root / "src", Path(tmp) / "src", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info")
+        )
+        proc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pip",
+                "wheel",
+                "-q",
+                "--no-deps",
+                "--no-build-isolation",
+                "-w",
+                str(dest),
+                tmp,
+            ],
+            capture_output=True,
+            text=True,
+        )
+        if proc.returncode != 0:
+            raise DeviceError(
+                f"building edgeflow's wheel failed: {(proc.stderr or proc.stdout).strip()[-300:]}"
+            )
+    wheels = sorted(dest.glob("edgeflow-*.whl"))
+    if not wheels:
+        raise DeviceError(f"pip wheel wrote no edgeflow wheel into {dest}")
+    return wheels[-1]
+
+
+def probe(device: DeviceConfig, python: str | None = None) -> dict[str, Any]:
+    """The device agent's probe, run with ``python`` (default: the device venv's)."""
+    session = DeviceSession(device, python=python)
+    return session.client.retrying(
+        "probing the device", lambda _: session.call("probe", {"workdir": device.workdir})
+    )
+
+
+def check_device(device: DeviceConfig) -> dict[str, Any]:
+    """What `edgeflow device check` reports: the system Python's and (when set up) the venv's view."""
+    system = probe(device, python=device.python)
+    report: dict[str, Any] = {"host": device.host, "workdir": device.workdir, "system": system}
+    try:
+        report["venv"] = probe(device)
+    except DeviceError as exc:
+        report["venv"] = None
+        report["venv_error"] = str(exc)
+    venv = report["venv"] or {}
+    mem = system.get("memory", {})
+    report["summary"] = {
+        "python": system.get("python"),
+        "python_ok": tuple(int(x) for x in str(system.get("python", "0.0")).split(".")[:2]) >= MIN_PYTHON,
+        "edgeflow": venv.get("edgeflow"),
+        "onnxruntime": (venv.get("packages") or {}).get("onnxruntime"),
+        "onnxruntime_providers": venv.get("onnxruntime_providers"),
+        "tensorrt": venv.get("tensorrt") or system.get("tensorrt"),
+        "gstreamer": venv.get("gstreamer") or system.get("gstreamer"),
+        "gst_launch": system.get("gst_launch"),
+        "memory_total_mb": mem.get("total_mb"),
+        "memory_available_mb": mem.get("available_mb"),
+        "swap_total_mb": mem.get("swap_total_mb"),
+        "swap_free_mb": mem.get("swap_free_mb"),
+        "memory_budget_mb": device.memory_budget_mb,
+        "fits_memory_budget": (mem.get("total_mb") or 0) >= device.memory_budget_mb * 0.9,
+        "tegrastats": system.get("tegrastats"),
+        "jetson_model": system.get("jetson_model"),
+        "disk_free_mb": system.get("disk_free_mb"),
+        "torch_in_venv": venv.get("torch_importable"),
+    }
+    return report
+
+
+def setup_device(
+    device: DeviceConfig, wheelhouse: Path | None = None, online: bool = False
+) -> dict[str, Any]:
+    """Build the wheel, copy it (and ``wheelhouse``'s wheels) to the device, make the venv, install.
+
+    Args:
+        device: a remote device config.
+        wheelhouse: local folder of wheels for the device's Python and platform (``make device-env``
+            builds one for 3.10 / x86_64); with it the device installs offline (``--no-index``).
+        online: let the device's pip reach its package index for what the wheelhouse lacks.
+    """
+    system = probe(device, python=device.python)
+    version = tuple(int(x) for x in system["python"].split(".")[:2])
+    if version < MIN_PYTHON:
+        raise DeviceError(
+            f"device.python {device.python!r} is Python {system['python']}; edgeflow needs >= 3.10 "
+            "(JetPack 6 ships 3.10): set device.python"
+        )
+    if wheelhouse is None and not online:
+        raise DeviceError(
+            "give --wheelhouse DIR (wheels for the device, e.g. .venv-device/wheelhouse from "
+            "`make device-env`) or --online to let the device's pip download"
+        )
+    session = DeviceSession(device, python=device.python)
+    with tempfile.TemporaryDirectory(prefix="edgeflow-setup-") as tmp:
+        wheel = build_wheel(Path(tmp))
+        files = {wheel.name: wheel}
+        if wheelhouse is not None:
+            if not Path(wheelhouse).is_dir():
+                raise DeviceError(f"--wheelhouse {wheelhouse}: not a folder; `make device-env` builds one")
+            for w in sorted(Path(wheelhouse).glob("*.whl")):
+                if not w.name.startswith("edgeflow-"):
+                    files[w.name] = w
+        shas = {name: sha256_file(p) for name, p in files.items()}
+        session.push({shas[name]: p for name, p in files.items()})
+        tail = LogTail(40)
+
+        def install(_: int) -> dict[str, Any]:
+            s = AgentStream(session.client, device.python, "install")
+            s.send(
+                json.dumps(
+                    {
+                        "workdir": device.workdir,
+                        "venv": device.remote_path(device.venv),
+                        "python": device.python,
+                        "wheels": shas,
+                        "edgeflow_wheel": wheel.name,
+                        "offline": not online,
+                        "extras": "device",
+                    }
+                ).encode()
+                + b"\n"
+            )
+            s.close_input()
+            return s.result(lambda body: tail(body.partition(b"\t")[2].decode(errors="replace").rstrip()))
+
+        try:
+            session.client.retrying("installing the device runtime", install)
+        except AgentError as exc:
+            raise DeviceError(f"device setup on '{device.host}' failed: {exc}") from None
+    after = probe(device)
+    if after.get("torch_importable") or after.get("lerobot_importable"):
+        log.warning(
+            "the device venv can import torch or lerobot: the device runtime is meant to be without them"
+        )
+    log.info(
+        "device %s ready: Python %s, edgeflow %s, onnxruntime %s (%s)",
+        device.host,
+        after["python"],
+        after.get("edgeflow"),
+        after["packages"].get("onnxruntime"),
+        ", ".join(after.get("onnxruntime_providers") or []),
+    )
+    return after

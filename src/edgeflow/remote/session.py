@@ -1,0 +1,293 @@
+"""Host side of the agent protocol (see ``edgeflow.remote.agent``): send blobs into the device's
+content store, run a stage there and follow its log, fetch its outputs — each step resumable, so a
+retry after a dropped connection continues where the last attempt stopped.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import logging
+import os
+import threading
+from collections import deque
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from edgeflow.core.artifacts import sha256_file
+from edgeflow.remote.config import DeviceConfig
+from edgeflow.remote.ssh import DeviceError, SshClient, TransientSshError, classify_ssh_failure
+
+log = logging.getLogger("edgeflow.remote")
+
+_CHUNK = 1 << 20
+# Space kept free on the device beyond what a transfer needs.
+_DISK_SLACK_BYTES = 1 << 20
+
+
+class AgentError(DeviceError):
+    """The device agent reported an error (disk full, missing blob …)."""
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+class AgentStream:
+    """A running agent command: write a request, read tagged lines and frames, drain stderr aside."""
+
+    def __init__(self, client: SshClient, python: str, command: str) -> None:
+        self.client = client
+        self.python = python
+        self.proc = client.popen(client.agent_argv(python, command))
+        self.stderr = bytearray()
+        self._drain = threading.Thread(target=self._read_stderr, daemon=True)
+        self._drain.start()
+
+    def _read_stderr(self) -> None:
+        assert self.proc.stderr is not None
+        for chunk in iter(lambda: self.proc.stderr.read1(65536), b""):
+            self.stderr += chunk
+
+    def send(self, data: bytes) -> None:
+        try:
+            self.proc.stdin.write(data)
+        except (BrokenPipeError, OSError):
+            self.fail()
+
+    def close_input(self) -> None:
+        with contextlib.suppress(BrokenPipeError, OSError):
+            self.proc.stdin.close()
+
+    def readline(self) -> bytes:
+        line = self.proc.stdout.readline()
+        if not line:
+            self.fail()
+        return line
+
+    def read(self, n: int) -> bytes:
+        data = self.proc.stdout.read(n)
+        if len(data) < n:
+            self.fail()
+        return data
+
+    def fail(self) -> None:
+        """The stream broke: find out why (ssh's exit status and stderr) and raise accordingly."""
+        self.close_input()
+        try:
+            rc = self.proc.wait(timeout=30)
+        except Exception:
+            self.proc.kill()
+            rc = self.proc.wait()
+        self._drain.join(timeout=5)
+        err = self.stderr.decode(errors="replace")
+        if rc == 255:
+            raise classify_ssh_failure(self.client.device.host, err)
+        if rc in (126, 127):  # the remote shell could not run the interpreter
+            raise DeviceError(
+                f"cannot run {self.python!r} on device '{self.client.device.host}' "
+                f"({err.strip().splitlines()[-1] if err.strip() else f'exit {rc}'}): "
+                "run `edgeflow device setup`, or set device.python / device.venv"
+            )
+        tail = err.strip().splitlines()[-1:] or [f"exit status {rc}"]
+        # The agent died without answering (killed, or its Python is broken): retry once more.
+        raise TransientSshError(f"device agent ended without a result ({tail[0]})")
+
+    def result(self, on_line: Callable[[bytes], None] | None = None) -> dict[str, Any]:
+        """Read lines until ``R`` (returned) or ``X`` (raised); ``L`` lines go to ``on_line``."""
+        while True:
+            line = self.readline()
+            tag, body = line[:1], line[1:]
+            if tag == b"R":
+                self.close_input()
+                self.proc.wait()
+                return json.loads(body)
+            if tag == b"X":
+                err = json.loads(body)
+                self.close_input()
+                self.proc.wait()
+                raise AgentError(err.get("kind", "error"), err.get("message", "device agent error"))
+            if tag == b"L" and on_line is not None:
+                on_line(body)
+            elif tag not in (b"L",):
+                self.fail()
+
+
+class DeviceSession:
+    """The protocol steps against one device; every method is safe to call again after a failure."""
+
+    def __init__(self, device: DeviceConfig, python: str | None = None) -> None:
+        self.device = device
+        self.client = SshClient(device)
+        self.python = python or device.venv_python
+        self.workdir = device.workdir
+        self.bytes_sent = 0
+        self.bytes_fetched = 0
+
+    def call(self, command: str, request: Mapping[str, Any], python: str | None = None) -> dict[str, Any]:
+        """One request/answer agent command."""
+        s = AgentStream(self.client, python or self.python, command)
+        s.send(json.dumps(request).encode() + b"\n")
+        s.close_input()
+        return s.result()
+
+    # --------------------------------------------------------------------------------- send inputs
+
+    def push(self, blobs: Mapping[str, Path | bytes]) -> None:
+        """Make sure the device store holds every blob (sha256 → local file or bytes), resuming partial ones."""
+
+        def size_of(p: Path | bytes) -> int:
+            return len(p) if isinstance(p, bytes) else p.stat().st_size
+
+        def attempt(_: int) -> None:
+            state = self.call("have", {"workdir": self.workdir, "shas": sorted(blobs)})
+            complete = set(state["complete"])
+            missing = {sha: p for sha, p in blobs.items() if sha not in complete}
+            if not missing:
+                return
+            need = sum(size_of(p) - state["partial"].get(sha, 0) for sha, p in missing.items())
+            if need + _DISK_SLACK_BYTES > state["free_bytes"]:
+                raise AgentError(
+                    "disk_full",
+                    f"the device's disk is too full: the inputs need {need / 1e6:.1f} MB "
+                    f"in {self.workdir}, "
+                    f"{state['free_bytes'] / 1e6:.1f} MB free; free space or point device.workdir elsewhere",
+                )
+            log.info(
+                "sending %d file(s), %.1f MB, to %s (%d already there)",
+                len(missing),
+                need / 1e6,
+                self.device.host,
+                len(complete),
+            )
+            s = AgentStream(self.client, self.python, "put")
+            s.send(json.dumps({"workdir": self.workdir}).encode() + b"\n")
+            for sha, p in sorted(missing.items(), key=lambda kv: kv[0]):
+                size = size_of(p)
+                offset = min(state["partial"].get(sha, 0), size)
+                s.send(json.dumps({"sha": sha, "size": size, "offset": offset}).encode() + b"\n")
+                with io.BytesIO(p) if isinstance(p, bytes) else open(p, "rb") as f:
+                    f.seek(offset)
+                    for block in iter(lambda f=f: f.read(_CHUNK), b""):
+                        s.send(block)
+                        self.bytes_sent += len(block)
+            s.send(b'{"end": true}\n')
+            s.close_input()
+            try:
+                s.result()
+            except AgentError as exc:
+                if exc.kind != "corrupt":
+                    raise
+                for sha, p in missing.items():
+                    if isinstance(p, Path) and sha256_file(p) != sha:
+                        raise DeviceError(
+                            f"{p} changed while it was being sent to the device; "
+                            "rerun once nothing writes to it"
+                        ) from None
+                raise TransientSshError(str(exc)) from None
+
+        self.client.retrying("sending inputs", attempt)
+
+    # ------------------------------------------------------------------------------------- run it
+
+    def run_stage(self, request: dict[str, Any], on_log: Callable[[str], None]) -> dict[str, Any]:
+        """Start (or re-attach to) the remote run and stream its log; returns its exit status."""
+        offset = 0
+
+        def on_line(body: bytes) -> None:
+            nonlocal offset
+            head, _, text = body.rstrip(b"\n").partition(b"\t")
+            offset = int(head)
+            on_log(text.decode(errors="replace"))
+
+        def attempt(_: int) -> dict[str, Any]:
+            s = AgentStream(self.client, self.python, "run")
+            s.send(json.dumps({**request, "offset": offset}).encode() + b"\n")
+            s.close_input()
+            return s.result(on_line)
+
+        return self.client.retrying("running the stage", attempt)
+
+    # ------------------------------------------------------------------------------ fetch outputs
+
+    def list_outputs(self, run_dir: str, outs: list[str]) -> dict[str, Any]:
+        return self.client.retrying(
+            "listing outputs", lambda _: self.call("ls", {"run_dir": run_dir, "outs": outs})
+        )["outs"]
+
+    def pull(self, run_dir: str, files: Mapping[str, tuple[int, Path]]) -> None:
+        """Fetch run-relative files (→ (size, local path)), appending to partial local copies."""
+
+        def attempt(_: int) -> None:
+            want = []
+            for rel, (size, dest) in sorted(files.items()):
+                have = dest.stat().st_size if dest.exists() else 0
+                if have > size:
+                    dest.unlink()
+                    have = 0
+                if have < size or not dest.exists():
+                    want.append([rel, have])
+            if not want:
+                return
+            s = AgentStream(self.client, self.python, "get")
+            s.send(json.dumps({"run_dir": run_dir, "files": want}).encode() + b"\n")
+            s.close_input()
+            for _rel in want:
+                line = s.readline()
+                if line[:1] == b"X":
+                    err = json.loads(line[1:])
+                    raise AgentError(err.get("kind", "error"), err.get("message", ""))
+                if line[:1] != b"F":
+                    s.fail()
+                head = json.loads(line[1:])
+                dest = files[head["path"]][1]
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                with open(dest, "r+b" if dest.exists() else "wb") as f:
+                    f.truncate(head["offset"])
+                    f.seek(head["offset"])
+                    left = head["size"] - head["offset"]
+                    while left > 0:
+                        block = s.proc.stdout.read(min(_CHUNK, left))
+                        if not block:
+                            f.flush()
+                            s.fail()
+                        f.write(block)
+                        left -= len(block)
+                        self.bytes_fetched += len(block)
+                    f.flush()
+                    os.fsync(f.fileno())
+            s.result()
+
+        self.client.retrying("fetching outputs", attempt)
+
+
+def blob_index(tree: Mapping[str, Path | bytes]) -> tuple[dict[str, str], dict[str, Path | bytes]]:
+    """(relative path → sha256, sha256 → local file or bytes) of a run's file tree."""
+    rel_to_sha: dict[str, str] = {}
+    blobs: dict[str, Path | bytes] = {}
+    for rel, p in tree.items():
+        sha = hashlib.sha256(p).hexdigest() if isinstance(p, bytes) else sha256_file(p)
+        rel_to_sha[rel] = sha
+        blobs.setdefault(sha, p)
+    return rel_to_sha, blobs
+
+
+class LogTail:
+    """Keeps the last lines of the remote log (for error messages) while forwarding each one."""
+
+    def __init__(self, n: int = 30) -> None:
+        self.lines: deque[str] = deque(maxlen=n)
+
+    def __call__(self, text: str) -> None:
+        self.lines.append(text)
+        log.info("[device] %s", text)
+
+    def last_error(self) -> str:
+        """The most telling line: the last non-empty one (a traceback ends with the exception)."""
+        for line in reversed(self.lines):
+            if line.strip():
+                return line.strip()
+        return "(no output)"

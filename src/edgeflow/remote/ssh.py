@@ -1,0 +1,211 @@
+"""The host's SSH client: the system OpenSSH ``ssh``, its errors sorted into transient and not, and
+retries with backoff.
+
+Every remote command is one string built with :func:`shlex.quote` from an argv list, so no path or
+name ever reaches the remote shell unquoted. Options always passed: ``BatchMode=yes`` (never a
+password prompt), ``StrictHostKeyChecking=yes|accept-new`` (never ``no``), public-key auth only.
+Everything else (user, port, key, ProxyJump) comes from the user's ssh config for the host alias.
+"""
+
+from __future__ import annotations
+
+import logging
+import shlex
+import shutil
+import subprocess
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, TypeVar
+
+from edgeflow.core.errors import EdgeflowError
+from edgeflow.remote.config import DeviceConfig
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+AGENT_SOURCE = (Path(__file__).with_name("agent.py")).read_text(encoding="utf-8")
+
+
+class DeviceError(EdgeflowError):
+    """The device cannot be used as configured (host key, auth, disk, missing venv …)."""
+
+
+class HostKeyError(DeviceError):
+    """ssh refused the device's host key (changed or unknown)."""
+
+
+class DeviceUnreachable(DeviceError):
+    """The connection kept failing after every retry."""
+
+
+class RemoteStageError(EdgeflowError):
+    """The stage itself failed on the device."""
+
+
+class TransientSshError(Exception):
+    """A dropped or refused connection: worth a retry (internal; never reaches the user as is)."""
+
+
+# ssh exits 255 for its own errors. These stderr fragments mean retrying cannot help.
+_FATAL = (
+    ("REMOTE HOST IDENTIFICATION HAS CHANGED", "host_key_changed"),
+    ("Host key verification failed", "host_key_unknown"),
+    ("No ED25519 host key is known", "host_key_unknown"),
+    ("host key is known for", "host_key_unknown"),
+    ("Permission denied", "auth"),
+    ("Too many authentication failures", "auth"),
+    ("Could not resolve hostname", "resolve"),
+    ("Bad configuration option", "config"),
+    ("bad configuration option", "config"),
+    ("Can't open user config file", "config"),
+    ("no argument after keyword", "config"),
+)
+
+
+def _fatal_message(kind: str, host: str, stderr: str) -> DeviceError:
+    last = next((ln.strip() for ln in reversed(stderr.splitlines()) if ln.strip()), "")
+    if kind == "host_key_changed":
+        return HostKeyError(
+            f"the host key of device '{host}' has CHANGED and ssh refused to connect (possible man-in-the-middle); "
+            f"if the device was reinstalled, check its new fingerprint, then remove the old key with "
+            f"`ssh-keygen -R <its host name>` and connect once with `ssh {host}`"
+        )
+    if kind == "host_key_unknown":
+        return HostKeyError(
+            f"device '{host}' has no trusted host key in known_hosts: connect once with `ssh {host}` and check the "
+            f"fingerprint (or set device.host_key_checking=accept-new to trust it on first use); ssh said: {last}"
+        )
+    if kind == "auth":
+        return DeviceError(
+            f"key authentication to device '{host}' failed: add your public key with "
+            f"`ssh-copy-id {host}` and check IdentityFile in ~/.ssh/config; ssh said: {last}"
+        )
+    if kind == "resolve":
+        return DeviceError(
+            f"'{host}' is not a known host alias or name: add a `Host {host}` entry to ~/.ssh/config "
+            f"(HostName, User, Port, IdentityFile); ssh said: {last}"
+        )
+    return DeviceError(f"ssh configuration for device '{host}' is invalid: {last}")
+
+
+def classify_ssh_failure(host: str, stderr: str) -> Exception:
+    """The exception for an ssh exit status 255: a fatal DeviceError or a TransientSshError."""
+    for needle, kind in _FATAL:
+        if needle in stderr:
+            return _fatal_message(kind, host, stderr)
+    last = next((ln.strip() for ln in reversed(stderr.splitlines()) if ln.strip()), "connection lost")
+    return TransientSshError(last)
+
+
+class SshClient:
+    """Runs commands on the device named by ``DeviceConfig.host`` through the system ``ssh``."""
+
+    def __init__(self, device: DeviceConfig) -> None:
+        if not device.is_remote:
+            raise ValueError("SshClient needs device.kind=ssh")
+        self.device = device
+        self.ssh = shutil.which("ssh")
+        if not self.ssh:
+            raise DeviceError("the OpenSSH client (`ssh`) is not installed: apt-get install openssh-client")
+        self.retries_used = 0
+
+    def base_argv(self) -> list[str]:
+        """``ssh`` and its options, up to and including the destination."""
+        d = self.device
+        argv = [self.ssh]
+        if d.ssh_config:
+            argv += ["-F", str(Path(d.ssh_config).expanduser())]
+        # First value wins in ssh: the safety options come before anything the user adds.
+        argv += [
+            "-o",
+            "BatchMode=yes",
+            "-o",
+            f"StrictHostKeyChecking={d.host_key_checking}",
+            "-o",
+            "PasswordAuthentication=no",
+            "-o",
+            "KbdInteractiveAuthentication=no",
+        ]
+        for opt in d.ssh_options:
+            argv += ["-o", opt]
+        argv += [
+            "-o",
+            f"ConnectTimeout={d.connect_timeout_s}",
+            "-o",
+            f"ServerAliveInterval={d.keepalive_s}",
+            "-o",
+            "ServerAliveCountMax=3",
+            "-T",
+            "--",
+            d.host,
+        ]
+        return argv
+
+    def command(self, remote_argv: list[str]) -> list[str]:
+        """The full local argv running ``remote_argv`` on the device, each word shell-quoted."""
+        return [*self.base_argv(), " ".join(shlex.quote(str(a)) for a in remote_argv)]
+
+    def agent_argv(self, python: str, command: str) -> list[str]:
+        """Remote argv running the device agent (``edgeflow.remote.agent``) with ``python``."""
+        return [python, "-c", AGENT_SOURCE, command]
+
+    def popen(self, remote_argv: list[str], **kw) -> subprocess.Popen:
+        """Start ``remote_argv`` on the device; stdin/stdout are pipes, stderr is captured."""
+        return subprocess.Popen(
+            self.command(remote_argv),
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            **kw,
+        )
+
+    def run(
+        self, remote_argv: list[str], input: bytes = b"", timeout: float | None = None
+    ) -> subprocess.CompletedProcess:
+        """Run ``remote_argv`` to completion; raises the classified error when ssh itself fails (255)."""
+        proc = subprocess.run(self.command(remote_argv), input=input, capture_output=True, timeout=timeout)
+        if proc.returncode == 255:
+            raise classify_ssh_failure(self.device.host, proc.stderr.decode(errors="replace"))
+        return proc
+
+    def retrying(self, what: str, fn: Callable[[int], T]) -> T:
+        """Call ``fn(attempt)``; on a TransientSshError wait (exponential backoff) and call it again.
+
+        ``fn`` must resume rather than restart (every step of a remote run does). After
+        ``device.retries`` retries the last failure becomes a one-line DeviceUnreachable.
+        """
+        d = self.device
+        for attempt in range(d.retries + 1):
+            try:
+                return fn(attempt)
+            except TransientSshError as exc:
+                if attempt == d.retries:
+                    raise DeviceUnreachable(
+                        f"{what}: the connection to device '{d.host}' failed {attempt + 1} times (last: {exc}); "
+                        f"check that the device is up and `ssh {d.host} true` works"
+                    ) from None
+                delay = min(d.backoff_s * 2**attempt, d.backoff_max_s)
+                self.retries_used += 1
+                log.warning(
+                    "%s: connection to %s lost (%s); retry %d/%d in %.1f s",
+                    what,
+                    d.host,
+                    exc,
+                    attempt + 1,
+                    d.retries,
+                    delay,
+                )
+                time.sleep(delay)
+        raise AssertionError("unreachable")
+
+
+def finish(proc: subprocess.Popen, host: str, stderr_sink: IO[bytes] | None = None) -> int:
+    """Wait for ``proc`` and raise the classified error if ssh itself failed."""
+    rc = proc.wait()
+    err = proc.stderr.read() if proc.stderr else b""
+    if stderr_sink is not None:
+        stderr_sink.write(err)
+    if rc == 255:
+        raise classify_ssh_failure(host, err.decode(errors="replace"))
+    return rc
