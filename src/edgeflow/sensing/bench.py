@@ -49,9 +49,9 @@ STAGE = "camera-bench"
 
 # The seed's Jetson figures (three USB cameras, 640x480, 10 fps, means of five runs).
 SEED = {
-    "cpu_peak_core_pct": (98.0, 77.0),
-    "cpu_all_core_pct_peak": (73.8, 33.2),
-    "read_ms_max": (117.31, 101.52),
+    "cpu_single_core_pct.peak": (98.0, 77.0),
+    "cpu_all_core_pct.peak": (73.8, 33.2),
+    "pipeline_latency_ms.max": (117.31, 101.52),
 }
 # Goals this bench reports against.
 GOAL_CPU_RATIO = 0.5
@@ -123,9 +123,9 @@ def _dist(prefix: str, xs: Sequence[float]) -> dict[str, float]:
         return {}
     a = np.asarray(xs, dtype=np.float64)
     return {
-        f"{prefix}_avg": float(a.mean()),
-        f"{prefix}_p95": float(np.percentile(a, 95)),
-        f"{prefix}_max": float(a.max()),
+        f"{prefix}.mean": float(a.mean()),
+        f"{prefix}.p95": float(np.percentile(a, 95)),
+        f"{prefix}.max": float(a.max()),
     }
 
 
@@ -169,8 +169,12 @@ def measure_run(
     warmup_frames: int,
     sampler: ResourceSampler,
     progress: bool = True,
+    trace: list[dict[str, float]] | None = None,
 ) -> dict[str, float]:
-    """Run one measured run on connected cameras; returns that run's metrics."""
+    """Run one measured run on connected cameras; returns that run's metrics.
+
+    ``trace``, when given, receives one row per resource sample (``t_s``, ``cpu<N>``, RAM, RSS).
+    """
     from tqdm import tqdm
 
     period = 1.0 / fps
@@ -238,7 +242,7 @@ def measure_run(
     run: dict[str, float] = {
         "frames_attempted": float(attempted),
         "frames_received": float(received),
-        "drop_rate": 1.0 - received / attempted,
+        "drop_rate_pct": 100.0 * (1.0 - received / attempted),
         "frames_repeated": float(sum(t.repeated for t in tallies)),
         "frames_decoded": float(decoded),
         "handoff_errors": float(sum(t.errors for t in tallies)),
@@ -247,10 +251,21 @@ def measure_run(
         "disconnects": float(sum(c.disconnects for c in cameras)),
     }
     run.update(_dist("handoff_ms", handoff_ms))
-    run.update(_dist("read_ms", read_ms))
-    run.update(_dist("capture_age_ms", capture_age_ms))
+    run.update(_dist("pipeline_latency_ms", read_ms))
+    run.update(_dist("frame_age_ms", capture_age_ms))
     run.update(_dist("timestamp_age_ms", ts_age_ms))
     run.update(summarize_samples(samples))
+    if trace is not None and samples:
+        t0 = samples[0].t_s
+        for smp in samples:
+            row = {"t_s": round(smp.t_s - t0, 3)}
+            row.update({f"cpu{i}": c for i, c in enumerate(smp.cpu_pct)})
+            row.update(
+                ram_used_mb=round(smp.ram_used_mb, 1),
+                rss_mb=round(smp.rss_mb, 1),
+                process_cpu_pct=smp.process_cpu_pct,
+            )
+            trace.append(row)
     return run
 
 
@@ -278,6 +293,7 @@ def run_camera_bench(camera: CameraConfig, bench: CameraBenchConfig, progress: b
         "setup": {...}}``.
     """
     per_run: list[dict[str, float]] = []
+    trace: list[dict[str, float]] = []
     with _sources(bench, camera) as (devices, infos, procs):
         setup = {
             "backend": camera.backend,
@@ -311,6 +327,7 @@ def run_camera_bench(camera: CameraConfig, bench: CameraBenchConfig, progress: b
                     warmup_frames=bench.warmup_frames,
                     sampler=sampler,
                     progress=progress,
+                    trace=trace if r == 0 else None,
                 )
             finally:
                 for c in cams:
@@ -322,13 +339,19 @@ def run_camera_bench(camera: CameraConfig, bench: CameraBenchConfig, progress: b
                 bench.runs,
                 run["frames_received"],
                 run["frames_attempted"],
-                run.get("handoff_ms_p95", float("nan")),
-                run.get("read_ms_max", float("nan")),
-                run.get("process_cpu_pct_avg", float("nan")),
+                run.get("handoff_ms.p95", float("nan")),
+                run.get("pipeline_latency_ms.max", float("nan")),
+                run.get("process_cpu_pct.mean", float("nan")),
             )
             per_run.append(run)
         setup["load_avg_at_end"] = list(os.getloadavg())
-    return {"backend": camera.backend, "setup": setup, "runs": per_run, "summary": across_runs(per_run)}
+    return {
+        "backend": camera.backend,
+        "setup": setup,
+        "runs": per_run,
+        "summary": across_runs(per_run),
+        "resource_trace_run1": trace,
+    }
 
 
 # ------------------------------------------------------------------------------------ the table
@@ -337,80 +360,90 @@ def run_camera_bench(camera: CameraConfig, bench: CameraBenchConfig, progress: b
 TABLE_ROWS: list[tuple[str, str, str, int]] = [
     ("Frames attempted", "frames_attempted", "", 0),
     ("Frames received", "frames_received", "", 0),
-    ("Drop rate", "drop_rate", "%", 2),
-    ("Avg system RAM", "ram_used_mb_avg", "MB", 0),
-    ("Peak system RAM", "ram_used_mb_peak", "MB", 0),
-    ("Avg swap", "swap_used_mb_avg", "MB", 0),
-    ("Peak swap", "swap_used_mb_peak", "MB", 0),
-    ("Avg process RSS", "rss_mb_avg", "MB", 1),
-    ("Peak process RSS", "rss_mb_peak", "MB", 1),
-    ("Avg CPU (all-core)", "cpu_all_core_pct_avg", "%", 1),
-    ("Peak CPU (all-core)", "cpu_all_core_pct_peak", "%", 1),
-    ("Peak single-core CPU", "cpu_peak_core_pct", "%", 1),
-    ("Avg capture process CPU (% of one core)", "process_cpu_pct_avg", "%", 1),
-    ("Peak capture process CPU (% of one core)", "process_cpu_pct_peak", "%", 1),
-    ("Avg hand-off latency", "handoff_ms_avg", "ms", 3),
-    ("p95 hand-off latency", "handoff_ms_p95", "ms", 3),
-    ("Max hand-off latency", "handoff_ms_max", "ms", 3),
-    ("Avg pipeline latency (blocking read)", "read_ms_avg", "ms", 2),
-    ("p95 pipeline latency (blocking read)", "read_ms_p95", "ms", 2),
-    ("Worst-case pipeline latency (blocking read)", "read_ms_max", "ms", 2),
-    ("Avg capture-to-hand-off age", "capture_age_ms_avg", "ms", 2),
-    ("p95 capture-to-hand-off age", "capture_age_ms_p95", "ms", 2),
-    ("Max capture-to-hand-off age", "capture_age_ms_max", "ms", 2),
+    ("Drop rate", "drop_rate_pct", "%", 2),
+    ("Avg system RAM", "ram_used_mb.mean", "MB", 0),
+    ("Peak system RAM", "ram_used_mb.peak", "MB", 0),
+    ("Avg swap", "swap_used_mb.mean", "MB", 0),
+    ("Peak swap", "swap_used_mb.peak", "MB", 0),
+    ("Avg process RSS", "rss_mb.mean", "MB", 1),
+    ("Peak process RSS", "rss_mb.peak", "MB", 1),
+    ("Avg CPU (all-core)", "cpu_all_core_pct.mean", "%", 1),
+    ("Peak CPU (all-core)", "cpu_all_core_pct.peak", "%", 1),
+    ("Peak single-core CPU", "cpu_single_core_pct.peak", "%", 1),
+    ("Avg capture-process CPU (% of one core)", "process_cpu_pct.mean", "%", 1),
+    ("Peak capture-process CPU (% of one core)", "process_cpu_pct.peak", "%", 1),
+    ("Avg paced-source CPU (% of one core, all 3)", "source_cpu_pct.mean", "%", 1),
+    ("Avg hand-off latency", "handoff_ms.mean", "ms", 3),
+    ("p95 hand-off latency", "handoff_ms.p95", "ms", 3),
+    ("Max hand-off latency", "handoff_ms.max", "ms", 3),
+    ("Avg pipeline latency (blocking read)", "pipeline_latency_ms.mean", "ms", 2),
+    ("p95 pipeline latency (blocking read)", "pipeline_latency_ms.p95", "ms", 2),
+    ("Worst-case pipeline latency (blocking read)", "pipeline_latency_ms.max", "ms", 2),
+    ("Avg capture-to-hand-off age", "frame_age_ms.mean", "ms", 2),
+    ("p95 capture-to-hand-off age", "frame_age_ms.p95", "ms", 2),
+    ("Max capture-to-hand-off age", "frame_age_ms.max", "ms", 2),
 ]
 
 
-def _summary(metrics: Mapping[str, Any]) -> Mapping[str, Mapping[str, float]]:
-    """Accept run_camera_bench's result, its summary, or a stage metrics.json ({"camera_bench": …})."""
+def _summary(metrics: Mapping[str, Any]) -> dict[str, Mapping[str, float]]:
+    """Flat ``{metric: {mean, std, …}}`` from run_camera_bench's result, its summary, or a stage
+    metrics.json (``{"camera_bench": {"handoff_ms": {"p95": {"mean": …}}}}``)."""
     if "summary" in metrics:
-        return metrics["summary"]
-    if "camera_bench" in metrics:
-        return metrics["camera_bench"]
-    return metrics
+        return dict(metrics["summary"])
+    root = metrics.get("camera_bench", metrics)
+    out: dict[str, Mapping[str, float]] = {}
+
+    def walk(node: Mapping[str, Any], prefix: str) -> None:
+        if "mean" in node and not isinstance(node["mean"], Mapping):
+            out[prefix] = node
+            return
+        for k, v in node.items():
+            if isinstance(v, Mapping):
+                walk(v, f"{prefix}.{k}" if prefix else k)
+
+    walk(root, "")
+    return out
 
 
 def _fmt(stat: Mapping[str, float] | None, unit: str, decimals: int, runs: int) -> str:
     if not stat:
         return "n/a"
-    scale = 100.0 if unit == "%" and stat["mean"] <= 1.0 and decimals == 2 else 1.0
-    mean, std = stat["mean"] * scale, stat["std"] * scale
-    text = f"{mean:.{decimals}f}"
+    text = f"{stat['mean']:.{decimals}f}"
     if runs > 1:
-        text += f" ± {std:.{decimals}f}"
-    return text + (f" {unit}" if unit and unit != "%" else ("%" if unit == "%" else ""))
+        text += f" ± {stat['std']:.{decimals}f}"
+    return text + ("%" if unit == "%" else f" {unit}" if unit else "")
 
 
 def comparison_table(legacy: Mapping[str, Any], gstreamer: Mapping[str, Any]) -> str:
     """Markdown: the seed's layout (metric | legacy | GStreamer | Delta), mean ± std across runs,
-    then the seed's Jetson figures and the goals, each checked against these numbers.
+    then the seed's Jetson figures beside these, and the goals checked against these numbers.
 
     Args:
         legacy, gstreamer: ``run_camera_bench`` results, their ``summary``, or stage ``metrics.json`` dicts.
     """
     a, b = _summary(legacy), _summary(gstreamer)
     runs = int(min(a.get("runs", {}).get("mean", 2), b.get("runs", {}).get("mean", 2)))
-    lines = [f"Mean ± std across {runs} runs each." if runs > 1 else "One run each.", ""]
+    lines = [
+        f"Mean ± std across {runs} runs per backend; Delta = GStreamer − legacy."
+        if runs > 1
+        else "One run each.",
+        "",
+    ]
     lines += ["| Metric | Legacy (OpenCV) | GStreamer (appsink) | Delta |", "| --- | ---: | ---: | ---: |"]
     for label, key, unit, dec in TABLE_ROWS:
         sa, sb = a.get(key), b.get(key)
         delta = "n/a"
         if sa and sb:
-            scale = 100.0 if key == "drop_rate" else 1.0
-            d = (sb["mean"] - sa["mean"]) * scale
+            d = sb["mean"] - sa["mean"]
             rel = f" ({(sb['mean'] / sa['mean'] - 1) * 100:+.1f} %)" if sa["mean"] else ""
-            u = (
-                " pp"
-                if key == "drop_rate"
-                else (f" {unit}" if unit and unit != "%" else (" pp" if unit == "%" else ""))
-            )
+            u = " pp" if unit == "%" else (f" {unit}" if unit else "")
             delta = f"{d:+.{dec}f}{u}{rel}"
         lines.append(f"| {label} | {_fmt(sa, unit, dec, runs)} | {_fmt(sb, unit, dec, runs)} | {delta} |")
     lines += [
         "",
-        "Seed (Jetson Orin Nano, tegrastats, means of 5 runs) against this run:",
+        "The seed's Jetson figures (tegrastats, means of 5 runs, no dispersion) beside these:",
         "",
-        "| Metric | Seed legacy | Seed GStreamer/NVMM | Seed delta | Here legacy | Here GStreamer |",
+        "| Metric | Seed legacy | Seed GStreamer/NVMM | Seed Delta | Here legacy | Here GStreamer |",
         "| --- | ---: | ---: | ---: | ---: | ---: |",
     ]
     for key, (sl, sg) in SEED.items():
@@ -419,23 +452,23 @@ def comparison_table(legacy: Mapping[str, Any], gstreamer: Mapping[str, Any]) ->
         here_b = f"{b[key]['mean']:.2f}" if key in b else "n/a"
         lines.append(f"| {label} | {sl} | {sg} | {sg - sl:+.2f} | {here_a} | {here_b} |")
     lines += ["", "Goals:", ""]
-    pa, pb = a.get("process_cpu_pct_avg"), b.get("process_cpu_pct_avg")
+    pa, pb = a.get("process_cpu_pct.mean"), b.get("process_cpu_pct.mean")
     if pa and pb:
         ratio = pb["mean"] / pa["mean"] if pa["mean"] else float("inf")
         lines.append(
-            f"- GStreamer capture CPU ≤ {GOAL_CPU_RATIO:.0%} of legacy's: {ratio:.0%} "
-            f"({'met' if ratio <= GOAL_CPU_RATIO else 'not met'}; capture process CPU, avg)"
+            f"- GStreamer CPU ≤ {GOAL_CPU_RATIO:.0%} of legacy's (capture process, avg): {ratio:.0%} "
+            f"({'met' if ratio <= GOAL_CPU_RATIO else 'not met'})"
         )
-    db = b.get("drop_rate")
+    db = b.get("drop_rate_pct")
     if db:
-        drops = db["mean"] * b.get("frames_attempted", {}).get("mean", 0)
         lines.append(
-            f"- 0 drops: {drops:.1f} dropped per run on average ({'met' if db['max'] == 0 else 'not met'})"
+            f"- 0 drops: GStreamer drop rate {db['mean']:.2f}% (worst run {db['max']:.2f}%) "
+            f"({'met' if db['max'] == 0 else 'not met'})"
         )
-    hb = b.get("handoff_ms_p95")
+    hb = b.get("handoff_ms.p95")
     if hb:
         lines.append(
-            f"- hand-off p95 ≤ {GOAL_HANDOFF_P95_MS:g} ms: {hb['mean']:.3f} ms "
+            f"- hand-off p95 ≤ {GOAL_HANDOFF_P95_MS:g} ms: {hb['mean']:.3f} ms (worst run {hb['max']:.3f} ms) "
             f"({'met' if hb['max'] <= GOAL_HANDOFF_P95_MS else 'not met'})"
         )
     return "\n".join(lines) + "\n"
@@ -459,8 +492,17 @@ def camera_bench_stage(cfg: CameraBenchStageConfig, args: Any) -> None:
     camera = dataclasses.replace(cfg.camera, backend=backend)
 
     def body(cfg: CameraBenchStageConfig, ctx: Any) -> None:
+        import csv
+
         result = run_camera_bench(camera, cfg.camera_bench)
+        trace = result.pop("resource_trace_run1")
         write_json(ctx.out_dir / "runs.json", result)
+        if trace:
+            # Per-core CPU over the first run (for the report's plot): t_s, cpu0, cpu1, …
+            with open(ctx.out_dir / "cpu_per_core.csv", "w", newline="", encoding="utf-8") as f:
+                w = csv.DictWriter(f, fieldnames=list(trace[0]))
+                w.writeheader()
+                w.writerows(trace)
         for i, run in enumerate(result["runs"]):
             ctx.tracker.log_metrics({"camera_bench": run}, step=i)
         ctx.tracker.log_metrics({"camera_bench": result["summary"]})

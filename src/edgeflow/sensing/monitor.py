@@ -263,7 +263,7 @@ class ResourceSampler:
 
 
 def summarize_samples(samples: Sequence[ResourceSample]) -> dict[str, float]:
-    """avg/peak of each resource over a run (empty dict for no samples)."""
+    """``<resource>.mean`` / ``<resource>.peak`` over a run (empty dict for no samples)."""
     if not samples:
         return {}
 
@@ -280,8 +280,8 @@ def summarize_samples(samples: Sequence[ResourceSample]) -> dict[str, float]:
     }
     out: dict[str, float] = {}
     for name, xs in cols.items():
-        out[f"{name}_avg"] = avg(xs)
-        out[f"{name}_peak"] = max(xs)
-    out["cpu_peak_core_pct"] = max(s.cpu_peak_core_pct for s in samples)
+        out[f"{name}.mean"] = avg(xs)
+        out[f"{name}.peak"] = max(xs)
+    out["cpu_single_core_pct.peak"] = max(s.cpu_peak_core_pct for s in samples)
     out["samples"] = float(len(samples))
     return out
