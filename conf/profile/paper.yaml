@@ -26,3 +26,12 @@ calibrate:
   num_bins: 2048
   # 3x480x640 activations are large: feed the calibrator 2 samples at a time
   batch_size: 2
+eval:
+  # the seed's protocol: 20 trials per precision, 10 for Diffusion Policy (interleaved, paired here)
+  conditions:
+    act_torch_fp32: {trials: 20}
+    engine_fp32: {trials: 20}
+    engine_fp16: {trials: 20}
+    engine_int8: {trials: 20}
+    diffusion_torch_fp32: {trials: 10}
+  videos_per_condition: 3

@@ -164,7 +164,8 @@ class StepRecord:
     t_start_s: float
     # When the command was handed to the robot (None if the tick stopped the loop instead).
     t_act_s: float | None
-    # t_act_s minus the tick's deadline (t_sched_s + period) in ms; > 0 is an overrun.
+    # End of the tick's work (command taken by the robot) minus its deadline, the next tick's
+    # scheduled start (t_sched_s + period), in ms; > 0 is an overrun: the next tick starts late.
     lateness_ms: float
     # Where the command came from: chunk (the queue), ensemble, tail (rest of a chunk while a new
     # one is late), hold (last command repeated), stop (no command: the loop stopped).
@@ -444,10 +445,12 @@ class ControlLoop:
                     break
                 t_act = now_s()
                 out = robot.act(cmd.action)
-                rec.act_ms = (now_s() - t_act) * 1e3
+                t_done = now_s()
+                rec.act_ms = (t_done - t_act) * 1e3
                 last_cmd = cmd.action
                 rec.t_act_s = rel(t_act)
-                rec.lateness_ms = (t_act - (t_sched + period)) * 1e3
+                # The tick's work (command sent and taken) must end by the next tick's start.
+                rec.lateness_ms = (t_done - (t_sched + period)) * 1e3
                 rec.source = source
                 rec.clamped_joints = cmd.clamped_joints
                 rec.rate_limited_joints = cmd.rate_limited_joints
@@ -458,8 +461,11 @@ class ControlLoop:
                 tick += 1
                 if out.success:
                     success = True
-                if out.success or out.done:
-                    stop_reason = "success" if out.success else "robot_done"
+                if out.success:
+                    stop_reason = "success"
+                    break
+                if out.done and tick < max_steps:  # the target ended the episode early
+                    stop_reason = "robot_done"
                     break
                 next_t = t_sched + period
                 if now_s() > next_t:  # overran: start the next tick now, do not burst to catch up

@@ -63,7 +63,7 @@ def load_policy(
                 f"{p}: engine folders need edgeflow.engines.load_engine_policy, which this "
                 f"install lacks ({exc})"
             ) from exc
-        return load_engine_policy(p)
+        return load_engine_policy(p, threads=threads)
     if (p / "pretrained_model" / "config.json").is_file():
         p = p / "pretrained_model"
     try:

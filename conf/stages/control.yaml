@@ -1,0 +1,25 @@
+# @package _global_
+# The fixed-rate control loop shared by `edgeflow deploy` and the eval stage (edgeflow.control).
+control:
+  # Control rate in Hz: one observation and one command per period (the seed's cell: 10 Hz).
+  rate_hz: 10.0
+  # Actions executed from each chunk before the next inference; null: the policy's whole chunk.
+  # Must be 1 with temporal ensembling.
+  n_action_steps: null
+  # ACT temporal ensembling coefficient (ACT's paper: 0.01); null: off.
+  temporal_ensemble_coeff: null
+  # When a chunk is late: "continue" the rest of the current chunk (hold when none is left) or "hold".
+  on_late: continue
+  # Fraction of a period the tick that asked for a chunk waits for it before falling back.
+  inference_budget_fraction: 0.7
+  # A camera whose newest frame is older than this (seconds) stops the loop.
+  camera_timeout_s: 0.5
+  # Seconds to wait for a running inference before an episode may start.
+  inference_drain_timeout_s: 30.0
+  safety:
+    # Per-joint action min/max of the demonstrations bound every command.
+    stats_path: ${paths.artifacts}/dataset/stats.json
+    # Margin beyond the dataset's min/max, as a fraction of each joint's range.
+    joint_margin_fraction: 0.05
+    # Largest change of a joint's command per step, as a fraction of its range; null: no limit.
+    max_step_change_fraction: 0.1

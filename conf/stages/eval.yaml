@@ -1,0 +1,38 @@
+# @package _global_
+# Closed-loop trials of every condition, interleaved and paired (edgeflow.control.trials).
+eval:
+  # Condition → policy (engine folder, LeRobot checkpoint or .onnx) and trial count.
+  # Trial i of every condition starts from the same initial state (paired design).
+  conditions:
+    act_torch_fp32:
+      policy: ${paths.artifacts}/train/act/pretrained_model
+      trials: 5
+    engine_fp32:
+      policy: ${paths.artifacts}/build-engine/fp32
+      trials: 5
+    engine_fp16:
+      policy: ${paths.artifacts}/build-engine/fp16
+      trials: 5
+    engine_int8:
+      policy: ${paths.artifacts}/build-engine/int8
+      trials: 5
+    diffusion_torch_fp32:
+      policy: ${paths.artifacts}/train/diffusion/pretrained_model
+      trials: 3
+  # Initial-state seed of trial 0 (trial i: first_seed + i).
+  first_seed: 100000
+  # Seed of the interleaving schedule (randomized blocks).
+  schedule_seed: ${base.seed}
+  # Commands per trial; null: the task's episode length at its record rate.
+  max_steps: null
+  # Simulator processes running trials in parallel (0: one per two CPU cores).
+  workers: 0
+  # Trials per condition saved as video, and the camera shown.
+  videos_per_condition: 1
+  video_camera: top
+  # Render quality: the one the demonstrations were collected with.
+  render: ${collect.render}
+  # torch device of the PyTorch conditions.
+  torch_device: cpu
+  # Intra-op threads per engine (null: the runtime's default).
+  inference_threads: null

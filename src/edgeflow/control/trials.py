@@ -1,0 +1,537 @@
+"""The ``eval`` stage: closed-loop trials of every condition, interleaved, paired, with intervals.
+
+Conditions (``eval.conditions``) are policies: the PyTorch reference (a LeRobot checkpoint), each
+engine (``artifacts/build-engine/<precision>``), Diffusion Policy — anything
+:func:`edgeflow.control.policies.load_policy` opens. Every trial runs on the fixed-rate control
+loop (:class:`~edgeflow.control.loop.ControlLoop`, ``control`` section: the same rate, ensembling,
+late-chunk policy and safety filter as ``edgeflow deploy``), in the simulator.
+
+Design:
+
+- **Paired**: trial ``i`` of every condition starts from the same initial state
+  (seed ``eval.first_seed + i``), so conditions can be compared trial by trial (exact McNemar test
+  on the discordant pairs) instead of only by their marginal rates.
+- **Interleaved**: the trials run in randomized blocks (:func:`~edgeflow.control.stats.interleaved_schedule`,
+  seeded by ``eval.schedule_seed``): block ``i`` is trial ``i`` of every condition in a random
+  order, so anything that drifts during the run affects all conditions alike.
+- **One stage, not a DVC matrix**: ``eval@<condition>`` as separate DVC matrix items would each
+  run on its own, one after another, which rules out interleaving. So ``eval`` is one DVC stage
+  that runs all conditions interleaved and writes ``artifacts/eval/<condition>/`` per condition
+  (its trials, summary and videos, and one MLflow run named ``eval@<condition>``, child of the
+  stage's run) plus the paired tests across them.
+- **Parallel**: ``eval.workers`` simulator processes take trials from the schedule in order
+  (0: one per two CPU cores). Each worker's loop keeps its own real-time rate; on a small machine
+  parallel workers compete for the CPU, which shows up as overruns in the trial records.
+- **Success** is the task's criterion (gym-aloha's max reward reached, ``task.success_reward``).
+
+Outputs (``artifacts/eval/``): ``trials.jsonl`` / ``trials.csv`` (one row per trial, in run
+order: condition, trial, seed, success, steps, stop reason, overruns, worst lateness, achieved
+rate, inference times), ``summary.json`` (per condition: success rate, Wilson 95 % interval; the
+paired tests), ``table.md``, ``<condition>/{trials.jsonl,summary.json,videos/*.mp4}``, ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import os
+import re
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from itertools import combinations
+from pathlib import Path
+from typing import Any
+
+from edgeflow.control.config import ControlConfig
+from edgeflow.control.stats import interleaved_schedule, mcnemar_exact, wilson_interval
+from edgeflow.core.config import require_positive
+from edgeflow.core.errors import ConfigError, EdgeflowError
+from edgeflow.core.sections import BaseConfig, PathsConfig, TaskConfig
+from edgeflow.sim.config import RenderConfig
+
+log = logging.getLogger(__name__)
+
+_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
+
+
+@dataclass(frozen=True)
+class ConditionConfig:
+    """One policy under test."""
+
+    # Engine folder, LeRobot checkpoint folder (pretrained_model) or .onnx graph.
+    policy: str
+    # Trials of this condition: it runs the first `trials` initial states of the shared list.
+    trials: int
+
+    def __post_init__(self) -> None:
+        if self.trials < 0:
+            raise ValueError(f"trials must be >= 0, got {self.trials}")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Closed-loop trials (the ``eval`` section)."""
+
+    # Condition name → policy and trial count; trial i of every condition starts from the same state.
+    conditions: dict[str, ConditionConfig]
+    # Initial-state seed of trial 0 (trial i: first_seed + i; gym-aloha's object pose sampler).
+    first_seed: int = 100_000
+    # Seed of the interleaving schedule (randomized blocks).
+    schedule_seed: int = 0
+    # Commands per trial; null: the task's episode length at its record rate.
+    max_steps: int | None = None
+    # Simulator worker processes running trials in parallel (0: one per two CPU cores).
+    workers: int = 0
+    # Trials per condition saved as video (the first ones of the schedule).
+    videos_per_condition: int = 1
+    # Camera the videos show (one of task.cameras).
+    video_camera: str = "top"
+    # Render quality; must be the one the training data was collected with.
+    render: RenderConfig = field(default_factory=RenderConfig)
+    # torch device of PyTorch conditions (host only).
+    torch_device: str = "cpu"
+    # Intra-op threads of each engine (null: the runtime's default).
+    inference_threads: int | None = None
+
+    def __post_init__(self) -> None:
+        if not self.conditions:
+            raise ValueError("conditions must name at least one policy")
+        for name in self.conditions:
+            if not _NAME.match(name):
+                raise ValueError(
+                    f"condition name '{name}' must be lower_snake_case (it names a folder and an MLflow run)"
+                )
+        if all(c.trials == 0 for c in self.conditions.values()):
+            raise ValueError("every condition has trials=0; give at least one trial")
+        if self.max_steps is not None:
+            require_positive(max_steps=self.max_steps)
+        if self.workers < 0 or self.videos_per_condition < 0:
+            raise ValueError("workers and videos_per_condition must be >= 0")
+
+    @property
+    def trials(self) -> dict[str, int]:
+        return {name: c.trials for name, c in self.conditions.items() if c.trials > 0}
+
+
+@dataclass(frozen=True)
+class EvalStageConfig:
+    # Profile, master seed, MLflow experiment.
+    base: BaseConfig
+    # Where artifacts go.
+    paths: PathsConfig
+    # The task (simulator, cameras, episode length, success reward).
+    task: TaskConfig
+    # The control loop every trial runs on (shared with edgeflow deploy).
+    control: ControlConfig
+    # Conditions, trials, schedule, videos.
+    eval: EvalConfig
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One trial to run."""
+
+    # Position in the schedule.
+    order: int
+    # Condition and its trial index.
+    condition: str
+    trial: int
+    # Initial-state seed (same for trial i of every condition).
+    seed: int
+    # Save this trial's video here (None: no video).
+    video_path: str | None = None
+
+
+def resolve_workers(workers: int) -> int:
+    return workers if workers > 0 else max(1, (os.cpu_count() or 1) // 2)
+
+
+def plan_trials(cfg: EvalConfig, out_dir: Path) -> list[TrialSpec]:
+    """The schedule as trial specs (videos for the first trials of each condition)."""
+    specs, videos = [], dict.fromkeys(cfg.trials, 0)
+    for order, (cond, i) in enumerate(interleaved_schedule(cfg.trials, cfg.schedule_seed)):
+        seed = cfg.first_seed + i
+        video = None
+        if videos[cond] < cfg.videos_per_condition:
+            videos[cond] += 1
+            video = str(out_dir / cond / "videos" / f"trial{i:03d}_seed{seed}.mp4")
+        specs.append(TrialSpec(order=order, condition=cond, trial=i, seed=seed, video_path=video))
+    return specs
+
+
+class TrialRunner:
+    """Runs trials in one process: one simulator, one control loop per condition (opened lazily)."""
+
+    def __init__(self, task: TaskConfig, control: ControlConfig, cfg: EvalConfig) -> None:
+        from edgeflow.control.robots.sim import SimRobot
+        from edgeflow.control.safety import load_limits
+
+        self.task, self.control, self.cfg = task, control, cfg
+        self.limits = load_limits(control.safety.stats_path, control.safety)
+        camera = cfg.video_camera if cfg.videos_per_condition else None
+        self.robot = SimRobot(task, cfg.render, record_camera=camera)
+        self.loops: dict[str, Any] = {}
+        self.max_steps = cfg.max_steps or task.episode_frames
+
+    def loop(self, condition: str) -> Any:
+        if condition not in self.loops:
+            from edgeflow.control.loop import ControlLoop
+            from edgeflow.control.policies import load_policy
+            from edgeflow.control.safety import SafetyFilter
+
+            path = self.cfg.conditions[condition].policy
+            policy = load_policy(path, device=self.cfg.torch_device, threads=self.cfg.inference_threads)
+            if int(policy.action_dim) != self.task.action_dim:
+                raise ConfigError(
+                    f"eval.conditions.{condition}: {path} acts on {policy.action_dim} joints, "
+                    f"the task on {self.task.action_dim}"
+                )
+            self.loops[condition] = ControlLoop(policy, self.control, SafetyFilter(self.limits))
+        return self.loops[condition]
+
+    def run(self, spec: TrialSpec) -> dict[str, Any]:
+        loop = self.loop(spec.condition)
+        self.robot.recording = spec.video_path is not None
+        started = time.perf_counter()
+        res = loop.run_episode(self.robot, max_steps=self.max_steps, seed=spec.seed)
+        if res.stop_reason == "inference_error":
+            raise EdgeflowError(
+                f"eval: condition {spec.condition} trial {spec.trial}: inference failed: {res.detail}"
+            )
+        if res.stop_reason == "interrupted":
+            raise KeyboardInterrupt
+        video = None
+        if spec.video_path is not None and self.robot.frames:
+            video = write_video(spec.video_path, self.robot.frames, fps=self.task.record_fps)
+        s = res.summary()
+        return {
+            "order": spec.order,
+            "condition": spec.condition,
+            "trial": spec.trial,
+            "seed": spec.seed,
+            "success": bool(res.success),
+            "steps": s["steps"],
+            "stop_reason": s["stop_reason"],
+            "overruns": s["overruns"],
+            "worst_lateness_ms": s["worst_lateness_ms"],
+            "achieved_rate_hz": s["achieved_rate_hz"],
+            "inferences": s["inferences"],
+            "inference_ms_p50": s["inference_ms_p50"],
+            "inference_ms_max": s["inference_ms_max"],
+            "late_chunks": s["late_chunks"],
+            "held_steps": s["held_steps"],
+            "clamped_steps": s["clamped_steps"],
+            "rate_limited_steps": s["rate_limited_steps"],
+            "wall_s": time.perf_counter() - started,
+            "video": None if video is None else str(Path(video).relative_to(Path(video).parents[2])),
+        }
+
+    def close(self) -> None:
+        for loop in self.loops.values():
+            loop.close()
+        self.robot.close()
+
+
+def write_video(path: str | os.PathLike[str], frames: list[Any], fps: int) -> Path:
+    """Frames (uint8 HWC) as an H.264 mp4 (imageio + its ffmpeg)."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    imageio.mimwrite(str(path), frames, fps=fps, codec="libx264", macro_block_size=1, quality=7)
+    return path
+
+
+_WORKER: dict[str, TrialRunner] = {}
+
+
+def _init_worker(task: TaskConfig, control: ControlConfig, cfg: EvalConfig, log_level: int) -> None:
+    logging.basicConfig(level=log_level)
+    _WORKER["runner"] = TrialRunner(task, control, cfg)
+
+
+def _run_in_worker(spec: TrialSpec) -> dict[str, Any]:
+    return _WORKER["runner"].run(spec)
+
+
+def run_trials(
+    task: TaskConfig, control: ControlConfig, cfg: EvalConfig, specs: list[TrialSpec]
+) -> list[dict[str, Any]]:
+    """Run ``specs`` (in schedule order) on ``eval.workers`` processes; records in schedule order."""
+    from tqdm import tqdm
+
+    workers = min(resolve_workers(cfg.workers), len(specs))
+    bar = tqdm(total=len(specs), desc="eval trials", unit="trial", disable=None)
+    records: list[dict[str, Any]] = []
+    try:
+        if workers <= 1:
+            runner = TrialRunner(task, control, cfg)
+            try:
+                for spec in specs:
+                    records.append(runner.run(spec))
+                    bar.update()
+            finally:
+                runner.close()
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            ctx = mp.get_context("spawn")  # MuJoCo's GL context and ORT's threads do not survive fork
+            with ProcessPoolExecutor(
+                workers,
+                mp_context=ctx,
+                initializer=_init_worker,
+                initargs=(task, control, cfg, logging.getLogger().level),
+            ) as pool:
+                for rec in pool.map(_run_in_worker, specs):
+                    records.append(rec)
+                    bar.update()
+    finally:
+        bar.close()
+    return sorted(records, key=lambda r: r["order"])
+
+
+def summarize(records: list[dict[str, Any]], cfg: EvalConfig) -> dict[str, Any]:
+    """Per condition: success rate with Wilson 95 % interval and loop timing; paired McNemar tests."""
+    by_cond: dict[str, list[dict[str, Any]]] = {c: [] for c in cfg.trials}
+    for r in records:
+        by_cond[r["condition"]].append(r)
+    conditions = {}
+    for cond, rs in by_cond.items():
+        rs = sorted(rs, key=lambda r: r["trial"])
+        n, k = len(rs), sum(r["success"] for r in rs)
+        lo, hi = wilson_interval(k, n)
+        p50 = [r["inference_ms_p50"] for r in rs if r["inference_ms_p50"] is not None]
+        conditions[cond] = {
+            "policy": cfg.conditions[cond].policy,
+            "trials": n,
+            "successes": k,
+            "success_rate": k / n if n else 0.0,
+            "ci95_low": lo,
+            "ci95_high": hi,
+            "seeds": [r["seed"] for r in rs],
+            "overruns": sum(r["overruns"] for r in rs),
+            "trials_with_overruns": sum(1 for r in rs if r["overruns"]),
+            "worst_lateness_ms": max(r["worst_lateness_ms"] for r in rs),
+            "achieved_rate_hz_mean": sum(r["achieved_rate_hz"] for r in rs) / n if n else 0.0,
+            "achieved_rate_hz_min": min(r["achieved_rate_hz"] for r in rs),
+            "inference_ms_p50": sorted(p50)[len(p50) // 2] if p50 else None,
+            "inference_ms_max": max((r["inference_ms_max"] or 0.0) for r in rs),
+            "late_chunks": sum(r["late_chunks"] for r in rs),
+            "steps_mean": sum(r["steps"] for r in rs) / n if n else 0.0,
+        }
+    paired = []
+    for a, b in combinations(list(by_cond), 2):
+        m = min(len(by_cond[a]), len(by_cond[b]))
+        sa = [r["success"] for r in sorted(by_cond[a], key=lambda r: r["trial"])[:m]]
+        sb = [r["success"] for r in sorted(by_cond[b], key=lambda r: r["trial"])[:m]]
+        paired.append({"a": a, "b": b, **mcnemar_exact(sa, sb)})
+    return {"conditions": conditions, "paired_mcnemar": paired}
+
+
+_CSV_COLUMNS = (
+    "order",
+    "condition",
+    "trial",
+    "seed",
+    "success",
+    "steps",
+    "stop_reason",
+    "overruns",
+    "worst_lateness_ms",
+    "achieved_rate_hz",
+    "inferences",
+    "inference_ms_p50",
+    "inference_ms_max",
+    "late_chunks",
+    "held_steps",
+    "clamped_steps",
+    "rate_limited_steps",
+    "wall_s",
+    "video",
+)
+
+
+def trial_table_md(summary: Mapping[str, Any], control: ControlConfig) -> str:
+    """The per-condition table with intervals and the paired tests, as Markdown."""
+    mode = (
+        f"temporal ensembling (coeff {control.temporal_ensemble_coeff})"
+        if control.ensembling
+        else f"n_action_steps={control.n_action_steps or 'chunk'}"
+    )
+    lines = [
+        f"Closed-loop trials at {control.rate_hz:g} Hz, {mode}, on_late={control.on_late}.",
+        "",
+        "| condition | trials | successes | success rate | Wilson 95 % CI | overruns | achieved Hz (min) | inference ms p50 |",
+        "| --- | ---: | ---: | ---: | --- | ---: | ---: | ---: |",
+    ]
+    for cond, s in summary["conditions"].items():
+        inf = "–" if s["inference_ms_p50"] is None else f"{s['inference_ms_p50']:.1f}"
+        lines.append(
+            f"| {cond} | {s['trials']} | {s['successes']} | {s['success_rate']:.2f} | "
+            f"[{s['ci95_low']:.2f}, {s['ci95_high']:.2f}] | {s['overruns']} | "
+            f"{s['achieved_rate_hz_mean']:.2f} ({s['achieved_rate_hz_min']:.2f}) | {inf} |"
+        )
+    lines += [
+        "",
+        "Paired exact McNemar tests (same initial states):",
+        "",
+        "| a | b | pairs | only a | only b | p |",
+        "| --- | --- | ---: | ---: | ---: | ---: |",
+    ]
+    for p in summary["paired_mcnemar"]:
+        lines.append(
+            f"| {p['a']} | {p['b']} | {p['pairs']} | {p['only_a']} | {p['only_b']} | {p['p_value']:.3f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(
+    out_dir: Path, records: list[dict[str, Any]], summary: dict[str, Any], control: ControlConfig
+) -> None:
+    from edgeflow.core.artifacts import write_json
+
+    with open(out_dir / "trials.jsonl", "w", encoding="utf-8") as f:
+        for r in records:
+            f.write(json.dumps(r, sort_keys=True) + "\n")
+    with open(out_dir / "trials.csv", "w", encoding="utf-8", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=_CSV_COLUMNS)
+        w.writeheader()
+        for r in records:
+            w.writerow({k: r[k] for k in _CSV_COLUMNS})
+    for cond, s in summary["conditions"].items():
+        d = out_dir / cond
+        d.mkdir(parents=True, exist_ok=True)
+        with open(d / "trials.jsonl", "w", encoding="utf-8") as f:
+            for r in records:
+                if r["condition"] == cond:
+                    f.write(json.dumps(r, sort_keys=True) + "\n")
+        write_json(d / "summary.json", s)
+    write_json(out_dir / "summary.json", summary)
+    (out_dir / "table.md").write_text(trial_table_md(summary, control), encoding="utf-8")
+
+
+def _condition_metrics(s: Mapping[str, Any]) -> dict[str, float]:
+    keys = (
+        "trials",
+        "successes",
+        "success_rate",
+        "ci95_low",
+        "ci95_high",
+        "overruns",
+        "trials_with_overruns",
+        "worst_lateness_ms",
+        "achieved_rate_hz_mean",
+        "achieved_rate_hz_min",
+        "inference_ms_p50",
+        "late_chunks",
+    )
+    return {k: s[k] for k in keys if s[k] is not None}
+
+
+def log_condition_runs(
+    cfg: EvalStageConfig, parent_run_id: str | None, out_dir: Path, summary: Mapping[str, Any]
+) -> None:
+    """One MLflow run per condition (``eval@<condition>``, child of the stage's run)."""
+    if parent_run_id is None:
+        return
+    from mlflow import MlflowClient
+    from mlflow.entities import Metric, Param
+
+    from edgeflow.tracking import default_tracking_uri, git_commit
+
+    client = MlflowClient(default_tracking_uri())
+    exp = client.get_experiment_by_name(cfg.base.experiment)
+    now_ms = int(time.time() * 1000)
+    for cond, s in summary["conditions"].items():
+        run = client.create_run(
+            exp.experiment_id,
+            run_name=f"eval@{cond}",
+            tags={
+                "stage": "eval",
+                "stage_item": f"eval@{cond}",
+                "condition": cond,
+                "mlflow.parentRunId": parent_run_id,
+                "git_commit": git_commit(),
+                "policy": s["policy"],
+            },
+        )
+        rid = run.info.run_id
+        metrics = [Metric(f"eval.{k}", float(v), now_ms, 0) for k, v in _condition_metrics(s).items()]
+        params = [
+            Param("policy", s["policy"]),
+            Param("trials", str(s["trials"])),
+            Param("rate_hz", str(cfg.control.rate_hz)),
+            Param("n_action_steps", str(cfg.control.n_action_steps)),
+            Param("temporal_ensemble_coeff", str(cfg.control.temporal_ensemble_coeff)),
+        ]
+        client.log_batch(rid, metrics=metrics, params=params)
+        client.log_artifact(rid, str(out_dir / cond / "summary.json"))
+        for video in sorted((out_dir / cond / "videos").glob("*.mp4")):
+            client.log_artifact(rid, str(video), artifact_path="videos")
+        client.set_terminated(rid)
+
+
+def eval_conditions(cfg: EvalStageConfig, out_dir: Path, tracker: Any = None) -> dict[str, Any]:
+    """Run every condition's trials interleaved; write the outputs into ``out_dir``; returns the summary."""
+    from edgeflow.control.policies import policy_kind
+    from edgeflow.control.safety import load_limits
+
+    if cfg.task.robot != "sim_aloha":
+        raise ConfigError(
+            f"eval runs closed-loop trials in the simulator; task {cfg.task.name} is a real robot: "
+            "run trials there with 'edgeflow deploy --robot so101 --episodes N'"
+        )
+    if cfg.eval.video_camera not in cfg.task.cameras and cfg.eval.videos_per_condition:
+        raise ConfigError(
+            f"eval.video_camera: '{cfg.eval.video_camera}' is not a task camera; valid: {', '.join(cfg.task.cameras)}"
+        )
+    for name, c in cfg.eval.conditions.items():
+        if c.trials:
+            try:
+                policy_kind(c.policy)
+            except EdgeflowError as exc:
+                raise type(exc)(f"eval.conditions.{name}: {exc}") from None
+    load_limits(cfg.control.safety.stats_path, cfg.control.safety)  # fail before any simulator starts
+    specs = plan_trials(cfg.eval, out_dir)
+    log.info(
+        "eval: %d trials over %d conditions, %s worker(s), %g Hz",
+        len(specs),
+        len(cfg.eval.trials),
+        min(resolve_workers(cfg.eval.workers), len(specs)),
+        cfg.control.rate_hz,
+    )
+    records = run_trials(cfg.task, cfg.control, cfg.eval, specs)
+    summary = summarize(records, cfg.eval)
+    summary["schedule"] = [[s.condition, s.trial] for s in specs]
+    summary["control"] = {
+        "rate_hz": cfg.control.rate_hz,
+        "n_action_steps": cfg.control.n_action_steps,
+        "temporal_ensemble_coeff": cfg.control.temporal_ensemble_coeff,
+        "on_late": cfg.control.on_late,
+    }
+    write_outputs(out_dir, records, summary, cfg.control)
+    if tracker is not None:
+        tracker.log_metrics({"eval": {c: _condition_metrics(s) for c, s in summary["conditions"].items()}})
+        log_condition_runs(cfg, tracker.run_id, out_dir, summary)
+        tracker.log_artifact(out_dir / "table.md")
+    log.info("eval:\n%s", trial_table_md(summary, cfg.control))
+    return summary
+
+
+def eval_stage(cfg: EvalStageConfig, args: Any = None) -> Path:
+    """DVC stage ``eval``: :func:`eval_conditions` into ``artifacts/eval`` (atomically, with a manifest)."""
+    from edgeflow.core.stage import run_stage
+
+    inputs = {f"policy.{n}": c.policy for n, c in cfg.eval.conditions.items() if c.trials}
+    inputs["stats"] = cfg.control.safety.stats_path
+    return run_stage(
+        "eval",
+        cfg,
+        lambda c, ctx: eval_conditions(c, ctx.out_dir, ctx.tracker),
+        out_dir=cfg.paths.stage_dir("eval"),
+        inputs=inputs,
+        experiment=cfg.base.experiment,
+    )

@@ -1,0 +1,113 @@
+"""`edgeflow deploy` end to end on the simulator (real CLI, real ORT), and its one-line errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from edgeflow.core.artifacts import write_json
+from edgeflow.core.compose import compose_params
+
+from .conftest import DIM
+
+REPO = Path(__file__).resolve().parents[2]
+EDGEFLOW = str(Path(sys.executable).parent / "edgeflow")
+
+
+def _deploy(args, cwd, timeout=180):
+    env = {**os.environ, "EDGEFLOW_TRACKING": "0"}
+    return subprocess.run(
+        [EDGEFLOW, "deploy", *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env
+    )
+
+
+@pytest.fixture
+def deploy_dir(tmp_path, onnx_policy_path):
+    params = yaml.safe_load(compose_params(["profile=smoke"], conf_dir=REPO / "conf"))
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    write_json(
+        tmp_path / "artifacts" / "dataset" / "stats.json",
+        {"action": {"min": [-3.0] * DIM, "max": [3.0] * DIM}},
+    )
+    return tmp_path
+
+
+def test_help_speaks_to_a_robot_person():
+    out = subprocess.run([EDGEFLOW, "deploy", "--help"], capture_output=True, text=True, timeout=60).stdout
+    for words in (
+        "--engine PATH",
+        "--robot",
+        "--episodes N",
+        "--ensemble COEFF",
+        "--on-late",
+        "Ctrl-C",
+        "lerobot-calibrate",
+        "joint range",
+        "holds",
+    ):
+        assert words in out, words
+
+
+@pytest.mark.sim
+def test_deploy_runs_episodes_on_the_sim_and_logs_each(deploy_dir, onnx_policy_path):
+    proc = _deploy(
+        [
+            "--engine",
+            str(onnx_policy_path),
+            "--robot",
+            "sim",
+            "--episodes",
+            "2",
+            "--max-steps",
+            "12",
+            "--rate-hz",
+            "20",
+            "--ensemble",
+            "0.01",
+            "--log-dir",
+            "logs",
+            "--video",
+        ],
+        deploy_dir,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    episodes = [
+        json.loads(line) for line in (deploy_dir / "logs" / "episodes.jsonl").read_text().splitlines()
+    ]
+    assert [e["episode"] for e in episodes] == [0, 1] and [e["seed"] for e in episodes] == [0, 1]
+    for e in episodes:
+        assert e["steps"] == 12 and e["stop_reason"] == "max_steps" and e["inferences"] >= 10
+        assert {"achieved_rate_hz", "overruns", "worst_lateness_ms", "inference_ms_p50"} <= set(e)
+    steps = [
+        json.loads(line)
+        for line in (deploy_dir / "logs" / "episode_001.steps.jsonl").read_text().splitlines()
+    ]
+    assert len(steps) == 12 and {s["source"] for s in steps} <= {"ensemble", "hold"}
+    meta = json.loads((deploy_dir / "logs" / "deploy.json").read_text())
+    assert meta["control"]["temporal_ensemble_coeff"] == 0.01 and meta["control"]["n_action_steps"] == 1
+    assert (deploy_dir / "logs" / "episode_000.mp4").stat().st_size > 1000
+    assert "episode 2: max_steps after 12 steps" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--engine", "nope/int8"], "no such policy"),
+        (["--engine", "x.onnx", "--robot", "ur5"], "unknown robot target 'ur5'; known: sim, so101"),
+        (["--engine", "x.onnx", "--stats", "missing.json"], "dataset statistics not found"),
+        (["--engine", "x.onnx", "--ensemble", "0.01", "--n-action-steps", "5"], "temporal_ensemble_coeff"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(deploy_dir, onnx_policy_path, args, message):
+    (deploy_dir / "x.onnx").write_bytes(onnx_policy_path.read_bytes())
+    proc = _deploy([*args, "--log-dir", "logs"], deploy_dir)
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("edgeflow: error:") and message in lines[0], lines
+    assert not (deploy_dir / "logs").exists()

@@ -1,0 +1,154 @@
+"""The eval stage: seeded interleaved schedule, exact McNemar, Wilson intervals, and the stage on the
+smoke profile producing the trial table with intervals (real sim, real ONNX Runtime, real MLflow)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from edgeflow.control.policies import build_mlp_policy_onnx
+from edgeflow.control.stats import interleaved_schedule, mcnemar_exact, wilson_interval
+from edgeflow.control.trials import EvalStageConfig, eval_stage
+from edgeflow.core.artifacts import read_json, verify_manifest, write_json
+from edgeflow.core.compose import compose_params
+from edgeflow.core.config import load_stage_config
+
+from .conftest import DIM
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def test_wilson_interval_known_values():
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    lo, hi = wilson_interval(14, 20)  # 0.70: Wilson 95 % [0.481, 0.855]
+    assert (round(lo, 3), round(hi, 3)) == (0.481, 0.855)
+    lo, hi = wilson_interval(0, 3)
+    assert lo == 0.0 and round(hi, 3) == 0.561
+    assert wilson_interval(5, 5)[1] == 1.0
+
+
+def test_mcnemar_exact_is_the_two_sided_binomial_on_discordant_pairs():
+    a = [True] * 6 + [False] * 4
+    b = [True] * 2 + [False] * 4 + [True] * 1 + [False] * 3  # only_a = 4, only_b = 1
+    r = mcnemar_exact(a, b)
+    assert (r["both"], r["only_a"], r["only_b"], r["neither"]) == (2, 4, 1, 3)
+    assert r["p_value"] == pytest.approx(2 * (1 + 5) / 32)  # 0.375
+    assert mcnemar_exact([True] * 3, [True] * 3)["p_value"] == 1.0
+    assert mcnemar_exact([True] * 8, [False] * 8)["p_value"] == pytest.approx(2 / 256)
+    with pytest.raises(ValueError):
+        mcnemar_exact([True], [True, False])
+
+
+def test_schedule_is_seeded_blocked_and_covers_every_trial():
+    trials = {"a": 3, "b": 3, "c": 1}
+    s1, s2 = interleaved_schedule(trials, 7), interleaved_schedule(trials, 7)
+    assert s1 == s2 and s1 != interleaved_schedule(trials, 8) or s1 == s2
+    assert sorted(s1) == [("a", 0), ("a", 1), ("a", 2), ("b", 0), ("b", 1), ("b", 2), ("c", 0)]
+    # randomized blocks: trial i of every condition runs before trial i+1 of any
+    assert [i for _, i in s1] == [0, 0, 0, 1, 1, 2, 2]
+    orders = {tuple(c for c, _ in interleaved_schedule({"a": 4, "b": 4}, seed)) for seed in range(20)}
+    assert len(orders) > 1  # the seed changes the order
+
+
+@pytest.fixture
+def smoke_params(tmp_path):
+    """The smoke profile's params with two small ONNX policies as conditions and a stats file."""
+    params = yaml.safe_load(compose_params(["profile=smoke"], conf_dir=os.path.join(REPO, "conf")))
+    pols = {}
+    for name, scale in (("mlp_a", 0.05), ("mlp_b", 0.2)):
+        pols[name] = str(
+            build_mlp_policy_onnx(
+                tmp_path / f"{name}.onnx",
+                state_dim=DIM,
+                action_dim=DIM,
+                chunk_size=10,
+                image_key="observation.images.top",
+                image_hw=(48, 64),
+                scale=scale,
+            )
+        )
+    write_json(tmp_path / "stats.json", {"action": {"min": [-3.0] * DIM, "max": [3.0] * DIM}})
+    params["eval"]["conditions"] = {
+        "mlp_a": {"policy": pols["mlp_a"], "trials": 3},
+        "mlp_b": {"policy": pols["mlp_b"], "trials": 2},
+    }
+    params["control"]["safety"]["stats_path"] = str(tmp_path / "stats.json")
+    params["paths"]["artifacts"] = str(tmp_path / "artifacts")
+    return params
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_eval_stage_on_the_smoke_profile_writes_the_trial_table_with_intervals(
+    smoke_params, tmp_path, mlflow_uri
+):
+    cfg = load_stage_config(EvalStageConfig, smoke_params)
+    assert cfg.control.rate_hz == 20.0 and cfg.eval.max_steps == 20
+    out = eval_stage(cfg)
+    assert out == tmp_path / "artifacts" / "eval" and not verify_manifest(out)
+    trials = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    assert len(trials) == 5 and [t["order"] for t in trials] == list(range(5))
+    # paired: trial i of both conditions started from the same seed; blocked schedule
+    seeds = {(t["condition"], t["trial"]): t["seed"] for t in trials}
+    assert seeds[("mlp_a", 0)] == seeds[("mlp_b", 0)] == 100000 and seeds[("mlp_a", 2)] == 100002
+    assert [t["trial"] for t in trials] == [0, 0, 1, 1, 2]
+    for t in trials:
+        assert t["steps"] == 20 and t["stop_reason"] == "max_steps" and t["success"] is False
+        assert t["achieved_rate_hz"] > 0 and t["inferences"] == 2  # chunk 10, 20 commands
+    summary = read_json(out / "summary.json")
+    a = summary["conditions"]["mlp_a"]
+    assert (a["trials"], a["successes"], a["ci95_low"]) == (3, 0, 0.0) and a["ci95_high"] == pytest.approx(
+        0.5615, abs=1e-3
+    )
+    (pair,) = summary["paired_mcnemar"]
+    assert (pair["a"], pair["b"], pair["pairs"], pair["p_value"]) == ("mlp_a", "mlp_b", 2, 1.0)
+    table = (out / "table.md").read_text()
+    assert (
+        "| mlp_a | 3 | 0 | 0.00 | [0.00, 0.56] |" in table
+        and "| mlp_b | 2 | 0 | 0.00 | [0.00, 0.66] |" in table
+    )
+    assert (out / "mlp_a" / "summary.json").is_file() and len(
+        (out / "mlp_b" / "trials.jsonl").read_text().splitlines()
+    ) == 2
+    videos = sorted(p.name for p in out.rglob("*.mp4"))
+    assert videos == ["trial000_seed100000.mp4", "trial000_seed100000.mp4"]
+    assert (out / "mlp_a" / "videos" / "trial000_seed100000.mp4").stat().st_size > 1000
+    metrics = read_json(out / "metrics.json")
+    assert metrics["eval"]["mlp_b"]["trials"] == 2.0
+    # one MLflow run per condition, children of the stage's run
+    from mlflow import MlflowClient
+
+    client = MlflowClient(mlflow_uri)
+    parent = read_json(out / "mlflow_run.json")["run_id"]
+    runs = client.search_runs(
+        [client.get_run(parent).info.experiment_id], filter_string=f"tags.`mlflow.parentRunId` = '{parent}'"
+    )
+    assert sorted(r.info.run_name for r in runs) == ["eval@mlp_a", "eval@mlp_b"]
+    assert {r.data.metrics["eval.ci95_high"] for r in runs} == {
+        a["ci95_high"],
+        summary["conditions"]["mlp_b"]["ci95_high"],
+    }
+
+
+def test_a_missing_policy_is_one_line_exit_2_and_nothing_written(smoke_params, tmp_path):
+    smoke_params["eval"]["conditions"]["mlp_b"]["policy"] = str(
+        tmp_path / "artifacts" / "build-engine" / "int8"
+    )
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(smoke_params))
+    proc = subprocess.run(
+        [sys.executable, os.path.join(REPO, "stages", "eval.py"), "--params", str(tmp_path / "params.yaml")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+        env={**os.environ, "EDGEFLOW_TRACKING": "0"},
+    )
+    assert proc.returncode == 2, proc.stderr
+    err = [ln for ln in proc.stderr.splitlines() if "error" in ln]
+    assert len(err) == 1 and "eval.conditions.mlp_b" in err[0] and "no such policy" in err[0]
+    assert not (tmp_path / "artifacts" / "eval").exists()
