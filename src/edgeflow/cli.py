@@ -19,6 +19,7 @@ from edgeflow.core.entry import run_main
 COMMAND_MODULES = [
     "edgeflow.core.cli_config",
     "edgeflow.remote.cli",
+    "edgeflow.control.deploy",
 ]
 
 
