@@ -63,3 +63,32 @@ def test_non_tegrastats_lines_are_one_line_errors(line):
     with pytest.raises(TegrastatsParseError) as exc:
         parse_tegrastats_line(line)
     assert "\n" not in str(exc.value)
+
+
+def test_psutil_sampler_sees_this_process_burn_cpu():
+    import threading
+    import time
+
+    from edgeflow.sensing.monitor import ResourceSampler, summarize_samples
+
+    stop = threading.Event()
+
+    def burn():
+        while not stop.is_set():
+            sum(range(10_000))
+
+    t = threading.Thread(target=burn)
+    with ResourceSampler(interval_ms=200, tegrastats="off") as sampler:
+        t.start()
+        time.sleep(1.2)
+        stop.set()
+        t.join()
+    s = summarize_samples(sampler.samples)
+    assert s["samples"] >= 4 and sampler.source == "psutil"
+    # One busy thread: a good share of a core even on a machine others are loading.
+    assert s["process_cpu_pct.peak"] > 25
+    assert (
+        0 < s["cpu_all_core_pct.mean"] <= 100
+        and s["cpu_single_core_pct.peak"] >= s["cpu_all_core_pct.peak"] > 0
+    )
+    assert s["rss_mb.peak"] > 10 and s["ram_used_mb.peak"] > s["rss_mb.peak"]

@@ -285,73 +285,118 @@ def _sources(bench: CameraBenchConfig, camera: CameraConfig):
         yield [s.url for s in started], [s.info for s in started], started
 
 
+def _setup(camera: CameraConfig, bench: CameraBenchConfig, devices: list[str], procs: list) -> dict[str, Any]:
+    return {
+        "backend": camera.backend,
+        "source": camera.source if not bench.devices else "devices",
+        "cameras": bench.cameras,
+        "width_px": camera.width_px,
+        "height_px": camera.height_px,
+        "fps": camera.fps,
+        "frames_per_run": bench.frames_per_run,
+        "warmup_frames": bench.warmup_frames,
+        "runs": bench.runs,
+        "devices": devices,
+        "mean_jpeg_bytes": float(np.mean([p.mean_jpeg_bytes for p in procs])) if procs else None,
+        "cpu_count": os.cpu_count(),
+        "machine": platform.machine(),
+        "load_avg_at_start": list(os.getloadavg()),
+    }
+
+
+def _one_run(
+    camera: CameraConfig,
+    bench: CameraBenchConfig,
+    devices: list[str],
+    infos: list,
+    procs: list,
+    label: str,
+    progress: bool,
+    trace: list[dict[str, float]] | None,
+) -> tuple[dict[str, float], str]:
+    """Connect fresh cameras, measure one run, disconnect; returns (metrics, resource source)."""
+    cams = [make_camera(camera, name=f"cam{i}", device=d) for i, d in enumerate(devices)]
+    try:
+        for c in cams:
+            c.connect()
+        sampler = ResourceSampler(
+            bench.sample_interval_ms, others=[p.info.pid for p in procs], tegrastats=bench.tegrastats
+        )
+        run = measure_run(
+            cams,
+            infos,
+            fps=camera.fps,
+            frames=bench.frames_per_run,
+            warmup_frames=bench.warmup_frames,
+            sampler=sampler,
+            progress=progress,
+            trace=trace,
+        )
+    finally:
+        for c in cams:
+            c.disconnect()
+    run["load_avg_1min"] = os.getloadavg()[0]
+    log.info(
+        "%s %s: received %d/%d, hand-off p95 %.3f ms, read max %.1f ms, capture CPU %.1f %% of a core",
+        camera.backend,
+        label,
+        run["frames_received"],
+        run["frames_attempted"],
+        run.get("handoff_ms.p95", float("nan")),
+        run.get("pipeline_latency_ms.max", float("nan")),
+        run.get("process_cpu_pct.mean", float("nan")),
+    )
+    return run, sampler.source
+
+
 def run_camera_bench(camera: CameraConfig, bench: CameraBenchConfig, progress: bool = True) -> dict[str, Any]:
     """Run the whole bench for ``camera.backend``: ``bench.runs`` runs; returns per-run and summary.
 
     Returns:
-        ``{"backend", "runs": [per-run metrics], "summary": {metric: {mean, std, min, max}},
-        "setup": {...}}``.
+        ``{"backend", "setup", "runs": [per-run metrics], "summary": {metric: {mean, std, min, max}},
+        "resource_trace_run1": [rows]}``.
     """
-    per_run: list[dict[str, float]] = []
-    trace: list[dict[str, float]] = []
+    return run_camera_comparison(camera, bench, [camera.backend], progress=progress)[camera.backend]
+
+
+def run_camera_comparison(
+    camera: CameraConfig, bench: CameraBenchConfig, backends: Sequence[str], progress: bool = True
+) -> dict[str, dict[str, Any]]:
+    """Several backends on the same live sources, runs interleaved (A1 B1 A2 B2 …) so that a change in
+    the machine's background load over the bench hits every backend alike. Returns
+    ``{backend: run_camera_bench-style result}``."""
+    for b in backends:
+        CAMERAS.get(b)
+    cams_cfg = {b: dataclasses.replace(camera, backend=b) for b in backends}
+    results: dict[str, dict[str, Any]] = {}
     with _sources(bench, camera) as (devices, infos, procs):
-        setup = {
-            "backend": camera.backend,
-            "source": camera.source if not bench.devices else "devices",
-            "cameras": bench.cameras,
-            "width_px": camera.width_px,
-            "height_px": camera.height_px,
-            "fps": camera.fps,
-            "frames_per_run": bench.frames_per_run,
-            "runs": bench.runs,
-            "devices": devices,
-            "mean_jpeg_bytes": float(np.mean([p.mean_jpeg_bytes for p in procs])) if procs else None,
-            "cpu_count": os.cpu_count(),
-            "machine": platform.machine(),
-            "load_avg_at_start": list(os.getloadavg()),
-        }
+        for b in backends:
+            results[b] = {
+                "backend": b,
+                "setup": _setup(cams_cfg[b], bench, devices, procs),
+                "runs": [],
+                "resource_trace_run1": [],
+            }
         for r in range(bench.runs):
-            cams = [make_camera(camera, name=f"cam{i}", device=d) for i, d in enumerate(devices)]
-            try:
-                for c in cams:
-                    c.connect()
-                sampler = ResourceSampler(
-                    bench.sample_interval_ms, others=[p.info.pid for p in procs], tegrastats=bench.tegrastats
-                )
-                setup["resource_source"] = sampler.source
-                run = measure_run(
-                    cams,
+            for b in backends:
+                res = results[b]
+                run, source = _one_run(
+                    cams_cfg[b],
+                    bench,
+                    devices,
                     infos,
-                    fps=camera.fps,
-                    frames=bench.frames_per_run,
-                    warmup_frames=bench.warmup_frames,
-                    sampler=sampler,
-                    progress=progress,
-                    trace=trace if r == 0 else None,
+                    procs,
+                    f"run {r + 1}/{bench.runs}",
+                    progress,
+                    res["resource_trace_run1"] if r == 0 else None,
                 )
-            finally:
-                for c in cams:
-                    c.disconnect()
-            log.info(
-                "%s run %d/%d: received %d/%d, hand-off p95 %.3f ms, read max %.1f ms, process CPU %.1f %%",
-                camera.backend,
-                r + 1,
-                bench.runs,
-                run["frames_received"],
-                run["frames_attempted"],
-                run.get("handoff_ms.p95", float("nan")),
-                run.get("pipeline_latency_ms.max", float("nan")),
-                run.get("process_cpu_pct.mean", float("nan")),
-            )
-            per_run.append(run)
-        setup["load_avg_at_end"] = list(os.getloadavg())
-    return {
-        "backend": camera.backend,
-        "setup": setup,
-        "runs": per_run,
-        "summary": across_runs(per_run),
-        "resource_trace_run1": trace,
-    }
+                res["setup"]["resource_source"] = source
+                res["runs"].append(run)
+        for res in results.values():
+            res["setup"]["load_avg_at_end"] = list(os.getloadavg())
+            res["setup"]["interleaved_with"] = [b for b in backends if b != res["backend"]]
+            res["summary"] = across_runs(res["runs"])
+    return results
 
 
 # ------------------------------------------------------------------------------------ the table

@@ -173,6 +173,7 @@ class ResourceSampler:
         self._thread: threading.Thread | None = None
         self._tegra: subprocess.Popen | None = None
         self._tegra_last: TegraStats | None = None
+        self._last_times: list = []
         binary = shutil.which("tegrastats")
         if tegrastats == "on" and binary is None:
             raise EdgeflowError("tegrastats was required (tegrastats=on) but is not on PATH; use auto or off")
@@ -192,8 +193,9 @@ class ResourceSampler:
                 text=True,
             )
             threading.Thread(target=self._read_tegrastats, daemon=True).start()
-        # Prime the "since last call" counters.
-        psutil.cpu_percent(percpu=True)
+        # Prime the "since last sample" counters (per-core times kept here, not in psutil's globals,
+        # which any other caller of psutil.cpu_percent in the process would reset).
+        self._last_times = psutil.cpu_times(percpu=True)
         self.proc.cpu_percent()
         for o in self.others:
             with contextlib.suppress(psutil.Error):
@@ -238,8 +240,20 @@ class ResourceSampler:
             next_t += self.interval_s
             self.samples.append(self._sample())
 
+    def _core_loads(self) -> tuple[float, ...]:
+        now = psutil.cpu_times(percpu=True)
+        loads = []
+        for a, b in zip(self._last_times, now, strict=False):
+            # guest time is already inside user time on Linux (as psutil.cpu_percent does).
+            guest = sum(getattr(b, f, 0.0) - getattr(a, f, 0.0) for f in ("guest", "guest_nice"))
+            total = sum(b) - sum(a) - guest
+            idle = (b.idle - a.idle) + (getattr(b, "iowait", 0.0) - getattr(a, "iowait", 0.0))
+            loads.append(100.0 * max(0.0, min(1.0, (total - idle) / total)) if total > 0 else 0.0)
+        self._last_times = now
+        return tuple(loads)
+
     def _sample(self) -> ResourceSample:
-        cores = tuple(psutil.cpu_percent(percpu=True))
+        cores = self._core_loads()
         vm = psutil.virtual_memory()
         ram_mb = (vm.total - vm.available) / 2**20
         swap_mb = psutil.swap_memory().used / 2**20
