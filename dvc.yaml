@@ -303,6 +303,14 @@ metrics:
   - artifacts/build-engine/fp16/metrics.json
   - artifacts/build-engine/int8/metrics.json
   - artifacts/eval/metrics.json
+  - artifacts/fidelity-golden/metrics.json
+  - artifacts/fidelity/fp32/metrics.json
+  - artifacts/fidelity/fp16/metrics.json
+  - artifacts/fidelity/int8/metrics.json
+  - artifacts/benchmark/fp32/metrics.json
+  - artifacts/benchmark/fp16/metrics.json
+  - artifacts/benchmark/int8/metrics.json
+  - artifacts/feasibility/metrics.json
 plots:
   - Training loss (mean over each log interval):
       template: linear

@@ -1,7 +1,7 @@
 # @package _global_
 feasibility:
-  # Control rate in Hz (the seed: 10; the control loop's control.rate_hz).
-  control_rate_hz: 10.0
+  # Control rate in Hz: the control loop's (the seed: 10).
+  control_rate_hz: ${control.rate_hz}
   # n_action_steps assessed for every engine (the seed: 1 and 100).
   n_action_steps_grid: [1, 10, 25, 50, 100]
   # pipelined: the next chunk is inferred while the current executes (edgeflow.control's loop);
@@ -11,4 +11,4 @@ feasibility:
   max_miss_fraction: 0.01
   # The deployed point, what a sweep varies: -S precision=... (the group) and -S control.n_action_steps=...
   precision: ${precision.name}
-  n_action_steps: null
+  n_action_steps: ${control.n_action_steps}

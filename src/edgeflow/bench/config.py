@@ -19,12 +19,9 @@ PRECISIONS: tuple[str, ...] = ("fp32", "fp16", "int8")
 class FidelityGoldenConfig:
     """The host half of fidelity: FP32 PyTorch reference outputs on real held-out frames."""
 
-    # Held-out frames the reference and every engine run on (the seed: 30); spread evenly over the
-    # held-out episodes.
+    # Held-out frames the reference and every engine run on (the seed: 30), stratified over the
+    # held-out episodes. The reference is the checkpoint export-onnx exported (its export.json).
     frames: int = 30
-    # Trained policy whose checkpoint (artifacts/train/<policy>/pretrained_model) is the reference;
-    # the one export-onnx exports.
-    policy: Literal["act", "diffusion"] = "act"
 
     def __post_init__(self) -> None:
         require_positive(frames=self.frames)
@@ -160,6 +157,11 @@ class FeasibilityStageConfig:
 
 
 def check_precision(precision: str) -> str:
-    """Validate a matrix item naming a precision."""
-    validate_choice("precision", precision, PRECISIONS)
+    """Validate a matrix item naming a precision (a one-line ConfigError otherwise)."""
+    from edgeflow.core.errors import ConfigError
+
+    try:
+        validate_choice("precision", precision, PRECISIONS)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     return precision

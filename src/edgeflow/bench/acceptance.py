@@ -1,0 +1,397 @@
+"""``edgeflow bench inference``: the acceptance benchmark of issue 5, in one run on this machine.
+
+Builds a random-weight ACT (no download) at the seed's size — three 480×640 cameras, chunk 100,
+ResNet18, dim_model 512 — exports it, calibrates INT8 (MinMax on a few samples: entropy calibration
+of this model peaks at 24 GB, shared/MEASURED.md), builds the fp32 / fp16 / int8 ONNX Runtime
+engines with edgeflow.engines' own build, saves golden FP32 outputs, then measures PyTorch eager
+FP32 and the three engines with the timing protocol, the peak matrix-multiply rates and the FLOPs in
+the same run, each engine's fidelity, and ORT's per-op profile of the engines — and checks the
+issue's targets. Host side (torch, lerobot).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edgeflow.core.artifacts import sha256_file, write_json
+
+log = logging.getLogger(__name__)
+
+CAMERAS = ("top", "left_wrist", "right_wrist")
+
+
+@dataclass(frozen=True)
+class ModelSize:
+    # Image height and width in pixels (every camera).
+    height_px: int
+    width_px: int
+    # Transformer width.
+    dim_model: int
+    # Feed-forward width.
+    dim_feedforward: int
+    # Actions per chunk.
+    chunk_size: int
+    # Joint-state and action dimension (14: the ALOHA sim).
+    state_dim: int = 14
+
+
+SIZES = {
+    # The seed's ACT (shared/MEASURED.md: 51.6 M parameters with the VAE encoder).
+    "paper": ModelSize(480, 640, 512, 3200, 100),
+    # The default profile's size, for a quick check of the whole command.
+    "small": ModelSize(96, 128, 256, 1024, 100),
+}
+
+TARGETS = {
+    "int8_speedup_vs_eager_min": 9.0,
+    "int8_max_dim_deviation_pct_max": 5.0,
+    "fp32_speedup_vs_eager_min": 2.0,
+    "best_engine_fraction_of_peak_min": 0.5,
+}
+
+
+def synthetic_observations(
+    n: int, size: ModelSize, stats: dict[str, Any], seed: int
+) -> list[dict[str, np.ndarray]]:
+    """Camera-like frames (uint8 HWC) and states drawn around the checkpoint's statistics."""
+    rng = np.random.default_rng(seed)
+    st = stats["observation.state"]
+    out = []
+    for _ in range(n):
+        obs = {
+            "observation.state": (
+                np.asarray(st["mean"]) + rng.standard_normal(size.state_dim) * np.asarray(st["std"])
+            ).astype(np.float32)
+        }
+        for cam in CAMERAS:
+            # Smooth structure plus sensor noise (pure noise would make every activation range maximal).
+            y = np.linspace(0, 1, size.height_px)[:, None, None]
+            x = np.linspace(0, 1, size.width_px)[None, :, None]
+            phase = rng.uniform(0, 2 * np.pi, 3)[None, None, :]
+            img = (
+                127
+                + 80 * np.sin(6 * x + 4 * y + phase)
+                + rng.normal(0, 12, (size.height_px, size.width_px, 3))
+            )
+            obs[f"observation.images.{cam}"] = np.clip(img, 0, 255).astype(np.uint8)
+        out.append(obs)
+    return out
+
+
+def build_all(
+    work: Path,
+    size: ModelSize,
+    frames: int,
+    calib_samples: int,
+    seed: int,
+    *,
+    layout: dict[str, Path] | None = None,
+) -> dict[str, Any]:
+    """Checkpoint, export, calibration, engines and golden data under ``work``; returns their paths.
+
+    ``layout`` may place them elsewhere (keys ``checkpoint``, ``export``, ``calibrate``, ``engines``,
+    ``golden``), e.g. in a pipeline's artifacts folder; ``frames=0`` skips the golden data.
+    """
+    where = {
+        "checkpoint": work / "checkpoint",
+        "export": work / "export",
+        "calibrate": work / "calibrate",
+        "engines": work / "engines",
+        "golden": work / "golden",
+        **(layout or {}),
+    }
+    from edgeflow.bench.fidelity import save_golden
+    from edgeflow.bench.torch_ref import TorchReferencePolicy
+    from edgeflow.engines.build import BuildEngineConfig, build_engine
+    from edgeflow.engines.inputs import CALIB_TABLE
+    from edgeflow.engines.memory import MemorySampler
+    from edgeflow.engines.policy import preprocess
+    from edgeflow.export.calibrate import CalibrateConfig, compute_ranges, save_calibration_set
+    from edgeflow.export.checkpoint import load_checkpoint, make_random_checkpoint, synthetic_stats
+    from edgeflow.export.onnx_export import export_act
+    from edgeflow.export.stage import policy_summary
+
+    timings: dict[str, float] = {}
+    ck_dir = where["checkpoint"]
+    stats = synthetic_stats(size.state_dim, size.state_dim, list(CAMERAS), seed)
+    t0 = time.perf_counter()
+    if not (ck_dir / "config.json").is_file():
+        make_random_checkpoint(
+            ck_dir,
+            policy_type="act",
+            cameras=list(CAMERAS),
+            height_px=size.height_px,
+            width_px=size.width_px,
+            state_dim=size.state_dim,
+            action_dim=size.state_dim,
+            seed=seed,
+            stats=stats,
+            chunk_size=size.chunk_size,
+            n_action_steps=size.chunk_size,
+            dim_model=size.dim_model,
+            dim_feedforward=size.dim_feedforward,
+            vision_backbone="resnet18",
+        )
+    ck = load_checkpoint(ck_dir)
+    timings["checkpoint_s"] = time.perf_counter() - t0
+    n_params = sum(p.numel() for p in ck.policy.parameters())
+    export_dir = where["export"]
+    export_dir.mkdir(parents=True, exist_ok=True)
+    onnx_path = export_dir / "model.onnx"
+    t0 = time.perf_counter()
+    info = export_act(ck, onnx_path)
+    timings["export_s"] = time.perf_counter() - t0
+    spec = {
+        "policy": policy_summary(ck),
+        "inputs": info["inputs"],
+        "outputs": info["outputs"],
+        "normalization": ck.normalization(),
+    }
+    export = {
+        **spec,
+        "onnx_file": "model.onnx",
+        "onnx_sha256": sha256_file(onnx_path),
+        "opset": info["opset"],
+        "exporter": info["exporter"],
+        "nodes": info["nodes"],
+        "onnx_bytes": info["onnx_bytes"],
+    }
+    write_json(export_dir / "export.json", export)
+
+    # Calibration: MinMax over a few preprocessed observations, one at a time (bounded memory).
+    calib_dir = where["calibrate"]
+    calib_dir.mkdir(parents=True, exist_ok=True)
+    keys = [i["name"] for i in info["inputs"]]
+    cal_obs = synthetic_observations(calib_samples, size, stats, seed + 29)
+    feeds = [preprocess(o, spec["inputs"], spec["normalization"]) for o in cal_obs]
+    arrays = {k: np.concatenate([f[k] for f in feeds], 0) for k in keys}
+    cinfo = save_calibration_set(
+        calib_dir,
+        arrays,
+        [(-1, i) for i in range(calib_samples)],
+        {
+            "seed": seed + 29,
+            "source_onnx_sha256": export["onnx_sha256"],
+            "origin": "synthetic camera-like frames (acceptance benchmark)",
+        },
+    )
+    ccfg = CalibrateConfig(samples=calib_samples, method="minmax", batch_size=1)
+    t0 = time.perf_counter()
+    with MemorySampler() as mem:
+        table = compute_ranges(onnx_path, arrays, ccfg, calib_dir / CALIB_TABLE)
+    timings["calibrate_s"] = time.perf_counter() - t0
+    cinfo.update(
+        {
+            "method": "minmax",
+            "op_types": list(ccfg.op_types),
+            "table": table,
+            "table_sha256": sha256_file(calib_dir / CALIB_TABLE),
+            "memory": mem.result.as_metrics(),
+        }
+    )
+    write_json(calib_dir / "calibration.json", cinfo)
+
+    engines, manifests = {}, {}
+    bcfg = BuildEngineConfig()
+    for p in ("fp32", "fp16", "int8"):
+        d = where["engines"] / p
+        t0 = time.perf_counter()
+        manifests[p] = build_engine(onnx_path, p, d, export=export, cfg=bcfg, calib_dir=calib_dir)
+        timings[f"build_{p}_s"] = time.perf_counter() - t0
+        engines[f"onnxruntime_{p}"] = d
+
+    golden_dir = where["golden"]
+    result = {
+        "checkpoint": ck_dir,
+        "onnx": onnx_path,
+        "engines": engines,
+        "golden": golden_dir,
+        "manifests": manifests,
+        "params_total": int(n_params),
+        "export": export,
+        "timings": timings,
+        "calibration_memory": cinfo["memory"],
+        "stats": stats,
+    }
+    if frames < 1:
+        return result
+    golden_dir.mkdir(parents=True, exist_ok=True)
+    obs = synthetic_observations(frames, size, stats, seed + 1)
+    ref = TorchReferencePolicy(ck)
+    t0 = time.perf_counter()
+    chunks = np.stack([ref.predict_chunk(o) for o in obs])
+    timings["golden_s"] = time.perf_counter() - t0
+    save_golden(
+        golden_dir,
+        obs,
+        chunks,
+        stats["action"]["min"],
+        stats["action"]["max"],
+        {"checkpoint": str(ck_dir), "reference": "pytorch eager fp32", "origin": "synthetic frames"},
+    )
+    del ck, ref
+    return {
+        "checkpoint": ck_dir,
+        "onnx": onnx_path,
+        "engines": engines,
+        "golden": golden_dir,
+        "manifests": manifests,
+        "params_total": int(n_params),
+        "export": export,
+        "timings": timings,
+        "calibration_memory": cinfo["memory"],
+    }
+
+
+def run_inference_bench(
+    out_dir: str | os.PathLike[str],
+    *,
+    size: str = "paper",
+    frames: int = 8,
+    calib_samples: int = 8,
+    warmup_iters: int = 20,
+    min_duration_s: float = 15.0,
+    repeats: int = 3,
+    threads: int = 0,
+    work_dir: str | None = None,
+    seed: int = 0,
+    profile_runs: int = 3,
+) -> dict[str, Any]:
+    """The acceptance benchmark; writes ``inference.json`` and ``inference.md`` into ``out_dir``."""
+    from edgeflow.bench.config import BenchmarkSectionConfig, PeakConfig
+    from edgeflow.bench.fidelity import engine_fidelity, load_golden
+    from edgeflow.bench.flops import graph_flops
+    from edgeflow.bench.inference import benchmark_engines, headline, machine_load, markdown_benchmark
+    from edgeflow.bench.profile import profile_ort
+    from edgeflow.engines import load_engine_policy
+
+    msize = SIZES[size]
+    started = time.time()
+    load_start = machine_load()
+    with tempfile.TemporaryDirectory(prefix="edgeflow-bench-") as tmp:
+        work = Path(work_dir) if work_dir else Path(tmp)
+        built = build_all(work, msize, frames, calib_samples, seed)
+        golden = load_golden(built["golden"])
+        fidelity = {}
+        for name, d in built["engines"].items():
+            fidelity[name] = engine_fidelity(load_engine_policy(d, threads=threads or None), golden, 5.0)
+        cfg = BenchmarkSectionConfig(
+            baseline="pytorch",
+            warmup_iters=warmup_iters,
+            min_duration_s=min_duration_s,
+            repeats=repeats,
+            threads=threads,
+            peak=PeakConfig(sizes=[512, 1024, 2048]),
+        )
+        report = benchmark_engines(built["engines"], built["golden"], cfg, built["checkpoint"])
+        # Per-op profile of every engine (ORT's profiler), to say what bounds each.
+        src_flops = graph_flops(built["onnx"])["by_op"]
+        fam = {
+            "conv": src_flops.get("Conv", 0),
+            "matmul": src_flops.get("MatMul", 0) + src_flops.get("Gemm", 0),
+        }
+        feeds = load_engine_policy(built["engines"]["onnxruntime_fp32"]).feeds(golden.observation(0))
+        profiles = {
+            name: profile_ort(
+                Path(d) / "model.onnx", feeds, runs=profile_runs, threads=threads, family_flops=fam
+            )
+            for name, d in built["engines"].items()
+        }
+        model_sizes = {name: (Path(d) / "model.onnx").stat().st_size for name, d in built["engines"].items()}
+    head = headline(report)
+    engines = [n for n in head if n != "pytorch_fp32"]
+    best = max(engines, key=lambda n: head[n].get("speedup_vs_eager", 0))
+    best_frac = max(engines, key=lambda n: head[n].get("fraction_of_peak", 0))
+    int8 = head["onnxruntime_int8"]
+    checks = {
+        "int8_speedup_vs_eager": {
+            "value": int8["speedup_vs_eager"],
+            "target_min": TARGETS["int8_speedup_vs_eager_min"],
+        },
+        "int8_max_dim_deviation_pct": {
+            "value": fidelity["onnxruntime_int8"]["worst_dim_max_pct"],
+            "target_max": TARGETS["int8_max_dim_deviation_pct_max"],
+        },
+        "fp32_speedup_vs_eager": {
+            "value": head["onnxruntime_fp32"]["speedup_vs_eager"],
+            "target_min": TARGETS["fp32_speedup_vs_eager_min"],
+        },
+        "best_engine_fraction_of_peak": {
+            "value": head[best_frac]["fraction_of_peak"],
+            "engine": best_frac,
+            "target_min": TARGETS["best_engine_fraction_of_peak_min"],
+        },
+    }
+    for c in checks.values():
+        c["met"] = (
+            bool(c["value"] >= c["target_min"]) if "target_min" in c else bool(c["value"] <= c["target_max"])
+        )
+    result = {
+        "model": {
+            "size": size,
+            **msize.__dict__,
+            "cameras": list(CAMERAS),
+            "params_total": built["params_total"],
+            "onnx_nodes": built["export"]["nodes"],
+            "onnx_bytes": built["export"]["onnx_bytes"],
+            "engine_bytes": model_sizes,
+            "random_weights": True,
+        },
+        "headline": head,
+        "best_engine_by_speedup": best,
+        "fidelity": {
+            n: {k: v for k, v in r.items() if not isinstance(v, list) or k == "per_dim_max_pct"}
+            for n, r in fidelity.items()
+        },
+        "targets": checks,
+        "profiles": profiles,
+        "build": {
+            "timings_s": built["timings"],
+            "calibration_memory": built["calibration_memory"],
+            "engines": {p: m["build"] for p, m in built["manifests"].items()},
+            "layers": {p: m.get("layers") for p, m in built["manifests"].items()},
+        },
+        "benchmark": {k: v for k, v in report.items() if k != "results"},
+        "results": {
+            n: {k: v for k, v in r.items() if k != "latencies_ms"} for n, r in report["results"].items()
+        },
+        "latencies_ms": {n: r["latencies_ms"] for n, r in report["results"].items()},
+        "machine_load_at_start": load_start,
+        "wall_s": time.time() - started,
+    }
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_json(out_dir / "inference.json", result)
+    md = [
+        f"# Inference benchmark ({size} ACT, random weights, {msize.height_px}×{msize.width_px} × 3 cameras)",
+        "",
+        markdown_benchmark(report),
+        "## Fidelity vs PyTorch FP32",
+        "",
+    ]
+    from edgeflow.bench.fidelity import markdown_fidelity
+
+    md.append(markdown_fidelity(fidelity))
+    md += ["## Targets", "", "| target | value | bound | met |", "| --- | ---: | ---: | --- |"]
+    for k, c in checks.items():
+        bound = f"≥ {c['target_min']}" if "target_min" in c else f"≤ {c['target_max']}"
+        md.append(f"| {k} | {c['value']:.3f} | {bound} | {'yes' if c['met'] else 'no'} |")
+    md += ["", "## Where the time goes (ORT profiler, ms per inference)", ""]
+    for n, p in profiles.items():
+        fams = ", ".join(
+            f"{f} {v['ms_per_inference']:.1f} ms ({100 * v['share']:.0f} %"
+            + (f", {v['gflops']:.0f} GFLOP/s)" if "gflops" in v else ")")
+            for f, v in p["families"].items()
+        )
+        top = ", ".join(f"{r['op_type']} {r['ms_per_inference']:.1f}" for r in p["by_op_type"][:6])
+        md.append(f"- **{n}**: {fams}; top ops: {top}")
+    (out_dir / "inference.md").write_text("\n".join(md) + "\n")
+    return result

@@ -1,0 +1,72 @@
+"""``edgeflow bench inference``: the inference acceptance benchmark (JSON + Markdown out).
+
+edgeflow bench inference --out artifacts/bench             # paper-size ACT, the seed's protocol
+edgeflow bench inference --size small --min-duration-s 2   # a quick check of the whole command
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of the inference benchmark (shared by the ``bench`` dispatcher and ``bench inference``)."""
+    p.add_argument("--out", default="artifacts/bench", help="output folder (inference.json, inference.md)")
+    p.add_argument(
+        "--size",
+        choices=["paper", "small"],
+        default="paper",
+        help="paper: 3×480×640, chunk 100, ResNet18, dim_model 512; small: 96×128, dim_model 256",
+    )
+    p.add_argument("--frames", type=int, default=8, help="golden frames (inputs and fidelity), default 8")
+    p.add_argument("--calib-samples", type=int, default=8, help="MinMax calibration samples, default 8")
+    p.add_argument("--warmup-iters", type=int, default=20, help="warm-up calls per repeat (the seed: 20)")
+    p.add_argument(
+        "--min-duration-s", type=float, default=15.0, help="measured seconds per repeat (the seed: 15)"
+    )
+    p.add_argument(
+        "--repeats", type=int, default=3, help="interleaved repeats per candidate (95 %% interval)"
+    )
+    p.add_argument("--threads", type=int, default=0, help="intra-op threads (0: each runtime's default)")
+    p.add_argument(
+        "--work-dir", default=None, help="keep the checkpoint, ONNX and engines here (default: temp)"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark from parsed arguments; prints the JSON path."""
+    from edgeflow.bench.acceptance import run_inference_bench
+    from edgeflow.core.errors import ConfigError
+
+    for name in ("frames", "calib_samples", "repeats"):
+        if getattr(args, name) < 1:
+            raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.min_duration_s < 0 or args.warmup_iters < 0 or args.threads < 0:
+        raise ConfigError("--min-duration-s, --warmup-iters and --threads must be >= 0")
+    res = run_inference_bench(
+        args.out,
+        size=args.size,
+        frames=args.frames,
+        calib_samples=args.calib_samples,
+        warmup_iters=args.warmup_iters,
+        min_duration_s=args.min_duration_s,
+        repeats=args.repeats,
+        threads=args.threads,
+        work_dir=args.work_dir,
+    )
+    for k, c in res["targets"].items():
+        log.info("target %s: %.3f (%s)", k, c["value"], "met" if c["met"] else "MISSED")
+    print(f"{args.out}/inference.json")
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """``edgeflow bench inference`` when no shared ``bench`` dispatcher registered it."""
+    p = sub.add_parser("bench", help="benchmarks (JSON out)")
+    bsub = p.add_subparsers(dest="bench_name", metavar="NAME", required=True)
+    q = bsub.add_parser("inference", help="eager vs ORT fp32/fp16/int8 on the paper-size ACT")
+    add_arguments(q)
+    q.set_defaults(func=run)

@@ -1,0 +1,126 @@
+"""Where an ONNX Runtime engine spends its time: ORT's own profiler, aggregated per op type.
+
+Used to say what bounds an engine that misses a target (measured, not guessed): the share of
+kernel time per op type, and the FLOP rate each op type achieves when its FLOPs are known.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edgeflow.core.optional import require
+
+log = logging.getLogger(__name__)
+
+# Kernels ORT runs for the source graph's Conv / MatMul+Gemm after fusion and quantization.
+FAMILIES = {
+    "conv": ("Conv", "FusedConv", "QLinearConv", "ConvInteger", "NhwcFusedConv"),
+    "matmul": (
+        "MatMul",
+        "FusedMatMul",
+        "QLinearMatMul",
+        "MatMulIntegerToFloat",
+        "MatMulInteger",
+        "Gemm",
+        "FusedGemm",
+        "QGemm",
+        "DynamicQuantizeMatMul",
+        "Attention",
+        "MultiHeadAttention",
+    ),
+}
+
+
+def profile_ort(
+    model_path: str | os.PathLike[str],
+    feeds: dict[str, np.ndarray],
+    runs: int = 5,
+    threads: int = 0,
+    family_flops: dict[str, int] | None = None,
+) -> dict[str, Any]:
+    """Run ``runs`` inferences under ORT's profiler; per-op-type kernel time (ms per inference).
+
+    Args:
+        model_path: the engine's .onnx file.
+        feeds: one set of graph inputs.
+        runs: profiled inferences (after one unprofiled-equivalent warm-up that is dropped).
+        threads: intra-op threads (0: ORT's default).
+        family_flops: ``{"conv": …, "matmul": …}`` FLOPs per inference of the source graph, to turn
+            each family's kernel time into an achieved rate.
+    """
+    ort = require("onnxruntime", "profiling an engine")
+    with tempfile.TemporaryDirectory(prefix="edgeflow-prof-") as tmp:
+        so = ort.SessionOptions()
+        so.enable_profiling = True
+        so.profile_file_prefix = str(Path(tmp) / "ort")
+        so.log_severity_level = 3
+        if threads:
+            so.intra_op_num_threads = threads
+        sess = ort.InferenceSession(str(model_path), so, providers=["CPUExecutionProvider"])
+        for _ in range(runs + 1):
+            sess.run(None, feeds)
+        trace = sess.end_profiling()
+        events = json.loads(Path(trace).read_text())
+    # Drop the first run (warm-up): node events carry the run index implicitly by order; split on
+    # "model_run" events.
+    runs_seen = -1
+    by_op: dict[str, float] = defaultdict(float)
+    count: dict[str, int] = defaultdict(int)
+    model_run_us = []
+    for ev in events:
+        if ev.get("cat") == "Session" and ev.get("name") == "model_run":
+            runs_seen += 1
+            if runs_seen >= 1:
+                model_run_us.append(ev["dur"])
+            continue
+    # Node events are emitted before their model_run event; attribute by timestamp to runs.
+    run_windows = [
+        (ev["ts"], ev["ts"] + ev["dur"])
+        for ev in events
+        if ev.get("cat") == "Session" and ev.get("name") == "model_run"
+    ]
+    keep = run_windows[1:]
+    for ev in events:
+        if ev.get("cat") != "Node" or not str(ev.get("name", "")).endswith("_kernel_time"):
+            continue
+        ts = ev["ts"]
+        if not any(lo <= ts <= hi for lo, hi in keep):
+            continue
+        op = ev.get("args", {}).get("op_name", "?")
+        by_op[op] += ev["dur"]
+        count[op] += 1
+    n = max(1, len(keep))
+    total = sum(by_op.values())
+    rows = []
+    for op, us in sorted(by_op.items(), key=lambda kv: -kv[1]):
+        row = {
+            "op_type": op,
+            "ms_per_inference": us / n / 1000.0,
+            "share": us / total if total else 0.0,
+            "nodes": count[op] // n,
+        }
+        rows.append(row)
+    families = {}
+    for fam, ops in FAMILIES.items():
+        us = sum(by_op.get(o, 0.0) for o in ops)
+        entry = {"ms_per_inference": us / n / 1000.0, "share": us / total if total else 0.0}
+        if family_flops and family_flops.get(fam) and us > 0:
+            entry["gflops"] = family_flops[fam] / (us / n / 1e6) / 1e9
+        families[fam] = entry
+    other = total - sum(sum(by_op.get(o, 0.0) for o in ops) for ops in FAMILIES.values())
+    families["other"] = {"ms_per_inference": other / n / 1000.0, "share": other / total if total else 0.0}
+    return {
+        "runs": n,
+        "model_run_ms": float(np.median(model_run_us)) / 1000.0 if model_run_us else None,
+        "kernel_ms_per_inference": total / n / 1000.0,
+        "families": families,
+        "by_op_type": rows,
+    }

@@ -1,0 +1,32 @@
+"""Bad input to the stages: one line, exit code 2, nothing written."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from tests.bench.test_pipeline import _drop_stdlib_shadows
+from tests.conftest import run_cmd
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["stages/fidelity.py", "fp32"], "run 'dvc repro fidelity-golden' first"),
+        (["stages/benchmark.py", "int8"], "no golden inputs; run 'dvc repro fidelity-golden' first"),
+        (["stages/fidelity.py", "bf16"], "precision='bf16' is not valid; valid: fp32, fp16, int8"),
+        (["stages/feasibility.py"], "no benchmark.json; run 'dvc repro benchmark' first"),
+        (["stages/fidelity_golden.py"], "export.json: missing; run the upstream stages first"),
+    ],
+)
+def test_missing_inputs_fail_with_one_line_and_write_nothing(project, argv, message):
+    _drop_stdlib_shadows(project)
+    proc = run_cmd([sys.executable, *argv], cwd=project, check=False, env={"EDGEFLOW_TRACKING": "0"})
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if "error:" in ln]
+    assert len(lines) == 1 and message in lines[0], proc.stderr
+    assert not (project / "artifacts").exists() or not any(
+        p.name in ("fidelity", "benchmark", "feasibility", "fidelity-golden")
+        for p in (project / "artifacts").iterdir()
+    )

@@ -1,0 +1,160 @@
+"""The stages for real: a minimal copy of the pipeline (a stand-in upstream that 'trains' once, then
+the real fidelity-golden → fidelity@p / benchmark@p → feasibility) through `dvc repro`, then a
+2×2 sweep `dvc exp run --queue -S precision=… -S control.n_action_steps=…` + `dvc queue start`."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tests.conftest import REPO, run_cmd
+
+MINE = ("fidelity-golden", "fidelity", "benchmark", "feasibility")
+UPSTREAM_OUTS = [
+    "artifacts/collect",
+    "artifacts/dataset",
+    "artifacts/train",
+    "artifacts/export-onnx",
+    "artifacts/calibrate",
+    "artifacts/build-engine",
+]
+
+
+def _minimal_pipeline(project: Path) -> None:
+    real = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    stages = {
+        "train": {
+            "cmd": "python upstream_standin.py",
+            "deps": ["upstream_standin.py"],
+            "params": ["policy.act"],
+            "outs": UPSTREAM_OUTS,
+        }
+    }
+    stages.update({k: real[k] for k in MINE})
+    (project / "dvc.yaml").write_text(yaml.safe_dump({"stages": stages}, sort_keys=False))
+    _drop_stdlib_shadows(project)
+    shutil.copy(Path(__file__).with_name("upstream_standin.py"), project / "upstream_standin.py")
+
+
+def _drop_stdlib_shadows(project: Path) -> None:
+    """`python stages/x.py` puts stages/ first on sys.path, so a stage script named like a stdlib module
+    (stages/select.py) shadows it for every stage. Not this area's file: the minimal pipeline has no
+    such stage, so its copy is removed here (reported to its owner)."""
+    import sysconfig
+
+    stdlib = Path(sysconfig.get_paths()["stdlib"])
+    for script in (project / "stages").glob("*.py"):
+        if (
+            (stdlib / script.name).exists()
+            or script.stem in sys.builtin_module_names
+            or script.stem == "select"
+        ):
+            script.unlink()
+
+
+def _git(project: Path, *args: str) -> None:
+    env = {
+        "GIT_AUTHOR_NAME": "t",
+        "GIT_AUTHOR_EMAIL": "t@t",
+        "GIT_COMMITTER_NAME": "t",
+        "GIT_COMMITTER_EMAIL": "t@t",
+    }
+    run_cmd(["git", *args], cwd=project, env=env)
+
+
+@pytest.mark.slow
+def test_stages_and_a_2x2_sweep_that_never_retrains(project, tmp_path, mlflow_uri):
+    train_log = tmp_path / "train_runs.log"
+    env = {"EDGEFLOW_TEST_TRAIN_LOG": str(train_log)}
+    _minimal_pipeline(project)
+    run_cmd(
+        [str(Path(sys.executable).parent / "edgeflow"), "config", "compose", "profile=smoke"], cwd=project
+    )
+    _git(project, "add", "-A")
+    _git(project, "commit", "-q", "-m", "minimal pipeline")
+
+    run_cmd(["dvc", "repro"], cwd=project, env=env, timeout=400)
+    art = project / "artifacts"
+    for p in ("fp32", "fp16", "int8"):
+        fid = json.loads((art / "fidelity" / p / "fidelity.json").read_text())
+        assert fid["frames"] == 4 and fid["output_shape"] == [10, 14] and len(fid["per_dim_max_pct"]) == 14
+        bench = json.loads((art / "benchmark" / p / "benchmark.json").read_text())
+        res = bench["results"]
+        assert set(res) == {"pytorch_fp32", f"engine_{p}"}
+        eng = res[f"engine_{p}"]
+        assert len(eng["latencies_ms"]) == 2 and eng["speedup_vs_eager"]["runs"] == 2
+        assert eng["fraction_of_peak"] > 0 and eng["peak_rss_mb"] > 0 and eng["file_size_bytes"] > 0
+        assert bench["peak"][p]["peak_gflops"] > 0 and bench["golden_sha256"] == eng["golden_sha256"]
+        assert (art / "benchmark" / p / "metrics.json").is_file() and (
+            art / "benchmark" / p / "manifest.json"
+        ).is_file()
+    # fp32 against the FP32 reference: only ORT-vs-PyTorch rounding.
+    assert json.loads((art / "fidelity" / "fp32" / "fidelity.json").read_text())["worst_dim_max_pct"] < 1e-2
+    feas = json.loads((art / "feasibility" / "feasibility.json").read_text())
+    assert len(feas["rows"]) == 3 * 5 and {r["verdict"] for r in feas["rows"]} <= {
+        "feasible",
+        "needs quantization",
+        "infeasible",
+    }
+    assert feas["deployed"]["precision"] == "int8" and feas["deployed"]["n_action_steps"] == 10
+    assert "| int8 | 1 |" in (art / "feasibility" / "feasibility.md").read_text()
+    assert train_log.read_text().count("train ran") == 1
+
+    # Nothing changed: a second repro runs nothing.
+    out = run_cmd(["dvc", "repro"], cwd=project, env=env).stdout
+    assert "didn't change, skipping" in out and "Running stage" not in out
+
+    _git(project, "add", "dvc.lock")
+    _git(project, "commit", "-q", "-m", "baseline")
+    run_cmd(
+        [
+            "dvc",
+            "exp",
+            "run",
+            "--queue",
+            "-S",
+            "profile=smoke",
+            "-S",
+            "precision=fp32,int8",
+            "-S",
+            "control.n_action_steps=1,10",
+        ],
+        cwd=project,
+        env=env,
+    )
+    run_cmd(["dvc", "queue", "start"], cwd=project, env=env)
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        status = run_cmd(["dvc", "queue", "status"], cwd=project, env=env).stdout
+        if "Queued" not in status and "Running" not in status:
+            break
+        time.sleep(2)
+    assert "Failed" not in status, (
+        status + run_cmd(["dvc", "queue", "logs", status.split()[-1]], cwd=project, check=False).stdout
+    )
+    shown = json.loads(run_cmd(["dvc", "exp", "show", "--json"], cwd=project, env=env).stdout)
+    points = set()
+    for rev in shown:
+        for exp in rev.get("experiments") or []:
+            data = exp["revs"][0]["data"]
+            params = data["params"]["params.yaml"]["data"]
+            feas_m = data["metrics"]["artifacts/feasibility/metrics.json"]["data"]["feasibility"]["deployed"]
+            assert params["feasibility"]["n_action_steps"] == feas_m["n_action_steps"]
+            points.add((params["precision"]["name"], feas_m["n_action_steps"]))
+    assert points == {("fp32", 1), ("fp32", 10), ("int8", 1), ("int8", 10)}, shown
+    # Training ran once for the baseline, never for a sweep point.
+    assert train_log.read_text().count("train ran") == 1
+
+    import mlflow
+
+    runs = mlflow.search_runs(
+        experiment_names=["edgeflow"], filter_string="tags.stage = 'feasibility'", output_format="list"
+    )
+    exps = {r.data.tags.get("dvc_experiment") for r in runs if r.data.tags.get("dvc_experiment")}
+    assert len(exps) >= 4, [r.data.tags for r in runs]
