@@ -13,7 +13,7 @@ APT_PACKAGES=(
   libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 libgles2          # MuJoCo headless (EGL / OSMesa)
   gstreamer1.0-tools gstreamer1.0-plugins-base gstreamer1.0-plugins-good gstreamer1.0-libav
   gir1.2-gstreamer-1.0 gir1.2-gst-plugins-base-1.0                    # GStreamer through PyGObject
-  libgirepository1.0-dev libcairo2-dev pkg-config                     # building PyGObject
+  libgirepository1.0-dev libcairo2-dev pkg-config gcc                 # building PyGObject (<3.51: girepository-1.0)
   openssh-server openssh-client rsync                                 # the loopback "device"
   ffmpeg                                                              # LeRobot video encoding
 )
