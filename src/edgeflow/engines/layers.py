@@ -30,11 +30,11 @@ TRANSFORMER = ("transformer_encoder", "transformer_decoder")
 
 # Scope patterns (searched in a node name) → component, first match wins.
 _SCOPES: tuple[tuple[str, str], ...] = (
-    (r"(^|/)(m/)?backbone(/|\.|$)|encoder_img_feat_input_proj", "vision_backbone"),
-    (r"(^|/)(m/)?encoder(/|\.|_|$)(?!img)", "transformer_encoder"),
-    (r"(^|/)(m/)?decoder(/|\.|_|$)", "transformer_decoder"),
-    (r"action_head|encoder_robot_state_input_proj|encoder_latent_input_proj|encoder_env_state_input_proj",
-     "heads"),
+    (r"action_head|encoder_robot_state_input_proj|encoder_latent_input_proj|encoder_env_state_input_proj"
+     r"|encoder_1d_feature_pos_embed|decoder_pos_embed", "heads"),
+    (r"(^|/)(m/)?backbone(/|\.|$)|encoder_img_feat_input_proj|encoder_cam_feat_pos_embed", "vision_backbone"),
+    (r"(^|/)(m/)?encoder(/|\.|$)", "transformer_encoder"),
+    (r"(^|/)(m/)?decoder(/|\.|$)", "transformer_decoder"),
     (r"(^|/)unet(/|\.|$)", "denoiser"),
 )
 _SCOPE_RE = [(re.compile(p), c) for p, c in _SCOPES]
