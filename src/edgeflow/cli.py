@@ -20,6 +20,8 @@ COMMAND_MODULES = [
     "edgeflow.core.cli_config",
     "edgeflow.remote.cli",
     "edgeflow.control.deploy",
+    # Adds "control" under an existing "bench" verb (or creates it): keep it after other bench modules.
+    "edgeflow.control.bench",
     # Adds "camera" under an existing "bench" verb (or creates it): keep it after other bench modules.
     "edgeflow.sensing.cli",
 ]
