@@ -4,8 +4,8 @@ report:
   mlflow_ui_url: http://127.0.0.1:5000
   # Significance level of the paired success test (McNemar); intervals cover 1 - alpha.
   alpha: 0.05
-  # Eval condition every other condition's success is compared against (the FP32 reference).
-  reference_condition: fp32
+  # Eval condition every other is compared against: the PyTorch FP32 reference (an eval.conditions key).
+  reference_condition: act_torch_fp32
   # Peak single-core CPU (percentage points) a camera backend may exceed the cheapest by and still win on drops.
   camera_cpu_tolerance_pct: 0.0
   # Largest per-dimension deviation vs FP32 (% of range) a recommended precision may have.

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
+from collections.abc import Callable
 
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.int4 import int4_audit
-from edgeflow.report.model import Report, Section
+from edgeflow.report.model import Plot, Report, Section
 from edgeflow.report.plots import (
     camera_cpu_plot,
     deviation_plot,
@@ -34,7 +35,11 @@ log = logging.getLogger(__name__)
 
 
 def build_report(
-    outs: PipelineOutputs, cfg: ReportConfig, linker: RunLinker | None = None, profile: str | None = None
+    outs: PipelineOutputs,
+    cfg: ReportConfig,
+    linker: RunLinker | None = None,
+    profile: str | None = None,
+    draw_plots: bool = True,
 ) -> Report:
     """Every section of the report, from whatever subset of the pipeline has run.
 
@@ -43,7 +48,15 @@ def build_report(
         cfg: the report's settings.
         linker: for the runs' tags (git commit); None skips them.
         profile: the profile the report itself was composed with.
+        draw_plots: False leaves every plot undrawn (tables only, for speed).
     """
+
+    def draw(fn: Callable[[PipelineOutputs, ReportConfig], Plot]) -> Plot:
+        if draw_plots:
+            return fn(outs, cfg)
+        blank = fn.__name__.removesuffix("_plot")
+        return Plot(blank, blank, None, missing=["(plots not drawn)"])
+
     any_run = next((o.run_id for o in outs.outputs.values() if o.run_id), None)
     tags = linker.tags(any_run) if linker and any_run else {}
     choices = recommend(outs, cfg)
@@ -58,39 +71,37 @@ def build_report(
             tables=[recommendation_table(choices)],
         ),
         Section("system", "System configuration", tables=[system_table(outs, tags)]),
-        Section(
-            "sensing", "Camera pipeline", tables=[camera_table(outs)], plots=[camera_cpu_plot(outs, cfg)]
-        ),
+        Section("sensing", "Camera pipeline", tables=[camera_table(outs)], plots=[draw(camera_cpu_plot)]),
         Section(
             "training",
             "Training and selection: ACT vs Diffusion Policy",
             tables=[convergence_table(outs), sel],
-            plots=[loss_plot(outs, cfg)],
+            plots=[draw(loss_plot)],
         ),
         Section(
             "trials",
             "Closed-loop trial results",
             tables=[trials_table(outs, cfg)],
-            plots=[success_plot(outs, cfg)],
+            plots=[draw(success_plot)],
         ),
         Section(
             "inference",
             "Inference performance",
             tables=[inference_table(outs)],
-            plots=[latency_plot(outs, cfg)],
+            plots=[draw(latency_plot)],
         ),
         Section("layers", "Layer-level INT8 outcome", intro=sentence or "", tables=[layers]),
         Section(
             "fidelity",
             "Action-output deviation vs FP32",
             tables=[fidelity_table(outs, cfg)],
-            plots=[deviation_plot(outs, cfg)],
+            plots=[draw(deviation_plot)],
         ),
         Section(
             "feasibility",
             "Control-loop feasibility",
             tables=[feasibility_table(outs)],
-            plots=[duty_plot(outs, cfg)],
+            plots=[draw(duty_plot)],
         ),
         Section("int4", "INT4 feasibility audit", tables=[int4]),
     ]

@@ -14,8 +14,8 @@ class ReportConfig:
     mlflow_ui_url: str = "http://127.0.0.1:5000"
     # Significance level of the paired success test (McNemar) and 1 - coverage of every interval.
     alpha: float = 0.05
-    # Condition of eval whose success every other condition is compared against (the FP32 reference).
-    reference_condition: str = "fp32"
+    # Eval condition (an eval.conditions key) every other is compared against: the PyTorch FP32 reference.
+    reference_condition: str = "act_torch_fp32"
     # Tolerated increase of peak single-core CPU (percentage points) before a camera backend with
     # fewer drops is still preferred over a cheaper one (sensing rule).
     camera_cpu_tolerance_pct: float = 0.0

@@ -80,8 +80,8 @@ class Table:
 
     @property
     def filled(self) -> bool:
-        """Whether any cell beyond the first column holds a value."""
-        return any(c.text != EMPTY for r in self.rows for c in r[1:])
+        """Whether any cell holds a measured value (one that came from a stage output)."""
+        return any(c.source is not None and c.text != EMPTY for r in self.rows for c in r)
 
 
 @dataclass

@@ -137,8 +137,8 @@ def success_plot(outs: PipelineOutputs, cfg: ReportConfig) -> Plot:
             c = conds[n]
             a, b = wilson_interval(c.successes or 0, c.trials or 0, cfg.alpha)
             rates.append(100 * (c.rate or 0.0))
-            lo.append(100 * (c.rate or 0.0) - 100 * a)
-            hi.append(100 * b - 100 * (c.rate or 0.0))
+            lo.append(max(0.0, 100 * (c.rate or 0.0) - 100 * a))
+            hi.append(max(0.0, 100 * b - 100 * (c.rate or 0.0)))
         xs = np.arange(len(names))
         ax.bar(xs, rates, color=[_color(n) or "#8c564b" for n in names], alpha=0.8)
         ax.errorbar(xs, rates, yerr=[lo, hi], fmt="none", ecolor="black", capsize=5, lw=1.2)

@@ -135,7 +135,9 @@ def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, 
     reasons: list[str] = []
     cond_of: dict[str, str] = {}
     for p in PRECISIONS:
-        name = next((n for n in conds if _precision_of(n) == p), None)
+        # The engine's own condition (engine_int8), not a PyTorch one that happens to be fp32.
+        names = [n for n in conds if _precision_of(n) == p and "torch" not in n and "diffusion" not in n]
+        name = names[0] if names else None
         if name is None:
             reasons.append(f"{p}: no eval condition")
             continue

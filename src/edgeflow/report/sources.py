@@ -74,6 +74,8 @@ class StageOutput:
     json: dict[str, Any] = field(default_factory=dict)
     # Small CSV files by file name, each a list of rows (dicts of column → string).
     csv: dict[str, list[dict[str, str]]] = field(default_factory=dict)
+    # MLflow links of child runs by their stage_item tag (eval's ``eval@<condition>`` runs).
+    children: dict[str, str] = field(default_factory=dict)
 
     @property
     def stage(self) -> str:
@@ -226,11 +228,29 @@ class RunLinker:
         except Exception:
             return {}
 
+    def children(self, run_id: str | None) -> dict[str, str]:
+        """Links of the run's child runs (``mlflow.parentRunId`` = ``run_id``) by their stage_item tag."""
+        exp = self.experiment_id(run_id) if run_id else None
+        if exp is None:
+            return {}
+        try:
+            runs = self._client.search_runs([exp], filter_string=f"tags.mlflow.parentRunId = '{run_id}'")
+        except Exception:
+            return {}
+        return {
+            r.data.tags.get(
+                "stage_item", r.info.run_name
+            ): f"{self.ui_url}/#/experiments/{exp}/runs/{r.info.run_id}"
+            for r in runs
+        }
+
 
 def link_outputs(outputs: PipelineOutputs, linker: RunLinker) -> None:
-    """Fill every output's MLflow ``url``."""
+    """Fill every output's MLflow ``url`` (and its child runs' links)."""
     for o in outputs.outputs.values():
         o.url = linker.url(o.run_id)
+        if o.stage == "eval":
+            o.children = linker.children(o.run_id)
 
 
 # ---- reading values out of nested metrics ----------------------------------------------------------

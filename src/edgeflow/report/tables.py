@@ -289,46 +289,42 @@ def _eval_outputs(outs: PipelineOutputs) -> dict[str, StageOutput]:
 
 
 def conditions(outs: PipelineOutputs) -> dict[str, Condition]:
-    """Every eval condition found: one per ``eval@<condition>`` output, or the conditions inside one
-    ``eval`` output (per-trial records with a ``condition`` column, or metrics keyed by condition)."""
+    """Every eval condition: the eval stage's ``summary.json`` (per condition: trials, successes,
+    loop timing) and its per-trial records ``trials.csv`` (condition, seed, success …) for the
+    paired tests (edgeflow.control.trials). Each condition links to its own MLflow run
+    (``eval@<condition>``, a child of the stage's run) when there is one."""
     found: dict[str, Condition] = {}
-    for name, o in _eval_outputs(outs).items():
-        recs = trial_records(o)
+    for o in _eval_outputs(outs).values():
+        summary = o.json.get("summary.json") or {}
+        per_cond = summary.get("conditions") or {}
         grouped: dict[str, list[dict[str, Any]]] = {}
-        for r in recs:
-            grouped.setdefault(str(r.get("condition", name)), []).append(r)
-        root = _metric_root(o)
-        names = set(grouped)
-        if not names:  # no records: metrics keyed by condition, or this output is one condition
-            sub = lookup(root, "conditions") or {}
-            names = set(sub) if isinstance(sub, Mapping) and sub else {name}
-        for cname in sorted(names):
-            m = lookup(root, f"conditions.{cname}") or (
-                root.get(cname) if isinstance(root.get(cname), Mapping) else root
-            )
+        for r in trial_records(o):
+            grouped.setdefault(str(r.get("condition", o.item or "eval")), []).append(r)
+        for cname in [*per_cond, *(c for c in grouped if c not in per_cond)]:
+            m = per_cond.get(cname, {})
             rs = grouped.get(cname, [])
             by_seed = {
                 int(float(r["seed"])): bool(r["success"]) for r in rs if as_float(r.get("seed")) is not None
             }
-            succ = (
-                sum(1 for r in rs if r["success"])
-                if rs
-                else as_float(lookup(m, "successes", "success_count"))
+            succ = as_float(m.get("successes"))
+            trials = as_float(m.get("trials"))
+            if succ is None and rs:
+                succ, trials = float(sum(1 for r in rs if r["success"])), float(len(rs))
+            child = o.children.get(f"eval@{cname}")
+            src = StageOutput(
+                name=f"eval@{cname}", folder=o.folder / cname, url=child or o.url, run_id=o.run_id
             )
-            trials = len(rs) if rs else as_float(lookup(m, "trials", "episodes", "n_trials"))
             found[cname] = Condition(
                 name=cname,
                 successes=None if succ is None else int(succ),
                 trials=None if trials is None else int(trials),
                 by_seed=by_seed,
-                src=o,
-                reported_rate=as_float(lookup(m, "success_rate", "success.rate")),
-                achieved_rate_hz=as_float(
-                    lookup(m, "achieved_rate_hz", "control.achieved_rate_hz", "rate_hz")
-                ),
-                overruns=as_float(lookup(m, "overruns", "overrun_steps", "control.overruns")),
+                src=src,
+                reported_rate=as_float(m.get("success_rate")),
+                achieved_rate_hz=as_float(lookup(m, "achieved_rate_hz_mean", "achieved_rate_hz")),
+                overruns=as_float(m.get("overruns")),
             )
-    return {k: found[k] for k in _order(list(found))}
+    return found
 
 
 def mcnemar_vs(ref: Condition, cand: Condition) -> tuple[int, int, int, float] | None:
@@ -376,7 +372,7 @@ def trials_table(outs: PipelineOutputs, cfg: ReportConfig) -> Table:
             )
         elif c is ref:
             test = Cell("reference")
-        s = _seed_trials(name)
+        s = _seed_trials(name, cfg.reference_condition)
         t.add(
             name,
             num(c.trials, "{:.0f}", c.src),
@@ -398,10 +394,11 @@ def trials_table(outs: PipelineOutputs, cfg: ReportConfig) -> Table:
     return t
 
 
-def _seed_trials(condition: str) -> str:
-    if "diffusion" in condition or condition.startswith("dp"):
+def _seed_trials(condition: str, reference: str) -> str:
+    """The seed's trial count beside the comparable condition: ACT's reference, Diffusion Policy."""
+    if "diffusion" in condition:
         s = seed.TRIALS["diffusion"]
-    elif condition in ("fp32", "act", "torch-fp32", "act-fp32", "pytorch-fp32", "act-torch-fp32"):
+    elif condition == reference or ("act" in condition and "torch" in condition):
         s = seed.TRIALS["act"]
     else:
         return EMPTY
@@ -564,69 +561,72 @@ def _mean_stat(r: BenchRow) -> Any:
 # ---- layer-level INT8 outcome --------------------------------------------------------------------------
 
 
-def _component_counts(o: StageOutput) -> dict[str, tuple[float | None, float | None]]:
-    """component → (int8 layers, total layers) from layers.json or the stage's metrics."""
-    out: dict[str, tuple[float | None, float | None]] = {}
-    layers = o.json.get("layers.json")
-    comps = lookup(layers, "components", "summary", "by_component")
-    if isinstance(comps, Mapping):
-        for name, c in comps.items():
-            if isinstance(c, Mapping):
-                out[name] = (
-                    as_float(lookup(c, "int8", "int8_layers", "quantized")),
-                    as_float(lookup(c, "total", "layers", "count")),
-                )
-    if not out:
-        m = _metric_root(o)
-        for name, c in (lookup(m, "layers", "components") or {}).items():
-            if isinstance(c, Mapping):
-                out[name] = (
-                    as_float(lookup(c, "int8", "int8_layers")),
-                    as_float(lookup(c, "total", "layers")),
-                )
-    return out
+_COMPONENT_SEED = {
+    "vision_backbone": seed.LAYERS["backbone"],
+    "transformer_encoder": "—",
+    "transformer_decoder": "—",
+}
 
 
 def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
-    """Per-component INT8 layer counts of the int8 engine, and the "transformer layers running INT8:
-    X of Y" sentence."""
+    """Per-component layer precisions of the int8 engine (``layers.json``, edgeflow.engines.layers),
+    as built (the Q/DQ graph) and as run (the kernels ORT executes after optimization), and the
+    "transformer layers running INT8: X of Y" headline."""
     engines = outs.items("build-engine")
     o = next((engines[k] for k in engines if k == "int8" or k.endswith("int8")), None)
     t = Table(
         "layers",
         "Layer-level INT8 outcome",
-        ["component", "layers running INT8", "layers", "share INT8", "seed"],
+        ["component", "layers", "INT8 (graph)", "INT8 (as run)", "FP16", "FP32", "share INT8", "seed"],
     )
-    if o is None:
+    if o is None or "layers.json" not in o.json:
         t.missing.append("build-engine@int8")
         return t, None
-    counts = _component_counts(o)
-    seed_by = {
-        "backbone": seed.LAYERS["backbone"],
-        "transformer": f"{seed.LAYERS['transformer_int8']} of {seed.LAYERS['transformer_total']}",
-    }
-    tr_int8 = tr_total = 0.0
-    for name, (q, n) in counts.items():
-        share = 100 * q / n if q is not None and n else None
+    rep = o.json["layers.json"]
+    graph = rep.get("graph", {})
+    run = rep.get("runtime")
+    final = run or graph
+    comps = graph.get("components", {})
+    for name, c in comps.items():
+        r = (run or {}).get("components", {}).get(name, {})
+        q = r.get("int8", c.get("int8")) if run else c.get("int8")
+        share = 100 * q / c["layers"] if q is not None and c.get("layers") else None
         t.add(
             name,
-            num(q, "{:.0f}", o),
-            num(n, "{:.0f}", o),
+            num(c.get("layers"), "{:.0f}", o),
+            num(c.get("int8"), "{:.0f}", o),
+            num(r.get("int8") if run else None, "{:.0f}", o),
+            num(c.get("fp16"), "{:.0f}", o),
+            num(c.get("fp32"), "{:.0f}", o),
             num(share, "{:.0f} %", o),
-            next((v for k, v in seed_by.items() if k in name), EMPTY),
+            _COMPONENT_SEED.get(name, EMPTY),
         )
-        if "encoder" in name or "decoder" in name or "transformer" in name:
-            tr_int8 += q or 0
-            tr_total += n or 0
-    sentence = f"transformer layers running INT8: {tr_int8:.0f} of {tr_total:.0f}" if tr_total else None
+    tf_q, tf_n = final.get("transformer_int8_layers"), final.get("transformer_layers")
+    sentence = f"transformer layers running INT8: {tf_q} of {tf_n}" if tf_n is not None else None
     if sentence:
+        t.add(
+            "all transformer layers",
+            num(tf_n, "{:.0f}", o),
+            num(graph.get("transformer_int8_layers"), "{:.0f}", o),
+            num(run.get("transformer_int8_layers") if run else None, "{:.0f}", o),
+            num(final.get("transformer_fp16_layers"), "{:.0f}", o),
+            Cell(EMPTY),
+            num(100 * tf_q / tf_n if tf_n else None, "{:.0f} %", o),
+            f"{seed.LAYERS['transformer_int8']} of {seed.LAYERS['transformer_total']}",
+        )
         t.notes.append(
-            f"This run: {sentence} (seed: {seed.LAYERS['transformer_int8']} of "
-            f"{seed.LAYERS['transformer_total']}, ResNet18 backbone quantized)."
+            f"This run: {final.get('headline', sentence)}. Seed: {seed.LAYERS['transformer_int8']} of "
+            f"{seed.LAYERS['transformer_total']} transformer layers accepted INT8; ResNet18 backbone quantized."
         )
     t.notes.append(
-        "Read from the int8 engine's per-layer precision report (layers.json): for ONNX Runtime, the "
-        "nodes wrapped in Q/DQ pairs; for TensorRT, the engine inspector's layer precisions."
+        f"Source: {rep.get('source', '?')}. Graph: a compute node is INT8 when its activation inputs come "
+        "from DequantizeLinear; as run: only integer kernels (QLinear*, MatMulInteger, QGemm …) in the "
+        "graph ONNX Runtime executes after its optimizations"
+        + (
+            f" ({rep['runtime_qdq_nodes_left']} Q/DQ nodes left over)."
+            if "runtime_qdq_nodes_left" in rep
+            else "."
+        )
     )
     return t, sentence
 

@@ -1,0 +1,384 @@
+"""A smoke pipeline's stage outputs, written in exactly the formats the stages write.
+
+Each stage output goes through the real stage frame (``edgeflow.core.stage.run_stage``: atomic
+folder, manifest.json, metrics.json, mlflow_run.json, a real MLflow run in the session's SQLite
+store), and its result files are made by the stages' own library functions wherever they are pure
+(``across_runs``, ``latency_summary``/``interval95``/``speedups``/``headline``, ``deviation_report``,
+``feasibility_table``, ``layers.summarize``, eval's ``summarize``/``write_outputs``). Only the raw
+measurements (latencies, per-run camera numbers, trial outcomes) are synthetic and small.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from edgeflow.core.artifacts import write_json
+from edgeflow.core.sections import BaseConfig, PathsConfig
+
+EXPERIMENT = "report-tests"
+
+
+@dataclass(frozen=True)
+class _Cfg:
+    base: BaseConfig
+    paths: PathsConfig
+
+
+def _stage(root: Path, stage: str, item: str | None, body: Callable[[Path, Any], None]) -> Path:
+    from edgeflow.core.stage import run_stage
+
+    name = f"{stage}@{item}" if item else stage
+    cfg = _Cfg(BaseConfig(profile="smoke", seed=0, experiment=EXPERIMENT), PathsConfig(artifacts=str(root)))
+    out = Path(root, stage, *([item] if item else []))
+    return run_stage(
+        name, cfg, lambda c, ctx: body(ctx.out_dir, ctx.tracker), out_dir=out, experiment=EXPERIMENT
+    )
+
+
+# ---- camera-bench ---------------------------------------------------------------------------------------
+
+
+def camera_runs(backend: str, runs: int = 3) -> list[dict[str, float]]:
+    """Per-run metrics with the keys edgeflow.sensing.bench.measure_run writes."""
+    rng = np.random.default_rng(1 if backend == "legacy" else 2)
+    core, allc, read_max = (96.0, 70.0, 118.0) if backend == "legacy" else (75.0, 34.0, 101.0)
+    out = []
+    for _ in range(runs):
+        out.append(
+            {
+                "frames_attempted": 5400.0,
+                "frames_received": 5400.0 - (3 if backend == "legacy" else 0),
+                "drop_rate": (3 / 5400) if backend == "legacy" else 0.0,
+                "frames_repeated": 0.0,
+                "handoff_ms_avg": 0.05,
+                "handoff_ms_p95": 0.09,
+                "handoff_ms_max": 0.4,
+                "read_ms_avg": 40.0,
+                "read_ms_p95": 80.0,
+                "read_ms_max": read_max + rng.normal(0, 1),
+                "capture_age_ms_avg": 30.0,
+                "capture_age_ms_p95": 60.0,
+                "capture_age_ms_max": 95.0,
+                "ram_used_mb_avg": 3000.0,
+                "ram_used_mb_peak": 3100.0,
+                "swap_used_mb_avg": 0.0,
+                "swap_used_mb_peak": 0.0,
+                "rss_mb_avg": 150.0,
+                "rss_mb_peak": 160.0,
+                "cpu_all_core_pct_avg": allc - 10,
+                "cpu_all_core_pct_peak": allc + rng.normal(0, 1),
+                "cpu_peak_core_pct": core + rng.normal(0, 1),
+                "process_cpu_pct_avg": 50.0,
+                "process_cpu_pct_peak": 70.0,
+                "samples": 20.0,
+            }
+        )
+    return out
+
+
+def write_camera(root: Path, backend: str, runs: list[dict[str, float]] | None = None) -> Path:
+    from edgeflow.sensing.bench import across_runs
+
+    runs = runs or camera_runs(backend)
+
+    def body(out: Path, tracker: Any) -> None:
+        result = {
+            "backend": backend,
+            "setup": {
+                "backend": backend,
+                "cameras": 3,
+                "width_px": 640,
+                "height_px": 480,
+                "fps": 10,
+                "frames_per_run": 1800,
+                "runs": len(runs),
+            },
+            "runs": runs,
+            "summary": across_runs(runs),
+        }
+        write_json(out / "runs.json", result)
+        tracker.log_metrics({"camera_bench": result["summary"]})
+
+    return _stage(root, "camera-bench", backend, body)
+
+
+# ---- build-engine -------------------------------------------------------------------------------------
+
+
+def engine_layers(precision: str, transformer_int8: int = 0) -> list[dict[str, str]]:
+    """A per-layer list in edgeflow.engines.layers.onnx_layers' format: 20 backbone convs, 145
+    transformer layers (the seed's count), 2 head layers."""
+    layers = []
+    for i in range(20):
+        layers.append(
+            {
+                "name": f"/m/backbone/conv{i}",
+                "op_type": "Conv",
+                "component": "vision_backbone",
+                "precision": "int8" if precision == "int8" else precision,
+            }
+        )
+    for i in range(145):
+        comp = "transformer_encoder" if i < 100 else "transformer_decoder"
+        prec = (
+            "int8"
+            if precision == "int8" and i < transformer_int8
+            else ("fp16" if precision == "fp16" else "fp32")
+        )
+        layers.append(
+            {
+                "name": f"/m/{comp.split('_')[1]}/layer{i}",
+                "op_type": "MatMul" if i % 3 else "Gemm",
+                "component": comp,
+                "precision": prec,
+            }
+        )
+    layers += [{"name": "/m/action_head/Gemm", "op_type": "Gemm", "component": "heads", "precision": "fp32"}]
+    return layers
+
+
+def write_engine(root: Path, precision: str, transformer_int8: int = 0) -> Path:
+    from edgeflow.engines.layers import summarize
+
+    def body(out: Path, tracker: Any) -> None:
+        layers = engine_layers(precision, transformer_int8)
+        rep = {"source": "onnx-graph", "graph": summarize(layers), "layers": layers}
+        rep["headline"] = rep["graph"]["headline"]
+        write_json(out / "layers.json", rep)
+        (out / "model.onnx").write_bytes(b"\0" * 64)
+        write_json(
+            out / "engine.json",
+            {"schema": 1, "backend": "onnxruntime", "precision": precision, "model_file": "model.onnx"},
+        )
+        g = rep["graph"]
+        tracker.log_metrics(
+            {
+                "build_engine": {
+                    "model_mb": 1.0,
+                    "build_s": 2.0,
+                    "peak_rss_mb": 900.0,
+                    "layers_total": g["layers_total"],
+                    "int8_layers": g["int8_layers"],
+                    "transformer_layers": g["transformer_layers"],
+                    "transformer_int8_layers": g["transformer_int8_layers"],
+                }
+            }
+        )
+
+    return _stage(root, "build-engine", precision, body)
+
+
+# ---- benchmark / fidelity / feasibility ---------------------------------------------------------------
+
+LATENCY_MS = {"fp32": 22.0, "fp16": 25.0, "int8": 11.0}
+EAGER_MS = 52.0
+
+
+def latencies(mean_ms: float, repeats: int = 3, n: int = 40, seed: int = 0) -> list[list[float]]:
+    rng = np.random.default_rng(seed)
+    return [list(mean_ms * (1 + 0.05 * rng.standard_normal(n)).clip(0.5)) for _ in range(repeats)]
+
+
+def _result(lat: list[list[float]], size: int, backend: str, precision: str) -> dict[str, Any]:
+    from edgeflow.bench.stats import interval95, latency_summary
+
+    reps = [np.asarray(x) for x in lat]
+    return {
+        "summary": latency_summary(np.concatenate(reps)),
+        "repeats": [latency_summary(x) for x in reps],
+        "mean_ms_95": interval95([x.mean() for x in reps]),
+        "p50_ms_95": interval95([float(np.median(x)) for x in reps]),
+        "latencies_ms": lat,
+        "output_shape": [10, 14],
+        "golden_sha256": "0" * 64,
+        "file_size_bytes": size,
+        "baseline_rss_mb": 100.0,
+        "loaded_rss_mb": 200.0,
+        "peak_rss_mb": 250.0,
+        "runtime_memory_mb": 150.0,
+        "torch_threads": None,
+        "backend": backend,
+        "precision": precision,
+        "peak_gflops": 100.0,
+    }
+
+
+def write_benchmark(root: Path, precision: str, mean_ms: float | None = None) -> Path:
+    from edgeflow.bench.inference import headline
+    from edgeflow.bench.timing import speedups
+
+    mean_ms = mean_ms or LATENCY_MS[precision]
+    sizes = {"fp32": 40 << 20, "fp16": 20 << 20, "int8": 11 << 20}
+
+    def body(out: Path, tracker: Any) -> None:
+        results = {
+            f"engine_{precision}": _result(latencies(mean_ms), sizes[precision], "onnxruntime", precision),
+            "pytorch_fp32": _result(latencies(EAGER_MS, seed=1), 60 << 20, "pytorch", "fp32"),
+        }
+        for name, sp in speedups(results, "pytorch_fp32").items():
+            results[name]["speedup_vs_eager"] = sp
+        report = {
+            "golden_sha256": "0" * 64,
+            "protocol": {
+                "warmup_iters": 5,
+                "min_duration_s": 0.5,
+                "min_iters": 40,
+                "repeats": 3,
+                "threads": 2,
+            },
+            "baseline": "pytorch_fp32",
+            "results": results,
+            "precision": precision,
+            "machine_load_before": {"loadavg_1m": 1.0},
+            "machine_load_after": {"loadavg_1m": 1.0},
+        }
+        write_json(out / "benchmark.json", report)
+        head = headline(report)
+        tracker.log_metrics(
+            {"benchmark": {"engine": head[f"engine_{precision}"], "eager": head["pytorch_fp32"]}}
+        )
+
+    return _stage(root, "benchmark", precision, body)
+
+
+def write_fidelity(root: Path, precision: str, scale: float) -> Path:
+    from edgeflow.bench.fidelity import deviation_report
+
+    def body(out: Path, tracker: Any) -> None:
+        rng = np.random.default_rng(3)
+        ref = rng.uniform(-1, 1, (6, 10, 14)).astype(np.float32)
+        cand = ref + scale * rng.standard_normal(ref.shape).astype(np.float32)
+        rep = deviation_report(ref, cand, [-1.0] * 14, [1.0] * 14)
+        rep.update(
+            precision=precision, backend="onnxruntime", within_tolerance=rep["worst_dim_max_pct"] <= 5.0
+        )
+        write_json(out / "fidelity.json", rep)
+        tracker.log_metrics(
+            {"fidelity": {k: rep[k] for k in ("max_abs_diff", "worst_dim_max_pct", "frames")}}
+        )
+
+    return _stage(root, "fidelity", precision, body)
+
+
+def write_feasibility(root: Path) -> Path:
+    from edgeflow.bench.feasibility import feasibility_table
+
+    def body(out: Path, tracker: Any) -> None:
+        lat = {p: np.concatenate(latencies(m)) for p, m in LATENCY_MS.items()}
+        rows = feasibility_table(lat, control_rate_hz=50.0, n_action_steps_grid=[1, 10, 100])
+        write_json(
+            out / "feasibility.json",
+            {"control_rate_hz": 50.0, "execution": "blocking", "max_miss_fraction": 0.01, "rows": rows},
+        )
+        tracker.log_metrics(
+            {
+                "feasibility": {
+                    r["precision"]: {f"n{r['n_action_steps']}": {"duty_cycle": r["duty_cycle"]}} for r in rows
+                }
+            }
+        )
+
+    return _stage(root, "feasibility", None, body)
+
+
+# ---- eval ---------------------------------------------------------------------------------------------
+
+CONDITIONS = ("act_torch_fp32", "engine_fp32", "engine_fp16", "engine_int8", "diffusion_torch_fp32")
+
+
+def trial_outcomes(n: int = 10, int8_failures: int = 1) -> dict[str, list[bool]]:
+    ref = [True] * (n - 2) + [False, False]
+    return {
+        "act_torch_fp32": ref,
+        "engine_fp32": list(ref),
+        "engine_fp16": list(ref),
+        "engine_int8": [False] * int8_failures + ref[int8_failures:],
+        "diffusion_torch_fp32": [False] * n,
+    }
+
+
+def write_eval(root: Path, outcomes: dict[str, list[bool]] | None = None) -> Path:
+    from edgeflow.control.config import ControlConfig
+    from edgeflow.control.trials import ConditionConfig, EvalConfig, summarize, write_outputs
+
+    outcomes = outcomes or trial_outcomes()
+    cfg = EvalConfig(
+        conditions={c: ConditionConfig(policy=f"artifacts/x/{c}", trials=len(v)) for c, v in outcomes.items()}
+    )
+
+    def body(out: Path, tracker: Any) -> None:
+        records, order = [], 0
+        for i in range(max(len(v) for v in outcomes.values())):
+            for c, v in outcomes.items():
+                if i < len(v):
+                    records.append(
+                        {
+                            "order": order,
+                            "condition": c,
+                            "trial": i,
+                            "seed": 100_000 + i,
+                            "success": v[i],
+                            "steps": 400,
+                            "stop_reason": "done",
+                            "overruns": 0,
+                            "worst_lateness_ms": 0.0,
+                            "achieved_rate_hz": 49.8,
+                            "inferences": 40,
+                            "inference_ms_p50": 20.0,
+                            "inference_ms_max": 30.0,
+                            "late_chunks": 0,
+                            "held_steps": 0,
+                            "clamped_steps": 0,
+                            "rate_limited_steps": 0,
+                            "wall_s": 8.0,
+                            "video": None,
+                        }
+                    )
+                    order += 1
+        summary = summarize(records, cfg)
+        write_outputs(out, records, summary, ControlConfig())
+        tracker.log_metrics(
+            {
+                "eval": {
+                    c: {"successes": s["successes"], "trials": s["trials"]}
+                    for c, s in summary["conditions"].items()
+                }
+            }
+        )
+
+    return _stage(root, "eval", None, body)
+
+
+def write_smoke_pipeline(root: Path) -> Path:
+    """Every stage output the report reads that this pipeline's dvc.yaml defines."""
+    for b in ("legacy", "gstreamer"):
+        write_camera(root, b)
+    for p in ("fp32", "fp16", "int8"):
+        write_engine(root, p, transformer_int8=0)
+        write_benchmark(root, p)
+    write_fidelity(root, "fp32", 1e-6)
+    write_fidelity(root, "fp16", 1e-3)
+    write_fidelity(root, "int8", 1e-2)
+    write_feasibility(root)
+    write_eval(root)
+    return root
+
+
+@pytest.fixture(scope="session")
+def _smoke_pipeline(tmp_path_factory: pytest.TempPathFactory, _mlflow_store: str) -> Path:
+    return write_smoke_pipeline(tmp_path_factory.mktemp("smoke") / "artifacts")
+
+
+@pytest.fixture
+def smoke_artifacts(_smoke_pipeline: Path, tmp_path: Path) -> Path:
+    """A private copy of the smoke pipeline's artifacts root (tests may edit it)."""
+    dest = tmp_path / "artifacts"
+    shutil.copytree(_smoke_pipeline, dest)
+    return dest

@@ -1,0 +1,236 @@
+"""The report built from a smoke pipeline's stage outputs (see conftest: the stages' own formats)."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from edgeflow.core.artifacts import read_json, write_json
+from edgeflow.report.build import build_report
+from edgeflow.report.config import ReportConfig
+from edgeflow.report.model import EMPTY
+from edgeflow.report.render import to_html, to_markdown
+from edgeflow.report.sources import RunLinker, discover, link_outputs
+from edgeflow.report.stats import mcnemar_exact, wilson_interval
+
+from .conftest import camera_runs, trial_outcomes, write_camera, write_eval
+
+UI = "http://127.0.0.1:5000"
+# The report's own probes are exercised once (test_int4_audit_probes_this_onnxruntime); elsewhere off.
+CFG = ReportConfig(probe_int4=False)
+
+
+def _report(root: Path, cfg: ReportConfig = CFG, plots: bool = False):
+    outs = discover(root)
+    linker = RunLinker(UI)
+    link_outputs(outs, linker)
+    return build_report(outs, cfg, linker, profile="smoke", draw_plots=plots), outs
+
+
+def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) -> None:
+    report, outs = _report(smoke_artifacts)
+    keys = {t.key for t in report.tables()}
+    assert keys == {
+        "recommendation",
+        "system",
+        "camera",
+        "convergence",
+        "select",
+        "trials",
+        "inference",
+        "layers",
+        "fidelity",
+        "feasibility",
+        "int4",
+    }
+    # Stages this pipeline ran fill their tables; training/selection are not in this smoke tree.
+    for key in (
+        "recommendation",
+        "system",
+        "camera",
+        "trials",
+        "inference",
+        "layers",
+        "fidelity",
+        "feasibility",
+    ):
+        assert report.table(key).filled, key
+    assert set(report.table("select").missing) == {"select"}
+    assert {"train@act", "train@diffusion", "select", "collect"} <= set(report.missing)
+
+    cam = report.table("camera")
+    legacy = read_json(smoke_artifacts / "camera-bench/legacy/metrics.json")["camera_bench"]
+    row = cam.row("peak single-core CPU (%)")
+    assert row[1].startswith(f"{legacy['cpu_peak_core_pct']['mean']:.1f} ± ")
+    assert row[4:6] == ["98", "77"]  # the seed's legacy → GStreamer figures beside ours
+
+    inf = report.table("inference")
+    bench = read_json(smoke_artifacts / "benchmark/int8/benchmark.json")["results"]["engine_int8"]
+    int8 = inf.row("onnxruntime int8")
+    assert int8[1] == f"{bench['summary']['n']:.0f}"
+    assert int8[2].startswith(f"{bench['mean_ms_95']['mean']:.3g} ± ")
+    assert int8[6].startswith(f"{bench['speedup_vs_eager']['mean']:.2f}×")
+    assert inf.row("PyTorch eager fp32")[6] == "1.00×"
+
+    assert report.table("layers").row("all transformer layers")[1:4] == ["145", "0", EMPTY]
+    assert "transformer layers running INT8: 0 of 145" in report.sections[6].intro
+
+    fid = read_json(smoke_artifacts / "fidelity/int8/fidelity.json")
+    assert report.table("fidelity").row("int8")[7] == f"{fid['worst_dim_max_pct']:.3g}"
+
+    trials = report.table("trials")
+    assert trials.row("engine_int8")[1:4] == ["10", "7", "70 %"]
+    lo, hi = wilson_interval(7, 10)
+    assert trials.row("engine_int8")[4] == f"[{100 * lo:.0f} %, {100 * hi:.0f} %]"
+    assert trials.row("engine_int8")[5].startswith("1 / 0, p = 1")
+    assert trials.row("diffusion_torch_fp32")[7] == "0/10 at 200k steps"
+
+    feas = report.table("feasibility")
+    verdicts = {(r[0].text, r[1].text): r[6].text for r in feas.rows}
+    rows = read_json(smoke_artifacts / "feasibility/feasibility.json")["rows"]
+    assert verdicts == {(r["precision"], str(r["n_action_steps"])): r["verdict"] for r in rows}
+
+
+def test_changing_a_metric_changes_the_table(smoke_artifacts: Path) -> None:
+    before, _ = _report(smoke_artifacts)
+    path = smoke_artifacts / "camera-bench/gstreamer/metrics.json"
+    m = read_json(path)
+    m["camera_bench"]["cpu_peak_core_pct"]["mean"] = 99.5
+    write_json(path, m)
+    after, _ = _report(smoke_artifacts)
+    label = "peak single-core CPU (%)"
+    assert before.table("camera").row(label)[2] != after.table("camera").row(label)[2]
+    assert after.table("camera").row(label)[2].startswith("99.5")
+    # …and the rule that reads it: GStreamer now peaks higher than legacy and loses the sensing choice,
+    # but legacy drops frames, so the drop rule still keeps GStreamer.
+    assert before.table("recommendation").row("sensing")[1] == "gstreamer"
+    assert after.table("recommendation").row("sensing")[1] == "gstreamer"
+    runs = camera_runs("legacy")
+    for r in runs:
+        r.update(drop_rate=0.0, frames_received=r["frames_attempted"])
+    write_camera(smoke_artifacts, "legacy", runs)
+    flipped, _ = _report(smoke_artifacts)
+    assert flipped.table("recommendation").row("sensing")[1] == "legacy"
+
+
+def test_precision_rule_follows_paired_success(smoke_artifacts: Path) -> None:
+    report, _ = _report(smoke_artifacts)
+    rec = report.table("recommendation")
+    # int8 (11 ms) is the only precision within the 20 ms period at n = 1, its one extra failure is not
+    # significant and its fidelity is within 5 %: the smallest n and the cheapest precision.
+    assert report.table("feasibility").rows[0][0].text == "fp32"
+    assert [c.text for c in report.table("feasibility").rows[0][:2]] + [
+        report.table("feasibility").rows[0][6].text
+    ] == ["fp32", "1", "needs quantization"]
+    assert rec.row("precision")[1] == "int8"
+    assert rec.row("n_action_steps")[1] == "1"
+    assert rec.row("task success")[1] == "7/10 (70 %)"
+    assert "McNemar" in rec.row("precision")[2]
+    # Eight int8 failures on states the reference solved: significantly worse → excluded.
+    write_eval(smoke_artifacts, trial_outcomes(n=10, int8_failures=8))
+    worse, _ = _report(smoke_artifacts)
+    rec = worse.table("recommendation")
+    # Without int8 nothing else is feasible before n = 100 (22 ms > 20 ms misses 1 step in n), where fp32 is.
+    assert (rec.row("n_action_steps")[1], rec.row("precision")[1]) == ("100", "fp32")
+    assert "int8: McNemar b/c = 8/0" in rec.row("precision")[3]
+
+
+def test_missing_stages_are_reported_not_crashed_on(tmp_path: Path) -> None:
+    report, outs = _report(tmp_path / "nothing-here", plots=True)
+    assert all(p.png is None and p.missing for p in report.plots())
+    assert "camera-bench@legacy" in outs.missing and "eval" in outs.missing
+    assert all(not t.filled for t in report.tables() if t.key != "int4")
+    assert report.table("trials").missing == ["eval"]
+    assert report.table("recommendation").row("precision")[1].endswith("(not derivable)")
+    md, html = to_markdown(report), to_html(report)
+    assert "Missing: eval" in md and "Not drawn" in html
+
+    # Only the camera bench ran: its table fills, the rest still say what is missing.
+    root = tmp_path / "partial"
+    write_camera(root, "legacy")
+    write_camera(root, "gstreamer")
+    partial, outs = _report(root)
+    assert partial.table("camera").filled and not partial.table("camera").missing
+    assert not partial.table("inference").filled and partial.table("inference").missing == ["benchmark"]
+    assert partial.table("recommendation").row("sensing")[1] == "gstreamer"
+
+
+def test_numbers_link_to_their_mlflow_runs(smoke_artifacts: Path, mlflow_uri: str) -> None:
+    from mlflow.tracking import MlflowClient
+
+    report, _ = _report(smoke_artifacts)
+    run_id = read_json(smoke_artifacts / "benchmark/int8/mlflow_run.json")["run_id"]
+    exp_id = MlflowClient(mlflow_uri).get_run(run_id).info.experiment_id
+    cell = next(r for r in report.table("inference").rows if r[0].text == "onnxruntime int8")[2]
+    assert cell.url == f"{UI}/#/experiments/{exp_id}/runs/{run_id}"
+    # Each eval condition links to the stage's run (or its own child run when eval logged one).
+    eval_run = read_json(smoke_artifacts / "eval/mlflow_run.json")["run_id"]
+    trial_cell = next(r for r in report.table("trials").rows if r[0].text == "engine_int8")[3]
+    assert trial_cell.url.endswith(f"/runs/{eval_run}")
+    md = to_markdown(report)
+    assert f"({UI}/#/experiments/{exp_id}/runs/{run_id})" in md
+
+
+def test_plots_are_drawn_from_the_series(smoke_artifacts: Path) -> None:
+    report, _ = _report(smoke_artifacts, plots=True)
+    drawn = {p.key for p in report.plots() if p.png is not None}
+    assert drawn == {"latency", "success", "deviation", "duty"}
+    assert report.plot("loss").missing == ["train@act", "train@diffusion"]
+    for p in report.plots():
+        if p.png is not None:
+            assert p.png.startswith(b"\x89PNG")
+
+
+def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: Path, monkeypatch) -> None:
+    from edgeflow.core.config import load_stage_config
+    from edgeflow.report.config import ReportStageConfig
+    from edgeflow.report.stage import report_stage
+
+    monkeypatch.chdir(tmp_path)
+    cfg = load_stage_config(
+        ReportStageConfig,
+        {
+            "base": {"profile": "smoke", "experiment": "report-tests"},
+            "paths": {"artifacts": str(smoke_artifacts)},
+            "report": {"probe_int4": False},
+        },
+    )
+    out = report_stage(cfg)
+    html = (out / "report.html").read_text(encoding="utf-8")
+    # Self-contained: every image is embedded, nothing is fetched.
+    assert html.count("data:image/png;base64,") == 4
+    assert not re.search(r"""<(img|script|link)[^>]+(src|href)=["'](?!data:)""", html)
+    md = (out / "report.md").read_text(encoding="utf-8")
+    assert "## Camera pipeline" in md and (out / "plots/duty.png").is_file()
+    rec = {r["setting"]: r for r in read_json(out / "recommendation.json")}
+    assert rec["precision"]["choice"] == "int8" and rec["precision"]["rule"]
+    assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] >= 8
+    assert (out / "manifest.json").is_file() and (out / "mlflow_run.json").is_file()
+
+
+def test_int4_audit_probes_this_onnxruntime(tmp_path: Path) -> None:
+    from edgeflow.report.int4 import int4_audit
+
+    outs = discover(tmp_path)
+    table, probes = int4_audit(outs, run_probes=True)
+    by = {p.capability: p for p in probes}
+    assert by["4-bit weight-only quantizer (MatMulNBitsQuantizer)"].outcome == "yes"
+    q = by["quantize MatMul to 4-bit weights"]
+    assert q.outcome == "yes" and "MatMulNBits" in q.evidence
+    # Whether this ORT build runs the node is measured, with the error against FP32 as evidence.
+    run = by["run MatMulNBits on this ONNX Runtime build (CPU)"]
+    assert run.outcome in ("yes", "no") and ("max |error|" in run.evidence or "Error" in run.evidence)
+    assert by["TensorRT INT4 weight-only (W4A16, AWQ via ModelOpt)"].outcome == "not checkable here"
+    assert by["build-engine accepts precision int4"].outcome == "no"
+    assert table.row("build-engine accepts precision int4")[1] == "no"
+
+
+def test_wilson_and_mcnemar_match_known_values() -> None:
+    lo, hi = wilson_interval(19, 20)
+    assert lo == pytest.approx(0.7639, abs=1e-3) and hi == pytest.approx(0.9911, abs=1e-3)
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(0, 10)[1] == pytest.approx(0.2775, abs=1e-3)
+    assert mcnemar_exact(0, 5) == pytest.approx(0.0625)
+    assert mcnemar_exact(3, 3) == 1.0
