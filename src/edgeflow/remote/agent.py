@@ -340,9 +340,40 @@ def run(req):
         _materialise(store, req["tree"], run_dir)
         _write_json(os.path.join(run_dir, "spec.json"), {"argv": req["argv"], "env": req.get("env", {})})
         _prune_runs(runs, req["stage_prefix"], req.get("keep_runs", 3), req["run"])
-    if not os.path.exists(os.path.join(run_dir, "exit.json")):
+    while True:
+        state = _supervisor_state(run_dir)
+        if state in ("done", "alive"):
+            break
+        if state == "starting":  # another connection is starting it right now
+            time.sleep(0.05)
+            continue
+        # Never started, or its starter or supervisor died (a connection cut at the wrong moment, a
+        # reboot): start it (again). Outputs are written atomically, so a restart is safe.
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(os.path.join(run_dir, "started"))
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(os.path.join(run_dir, "supervisor.pid"))
         _ensure_started(run_dir)
     return _follow(run_dir, req.get("offset", 0))
+
+
+# A run marked started whose supervisor has not written its pid within this time has lost its starter.
+_START_GRACE_S = 5.0
+
+
+def _supervisor_state(run_dir):
+    if os.path.exists(os.path.join(run_dir, "exit.json")):
+        return "done"
+    try:
+        started_at = os.path.getmtime(os.path.join(run_dir, "started"))
+    except FileNotFoundError:
+        return "new"
+    pid_text = _read_text(os.path.join(run_dir, "supervisor.pid"))
+    if pid_text:
+        if _pid_alive(int(pid_text)):
+            return "alive"
+        return "done" if os.path.exists(os.path.join(run_dir, "exit.json")) else "dead"
+    return "starting" if time.time() - started_at < _START_GRACE_S else "dead"
 
 
 def _ensure_started(run_dir):
@@ -405,7 +436,6 @@ def _follow(run_dir, offset):
     """Stream the stage's log from ``offset`` until its exit status is written."""
     log_path = os.path.join(run_dir, "stage.log")
     exit_path = os.path.join(run_dir, "exit.json")
-    pid_path = os.path.join(run_dir, "supervisor.pid")
     out = sys.stdout.buffer
     pending = b""
     dead_checks = 0
@@ -429,15 +459,15 @@ def _follow(run_dir, offset):
             status["log_bytes"] = offset
             return status
         out.flush()
-        pid_text = _read_text(pid_path)
-        if pid_text and not _pid_alive(int(pid_text)) and not os.path.exists(exit_path):
+        if _supervisor_state(run_dir) == "dead":
             dead_checks += 1
             if dead_checks > 3:
+                # The host retries; `run` then restarts the stage.
                 raise AgentError(
-                    "supervisor",
-                    "the stage's supervisor on the device died without an exit status "
-                    "(device rebooted or out of memory?)",
+                    "supervisor", "the stage's supervisor on the device died without an exit status"
                 )
+        else:
+            dead_checks = 0
         time.sleep(0.05)
 
 

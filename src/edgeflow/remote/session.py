@@ -207,7 +207,12 @@ class DeviceSession:
             s = AgentStream(self.client, self.python, "run")
             s.send(json.dumps({**request, "offset": offset}).encode() + b"\n")
             s.close_input()
-            return s.result(on_line)
+            try:
+                return s.result(on_line)
+            except AgentError as exc:
+                if exc.kind == "supervisor":  # the next attempt restarts the stage on the device
+                    raise TransientSshError(str(exc)) from None
+                raise
 
         return self.client.retrying("running the stage", attempt)
 
