@@ -216,6 +216,7 @@ stages:
       - src/edgeflow/core
       - src/edgeflow/control
       - src/edgeflow/sim
+      - src/edgeflow/evaluation
       - src/edgeflow/engines
       - src/edgeflow/training
       - ${eval.conditions.act_torch_fp32.policy}

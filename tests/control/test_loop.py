@@ -129,3 +129,33 @@ def test_n_action_steps_beyond_the_chunk_is_a_config_error(onnx_policy):
 def test_ensembling_demands_one_action_step():
     with pytest.raises(ValueError, match="n_action_steps=1"):
         ControlConfig(temporal_ensemble_coeff=0.01, n_action_steps=5)
+
+
+class HistoryPolicy(FaultPolicy):
+    """A real policy that also keeps an observation history (Diffusion Policy's observe())."""
+
+    def __init__(self, policy, **kw):
+        super().__init__(policy, **kw)
+        self.observed, self.running, self.overlaps = 0, False, 0
+
+    def observe(self, obs):
+        self.overlaps += self.running
+        self.observed += 1
+
+    def predict_chunk(self, obs):
+        self.running = True
+        try:
+            return super().predict_chunk(obs)
+        finally:
+            self.running = False
+
+
+def test_a_policy_with_history_sees_every_observation_but_never_during_an_inference(onnx_policy, sim_robot):
+    policy = HistoryPolicy(onnx_policy, fault_call=2, stall_s=0.5)
+    res = _run(policy, RecordingRobot(sim_robot), 20, n_action_steps=5)
+    assert res.stop_reason == "max_steps"
+    queried = sum(s.requested for s in res.steps)
+    observed = sum(s.observed for s in res.steps)
+    assert observed == policy.observed and policy.overlaps == 0
+    # every tick either queried or observed, except the ones while the stalled inference ran
+    assert observed + queried + 5 >= 20 and observed + queried < 20

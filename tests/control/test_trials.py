@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from edgeflow.control.policies import build_mlp_policy_onnx
-from edgeflow.control.stats import interleaved_schedule, mcnemar_exact, wilson_interval
+from edgeflow.control.stats import interleaved_schedule, mcnemar_exact
 from edgeflow.control.trials import EvalStageConfig, eval_stage
 from edgeflow.core.artifacts import read_json, verify_manifest, write_json
 from edgeflow.core.compose import compose_params
@@ -21,15 +21,6 @@ from edgeflow.core.config import load_stage_config
 from .conftest import DIM
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-
-def test_wilson_interval_known_values():
-    assert wilson_interval(0, 0) == (0.0, 1.0)
-    lo, hi = wilson_interval(14, 20)  # 0.70: Wilson 95 % [0.481, 0.855]
-    assert (round(lo, 3), round(hi, 3)) == (0.481, 0.855)
-    lo, hi = wilson_interval(0, 3)
-    assert lo == 0.0 and round(hi, 3) == 0.561
-    assert wilson_interval(5, 5)[1] == 1.0
 
 
 def test_mcnemar_exact_is_the_two_sided_binomial_on_discordant_pairs():

@@ -93,6 +93,9 @@ class InferenceWorker:
         self._jobs: queue.Queue[tuple[int, Observation, float] | None] = queue.Queue(maxsize=1)
         self._results: queue.Queue[InferenceResult] = queue.Queue()
         self._busy = threading.Event()
+        # Held while the policy runs: observe() must not touch its history during predict_chunk.
+        self._lock = threading.Lock()
+        self._observe = getattr(policy, "observe", None)
         self._thread = threading.Thread(target=self._run, name="edgeflow-inference", daemon=True)
         self._thread.start()
 
@@ -107,6 +110,19 @@ class InferenceWorker:
             return False
         self._busy.set()
         self._jobs.put((tick, obs, now_s()))
+        return True
+
+    @property
+    def wants_every_observation(self) -> bool:
+        """The policy keeps an observation history (Diffusion Policy: ``observe(obs)``)."""
+        return self._observe is not None
+
+    def observe(self, obs: Observation) -> bool:
+        """Feed an observation the policy is not queried on; False (skipped) while an inference runs."""
+        if self._observe is None or self._busy.is_set():
+            return False
+        with self._lock:
+            self._observe(obs)
         return True
 
     def get(self, timeout_s: float | None) -> InferenceResult | None:
@@ -144,7 +160,8 @@ class InferenceWorker:
                 return
             tick, obs, t_submit = job
             try:
-                chunk = np.asarray(self.policy.predict_chunk(obs), dtype=np.float32)
+                with self._lock:
+                    chunk = np.asarray(self.policy.predict_chunk(obs), dtype=np.float32)
                 res = InferenceResult(tick, chunk, t_submit, now_s())
             except Exception as exc:  # any engine error; reported to the loop, which stops safely
                 res = InferenceResult(tick, None, t_submit, now_s(), error=f"{type(exc).__name__}: {exc}")
@@ -176,6 +193,8 @@ class StepRecord:
     chunk_delay_ticks: list[int] = field(default_factory=list)
     # A chunk was asked for in this tick.
     requested: bool = False
+    # The observation went into the policy's history without a query (policies with observe()).
+    observed: bool = False
     # Joints clipped to the joint limits / slowed by the rate limit.
     clamped_joints: int = 0
     rate_limited_joints: int = 0
@@ -378,6 +397,10 @@ class ControlLoop:
                 if need and pending_tick is None and self.worker.submit(tick, ro.obs):
                     pending_tick = tick
                     rec.requested = True
+                elif self.worker.wants_every_observation:
+                    # Diffusion Policy's history: every observation, queried or not (as LeRobot's
+                    # select_action and edgeflow.evaluation do); skipped while an inference runs.
+                    rec.observed = self.worker.observe(ro.obs)
                 wait_until = t_sched + cfg.inference_budget_fraction * period
                 results: list[InferenceResult] = []
                 while True:

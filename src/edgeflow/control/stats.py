@@ -1,5 +1,6 @@
-"""Statistics of closed-loop trials: Wilson intervals, the exact McNemar test, the trial schedule.
+"""Statistics of paired closed-loop trials: the exact McNemar test and the interleaved schedule.
 
+The Wilson interval is edgeflow.evaluation.stats.wilson_interval (shared with the evaluation harness).
 Pure Python (math only), device side.
 """
 
@@ -8,25 +9,6 @@ from __future__ import annotations
 import math
 import random
 from collections.abc import Mapping, Sequence
-
-# Two-sided 95 % normal quantile.
-Z95 = 1.959963984540054
-
-
-def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (``(0, 1)`` for ``n == 0``)."""
-    if n < 0 or not 0 <= successes <= n:
-        raise ValueError(f"need 0 <= successes <= n, got {successes}/{n}")
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    z2 = z * z
-    denom = 1 + z2 / n
-    center = (p + z2 / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denom
-    lo = 0.0 if successes == 0 else max(0.0, center - half)
-    hi = 1.0 if successes == n else min(1.0, center + half)
-    return lo, hi
 
 
 def mcnemar_exact(a: Sequence[bool], b: Sequence[bool]) -> dict[str, float | int]:

@@ -45,10 +45,11 @@ from pathlib import Path
 from typing import Any
 
 from edgeflow.control.config import ControlConfig
-from edgeflow.control.stats import interleaved_schedule, mcnemar_exact, wilson_interval
+from edgeflow.control.stats import interleaved_schedule, mcnemar_exact
 from edgeflow.core.config import require_positive
 from edgeflow.core.errors import ConfigError, EdgeflowError
 from edgeflow.core.sections import BaseConfig, PathsConfig, TaskConfig
+from edgeflow.evaluation.stats import wilson_interval
 from edgeflow.sim.config import RenderConfig
 
 log = logging.getLogger(__name__)
