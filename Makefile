@@ -8,7 +8,7 @@ export PYOPENGL_PLATFORM ?= egl
 export PYTHONUNBUFFERED := 1
 
 .DEFAULT_GOAL := help
-.PHONY: help setup params run test test-fast bench ui lint format clean
+.PHONY: help setup params run test test-fast bench ui lint format clean device-env bench-remote
 
 help: ## list the targets
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  \033[1m%-10s\033[0m %s\n", $$1, $$2}' $(MAKEFILE_LIST)
@@ -24,11 +24,17 @@ run: setup ## run the whole pipeline on the default profile (dvc repro) and prin
 	@PATH=$(abspath $(BIN)):$$PATH $(BIN)/dvc repro
 	@test -f artifacts/report/report.html && echo "report: $(abspath artifacts/report/report.html)" || true
 
-test: setup ## run the test suite (what CI runs)
+test: setup device-env ## run the test suite (what CI runs)
 	@$(BIN)/pytest -q $(PYTEST_ARGS)
 
-test-fast: setup ## the tests not marked slow
+test-fast: setup device-env ## the tests not marked slow
 	@$(BIN)/pytest -q -m "not slow" $(PYTEST_ARGS)
+
+device-env: setup ## the Jetson-like device env for the sshd tests: Python 3.10 venv, device extras only (.venv-device/)
+	@bash scripts/device/make_device_env.sh
+
+bench-remote: device-env ## remote-execution acceptance (20 mid-transfer cuts, install size, import time); JSON in artifacts/bench/
+	@$(PY) scripts/device/bench_remote.py --out artifacts/bench/remote.json
 
 bench: setup ## run the benchmarks; JSON lands in artifacts/bench/
 	@$(BIN)/edgeflow bench all --out artifacts/bench

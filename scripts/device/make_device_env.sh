@@ -34,7 +34,8 @@ make_venv() {
   if [ -f "$vstamp" ] && [ "$vstamp" -nt "$STAMP" ] && [ -x "$OUT/venv/bin/python" ]; then return 0; fi
   say "making the device venv $OUT/venv with the real device setup (loopback sshd, offline wheels)"
   rm -rf "$OUT/venv"
-  .venv/bin/python -m edgeflow.remote.testing "$OUT/venv" --python "$py" --wheelhouse "$OUT/wheelhouse" >/dev/null
+  .venv/bin/python -m edgeflow.remote.testing "$OUT/venv" --python "$py" --wheelhouse "$OUT/wheelhouse" \
+    --workdir "$(pwd)/$OUT/device-work" >/dev/null
   touch "$vstamp"
   say "ready: $OUT/venv ($(du -sh "$OUT/venv" | cut -f1), no torch)"
 }

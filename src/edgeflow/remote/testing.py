@@ -13,6 +13,7 @@ import contextlib
 import getpass
 import logging
 import os
+import shlex
 import shutil
 import signal
 import socket
@@ -157,20 +158,17 @@ class LoopbackSshd:
 
     def ssh(self, *remote: str) -> subprocess.CompletedProcess:
         """Run a command through this server the way a user would (``ssh -F ssh_config alias …``)."""
-        return subprocess.run(
-            [
-                shutil.which("ssh") or "ssh",
-                "-F",
-                str(self.ssh_config),
-                "-o",
-                "BatchMode=yes",
-                self.alias,
-                *remote,
-            ],
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
+        command = " ".join(shlex.quote(w) for w in remote)
+        argv = [
+            shutil.which("ssh") or "ssh",
+            "-F",
+            str(self.ssh_config),
+            "-o",
+            "BatchMode=yes",
+            "--",
+            self.alias,
+        ]
+        return subprocess.run([*argv, command], capture_output=True, text=True, timeout=60)
 
     def __enter__(self) -> LoopbackSshd:
         return self.start()
@@ -179,7 +177,7 @@ class LoopbackSshd:
         self.stop()
 
 
-def make_device_venv(dest: Path, python: str, wheelhouse: Path) -> dict:
+def make_device_venv(dest: Path, python: str, wheelhouse: Path, workdir: Path | None = None) -> dict:
     """Build the loopback device's venv at ``dest`` with the real ``edgeflow device setup`` path
     (sshd on loopback, wheel built and copied, venv from ``python``, offline install from
     ``wheelhouse``); returns what it measured (seconds, install size)."""
@@ -198,7 +196,7 @@ def make_device_venv(dest: Path, python: str, wheelhouse: Path) -> dict:
             kind="ssh",
             host=sshd.alias,
             ssh_config=str(sshd.ssh_config),
-            workdir=str(Path(tmp) / "device"),
+            workdir=str(workdir or Path(tmp) / "device"),
             python=python,
             venv=str(dest),
             retries=1,
@@ -234,8 +232,13 @@ def _main() -> None:
     p.add_argument("dest", type=Path)
     p.add_argument("--python", required=True, help="the device's Python (3.10)")
     p.add_argument("--wheelhouse", required=True, type=Path)
+    p.add_argument("--workdir", type=Path, help="device work folder to keep (its store caches the wheels)")
     args = p.parse_args()
-    run_main(lambda: print(json.dumps(make_device_venv(args.dest, args.python, args.wheelhouse), indent=2)))
+    run_main(
+        lambda: print(
+            json.dumps(make_device_venv(args.dest, args.python, args.wheelhouse, args.workdir), indent=2)
+        )
+    )
 
 
 if __name__ == "__main__":
