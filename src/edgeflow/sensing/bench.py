@@ -9,8 +9,12 @@ Protocol (identical for every backend, so the backend is the only difference):
    ``fps`` on an absolute schedule. Each tick hands off one frame per camera with
    ``async_read_frame`` (the control loop's view: newest completed frame, never a queue).
 3. Per hand-off: its latency (the call's duration); received = a frame that is not stale; the
-   blocking read time the reader spent producing that frame (the seed's "pipeline latency"); and
-   its true capture-to-hand-off age from the index code the paced source stamps into each frame.
+   blocking read time the reader spent producing that frame (the seed's "pipeline latency": it
+   includes waiting for the next frame, so ~one period); its true capture-to-hand-off age from the
+   index code the paced source stamps into each frame (``frame_age_ms``: the loop's view, which
+   also depends on the phase between loop and camera, so it spreads between runs); and the
+   capture-to-available latency (``delivery_latency_ms``: source send → frame decoded, converted
+   and published for hand-off), the backend's own latency, independent of that phase.
 4. A sampler thread records system CPU per core, RAM, swap (tegrastats on a Jetson, psutil
    elsewhere), this process's RSS and CPU, and the sources' CPU separately.
 
@@ -181,6 +185,7 @@ def measure_run(
     handoff_ms: list[float] = []
     read_ms: list[float] = []
     capture_age_ms: list[float] = []
+    delivery_ms: list[float] = []
     ts_age_ms: list[float] = []
     tallies = [_CamTally() for _ in cameras]
     late_ticks = 0
@@ -225,12 +230,15 @@ def measure_run(
                     continue
                 tally.received += 1
                 ts_age_ms.append((t1 - f.capture_time_s) * 1000)
-                if src is not None:
-                    capture_age_ms.append((t1 - src.capture_time_s(decode_frame_index(f.image), t1)) * 1000)
+                captured_s = src.capture_time_s(decode_frame_index(f.image), t1) if src is not None else None
+                if captured_s is not None:
+                    capture_age_ms.append((t1 - captured_s) * 1000)
                 if f.index == tally.last_index:
                     tally.repeated += 1
                 else:
                     read_ms.append(f.read_ms)
+                    if captured_s is not None:
+                        delivery_ms.append((f.published_s - captured_s) * 1000)
                 tally.last_index = f.index
             bar.update(1)
     finally:
@@ -253,6 +261,7 @@ def measure_run(
     run.update(_dist("handoff_ms", handoff_ms))
     run.update(_dist("pipeline_latency_ms", read_ms))
     run.update(_dist("frame_age_ms", capture_age_ms))
+    run.update(_dist("delivery_latency_ms", delivery_ms))
     run.update(_dist("timestamp_age_ms", ts_age_ms))
     run.update(summarize_samples(samples))
     if trace is not None and samples:
@@ -424,6 +433,9 @@ TABLE_ROWS: list[tuple[str, str, str, int]] = [
     ("Avg pipeline latency (blocking read)", "pipeline_latency_ms.mean", "ms", 2),
     ("p95 pipeline latency (blocking read)", "pipeline_latency_ms.p95", "ms", 2),
     ("Worst-case pipeline latency (blocking read)", "pipeline_latency_ms.max", "ms", 2),
+    ("Avg capture-to-available latency (decode path)", "delivery_latency_ms.mean", "ms", 2),
+    ("p95 capture-to-available latency (decode path)", "delivery_latency_ms.p95", "ms", 2),
+    ("Max capture-to-available latency (decode path)", "delivery_latency_ms.max", "ms", 2),
     ("Avg capture-to-hand-off age", "frame_age_ms.mean", "ms", 2),
     ("p95 capture-to-hand-off age", "frame_age_ms.p95", "ms", 2),
     ("Max capture-to-hand-off age", "frame_age_ms.max", "ms", 2),

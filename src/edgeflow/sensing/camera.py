@@ -84,6 +84,8 @@ class Frame:
     stale: bool
     # The camera's status at hand-off.
     status: CameraStatus
+    # CLOCK_MONOTONIC time (s) the reader made the frame available for hand-off (decoded, converted).
+    published_s: float = 0.0
 
 
 class ThreadedCamera:
@@ -109,6 +111,7 @@ class ThreadedCamera:
         self._new_frame = threading.Condition(self._lock)
         self._latest: RawFrame | None = None
         self._latest_index = 0
+        self._latest_published_s = 0.0
         self._consumed_index = 0
         self._status = CameraStatus.DISCONNECTED
         self._last_frame_s = 0.0
@@ -242,11 +245,16 @@ class ThreadedCamera:
                             f"{self}: no frame within {timeout_ms:.0f} ms (status {self._status.value})"
                         )
                     self._new_frame.wait(left)
-            raw, index, status = self._latest, self._latest_index, self._status
+            raw, index, status, published = (
+                self._latest,
+                self._latest_index,
+                self._status,
+                self._latest_published_s,
+            )
             self._consumed_index = index
         age_ms = (time.monotonic() - raw.capture_time_s) * 1000
         stale = age_ms > self.config.stale_after_ms or status != CameraStatus.STREAMING
-        return Frame(raw.image, index, raw.capture_time_s, raw.read_ms, age_ms, stale, status)
+        return Frame(raw.image, index, raw.capture_time_s, raw.read_ms, age_ms, stale, status, published)
 
     def read_latest(self, max_age_ms: int = 500) -> np.ndarray:
         """The newest frame without waiting (LeRobot's peek).
@@ -356,6 +364,7 @@ class ThreadedCamera:
             with self._new_frame:
                 self._latest = raw
                 self._latest_index += 1
+                self._latest_published_s = now
                 self._last_frame_s = now
                 self._new_frame.notify_all()
             if self._status != CameraStatus.STREAMING:
