@@ -1,0 +1,46 @@
+"""The reference-run tools: checkpoint slicing round-trips exactly; the latency harness times real paths."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from edgeflow.core.errors import DataError
+from edgeflow.reference.slices import join, split
+
+
+def test_split_join_round_trip_and_refuses_missing_or_corrupt_parts(tmp_path):
+    src = tmp_path / "pretrained_model"
+    (src / "sub").mkdir(parents=True)
+    payload = bytes(range(256)) * 5000  # 1.28 MB
+    (src / "model.safetensors").write_bytes(payload)
+    (src / "sub" / "config.json").write_text('{"a": 1}')
+    first, second = tmp_path / "cmd1", tmp_path / "cmd2"
+    m = split(src, first, part_mib=0.5, only=range(0, 2))
+    split(src, second, part_mib=0.5, only=range(2, 3))
+    assert m["parts"] == 3 and sorted(p.name for p in first.iterdir())[0] == "pretrained_model.part000"
+    with pytest.raises(DataError, match="part 2 of 3 .* is missing or corrupt"):
+        join(first, tmp_path / "out")
+    back = join(tmp_path, tmp_path / "out")
+    assert (back / "model.safetensors").read_bytes() == payload
+    assert json.loads((back / "sub" / "config.json").read_text()) == {"a": 1}
+    (second / "pretrained_model.part002").write_bytes(b"garbage")
+    with pytest.raises(DataError, match="missing or corrupt"):
+        join(tmp_path, tmp_path / "out2")
+
+
+def test_latency_harness_times_eager_fp32_on_cpu_and_skips_cuda_paths(tmp_path):
+    from edgeflow.export.checkpoint import load_checkpoint, make_random_checkpoint
+    from edgeflow.reference.torch_latency import measure
+
+    ck_dir = make_random_checkpoint(tmp_path / "ck", cameras=["top"], height_px=48, width_px=64, state_dim=14,
+                                    action_dim=14, dim_model=64, dim_feedforward=128, n_encoder_layers=1,
+                                    chunk_size=10, n_action_steps=10)
+    ck = load_checkpoint(ck_dir)
+    res = measure(ck.policy, [(3, 48, 64)], ["eager_fp32", "cudagraph_fp16"], device="cpu", warmup=2,
+                  min_duration_s=0.2, min_iters=5)
+    eager = res["paths"]["eager_fp32"]
+    assert eager["n"] >= 5 and 0 < eager["p50_ms"] <= eager["max_ms"]
+    assert eager["speedup_vs_eager_fp32"] == pytest.approx(1.0) and eager["max_abs_dev_vs_fp32"] == 0.0
+    assert res["paths"]["cudagraph_fp16"] == {"skipped": "needs CUDA"}
