@@ -12,7 +12,7 @@ from typing import Literal
 
 from edgeflow.core.config import require_positive
 
-ProfileName = Literal["smoke", "default", "paper"]
+ProfileName = Literal["smoke", "default", "paper", "reference"]
 RobotKind = Literal["sim_aloha", "so101_bimanual"]
 
 
