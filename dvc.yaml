@@ -312,7 +312,15 @@ metrics:
   - artifacts/benchmark/fp16/metrics.json
   - artifacts/benchmark/int8/metrics.json
   - artifacts/feasibility/metrics.json
+  - artifacts/camera-bench/legacy/metrics.json
+  - artifacts/camera-bench/gstreamer/metrics.json
 plots:
+  - Camera capture, CPU of the capturing process (first run, % of one core):
+      template: linear
+      x: t_s
+      y:
+        artifacts/camera-bench/legacy/cpu_per_core.csv: process_cpu_pct
+        artifacts/camera-bench/gstreamer/cpu_per_core.csv: process_cpu_pct
   - Training loss (mean over each log interval):
       template: linear
       x: step
