@@ -158,7 +158,8 @@ def export_onnx_stage(cfg: ExportOnnxStageConfig, args: argparse.Namespace | Non
 
 def calibrate_stage(cfg: Any, args: argparse.Namespace | None = None) -> Path:
     """``calibrate``: stratified training observations, preprocessed as the engine does, and INT8 ranges."""
-    from edgeflow.export.calibrate import CALIB_TABLE, compute_ranges, save_calibration_set
+    from edgeflow.engines.inputs import CALIB_TABLE
+    from edgeflow.export.calibrate import compute_ranges, save_calibration_set
 
     paths = cfg.paths
     export_dir = paths.stage_dir("export-onnx")
