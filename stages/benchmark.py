@@ -4,6 +4,14 @@ the PyTorch eager baseline and the peak matrix-multiply rate (artifacts/benchmar
     python stages/benchmark.py int8
 """
 
+import sys  # noqa: I001
+from pathlib import Path
+
+# `python stages/<stage>.py` puts stages/ first on sys.path, where stages/select.py would shadow the
+# stdlib's select for every stage: drop it before anything else is imported.
+if sys.path and Path(sys.path[0] or ".").resolve() == Path(__file__).resolve().parent:
+    del sys.path[0]
+
 from edgeflow.bench.config import BenchmarkStageConfig
 from edgeflow.bench.stages import benchmark_stage
 from edgeflow.core.stage import stage_main

@@ -1,5 +1,13 @@
 """DVC stage build-engine@<precision>: one engine folder (model + engine.json + layers.json)."""
 
+import sys  # noqa: I001
+from pathlib import Path
+
+# `python stages/<stage>.py` puts stages/ first on sys.path, where stages/select.py would shadow the
+# stdlib's select for every stage: drop it before anything else is imported.
+if sys.path and Path(sys.path[0] or ".").resolve() == Path(__file__).resolve().parent:
+    del sys.path[0]
+
 from edgeflow.core.stage import stage_main
 from edgeflow.engines.build import BuildEngineStageConfig, build_engine_stage
 

@@ -72,3 +72,18 @@ def test_every_stage_lists_its_entry_point_and_library_packages_in_deps():
         module = STAGE_CONFIGS[name].split(":")[0]
         pkg = "src/" + "/".join(module.split(".")[:2])
         assert pkg in deps, f"stage {name}: deps must list the package it imports ({pkg})"
+
+
+def test_every_stage_script_drops_stages_dir_from_sys_path_first():
+    """stages/select.py would shadow the stdlib's select (socket, subprocess …) for every stage run as
+    `python stages/<x>.py`; each script must drop its folder from sys.path before other imports."""
+    import subprocess
+    import sys
+
+    for script in sorted((REPO / "stages").glob("*.py")):
+        code = script.read_text()
+        first_import = code.index("\nfrom edgeflow") if "\nfrom edgeflow" in code else len(code)
+        assert "del sys.path[0]" in code[:first_import], f"{script.name}: add the sys.path guard (see stages/collect.py)"
+    proc = subprocess.run([sys.executable, str(REPO / "stages" / "collect.py"), "--help"], capture_output=True,
+                          text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 0 and "DVC stage collect" in proc.stdout, proc.stderr
