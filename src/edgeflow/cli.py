@@ -17,11 +17,14 @@ from edgeflow.core.entry import run_main
 
 # Modules that add subcommands: each defines add_parser(subparsers). Keep their imports light.
 COMMAND_MODULES = [
+    "edgeflow.data.bench",
     "edgeflow.core.cli_config",
     "edgeflow.remote.cli",
     "edgeflow.control.deploy",
     # Adds "control" under an existing "bench" verb (or creates it): keep it after other bench modules.
     "edgeflow.control.bench",
+    # "bench inference" (and "bench all" when no other dispatcher adds it).
+    "edgeflow.bench.cli",
     # Adds "camera" under an existing "bench" verb (or creates it): keep it after other bench modules.
     "edgeflow.sensing.cli",
 ]

@@ -173,7 +173,7 @@ def validate_dataset(root: str | Path, task: TaskConfig) -> DatasetSummary:
     if len(e) != int(info["total_frames"]):
         raise _fail(root, f"data holds {len(e)} frames, info.json says {info['total_frames']}", RECOLLECT)
     if use_videos:
-        _check_videos(root, info, task)
+        _check_videos(root, info, task, ep_files)
     else:
         _check_images(root, data_files, task)
     return DatasetSummary(root=root, fps=int(info["fps"]), episode_lengths=lengths, cameras=list(task.cameras),
@@ -215,23 +215,37 @@ def _check_images(root: Path, data_files: list[Path], task: TaskConfig) -> None:
                                 f"{task.image_width_px}x{task.image_height_px}", "collect with the same task config")
 
 
-def _check_videos(root: Path, info: dict[str, Any], task: TaskConfig) -> None:
-    """Every camera's video files exist, open, and hold the task's frame size."""
+def _check_videos(root: Path, info: dict[str, Any], task: TaskConfig, ep_files: list[Path]) -> None:
+    """Every camera's video files exist, hold the task's frame size, decode, and hold a packet for
+    every frame the episode table puts in them (a truncated file holds fewer)."""
     av = require("av", "checking the dataset's videos")
     for key in task.image_keys:
-        files = sorted((root / "videos" / key).glob("chunk-*/file-*.mp4"))
-        if not files:
-            raise _fail(root, f"no video files for camera '{key}' (videos/{key}/)", RECOLLECT)
-        for f in files:
+        cols = ["length", f"videos/{key}/chunk_index", f"videos/{key}/file_index"]
+        expected: dict[tuple[int, int], int] = {}
+        for f in ep_files:
+            t = _read_parquet(f, root, None)
+            if not set(cols) <= set(t.column_names):
+                raise _fail(root, f"meta/episodes lacks the video index of camera '{key}'", RECOLLECT)
+            d = t.select(cols).to_pydict()
+            for n, c, i in zip(d[cols[0]], d[cols[1]], d[cols[2]], strict=True):
+                expected[(int(c), int(i))] = expected.get((int(c), int(i)), 0) + int(n)
+        for (chunk, file_idx), frames in sorted(expected.items()):
+            f = root / "videos" / key / f"chunk-{chunk:03d}" / f"file-{file_idx:03d}.mp4"
+            if not f.is_file():
+                raise _fail(root, f"{f.relative_to(root)} missing (camera '{key}')", RECOLLECT)
             try:
                 with av.open(str(f)) as container:
                     stream = container.streams.video[0]
                     w, h = stream.codec_context.width, stream.codec_context.height
-                    frame = next(container.decode(stream), None)
-                    if frame is None:
+                    packets = sum(1 for p in container.demux(stream) if p.size)
+                with av.open(str(f)) as container:
+                    if next(container.decode(video=0), None) is None:
                         raise ValueError("no frames")
-            except (av.error.FFmpegError, OSError, ValueError, IndexError, StopIteration) as exc:
+            except (av.error.FFmpegError, OSError, ValueError, IndexError) as exc:
                 raise _fail(root, f"{f.relative_to(root)} is corrupt or truncated", RECOLLECT) from exc
+            if packets < frames:
+                raise _fail(root, f"{f.relative_to(root)} is corrupt or truncated ({packets} of {frames} frames)",
+                            RECOLLECT)
             if (w, h) != (task.image_width_px, task.image_height_px):
                 raise _fail(root, f"video '{key}' is {w}x{h}, the task expects "
                             f"{task.image_width_px}x{task.image_height_px}", "collect with the same task config")
