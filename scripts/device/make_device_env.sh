@@ -31,15 +31,23 @@ mkdir -p "$OUT"
 ln -sfn "$py" "$OUT/python"
 make_venv() {
   local vstamp="$OUT/.venv-done"
-  if [ -f "$vstamp" ] && [ "$vstamp" -nt "$STAMP" ] && [ -x "$OUT/venv/bin/python" ]; then return 0; fi
+  if [ -f "$vstamp" ] && [ "$(cat "$vstamp")" = "$key" ] && [ -x "$OUT/venv/bin/python" ]; then return 0; fi
   say "making the device venv $OUT/venv with the real device setup (loopback sshd, offline wheels)"
   rm -rf "$OUT/venv"
   .venv/bin/python -m edgeflow.remote.testing "$OUT/venv" --python "$py" --wheelhouse "$OUT/wheelhouse" \
     --workdir "$(pwd)/$OUT/device-work" >/dev/null
-  touch "$vstamp"
+  echo "$key" > "$vstamp"
   say "ready: $OUT/venv ($(du -sh "$OUT/venv" | cut -f1), no torch)"
 }
-if [ -f "$STAMP" ] && [ "$STAMP" -nt pyproject.toml ]; then
+# The wheelhouse depends only on the runtime dependencies and the device extras of pyproject.toml.
+key=$(.venv/bin/python - <<'PY'
+import hashlib, json, tomllib
+p = tomllib.load(open("pyproject.toml", "rb"))["project"]
+extras = p.get("optional-dependencies", {})
+print(hashlib.sha256(json.dumps([p.get("dependencies"), extras.get("device"), extras.get("sensing")]).encode()).hexdigest())
+PY
+)
+if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$key" ]; then
   make_venv
   exit 0
 fi
@@ -59,6 +67,6 @@ if ls "$OUT"/wheelhouse.tmp | grep -Eiq '^(torch|lerobot|mlflow)-'; then
   say "the device wheelhouse pulled torch/lerobot/mlflow: the device extra is no longer slim"; exit 1
 fi
 rm -rf "$OUT/wheelhouse" && mv "$OUT/wheelhouse.tmp" "$OUT/wheelhouse"
-touch "$STAMP"
+echo "$key" > "$STAMP"
 say "ready: $OUT/wheelhouse ($(ls "$OUT/wheelhouse" | wc -l) wheels, $(du -sh "$OUT/wheelhouse" | cut -f1))"
 make_venv
