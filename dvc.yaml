@@ -247,6 +247,14 @@ stages:
       - ${paths.artifacts}/dataset/metrics.json
       - ${paths.artifacts}/dataset/manifest.json
       - ${paths.artifacts}/dataset/split.json
+      - ${paths.artifacts}/train/act/train.json
+      - ${paths.artifacts}/train/act/loss.csv
+      - ${paths.artifacts}/train/act/manifest.json
+      - ${paths.artifacts}/train/diffusion/train.json
+      - ${paths.artifacts}/train/diffusion/loss.csv
+      - ${paths.artifacts}/train/diffusion/manifest.json
+      - ${paths.artifacts}/select/selected.json
+      - ${paths.artifacts}/select/manifest.json
       - ${paths.artifacts}/export-onnx/metrics.json
       - ${paths.artifacts}/export-onnx/manifest.json
       - ${paths.artifacts}/calibrate/metrics.json

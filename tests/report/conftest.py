@@ -288,6 +288,109 @@ def write_feasibility(root: Path) -> Path:
     return _stage(root, "feasibility", None, body)
 
 
+# ---- train / select ----------------------------------------------------------------------------------
+
+
+def loss_history(policy: str, steps: int = 200) -> list[dict[str, float]]:
+    """A loss curve in edgeflow.training.loop's history rows: ACT flattens, Diffusion still falls."""
+    rows = []
+    for i, step in enumerate(range(10, steps + 1, 10)):
+        loss = 0.1 + 2.0 * np.exp(-i / 2) if policy == "act" else 1.0 - 0.04 * i
+        rows.append(
+            {
+                "step": step,
+                "loss": float(loss),
+                "lr": 1e-4,
+                "grad_norm": 1.0,
+                "steps_per_s": 5.0,
+                "samples_per_s": 40.0,
+                "wall_s": step / 5.0,
+            }
+        )
+    return rows
+
+
+def write_train(root: Path, policy: str, steps: int = 200) -> Path:
+    from edgeflow.training.loop import write_loss_csv
+
+    history = loss_history(policy, steps)
+
+    @dataclass(frozen=True)
+    class _Policy:
+        name: str
+        steps: int
+
+    @dataclass(frozen=True)
+    class _TrainCfg:
+        base: BaseConfig
+        paths: PathsConfig
+        policy: _Policy
+
+    def body(c: Any, ctx: Any) -> None:
+        write_loss_csv(ctx.out_dir / "loss.csv", history)
+        summary = {
+            "policy": policy,
+            "device": "cpu",
+            "steps": steps,
+            "resumed_from_step": None,
+            "final_loss": history[-1]["loss"],
+            "steps_per_s": 5.0,
+            "samples_per_s": 40.0,
+            "train_wall_s": steps / 5.0,
+            "n_parameters": 1_234_567 if policy == "act" else 2_345_678,
+            "checkpoint_bytes": 5_000_000,
+            "batch_size": 8,
+            "chunk_size": 10,
+            "n_action_steps": 10,
+        }
+        write_json(ctx.out_dir / "train.json", summary)
+        ctx.tracker.log_metrics({"train": {k: v for k, v in summary.items() if isinstance(v, (int, float))}})
+
+    from edgeflow.core.stage import run_stage
+
+    cfg = _TrainCfg(
+        BaseConfig(profile="smoke", experiment=EXPERIMENT),
+        PathsConfig(artifacts=str(root)),
+        _Policy(policy, steps),
+    )
+    return run_stage(f"train@{policy}", cfg, body, out_dir=Path(root, "train", policy), experiment=EXPERIMENT)
+
+
+def write_select(root: Path, successes: dict[str, int] | None = None, episodes: int = 10) -> Path:
+    from edgeflow.training.select import SelectConfig, decide, judge, loss_flatness
+
+    successes = successes or {"act": 9, "diffusion": 0}
+    cfg = SelectConfig(eval_episodes=episodes)
+
+    def body(out: Path, tracker: Any) -> None:
+        cands = {}
+        for name, k in successes.items():
+            flat = loss_flatness(
+                loss_history(name), cfg.flat_window_fraction, cfg.min_window_points, cfg.max_relative_drop
+            )
+            memory = {"weights_mb": 50.0, "activation_peak_mb": 20.0, "inference_mb": 70.0}
+            cands[name] = judge(name, k / episodes, k, episodes, flat, memory, cfg)
+        decision = decide(cands, cfg.allow_unqualified)
+        write_json(
+            out / "selected.json",
+            {
+                **decision,
+                "selected": decision["policy"],
+                "candidates": cands,
+                "criterion": {
+                    "min_success_rate": cfg.min_success_rate,
+                    "flat_window_fraction": cfg.flat_window_fraction,
+                    "max_relative_drop": cfg.max_relative_drop,
+                    "memory_budget_mb": cfg.memory_budget_mb,
+                    "seeds": cfg.seeds,
+                },
+            },
+        )
+        tracker.log_metrics({"select": {n: {"success_rate": c["success_rate"]} for n, c in cands.items()}})
+
+    return _stage(root, "select", None, body)
+
+
 # ---- eval ---------------------------------------------------------------------------------------------
 
 CONDITIONS = ("act_torch_fp32", "engine_fp32", "engine_fp16", "engine_int8", "diffusion_torch_fp32")
@@ -358,6 +461,9 @@ def write_eval(root: Path, outcomes: dict[str, list[bool]] | None = None) -> Pat
 
 def write_smoke_pipeline(root: Path) -> Path:
     """Every stage output the report reads that this pipeline's dvc.yaml defines."""
+    for p in ("act", "diffusion"):
+        write_train(root, p)
+    write_select(root)
     for b in ("legacy", "gstreamer"):
         write_camera(root, b)
     for p in ("fp32", "fp16", "int8"):

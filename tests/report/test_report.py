@@ -16,7 +16,7 @@ from edgeflow.report.render import to_html, to_markdown
 from edgeflow.report.sources import RunLinker, discover, link_outputs
 from edgeflow.report.stats import mcnemar_exact, wilson_interval
 
-from .conftest import camera_runs, trial_outcomes, write_camera, write_eval
+from .conftest import camera_runs, loss_history, trial_outcomes, write_camera, write_eval
 
 UI = "http://127.0.0.1:5000"
 # The report's own probes are exercised once (test_int4_audit_probes_this_onnxruntime); elsewhere off.
@@ -46,20 +46,19 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
         "feasibility",
         "int4",
     }
-    # Stages this pipeline ran fill their tables; training/selection are not in this smoke tree.
-    for key in (
-        "recommendation",
-        "system",
-        "camera",
-        "trials",
-        "inference",
-        "layers",
-        "fidelity",
-        "feasibility",
-    ):
+    # Stages this smoke tree ran fill their tables; collect/dataset/export are reported missing.
+    for key in keys - {"int4"}:
         assert report.table(key).filled, key
-    assert set(report.table("select").missing) == {"select"}
-    assert {"train@act", "train@diffusion", "select", "collect"} <= set(report.missing)
+    assert {"collect", "dataset", "export-onnx", "calibrate"} <= set(report.missing)
+    assert "train@act" not in report.missing
+
+    sel = report.table("select")
+    assert sel.row("act (selected)")[1:4] == ["yes", "9/10 (90 %, 95 % CI 60–98 %)", "yes"]
+    assert sel.row("diffusion")[1] == "no" and "< the 80 % threshold" in sel.row("diffusion")[6]
+    conv = report.table("convergence")
+    assert conv.row("act")[1:4] == ["200", "200", f"{loss_history('act')[-1]['loss']:.4g}"]
+    assert conv.row("diffusion")[4] == "no" and conv.row("diffusion")[9] == "0/10 at 200k steps"
+    assert report.table("recommendation").row("policy")[1] == "act"
 
     cam = report.table("camera")
     legacy = read_json(smoke_artifacts / "camera-bench/legacy/metrics.json")["camera_bench"]
@@ -174,17 +173,8 @@ def test_numbers_link_to_their_mlflow_runs(smoke_artifacts: Path, mlflow_uri: st
     assert f"({UI}/#/experiments/{exp_id}/runs/{run_id})" in md
 
 
-def test_plots_are_drawn_from_the_series(smoke_artifacts: Path) -> None:
-    report, _ = _report(smoke_artifacts, plots=True)
-    drawn = {p.key for p in report.plots() if p.png is not None}
-    assert drawn == {"latency", "success", "deviation", "duty"}
-    assert report.plot("loss").missing == ["train@act", "train@diffusion"]
-    for p in report.plots():
-        if p.png is not None:
-            assert p.png.startswith(b"\x89PNG")
-
-
 def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: Path, monkeypatch) -> None:
+    """The stage end to end: every plot drawn from its series, embedded; the INT4 probes run for real."""
     from edgeflow.core.config import load_stage_config
     from edgeflow.report.config import ReportStageConfig
     from edgeflow.report.stage import report_stage
@@ -195,37 +185,44 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
         {
             "base": {"profile": "smoke", "experiment": "report-tests"},
             "paths": {"artifacts": str(smoke_artifacts)},
-            "report": {"probe_int4": False},
+            "report": {},
         },
     )
     out = report_stage(cfg)
+    drawn = {p.stem for p in (out / "plots").glob("*.png")}
+    assert drawn == {"loss", "latency", "success", "deviation", "duty"}
+    assert all((out / "plots" / f"{k}.png").read_bytes().startswith(b"\x89PNG") for k in drawn)
     html = (out / "report.html").read_text(encoding="utf-8")
     # Self-contained: every image is embedded, nothing is fetched.
-    assert html.count("data:image/png;base64,") == 4
+    assert html.count("data:image/png;base64,") == len(drawn)
     assert not re.search(r"""<(img|script|link)[^>]+(src|href)=["'](?!data:)""", html)
     md = (out / "report.md").read_text(encoding="utf-8")
-    assert "## Camera pipeline" in md and (out / "plots/duty.png").is_file()
+    assert "## Camera pipeline" in md and "![Training loss](plots/loss.png)" in md
+    # camera-bench records no per-core time series: the plot says so instead of drawing something else.
+    assert "**Camera capture: CPU per core over time**: not drawn" in md
     rec = {r["setting"]: r for r in read_json(out / "recommendation.json")}
     assert rec["precision"]["choice"] == "int8" and rec["precision"]["rule"]
-    assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] >= 8
+    assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 10
     assert (out / "manifest.json").is_file() and (out / "mlflow_run.json").is_file()
 
-
-def test_int4_audit_probes_this_onnxruntime(tmp_path: Path) -> None:
-    from edgeflow.report.int4 import int4_audit
-
-    outs = discover(tmp_path)
-    table, probes = int4_audit(outs, run_probes=True)
-    by = {p.capability: p for p in probes}
-    assert by["4-bit weight-only quantizer (MatMulNBitsQuantizer)"].outcome == "yes"
-    q = by["quantize MatMul to 4-bit weights"]
-    assert q.outcome == "yes" and "MatMulNBits" in q.evidence
+    int4 = {r["capability"]: r for r in read_json(out / "int4_audit.json")}
+    assert int4["4-bit weight-only quantizer (MatMulNBitsQuantizer)"]["outcome"] == "yes"
+    q = int4["quantize MatMul to 4-bit weights"]
+    assert q["outcome"] == "yes" and "MatMulNBits" in q["evidence"]
     # Whether this ORT build runs the node is measured, with the error against FP32 as evidence.
-    run = by["run MatMulNBits on this ONNX Runtime build (CPU)"]
-    assert run.outcome in ("yes", "no") and ("max |error|" in run.evidence or "Error" in run.evidence)
-    assert by["TensorRT INT4 weight-only (W4A16, AWQ via ModelOpt)"].outcome == "not checkable here"
-    assert by["build-engine accepts precision int4"].outcome == "no"
-    assert table.row("build-engine accepts precision int4")[1] == "no"
+    run = int4["run MatMulNBits on this ONNX Runtime build (CPU)"]
+    assert run["outcome"] in ("yes", "no") and (
+        "max |error|" in run["evidence"] or "Error" in run["evidence"]
+    )
+    assert int4["TensorRT INT4 weight-only (W4A16, AWQ via ModelOpt)"]["outcome"] == "not checkable here"
+    assert int4["build-engine accepts precision int4"]["outcome"] == "no"
+    # From the fp32 engine's layers.json (conftest: 96 MatMul, 49 + 1 Gemm, 20 Conv).
+    cov = int4["layers of the exported policy INT4 weight-only would cover"]
+    assert (
+        "MatMul nodes" in cov["evidence"]
+        and "): 96;" in cov["evidence"]
+        and "Conv 20, Gemm 50" in cov["evidence"]
+    )
 
 
 def test_wilson_and_mcnemar_match_known_values() -> None:

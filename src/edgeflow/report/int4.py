@@ -149,13 +149,15 @@ def probe_graph_coverage(outs: PipelineOutputs) -> Probe:
             "not checkable here",
             "needs build-engine@fp32's layers.json with per-node op types",
         )
-    covered = counts.get("MatMul", 0) + counts.get("Gather", 0)
+    covered = counts.get("MatMul", 0)
     not_cov = {k: v for k, v in counts.items() if k in ("Conv", "Gemm")}
     detail = ", ".join(f"{k} {v}" for k, v in sorted(not_cov.items()))
     return Probe(
         "layers of the exported policy INT4 weight-only would cover",
         "partly" if covered else "no",
-        f"MatMul/Gather nodes (MatMulNBits applies): {covered}; not covered: {detail or 'none'}",
+        f"MatMul nodes (MatMulNBits replaces those whose weight is a constant; attention's activation × "
+        f"activation MatMuls stay): {covered}; not covered by MatMulNBits: {detail or 'none'} "
+        f"(of {sum(counts.values())} layers in build-engine@fp32's layers.json)",
     )
 
 

@@ -100,9 +100,13 @@ def choose_policy(outs: PipelineOutputs) -> Choice:
         return Choice("policy", None, rule, "select has not run", missing=table.missing)
     if not chosen:
         return Choice("policy", None, rule, "select found no qualifying policy", src=outs.get("select"))
+    sel = outs.get("select").json.get("selected.json", {})
     row = next((r for r in table.rows if r[0].text.startswith(chosen)), None)
-    basis = f"qualifies; success {row[2].text}; {row[5].text}" if row else "selected.json"
-    return Choice("policy", chosen, rule, basis, src=outs.get("select"))
+    basis = sel.get("message", "selected.json")
+    if row:
+        basis += f"; held-out success {row[2].text}; inference memory {row[4].text} MiB"
+    value = chosen if sel.get("qualified", True) else f"{chosen} (fallback: not qualified)"
+    return Choice("policy", value, rule, basis, src=outs.get("select"))
 
 
 def _precision_of(name: str) -> str | None:

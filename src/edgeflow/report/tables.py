@@ -764,56 +764,76 @@ def _selected(outs: PipelineOutputs) -> tuple[StageOutput | None, Mapping[str, A
     o = outs.get("select")
     if o is None:
         return None, {}
-    return o, o.json.get("selected.json") or next(iter(o.json.values()), {})
-
-
-def select_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
-    """The select decision: each candidate policy, whether it qualified, and why."""
-    o, sel = _selected(outs)
-    t = Table(
-        "select",
-        "Policy selection",
-        ["policy", "qualifies", "closed-loop success", "converged", "fits memory budget", "reasons"],
-    )
-    if o is None:
-        t.missing.append("select")
-        return t, None
-    chosen = lookup(sel, "selected", "policy", "name")
-    cands = lookup(sel, "candidates", "policies") or {}
-    if isinstance(cands, list):
-        cands = {str(c.get("policy") or c.get("name")): c for c in cands}
-    for name, c in cands.items():
-        reasons = lookup(c, "reasons", "reason", "why") or []
-        if isinstance(reasons, str):
-            reasons = [reasons]
-        succ = as_float(lookup(c, "success_rate", "success.rate", "eval.success_rate"))
-        t.add(
-            name + (" (selected)" if name == chosen else ""),
-            text(_yn(lookup(c, "qualifies", "qualified"))),
-            num(None if succ is None else 100 * succ, "{:.0f} %", o),
-            text(_yn(lookup(c, "converged"))),
-            text(_yn(lookup(c, "fits_memory", "memory_fits", "fits_memory_budget"))),
-            text("; ".join(map(str, reasons))),
-        )
-    t.notes.append(
-        f"Selected: {chosen or 'none qualified'}. Criterion: converged within its own budget "
-        "(held-out closed-loop success above the threshold, loss flattened) and fits the device memory "
-        "budget; ties broken on success."
-    )
-    return t, chosen
+    return o, o.json.get("selected.json") or {}
 
 
 def _yn(v: Any) -> str | None:
     return None if v is None else ("yes" if bool(v) else "no")
 
 
+def select_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
+    """The select decision (``selected.json``, edgeflow.training.select): each candidate, whether it
+    qualified, its numbers and every reason."""
+    o, sel = _selected(outs)
+    t = Table(
+        "select",
+        "Policy selection",
+        [
+            "policy",
+            "qualifies",
+            "held-out success",
+            "loss flattened",
+            "inference memory (MiB)",
+            "fits memory budget",
+            "reasons",
+        ],
+    )
+    if o is None:
+        t.missing.append("select")
+        return t, None
+    chosen = sel.get("selected") or sel.get("policy")
+    for name, c in (sel.get("candidates") or {}).items():
+        ci = c.get("success_ci95") or [None, None]
+        succ = (
+            (
+                f"{c.get('successes')}/{c.get('episodes')} ({100 * c['success_rate']:.0f} %, 95 % CI "
+                f"{100 * ci[0]:.0f}–{100 * ci[1]:.0f} %)"
+            )
+            if c.get("success_rate") is not None and ci[0] is not None
+            else None
+        )
+        t.add(
+            name + (" (selected)" if name == chosen else ""),
+            text(_yn(c.get("qualifies"))),
+            cell(succ, "{}", o),
+            text(_yn(c.get("loss_flattened"))),
+            num(lookup(c, "memory.inference_mb"), "{:.1f}", o),
+            text(_yn(c.get("fits_memory"))),
+            text("; ".join(map(str, c.get("reasons") or []))),
+        )
+    crit = sel.get("criterion") or {}
+    t.notes.append(f"Decision: {sel.get('message', chosen or 'none')}.")
+    if crit:
+        t.notes.append(
+            f"Criterion: held-out closed-loop success ≥ {100 * crit.get('min_success_rate', 0):.0f} % over "
+            f"{len(crit.get('seeds', []))} seeds, loss falling < {100 * crit.get('max_relative_drop', 0):.1f} % "
+            f"across the last {100 * crit.get('flat_window_fraction', 0):.0f} % of its curve, inference memory "
+            f"(weights + activation peak) ≤ {crit.get('memory_budget_mb', 0):.0f} MiB; ties broken on success."
+        )
+    if sel.get("fallback"):
+        t.notes.append(
+            "No policy qualified: select.allow_unqualified let the best one continue — downstream numbers "
+            "describe a policy that did NOT converge."
+        )
+    return t, chosen
+
+
 def convergence_table(outs: PipelineOutputs) -> Table:
-    """ACT vs Diffusion Policy at their own budgets: steps, final loss, throughput, success."""
+    """ACT vs Diffusion Policy at their own budgets (``train.json`` of each train@<policy>, and
+    select's held-out closed-loop success)."""
     trains = outs.items("train")
-    _, sel = _selected(outs)
-    cands = lookup(sel, "candidates", "policies") or {}
-    if isinstance(cands, list):
-        cands = {str(c.get("policy") or c.get("name")): c for c in cands}
+    so, sel = _selected(outs)
+    cands = sel.get("candidates") or {}
     t = Table(
         "convergence",
         "ACT vs Diffusion Policy at their own budgets",
@@ -822,28 +842,40 @@ def convergence_table(outs: PipelineOutputs) -> Table:
             "budget (steps)",
             "steps run",
             "final loss",
+            "loss flattened",
             "steps/s",
             "device",
-            "closed-loop success at budget",
+            "parameters",
+            "held-out success at budget",
             "seed",
         ],
     )
     t.missing += [f"train@{p}" for p in ("act", "diffusion") if p not in trains]
     for name in sorted(set(trains) | set(cands)):
         o = trains.get(name)
-        m = _metric_root(o) if o else {}
+        info = (o.json.get("train.json") if o else None) or {}
         c = cands.get(name, {})
-        succ = as_float(lookup(c, "success_rate", "success.rate", "eval.success_rate"))
-        budget = lookup(o.params if o else {}, f"policy.{name}.steps", "train.steps")
+        budget = lookup(o.params if o else {}, "policy.steps")
         s = seed.TRIALS.get(name)
+        succ = (
+            f"{c['successes']}/{c['episodes']} ({100 * c['success_rate']:.0f} %)"
+            if c.get("success_rate") is not None
+            else None
+        )
         t.add(
             name,
             num(budget, "{:.0f}", o),
-            num(lookup(m, "steps", "final_step", "step"), "{:.0f}", o),
-            num(lookup(m, "final_loss", "loss", "loss_final"), "{:.4g}", o),
-            num(lookup(m, "steps_per_s", "throughput.steps_per_s"), "{:.3g}", o),
-            text(lookup(m, "device")),
-            num(None if succ is None else 100 * succ, "{:.0f} %", outs.get("select")),
+            num(info.get("steps"), "{:.0f}", o),
+            num(info.get("final_loss"), "{:.4g}", o),
+            text(_yn(c.get("loss_flattened"))),
+            num(info.get("steps_per_s"), "{:.3g}", o),
+            text(info.get("device")),
+            num(info.get("n_parameters"), "{:,.0f}", o),
+            cell(succ, "{}", so),
             f"{s['successes']}/{s['trials']} at {s['budget_steps'] // 1000}k steps" if s else EMPTY,
         )
+    t.notes.append(
+        "Each policy trains at its own budget (the seed: ACT 100k steps, Diffusion Policy 200k). Held-out "
+        "success is select's closed-loop evaluation on seeds used neither by collect nor by eval."
+    )
     return t
