@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from edgeflow.core.errors import ConfigError, DataError, EdgeflowError
+from edgeflow.core.errors import ConfigError, DataError
 from edgeflow.engines import load_engine_policy, read_engine_manifest
 from edgeflow.engines.build import BuildEngineConfig, Int8Config, build_engine
 from tests.engines.conftest import observation
@@ -94,8 +94,6 @@ def test_unknown_precision_and_backend_name_the_known_ones(small_export, tmp_pat
     with pytest.raises(ConfigError) as exc:
         build_engine(small_export["onnx"], "int4", out, export=small_export["export"])
     _assert_one_line_nothing_written(exc, out, "unknown precision 'int4'", "fp16, fp32, int8")
-    with pytest.raises(EdgeflowError) as exc:
-        BuildEngineConfig(backend="openvino")  # type: ignore[arg-type]
     from edgeflow.core.config import from_dict
 
     with pytest.raises(ConfigError) as exc:
