@@ -186,6 +186,8 @@ stages:
       - src/edgeflow/export
       - artifacts/fidelity-golden
       - artifacts/build-engine/${item.precision}
+      - artifacts/build-engine/fp32
+      - artifacts/export-onnx/model.onnx
     params:
       - base
       - paths

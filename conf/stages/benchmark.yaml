@@ -14,6 +14,8 @@ benchmark:
   repeats: 3
   # Intra-op threads of every runtime (0: each runtime's default, all cores).
   threads: 0
+  # Time the fp32 engine beside fp16/int8 in the same run: compilation effect vs precision effect.
+  with_fp32_engine: true
   peak:
     # Square matmul sizes tried; the best rate is this machine's peak for the precision.
     sizes: [512, 1024, 2048]

@@ -79,14 +79,18 @@ def test_stages_and_a_2x2_sweep_that_never_retrains(project, tmp_path, mlflow_ur
     _git(project, "add", "-A")
     _git(project, "commit", "-q", "-m", "minimal pipeline")
 
-    run_cmd(["dvc", "repro"], cwd=project, env=env, timeout=400)
+    run_cmd(["dvc", "repro"], cwd=project, env=env, timeout=1200)
     art = project / "artifacts"
     for p in ("fp32", "fp16", "int8"):
         fid = json.loads((art / "fidelity" / p / "fidelity.json").read_text())
         assert fid["frames"] == 4 and fid["output_shape"] == [10, 14] and len(fid["per_dim_max_pct"]) == 14
         bench = json.loads((art / "benchmark" / p / "benchmark.json").read_text())
         res = bench["results"]
-        assert set(res) == {"pytorch_fp32", f"engine_{p}"}
+        # fp16/int8 also time the fp32 engine in the same run: compilation vs precision effect.
+        assert set(res) == {"pytorch_fp32", f"engine_{p}"} | ({"engine_fp32"} if p != "fp32" else set())
+        assert bench["effects"]["compilation_speedup"]["runs"] == 2
+        if p != "fp32":
+            assert bench["effects"]["precision_speedup_vs_fp32_engine"][f"engine_{p}"]["mean"] > 0
         eng = res[f"engine_{p}"]
         assert len(eng["latencies_ms"]) == 2 and eng["speedup_vs_eager"]["runs"] == 2
         assert eng["fraction_of_peak"] > 0 and eng["peak_rss_mb"] > 0 and eng["file_size_bytes"] > 0
@@ -129,7 +133,7 @@ def test_stages_and_a_2x2_sweep_that_never_retrains(project, tmp_path, mlflow_ur
         env=env,
     )
     run_cmd(["dvc", "queue", "start"], cwd=project, env=env)
-    deadline = time.time() + 300
+    deadline = time.time() + 900
     while time.time() < deadline:
         status = run_cmd(["dvc", "queue", "status"], cwd=project, env=env).stdout
         if "Queued" not in status and "Running" not in status:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-CAMERAS = ("top", "left_wrist", "right_wrist")
+CAMERAS = ("top",)
 H, W, DIM, EPISODES, FRAMES = 24, 32, 14, 2, 8
 
 
@@ -86,7 +86,7 @@ def main() -> None:
     for d in ("collect", "dataset", "train", "export-onnx", "calibrate", "build-engine"):
         shutil.rmtree(art / d, ignore_errors=True)
     make_dataset(art)
-    size = ModelSize(H, W, 32, 64, min(chunk, 10), DIM)
+    size = ModelSize(H, W, 32, 64, min(chunk, 10), DIM, n_encoder_layers=1, cameras=CAMERAS)
     build_all(
         art / ".standin",
         size,

@@ -41,6 +41,10 @@ class ModelSize:
     chunk_size: int
     # Joint-state and action dimension (14: the ALOHA sim).
     state_dim: int = 14
+    # Transformer encoder layers (ACT's default: 4).
+    n_encoder_layers: int = 4
+    # Camera names (each height_px × width_px).
+    cameras: tuple[str, ...] = CAMERAS
 
 
 SIZES = {
@@ -71,7 +75,7 @@ def synthetic_observations(
                 np.asarray(st["mean"]) + rng.standard_normal(size.state_dim) * np.asarray(st["std"])
             ).astype(np.float32)
         }
-        for cam in CAMERAS:
+        for cam in size.cameras:
             # Smooth structure plus sensor noise (pure noise would make every activation range maximal).
             y = np.linspace(0, 1, size.height_px)[:, None, None]
             x = np.linspace(0, 1, size.width_px)[None, :, None]
@@ -121,13 +125,13 @@ def build_all(
 
     timings: dict[str, float] = {}
     ck_dir = where["checkpoint"]
-    stats = synthetic_stats(size.state_dim, size.state_dim, list(CAMERAS), seed)
+    stats = synthetic_stats(size.state_dim, size.state_dim, list(size.cameras), seed)
     t0 = time.perf_counter()
     if not (ck_dir / "config.json").is_file():
         make_random_checkpoint(
             ck_dir,
             policy_type="act",
-            cameras=list(CAMERAS),
+            cameras=list(size.cameras),
             height_px=size.height_px,
             width_px=size.width_px,
             state_dim=size.state_dim,
@@ -138,6 +142,7 @@ def build_all(
             n_action_steps=size.chunk_size,
             dim_model=size.dim_model,
             dim_feedforward=size.dim_feedforward,
+            n_encoder_layers=size.n_encoder_layers,
             vision_backbone="resnet18",
         )
     ck = load_checkpoint(ck_dir)
@@ -163,6 +168,7 @@ def build_all(
         "exporter": info["exporter"],
         "nodes": info["nodes"],
         "onnx_bytes": info["onnx_bytes"],
+        "checkpoint": str(ck_dir),
     }
     write_json(export_dir / "export.json", export)
 
@@ -237,18 +243,7 @@ def build_all(
         stats["action"]["max"],
         {"checkpoint": str(ck_dir), "reference": "pytorch eager fp32", "origin": "synthetic frames"},
     )
-    del ck, ref
-    return {
-        "checkpoint": ck_dir,
-        "onnx": onnx_path,
-        "engines": engines,
-        "golden": golden_dir,
-        "manifests": manifests,
-        "params_total": int(n_params),
-        "export": export,
-        "timings": timings,
-        "calibration_memory": cinfo["memory"],
-    }
+    return result
 
 
 def run_inference_bench(
@@ -291,7 +286,9 @@ def run_inference_bench(
             threads=threads,
             peak=PeakConfig(sizes=[512, 1024, 2048]),
         )
-        report = benchmark_engines(built["engines"], built["golden"], cfg, built["checkpoint"])
+        report = benchmark_engines(
+            built["engines"], built["golden"], cfg, built["checkpoint"], source_onnx=built["onnx"]
+        )
         # Per-op profile of every engine (ORT's profiler), to say what bounds each.
         src_flops = graph_flops(built["onnx"])["by_op"]
         fam = {
@@ -338,7 +335,7 @@ def run_inference_bench(
         "model": {
             "size": size,
             **msize.__dict__,
-            "cameras": list(CAMERAS),
+            "cameras": list(msize.cameras),
             "params_total": built["params_total"],
             "onnx_nodes": built["export"]["nodes"],
             "onnx_bytes": built["export"]["onnx_bytes"],

@@ -64,9 +64,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    """``edgeflow bench inference`` when no shared ``bench`` dispatcher registered it."""
-    p = sub.add_parser("bench", help="benchmarks (JSON out)")
-    bsub = p.add_subparsers(dest="bench_name", metavar="NAME", required=True)
-    q = bsub.add_parser("inference", help="eager vs ORT fp32/fp16/int8 on the paper-size ACT")
+    """Add ``inference`` under the ``bench`` verb (edgeflow.data.bench's dispatcher, which runs it in
+    ``bench all``; created here when absent)."""
+    bench = sub.choices.get("bench")
+    if bench is None:
+        bench = sub.add_parser("bench", help="benchmarks (JSON out)")
+        bench.add_subparsers(dest="bench_name", metavar="NAME", required=True)
+    bsub = next(a for a in bench._actions if isinstance(a, argparse._SubParsersAction))
+    q = bsub.add_parser("inference", help="PyTorch eager vs ORT fp32/fp16/int8 on the paper-size ACT")
     add_arguments(q)
     q.set_defaults(func=run)

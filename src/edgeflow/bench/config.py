@@ -77,6 +77,9 @@ class BenchmarkSectionConfig:
     repeats: int = 3
     # Intra-op threads of every runtime (0: each runtime's default, all cores).
     threads: int = 0
+    # Also time the fp32 engine beside an fp16/int8 one, in the same run, to separate the effect of
+    # compiling the graph (eager → fp32 engine) from the effect of precision (fp32 → fp16/int8).
+    with_fp32_engine: bool = True
     # Peak matrix-multiply measurement.
     peak: PeakConfig = field(default_factory=PeakConfig)
 

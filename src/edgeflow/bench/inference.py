@@ -48,6 +48,7 @@ def benchmark_engines(
     cfg: BenchmarkSectionConfig,
     checkpoint: str | os.PathLike[str] | None,
     progress: bool = True,
+    source_onnx: str | os.PathLike[str] | None = None,
 ) -> dict[str, Any]:
     """Time the eager baseline (if ``cfg.baseline == "pytorch"``) and each engine folder.
 
@@ -56,6 +57,9 @@ def benchmark_engines(
         golden_dir: folder with golden.npz (the byte-identical inputs of every candidate).
         cfg: the protocol.
         checkpoint: the LeRobot checkpoint of the eager baseline (required with baseline=pytorch).
+        source_onnx: the exported FP32 graph every engine was built from; its FLOPs are every
+            candidate's arithmetic (an ORT-optimized fp32 engine holds fused contrib ops whose
+            shapes ONNX cannot infer). Without it, each engine's own graph is counted.
     """
     from edgeflow.engines import read_engine_manifest
 
@@ -98,8 +102,12 @@ def benchmark_engines(
                 file_size_bytes=model.stat().st_size,
             )
         )
-        if model.suffix == ".onnx":
+        if source_onnx is None and model.suffix == ".onnx":
             flops[name] = graph_flops(model)
+    if source_onnx is not None:
+        src_flops = graph_flops(source_onnx)
+        src_flops["source"] = str(source_onnx)
+        flops = {name: src_flops for name in engines}
     # The baseline does the fp32 engine's arithmetic.
     fp32_flops = next((flops[n] for n in flops if manifests[n]["precision"] == "fp32"), None)
     if BASELINE in {c.name for c in candidates}:
@@ -150,7 +158,18 @@ def benchmark_engines(
                 k: steps * r["summary"][k] for k in ("mean_ms", "p50_ms", "p99_ms")
             }
             r["num_inference_steps"] = int(steps)
+    # The fp32 engine separates what compiling the graph buys (eager → fp32 engine) from what the
+    # lower precision buys (fp32 engine → fp16/int8 engine), both paired within this run.
+    effects: dict[str, Any] = {}
+    fp32_engine = next((n for n in engines if manifests[n]["precision"] == "fp32"), None)
+    if fp32_engine is not None:
+        if BASELINE in results:
+            effects["compilation_speedup"] = ratios[fp32_engine]
+        effects["precision_speedup_vs_fp32_engine"] = {
+            n: v for n, v in speedups(results, fp32_engine).items() if n != BASELINE
+        }
     return {
+        "effects": effects,
         "golden_sha256": next(iter(results.values()))["golden_sha256"],
         "protocol": {
             "warmup_iters": cfg.warmup_iters,
@@ -219,6 +238,17 @@ def markdown_benchmark(report: Mapping[str, Any]) -> str:
         lines.append(
             f"| {name} | {ci} | {r['mean_ms']:.2f} | {r['p95_ms']:.2f} | {r['p99_ms']:.2f} | {r['max_ms']:.2f} "
             f"| {r['throughput_per_s']:.2f} | {sp} | {fop} | {r['file_size_mb']:.1f} | {r['peak_rss_mb']:.0f} |"
+        )
+    eff = report.get("effects", {})
+    if "compilation_speedup" in eff:
+        c = eff["compilation_speedup"]
+        lines += [
+            "",
+            f"Compilation effect (eager → fp32 engine): {c['mean']:.2f}× [{c['lo']:.2f}, {c['hi']:.2f}].",
+        ]
+    for n, v in eff.get("precision_speedup_vs_fp32_engine", {}).items():
+        lines.append(
+            f"Precision effect (fp32 engine → {n}): {v['mean']:.2f}× [{v['lo']:.2f}, {v['hi']:.2f}]."
         )
     ld = report["machine_load_before"]
     lines += [

@@ -98,7 +98,13 @@ def benchmark_stage(cfg: BenchmarkStageConfig, args: Any) -> None:
 
     def body(cfg: BenchmarkStageConfig, ctx: Any) -> None:
         name = f"engine_{precision}"
-        report = benchmark_engines({name: engine_dir}, golden_dir, cfg.benchmark, checkpoint)
+        engines = {name: engine_dir}
+        if cfg.benchmark.with_fp32_engine and precision != "fp32":
+            engines["engine_fp32"] = _engine_dir(cfg, "fp32")
+        source = cfg.paths.stage_dir("export-onnx", "model.onnx")
+        report = benchmark_engines(
+            engines, golden_dir, cfg.benchmark, checkpoint, source_onnx=source if source.is_file() else None
+        )
         report["precision"] = precision
         write_json(ctx.out_dir / "benchmark.json", report)
         (ctx.out_dir / "benchmark.md").write_text(markdown_benchmark(report))
@@ -106,6 +112,13 @@ def benchmark_stage(cfg: BenchmarkStageConfig, args: Any) -> None:
         metrics: dict[str, Any] = {"engine": head[name]}
         if "pytorch_fp32" in head:
             metrics["eager"] = head["pytorch_fp32"]
+        if "engine_fp32" in head and name != "engine_fp32":
+            metrics["fp32_engine"] = head["engine_fp32"]
+        eff = report["effects"]
+        if "compilation_speedup" in eff:
+            metrics["compilation_speedup"] = eff["compilation_speedup"]["mean"]
+        if name in eff.get("precision_speedup_vs_fp32_engine", {}):
+            metrics["precision_speedup"] = eff["precision_speedup_vs_fp32_engine"][name]["mean"]
         metrics["machine_loadavg_1m"] = report["machine_load_before"]["loadavg_1m"]
         ctx.tracker.log_metrics({"benchmark": metrics})
         ctx.tracker.log_artifact(ctx.out_dir / "benchmark.md")
