@@ -495,6 +495,11 @@ class ControlLoop:
                     next_t = now_s()
         except KeyboardInterrupt:
             stop_reason, detail = "interrupted", "Ctrl-C"
+        except Exception:  # a robot or bug error: hold first, then let it propagate
+            try:
+                robot.hold()
+            finally:
+                raise
         t_stop = now_s()
         try:
             robot.hold()
