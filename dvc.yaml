@@ -337,3 +337,25 @@ plots:
       y:
         artifacts/train/act/loss.csv: loss
         artifacts/train/diffusion/loss.csv: loss
+  - Inference duty cycle vs n_action_steps (report; > 1 = the loop cannot keep up):
+      template: linear
+      x: n_action_steps
+      y:
+        ${paths.artifacts}/report/series/duty_cycle.csv: [fp32, fp16, int8]
+  - Latency CDF per engine (report; ms per action chunk):
+      template: linear
+      x: latency_ms
+      y:
+        ${paths.artifacts}/report/series/latency_cdf_fp32.csv: fraction
+        ${paths.artifacts}/report/series/latency_cdf_fp16.csv: fraction
+        ${paths.artifacts}/report/series/latency_cdf_int8.csv: fraction
+  - Closed-loop success per condition (report; %, Wilson bounds in the file):
+      template: bar_horizontal
+      x: success_pct
+      y:
+        ${paths.artifacts}/report/series/success.csv: condition
+  - Per-dimension max deviation vs FP32 (report; % of the dimension's range):
+      template: scatter
+      x: dim
+      y:
+        ${paths.artifacts}/report/series/deviation.csv: [fp16, int8]

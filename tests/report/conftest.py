@@ -45,41 +45,51 @@ def _stage(root: Path, stage: str, item: str | None, body: Callable[[Path, Any],
 # ---- camera-bench ---------------------------------------------------------------------------------------
 
 
-def camera_runs(backend: str, runs: int = 3) -> list[dict[str, float]]:
-    """Per-run metrics with the keys edgeflow.sensing.bench.measure_run writes."""
-    rng = np.random.default_rng(1 if backend == "legacy" else 2)
-    core, allc, read_max = (96.0, 70.0, 118.0) if backend == "legacy" else (75.0, 34.0, 101.0)
+def camera_samples(backend: str, n: int = 20, seed: int = 0) -> list[Any]:
+    """Resource samples (edgeflow.sensing.monitor.ResourceSample) of one run on a 2-core machine."""
+    from edgeflow.sensing.monitor import ResourceSample
+
+    rng = np.random.default_rng(seed + (0 if backend == "legacy" else 10))
+    core, allc = (96.0, 70.0) if backend == "legacy" else (75.0, 34.0)
     out = []
-    for _ in range(runs):
+    for i in range(n):
+        hot = core if i == n // 2 else allc + rng.normal(0, 3)
         out.append(
-            {
-                "frames_attempted": 5400.0,
-                "frames_received": 5400.0 - (3 if backend == "legacy" else 0),
-                "drop_rate": (3 / 5400) if backend == "legacy" else 0.0,
-                "frames_repeated": 0.0,
-                "handoff_ms_avg": 0.05,
-                "handoff_ms_p95": 0.09,
-                "handoff_ms_max": 0.4,
-                "read_ms_avg": 40.0,
-                "read_ms_p95": 80.0,
-                "read_ms_max": read_max + rng.normal(0, 1),
-                "capture_age_ms_avg": 30.0,
-                "capture_age_ms_p95": 60.0,
-                "capture_age_ms_max": 95.0,
-                "ram_used_mb_avg": 3000.0,
-                "ram_used_mb_peak": 3100.0,
-                "swap_used_mb_avg": 0.0,
-                "swap_used_mb_peak": 0.0,
-                "rss_mb_avg": 150.0,
-                "rss_mb_peak": 160.0,
-                "cpu_all_core_pct_avg": allc - 10,
-                "cpu_all_core_pct_peak": allc + rng.normal(0, 1),
-                "cpu_peak_core_pct": core + rng.normal(0, 1),
-                "process_cpu_pct_avg": 50.0,
-                "process_cpu_pct_peak": 70.0,
-                "samples": 20.0,
-            }
+            ResourceSample(
+                t_s=100.0 + 0.5 * i,
+                cpu_pct=(float(hot), float(2 * allc - hot)),
+                ram_used_mb=3000.0 + i,
+                swap_used_mb=0.0,
+                rss_mb=150.0 + i % 3,
+                process_cpu_pct=allc * 1.2,
+                others_cpu_pct=3.0,
+            )
         )
+    return out
+
+
+def camera_runs(backend: str, runs: int = 3) -> list[dict[str, float]]:
+    """Per-run metrics made the way edgeflow.sensing.bench.measure_run makes them (its ``_dist`` and
+    edgeflow.sensing.monitor.summarize_samples); only the raw timings and samples are synthetic."""
+    from edgeflow.sensing.bench import _dist
+    from edgeflow.sensing.monitor import summarize_samples
+
+    rng = np.random.default_rng(1 if backend == "legacy" else 2)
+    read_max = 118.0 if backend == "legacy" else 101.0
+    dropped = 3 if backend == "legacy" else 0
+    out = []
+    for r in range(runs):
+        run = {
+            "frames_attempted": 5400.0,
+            "frames_received": 5400.0 - dropped,
+            "drop_rate_pct": 100.0 * dropped / 5400,
+            "frames_repeated": 0.0,
+        }
+        run.update(_dist("handoff_ms", list(0.05 + 0.01 * rng.random(100))))
+        run.update(_dist("pipeline_latency_ms", list(rng.uniform(20, read_max, 100))))
+        run.update(_dist("frame_age_ms", list(rng.uniform(10, 90, 100))))
+        run.update(summarize_samples(camera_samples(backend, seed=r)))
+        out.append(run)
     return out
 
 
@@ -104,6 +114,14 @@ def write_camera(root: Path, backend: str, runs: list[dict[str, float]] | None =
             "summary": across_runs(runs),
         }
         write_json(out / "runs.json", result)
+        with open(out / "cpu_per_core.csv", "w", newline="", encoding="utf-8") as f:  # the stage's trace
+            samples = camera_samples(backend)
+            f.write("t_s,cpu0,cpu1,ram_used_mb,rss_mb,process_cpu_pct\n")
+            for smp in samples:
+                f.write(
+                    f"{smp.t_s - samples[0].t_s:.3f},{smp.cpu_pct[0]},{smp.cpu_pct[1]},{smp.ram_used_mb},"
+                    f"{smp.rss_mb},{smp.process_cpu_pct}\n"
+                )
         tracker.log_metrics({"camera_bench": result["summary"]})
 
     return _stage(root, "camera-bench", backend, body)

@@ -63,7 +63,7 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
     cam = report.table("camera")
     legacy = read_json(smoke_artifacts / "camera-bench/legacy/metrics.json")["camera_bench"]
     row = cam.row("peak single-core CPU (%)")
-    assert row[1].startswith(f"{legacy['cpu_peak_core_pct']['mean']:.1f} ± ")
+    assert row[1].startswith(f"{legacy['cpu_single_core_pct']['peak']['mean']:.1f} ± ")
     assert row[4:6] == ["98", "77"]  # the seed's legacy → GStreamer figures beside ours
 
     inf = report.table("inference")
@@ -97,7 +97,11 @@ def test_changing_a_metric_changes_the_table(smoke_artifacts: Path) -> None:
     before, _ = _report(smoke_artifacts)
     path = smoke_artifacts / "camera-bench/gstreamer/metrics.json"
     m = read_json(path)
-    m["camera_bench"]["cpu_peak_core_pct"]["mean"] = 99.5
+    m["camera_bench"]["cpu_single_core_pct"]["peak"]["mean"] = 99.5
+    # camera-bench writes the same summary into runs.json (the report prefers it): change both.
+    runs_json = read_json(path.with_name("runs.json"))
+    runs_json["summary"]["cpu_single_core_pct.peak"]["mean"] = 99.5
+    write_json(path.with_name("runs.json"), runs_json)
     write_json(path, m)
     after, _ = _report(smoke_artifacts)
     label = "peak single-core CPU (%)"
@@ -109,7 +113,7 @@ def test_changing_a_metric_changes_the_table(smoke_artifacts: Path) -> None:
     assert after.table("recommendation").row("sensing")[1] == "gstreamer"
     runs = camera_runs("legacy")
     for r in runs:
-        r.update(drop_rate=0.0, frames_received=r["frames_attempted"])
+        r.update(drop_rate_pct=0.0, frames_received=r["frames_attempted"])
     write_camera(smoke_artifacts, "legacy", runs)
     flipped, _ = _report(smoke_artifacts)
     assert flipped.table("recommendation").row("sensing")[1] == "legacy"
@@ -190,7 +194,7 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
     )
     out = report_stage(cfg)
     drawn = {p.stem for p in (out / "plots").glob("*.png")}
-    assert drawn == {"loss", "latency", "success", "deviation", "duty"}
+    assert drawn == {"loss", "latency", "success", "deviation", "duty", "camera_cpu"}
     assert all((out / "plots" / f"{k}.png").read_bytes().startswith(b"\x89PNG") for k in drawn)
     html = (out / "report.html").read_text(encoding="utf-8")
     # Self-contained: every image is embedded, nothing is fetched.
@@ -198,8 +202,20 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
     assert not re.search(r"""<(img|script|link)[^>]+(src|href)=["'](?!data:)""", html)
     md = (out / "report.md").read_text(encoding="utf-8")
     assert "## Camera pipeline" in md and "![Training loss](plots/loss.png)" in md
-    # camera-bench records no per-core time series: the plot says so instead of drawing something else.
-    assert "**Camera capture: CPU per core over time**: not drawn" in md
+    # The tidy series behind the plots, for `dvc plots diff` (dvc.yaml's top-level plots name them).
+    duty = (out / "series/duty_cycle.csv").read_text().splitlines()
+    assert duty[0] == "n_action_steps,fp32,fp16,int8" and len(duty) == 4
+    assert (
+        (out / "series/success.csv")
+        .read_text()
+        .splitlines()[0]
+        .startswith("condition,success_pct,wilson_lo_pct")
+    )
+    assert {p.name for p in (out / "series").glob("latency_cdf_*.csv")} == {
+        "latency_cdf_fp32.csv",
+        "latency_cdf_fp16.csv",
+        "latency_cdf_int8.csv",
+    }
     rec = {r["setting"]: r for r in read_json(out / "recommendation.json")}
     assert rec["precision"]["choice"] == "int8" and rec["precision"]["rule"]
     assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 10

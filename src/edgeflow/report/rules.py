@@ -74,9 +74,9 @@ def choose_sensing(outs: PipelineOutputs, cfg: ReportConfig) -> Choice:
         return Choice("sensing", None, rule, "needs both camera backends measured", missing=missing)
     stats = {}
     for name, o in cams.items():
-        drops = _camera_value(o, "drop_rate", 100.0)
-        single = _camera_value(o, "cpu_peak_core_pct")
-        allc = _camera_value(o, "cpu_all_core_pct_peak")
+        drops = _camera_value(o, "drop_rate_pct")
+        single = _camera_value(o, "cpu_single_core_pct.peak")
+        allc = _camera_value(o, "cpu_all_core_pct.peak")
         stats[name] = (drops if drops is not None else 0.0, single, allc)
     if any(s[1] is None for s in stats.values()):
         return Choice("sensing", None, rule, "peak single-core CPU not measured for every backend")

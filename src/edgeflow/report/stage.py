@@ -7,8 +7,10 @@ Usage (DVC runs it last; it also runs by hand on whatever has been produced so f
 
 Outputs in ``artifacts/report/``: ``report.md`` (plots as ``plots/*.png`` beside it), one
 self-contained ``report.html`` (plots embedded as base64 PNG), ``recommendation.json`` (the derived
-configuration with rule and basis per choice), ``int4_audit.json`` and ``sources.json`` (every stage
-output read, its MLflow run and link, and what was missing).
+configuration with rule and basis per choice), ``int4_audit.json``, ``sources.json`` (every stage
+output read, its MLflow run and link, and what was missing) and ``series/*.csv`` — the plotted
+curves in tidy form, which the top-level ``plots:`` of ``dvc.yaml`` name so that ``dvc plots diff``
+compares them across experiments (the loss curves are the train stage's own ``loss.csv``).
 
 How it depends on the other stages (the DVC choice). ``deps`` in ``dvc.yaml`` are the small files
 the report reads — each stage's ``metrics.json``, ``manifest.json``, ``mlflow_run.json`` and its
@@ -36,6 +38,7 @@ from edgeflow.report.build import build_report
 from edgeflow.report.config import ReportStageConfig
 from edgeflow.report.render import to_html, to_markdown
 from edgeflow.report.rules import recommend
+from edgeflow.report.series import plot_series, write_csv
 from edgeflow.report.sources import PipelineOutputs, RunLinker, discover, link_outputs
 
 log = logging.getLogger(__name__)
@@ -51,6 +54,10 @@ def write_report(outs: PipelineOutputs, cfg: ReportStageConfig, out_dir: Path, l
     for p in report.plots():
         if p.png is not None:
             (plots / f"{p.key}.png").write_bytes(p.png)
+    series = out_dir / "series"
+    series.mkdir(exist_ok=True)
+    for name, rows in plot_series(outs, cfg.report.alpha).items():
+        write_csv(series / name, rows)
     (out_dir / "report.md").write_text(to_markdown(report), encoding="utf-8")
     (out_dir / "report.html").write_text(to_html(report), encoding="utf-8")
     choices = recommend(outs, cfg.report)

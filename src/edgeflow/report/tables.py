@@ -162,37 +162,28 @@ def _seeds(outs: PipelineOutputs, params: Mapping[str, Any]) -> str | None:
 CAMERA_ROWS: tuple[tuple[str, str, str, float, str | None], ...] = (
     ("frames attempted", "frames_attempted", "{:.0f}", 1.0, None),
     ("frames received", "frames_received", "{:.0f}", 1.0, None),
-    ("drop rate (%)", "drop_rate", "{:.2f}", 100.0, None),
-    ("avg system RAM (MB)", "ram_used_mb_avg", "{:.0f}", 1.0, None),
-    ("peak system RAM (MB)", "ram_used_mb_peak", "{:.0f}", 1.0, None),
-    ("avg swap (MB)", "swap_used_mb_avg", "{:.0f}", 1.0, None),
-    ("peak swap (MB)", "swap_used_mb_peak", "{:.0f}", 1.0, None),
-    ("avg process RSS (MB)", "rss_mb_avg", "{:.1f}", 1.0, None),
-    ("peak process RSS (MB)", "rss_mb_peak", "{:.1f}", 1.0, None),
-    ("avg CPU, all-core (%)", "cpu_all_core_pct_avg", "{:.1f}", 1.0, None),
-    ("peak CPU, all-core (%)", "cpu_all_core_pct_peak", "{:.1f}", 1.0, "cpu_peak_all_core_pct"),
-    ("peak single-core CPU (%)", "cpu_peak_core_pct", "{:.1f}", 1.0, "cpu_peak_single_core_pct"),
-    ("avg capture process CPU (% of one core)", "process_cpu_pct_avg", "{:.1f}", 1.0, None),
-    ("avg hand-off latency (ms)", "handoff_ms_avg", "{:.3f}", 1.0, None),
-    ("p95 hand-off latency (ms)", "handoff_ms_p95", "{:.3f}", 1.0, None),
-    ("max hand-off latency (ms)", "handoff_ms_max", "{:.3f}", 1.0, None),
-    ("avg pipeline latency, blocking read (ms)", "read_ms_avg", "{:.2f}", 1.0, None),
-    ("p95 pipeline latency, blocking read (ms)", "read_ms_p95", "{:.2f}", 1.0, None),
-    ("worst-case pipeline latency (ms)", "read_ms_max", "{:.2f}", 1.0, "pipeline_latency_max_ms"),
-    ("avg capture-to-hand-off age (ms)", "capture_age_ms_avg", "{:.2f}", 1.0, None),
-    ("max capture-to-hand-off age (ms)", "capture_age_ms_max", "{:.2f}", 1.0, None),
+    ("drop rate (%)", "drop_rate_pct", "{:.2f}", 1.0, None),
+    ("avg system RAM (MB)", "ram_used_mb.mean", "{:.0f}", 1.0, None),
+    ("peak system RAM (MB)", "ram_used_mb.peak", "{:.0f}", 1.0, None),
+    ("avg swap (MB)", "swap_used_mb.mean", "{:.0f}", 1.0, None),
+    ("peak swap (MB)", "swap_used_mb.peak", "{:.0f}", 1.0, None),
+    ("avg process RSS (MB)", "rss_mb.mean", "{:.1f}", 1.0, None),
+    ("peak process RSS (MB)", "rss_mb.peak", "{:.1f}", 1.0, None),
+    ("avg CPU, all-core (%)", "cpu_all_core_pct.mean", "{:.1f}", 1.0, None),
+    ("peak CPU, all-core (%)", "cpu_all_core_pct.peak", "{:.1f}", 1.0, "cpu_peak_all_core_pct"),
+    ("peak single-core CPU (%)", "cpu_single_core_pct.peak", "{:.1f}", 1.0, "cpu_peak_single_core_pct"),
+    ("avg capture-process CPU (% of one core)", "process_cpu_pct.mean", "{:.1f}", 1.0, None),
+    ("avg paced-source CPU (% of one core, all cameras)", "source_cpu_pct.mean", "{:.1f}", 1.0, None),
+    ("avg hand-off latency (ms)", "handoff_ms.mean", "{:.3f}", 1.0, None),
+    ("p95 hand-off latency (ms)", "handoff_ms.p95", "{:.3f}", 1.0, None),
+    ("max hand-off latency (ms)", "handoff_ms.max", "{:.3f}", 1.0, None),
+    ("avg pipeline latency, blocking read (ms)", "pipeline_latency_ms.mean", "{:.2f}", 1.0, None),
+    ("p95 pipeline latency, blocking read (ms)", "pipeline_latency_ms.p95", "{:.2f}", 1.0, None),
+    ("worst-case pipeline latency (ms)", "pipeline_latency_ms.max", "{:.2f}", 1.0, "pipeline_latency_max_ms"),
+    ("avg capture-to-available latency (ms)", "delivery_latency_ms.mean", "{:.2f}", 1.0, None),
+    ("avg capture-to-hand-off age (ms)", "frame_age_ms.mean", "{:.2f}", 1.0, None),
+    ("max capture-to-hand-off age (ms)", "frame_age_ms.max", "{:.2f}", 1.0, None),
 )
-
-
-def camera_stat(o: StageOutput | None, key: str, scale: float = 1.0) -> dict[str, float] | None:
-    """``{mean, std, min, max}`` of one camera-bench metric across runs, scaled; None if absent."""
-    if o is None:
-        return None
-    v = _metric_root(o).get(key)
-    if isinstance(v, Mapping) and as_float(v.get("mean")) is not None:
-        return {k: float(x) * scale for k, x in v.items() if as_float(x) is not None}
-    f = as_float(v)
-    return None if f is None else {"mean": f * scale}
 
 
 def _metric_root(o: StageOutput) -> Mapping[str, Any]:
@@ -202,6 +193,37 @@ def _metric_root(o: StageOutput) -> Mapping[str, Any]:
         if isinstance(m.get(ns), Mapping) and len(m) == 1:
             return m[ns]
     return m
+
+
+def _flat_stats(node: Mapping[str, Any], prefix: str = "") -> dict[str, Mapping[str, Any]]:
+    """``{"handoff_ms": {"p95": {"mean": …}}}`` → ``{"handoff_ms.p95": {"mean": …}}``."""
+    out: dict[str, Mapping[str, Any]] = {}
+    for k, v in node.items():
+        if not isinstance(v, Mapping):
+            continue
+        if "mean" in v and not isinstance(v["mean"], Mapping):
+            out[f"{prefix}{k}"] = v
+        else:
+            out.update(_flat_stats(v, f"{prefix}{k}."))
+    return out
+
+
+def camera_summary(o: StageOutput | None) -> dict[str, Mapping[str, Any]]:
+    """metric → {mean, std, min, max} across runs: ``runs.json``'s summary, else metrics.json's."""
+    if o is None:
+        return {}
+    runs = o.json.get("runs.json")
+    if isinstance(runs, Mapping) and isinstance(runs.get("summary"), Mapping):
+        return dict(runs["summary"])
+    return _flat_stats(_metric_root(o))
+
+
+def camera_stat(o: StageOutput | None, key: str, scale: float = 1.0) -> dict[str, float] | None:
+    """``{mean, std, min, max}`` of one camera-bench metric across runs, scaled; None if absent."""
+    v = camera_summary(o).get(key)
+    if isinstance(v, Mapping) and as_float(v.get("mean")) is not None:
+        return {k: float(x) * scale for k, x in v.items() if as_float(x) is not None}
+    return None
 
 
 def _delta(a: float | None, b: float | None, fmt: str) -> str:
