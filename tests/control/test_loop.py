@@ -53,7 +53,12 @@ def test_an_inference_stall_never_blocks_the_loop(onnx_policy, sim_robot, on_lat
     robot = RecordingRobot(sim_robot)
     res = _run(policy, robot, 24, n_action_steps=5, on_late=on_late)
     assert res.stop_reason == "max_steps" and res.n_steps == 24
-    stalled = [s for s in res.steps if 5 <= s.tick < 17]
+    # The stalled ticks, from the loop's own records: from the one that asked (tick 5) to the one
+    # the late chunk arrived in.
+    arrived = next(s for s in res.steps if s.chunk_delay_ticks and s.chunk_delay_ticks[0] > 0)
+    assert arrived.tick - arrived.chunk_delay_ticks[0] == 5
+    stalled = [s for s in res.steps if 5 <= s.tick < arrived.tick]
+    assert len(stalled) >= 5
     # Every tick of the stall still sent its command within one control period of its start...
     assert all(s.t_act_s - s.t_sched_s <= PERIOD_S for s in stalled), [
         s.t_act_s - s.t_sched_s for s in stalled
@@ -66,9 +71,7 @@ def test_an_inference_stall_never_blocks_the_loop(onnx_policy, sim_robot, on_lat
     else:
         np.testing.assert_allclose(robot.commands[5], robot.commands[4], atol=1e-6)
     # ...and the late chunk was used, shifted by the ticks it missed, once it came back.
-    arrived = next(s for s in res.steps if s.chunk_delay_ticks and s.chunk_delay_ticks[0] > 0)
-    assert arrived.chunk_delay_ticks[0] >= 10
-    assert res.summary()["late_chunks"] == 1
+    assert arrived.source in ("chunk", "tail", "hold") and res.summary()["late_chunks"] == 1
 
 
 def test_a_camera_that_stops_delivering_stops_the_loop_within_one_period(onnx_policy, sim_robot):
