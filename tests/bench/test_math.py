@@ -62,20 +62,36 @@ def test_interval95_uses_student_t_and_single_run_has_none():
     assert r["mean"] == 2.0 and r["half_width"] == 0.0
 
 
-def test_blocking_feasibility_on_a_known_distribution():
-    lat = np.array([50.0] * 98 + [150.0, 300.0])  # 10 Hz: 2 % of inferences exceed 100 ms
+def test_blocking_feasibility_counts_ticks_stalled_past_the_budget():
+    # 10 Hz, budget 0.7 of a period: deadline 70 ms. 50 ms: in time; 150 ms: 80 ms late → 1 tick;
+    # 300 ms: 230 ms late → 3 ticks. Per 100 inferences of n = 1: 4 stalled ticks over 104 steps.
+    lat = np.array([50.0] * 98 + [150.0, 300.0])
     pt = feasibility_point(
-        lat, control_rate_hz=10, n_action_steps=1, execution="blocking", max_miss_fraction=0.01
+        lat,
+        control_rate_hz=10,
+        n_action_steps=1,
+        execution="blocking",
+        max_miss_fraction=0.01,
+        budget_fraction=0.7,
     )
-    assert pt["missed_fraction"] == pytest.approx(0.02) and not pt["sustainable"]
-    assert pt["worst_overrun_ms"] == pytest.approx(200.0)
+    assert pt["deadline_ms"] == pytest.approx(70.0) and pt["late_inference_fraction"] == pytest.approx(0.02)
+    assert pt["missed_fraction"] == pytest.approx(0.04 / 1.04) and not pt["sustainable"]
+    assert pt["worst_overrun_ms"] == pytest.approx(230.0)
     assert pt["duty_cycle"] == pytest.approx(lat.mean() / 100)
-    # Highest rate with ≤ 1 % of steps late at n = 1: the period must cover the 99th sample (150 ms).
-    assert pt["max_rate_hz"] == pytest.approx(1000 / 150)
-    pt2 = feasibility_point(
-        lat, control_rate_hz=10, n_action_steps=2, execution="blocking", max_miss_fraction=0.01
+    # n = 10: 0.04 stalled ticks per 10 steps → 0.4 %: sustainable.
+    pt10 = feasibility_point(
+        lat,
+        control_rate_hz=10,
+        n_action_steps=10,
+        execution="blocking",
+        max_miss_fraction=0.01,
+        budget_fraction=0.7,
     )
-    assert pt2["missed_fraction"] == pytest.approx(0.01) and pt2["sustainable"]
+    assert pt10["missed_fraction"] == pytest.approx(0.04 / 10.04) and pt10["sustainable"]
+    # Highest rate at n = 1 with ≤ 1 % missed: once 150 ms fits in 0.7 T (T = 214 ms) only the
+    # 300 ms inference is late, by less than a period: 1 stalled tick in 101 steps (0.99 %); any
+    # faster and the 150 ms one stalls a tick too (2 in 102).
+    assert pt["max_rate_hz"] == pytest.approx(0.7 * 1000 / 150, rel=1e-6)
 
 
 def test_pipelined_feasibility_counts_stalled_steps():
@@ -97,6 +113,9 @@ def test_verdicts_feasible_needs_quantization_infeasible():
         "int8": rng.uniform(60, 90, 200),
     }
     rows = feasibility_table(lat, control_rate_hz=10, n_action_steps_grid=[1, 10], execution="pipelined")
+    blocking = feasibility_table(lat, control_rate_hz=10, n_action_steps_grid=[1], budget_fraction=0.7)
+    # Blocking at n = 1: int8's 60-90 ms overruns a 70 ms budget by up to a tick now and then.
+    assert {r["precision"]: r["verdict"] for r in blocking}["int8"] == "infeasible"
     by = {(r["precision"], r["n_action_steps"]): r["verdict"] for r in rows}
     assert by[("fp32", 1)] == "needs quantization" and by[("fp16", 1)] == "needs quantization"
     assert by[("int8", 1)] == "feasible"

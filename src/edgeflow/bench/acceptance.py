@@ -246,6 +246,130 @@ def build_all(
     return result
 
 
+# Diffusion Policy at the paper profile's size (conf/policy/diffusion.yaml): the denoiser's cost does
+# not depend on the image size (images enter only through the global conditioning vector).
+DP_CONFIG = {
+    "n_obs_steps": 2,
+    "horizon": 64,
+    "n_action_steps": 32,
+    "down_dims": (512, 1024, 2048),
+    "kernel_size": 5,
+    "n_groups": 8,
+    "diffusion_step_embed_dim": 128,
+    "num_train_timesteps": 100,
+    "spatial_softmax_num_keypoints": 32,
+    "use_group_norm": True,
+    "noise_scheduler_type": "DDPM",
+}
+
+
+class DenoiserStep:
+    """One denoising step of Diffusion Policy's U-Net on fixed inputs, behind the call shape the
+    timing protocol uses (``predict_chunk(obs)``; the observation is ignored: the step's inputs are
+    the noisy chunk, the timestep and the global conditioning)."""
+
+    def __init__(self, run: Any, horizon: int, action_dim: int, global_cond_dim: int, seed: int = 0) -> None:
+        rng = np.random.default_rng(seed)
+        self._run = run
+        self.chunk_size, self.action_dim = horizon, action_dim
+        self.feeds = {
+            "sample": rng.standard_normal((1, horizon, action_dim)).astype(np.float32),
+            "timestep": np.array([10], dtype=np.int64),
+            "global_cond": rng.standard_normal((1, global_cond_dim)).astype(np.float32),
+        }
+
+    def reset(self) -> None:
+        """No state."""
+
+    def predict_chunk(self, obs: Any) -> np.ndarray:
+        return np.asarray(self._run(self.feeds))[0]
+
+
+def load_denoiser_step_ort(
+    onnx_path: str, horizon: int, action_dim: int, global_cond_dim: int, threads: int | None = None
+) -> DenoiserStep:
+    """The exported denoiser step on ONNX Runtime (fp32)."""
+    from edgeflow.engines.ort import OrtRunner
+
+    runner = OrtRunner(onnx_path, threads)
+    return DenoiserStep(lambda f: runner(f)["model_output"], horizon, action_dim, global_cond_dim)
+
+
+def load_denoiser_step_torch(
+    checkpoint_dir: str, horizon: int, action_dim: int, global_cond_dim: int
+) -> DenoiserStep:
+    """The same step in PyTorch eager (fp32)."""
+    import torch
+
+    from edgeflow.export.checkpoint import load_checkpoint
+    from edgeflow.export.graphs import DiffusionDenoiseStep
+
+    step = DiffusionDenoiseStep(load_checkpoint(checkpoint_dir).policy.diffusion).eval()
+
+    def run(feeds: dict[str, np.ndarray]) -> np.ndarray:
+        with torch.no_grad():
+            return step(*(torch.from_numpy(feeds[k]) for k in ("sample", "timestep", "global_cond"))).numpy()
+
+    return DenoiserStep(run, horizon, action_dim, global_cond_dim)
+
+
+def diffusion_full_action(work: Path, golden_dir: Path, protocol: Any, seed: int) -> dict[str, Any]:
+    """Diffusion Policy's full-action latency: its scheduler's denoising steps × one measured step,
+    PyTorch eager and ONNX Runtime fp32, timed with the same protocol (paired repeats)."""
+    from edgeflow.bench.timing import Candidate, measure_candidates
+    from edgeflow.export.checkpoint import load_checkpoint, make_random_checkpoint
+    from edgeflow.export.onnx_export import export_diffusion_denoiser
+
+    ck_dir = work / "diffusion_checkpoint"
+    if not (ck_dir / "config.json").is_file():
+        make_random_checkpoint(
+            ck_dir,
+            policy_type="diffusion",
+            cameras=list(CAMERAS),
+            height_px=96,
+            width_px=128,
+            state_dim=14,
+            action_dim=14,
+            seed=seed,
+            **DP_CONFIG,
+        )
+    onnx_path = work / "diffusion_denoiser.onnx"
+    info = export_diffusion_denoiser(load_checkpoint(ck_dir), onnx_path)
+    dims = {"horizon": info["horizon"], "action_dim": 14, "global_cond_dim": info["global_cond_dim"]}
+    cands = [
+        Candidate("pytorch_fp32", "edgeflow.bench.acceptance:load_denoiser_step_torch", (str(ck_dir),), dims),
+        Candidate(
+            "onnxruntime_fp32",
+            "edgeflow.bench.acceptance:load_denoiser_step_ort",
+            (str(onnx_path),),
+            dims,
+            file_size_bytes=onnx_path.stat().st_size,
+        ),
+    ]
+    res = measure_candidates(cands, golden_dir, protocol)
+    steps = int(info["num_inference_steps"])
+    out = {
+        "num_inference_steps": steps,
+        "unet_params": info["unet_params"],
+        "onnx_bytes": info["onnx_bytes"],
+        "parity_max_abs": info["parity_max_abs"],
+        "config": {k: list(v) if isinstance(v, tuple) else v for k, v in DP_CONFIG.items()},
+    }
+    for name, r in res.items():
+        p50 = r["summary"]["p50_ms"]
+        out[name] = {
+            "step_p50_ms": p50,
+            "step_p50_ms_95": r["p50_ms_95"],
+            "step_p99_ms": r["summary"]["p99_ms"],
+            "full_action_p50_ms": steps * p50,
+            "peak_rss_mb": r["peak_rss_mb"],
+        }
+    from edgeflow.bench.timing import speedups
+
+    out["onnxruntime_fp32"]["speedup_vs_eager"] = speedups(res, "pytorch_fp32")["onnxruntime_fp32"]
+    return out
+
+
 def run_inference_bench(
     out_dir: str | os.PathLike[str],
     *,
@@ -259,6 +383,7 @@ def run_inference_bench(
     work_dir: str | None = None,
     seed: int = 0,
     profile_runs: int = 3,
+    with_diffusion: bool = True,
 ) -> dict[str, Any]:
     """The acceptance benchmark; writes ``inference.json`` and ``inference.md`` into ``out_dir``."""
     from edgeflow.bench.config import BenchmarkSectionConfig, PeakConfig
@@ -303,6 +428,18 @@ def run_inference_bench(
             for name, d in built["engines"].items()
         }
         model_sizes = {name: (Path(d) / "model.onnx").stat().st_size for name, d in built["engines"].items()}
+        diffusion = None
+        if with_diffusion:
+            from edgeflow.bench.timing import Protocol
+
+            dp_protocol = Protocol(
+                warmup_iters=min(warmup_iters, 5),
+                min_duration_s=min(min_duration_s, 5.0),
+                min_iters=5,
+                repeats=repeats,
+                threads=threads,
+            )
+            diffusion = diffusion_full_action(work, built["golden"], dp_protocol, seed)
     head = headline(report)
     engines = [n for n in head if n != "pytorch_fp32"]
     best = max(engines, key=lambda n: head[n].get("speedup_vs_eager", 0))
@@ -350,6 +487,7 @@ def run_inference_bench(
         },
         "targets": checks,
         "profiles": profiles,
+        "diffusion_full_action": diffusion,
         "build": {
             "timings_s": built["timings"],
             "calibration_memory": built["calibration_memory"],
@@ -390,5 +528,16 @@ def run_inference_bench(
         )
         top = ", ".join(f"{r['op_type']} {r['ms_per_inference']:.1f}" for r in p["by_op_type"][:6])
         md.append(f"- **{n}**: {fams}; top ops: {top}")
+    if diffusion:
+        md += [
+            "",
+            f"## Diffusion Policy full action ({diffusion['num_inference_steps']} denoising steps × one step)",
+            "",
+        ]
+        for name in ("pytorch_fp32", "onnxruntime_fp32"):
+            d = diffusion[name]
+            md.append(
+                f"- {name}: step p50 {d['step_p50_ms']:.2f} ms → full action {d['full_action_p50_ms']:.0f} ms"
+            )
     (out_dir / "inference.md").write_text("\n".join(md) + "\n")
     return result

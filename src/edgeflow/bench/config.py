@@ -97,10 +97,12 @@ class FeasibilitySectionConfig:
     control_rate_hz: float = 10.0
     # n_action_steps values assessed for every engine (the seed: 1 and 100).
     n_action_steps_grid: list[int] = field(default_factory=lambda: [1, 10, 25, 50, 100])
-    # "pipelined": the next chunk is inferred while the current one executes (edgeflow.control's
-    # loop, LeRobot's async inference); "blocking": the control step that empties the queue waits
-    # for the inference (LeRobot's select_action).
-    execution: Literal["pipelined", "blocking"] = "pipelined"
+    # "blocking": a chunk is asked for when the action queue empties and must be back within
+    # budget_fraction of a period (edgeflow.control's loop, LeRobot's select_action); "pipelined":
+    # the next chunk is inferred while the current one executes (asynchronous inference).
+    execution: Literal["blocking", "pipelined"] = "blocking"
+    # With blocking: the fraction of a period the asking tick waits (control.inference_budget_fraction).
+    budget_fraction: float = 1.0
     # Fraction of control steps that may miss their deadline at a sustainable point.
     max_miss_fraction: float = 0.01
     # Precision of the deployed point (conf interpolates ${precision.name}: a precision sweep sets it).
@@ -113,6 +115,8 @@ class FeasibilitySectionConfig:
         require_positive(control_rate_hz=self.control_rate_hz)
         if not self.n_action_steps_grid or any(n < 1 for n in self.n_action_steps_grid):
             raise ValueError(f"n_action_steps_grid must list values >= 1, got {self.n_action_steps_grid}")
+        if not 0 < self.budget_fraction <= 1:
+            raise ValueError(f"budget_fraction must be in (0, 1], got {self.budget_fraction}")
         if not 0 <= self.max_miss_fraction < 1:
             raise ValueError(f"max_miss_fraction must be in [0, 1), got {self.max_miss_fraction}")
         if self.n_action_steps is not None:

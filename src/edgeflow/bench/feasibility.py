@@ -1,25 +1,28 @@
 """Control-loop feasibility of a measured latency distribution (pure numpy).
 
-The policy runs at ``control_rate_hz``; one inference yields a chunk of which ``n_action_steps``
-actions are executed before the next inference. Two execution models:
+The policy runs at ``control_rate_hz`` (period ``T``) on an absolute schedule (tick ``k`` at
+``t0 + k T``, as :mod:`edgeflow.control.loop` runs it); one inference yields a chunk of which
+``n_action_steps`` (``n``) actions are executed before the next inference. Two execution models,
+differing in when a chunk is asked for and so in its deadline ``D``:
 
-- ``blocking`` (LeRobot's ``select_action``): when the action queue is empty, the control step that
-  needs it runs the inference itself, so that step's deadline (one period ``T``) is missed when the
-  latency ``L > T``. One inference per ``n`` steps: the fraction of control steps missed is
-  ``P(L > T) / n``; the worst overrun is ``max(L) - T``.
-- ``pipelined`` (asynchronous inference): the next chunk is computed while the current one executes,
-  so a chunk is late when ``L > n T``; each late chunk stalls ``ceil((L - n T) / T)`` steps.
+- ``blocking`` (edgeflow.control's loop, LeRobot's ``select_action``): the chunk is asked for when
+  the action queue empties, and the tick that asked waits ``budget · T`` for it
+  (``control.inference_budget_fraction``; LeRobot's synchronous loop: the whole period), so
+  ``D = budget · T``;
+- ``pipelined`` (asynchronous inference): the next chunk is asked for when the current one starts
+  executing, so ``D = n T``.
 
-Either way the inference duty cycle is ``mean(L) / (n T)`` (the share of wall time and of one
-core-set spent inferring), and a point is sustainable when the duty cycle is ≤ 1 and the missed
-fraction is ≤ ``max_miss_fraction``. Verdicts per (precision, ``n``): ``feasible`` when that
-precision is sustainable; ``needs quantization`` when it is not but a lower precision that was
-measured is; ``infeasible`` when no measured precision is.
+An inference of latency ``L > D`` leaves ``ceil((L - D) / T)`` ticks without a fresh action (they
+replay what is left of the old chunk, or hold). Over many chunks the fraction of control steps whose
+deadline is missed is ``E[stalled] / (n + E[stalled])``; the worst overrun is ``max(L) - D``; the
+inference duty cycle is ``mean(L) / (n T)``. A point is sustainable when the duty cycle is ≤ 1 and
+the missed fraction ≤ ``max_miss_fraction``; the highest sustainable rate is the supremum of rates
+that are. Verdicts per (precision, ``n``): ``feasible`` when that precision is sustainable;
+``needs quantization`` when it is not but a lower measured precision is; ``infeasible`` otherwise.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import Literal
 
@@ -39,39 +42,43 @@ def _latencies(latencies_ms: Sequence[float] | np.ndarray) -> np.ndarray:
     return x
 
 
-def missed_fraction(x_ms: np.ndarray, period_ms: float, n_action_steps: int, execution: Execution) -> float:
-    """Fraction of control steps whose deadline is missed (see the module docstring)."""
-    if execution == "blocking":
-        return float(np.mean(x_ms > period_ms)) / n_action_steps
-    late_steps = np.ceil(np.maximum(0.0, x_ms - n_action_steps * period_ms) / period_ms)
-    # Every chunk executes n steps, plus the stalled ones it caused.
-    return float(late_steps.mean() / (n_action_steps + late_steps.mean()))
+def deadline_ms(period_ms: float, n_action_steps: int, execution: Execution, budget_fraction: float) -> float:
+    """When the chunk asked for must be back, ms after it was asked for (module docstring)."""
+    return budget_fraction * period_ms if execution == "blocking" else n_action_steps * period_ms
+
+
+def missed_fraction(
+    x_ms: np.ndarray,
+    period_ms: float,
+    n_action_steps: int,
+    execution: Execution,
+    budget_fraction: float = 1.0,
+) -> float:
+    """Fraction of control steps without a fresh action in time (module docstring)."""
+    d = deadline_ms(period_ms, n_action_steps, execution, budget_fraction)
+    stalled = np.ceil(np.maximum(0.0, x_ms - d) / period_ms - 1e-12).mean()
+    return float(stalled / (n_action_steps + stalled))
 
 
 def max_sustainable_rate_hz(
-    x_ms: np.ndarray, n_action_steps: int, execution: Execution, max_miss_fraction: float
+    x_ms: np.ndarray,
+    n_action_steps: int,
+    execution: Execution,
+    max_miss_fraction: float,
+    budget_fraction: float = 1.0,
 ) -> float:
-    """The highest control rate at which the duty cycle is ≤ 1 and the missed fraction ≤ the bound.
+    """The highest control rate with duty cycle ≤ 1 and missed fraction ≤ ``max_miss_fraction``.
 
-    Searched exactly over the candidate periods at which a constraint changes (every sample, and
-    every sample divided by ``n`` or by ``n + k``), so the answer is the supremum, not a grid value.
+    The missed fraction does not increase with the period, so the smallest admissible period is
+    found by bisection (to 1e-9 relative), below the period at which nothing is late.
     """
     n = n_action_steps
     duty_bound_hz = 1000.0 * n / x_ms.mean()
-    if execution == "blocking":
-        # P(L > T) ≤ m n: T must be ≥ the (1 - m n) quantile; with m n ≥ 1 only the duty cycle binds.
-        allowed = max_miss_fraction * n
-        if allowed >= 1.0:
-            return duty_bound_hz
-        xs = np.sort(x_ms)
-        # Smallest T with (#samples > T) / N ≤ allowed: T = xs[k-1], k = ceil(N (1 - allowed)).
-        k = max(1, math.ceil(xs.size * (1.0 - allowed) - 1e-12))
-        return min(duty_bound_hz, 1000.0 / xs[k - 1])
-    # Pipelined: missed fraction is non-increasing in T; bisect on T between 0 and max(L)/n.
-    lo, hi = 0.0, float(x_ms.max()) / n  # at hi nothing is late
-    for _ in range(80):
+    per_deadline = budget_fraction if execution == "blocking" else float(n)
+    lo, hi = 0.0, float(x_ms.max()) / per_deadline  # at hi no inference is late
+    for _ in range(100):
         mid = 0.5 * (lo + hi)
-        if mid > 0 and missed_fraction(x_ms, mid, n, "pipelined") <= max_miss_fraction:
+        if mid > 0 and missed_fraction(x_ms, mid, n, execution, budget_fraction) <= max_miss_fraction:
             hi = mid
         else:
             lo = mid
@@ -85,24 +92,30 @@ def feasibility_point(
     n_action_steps: int,
     execution: Execution = "blocking",
     max_miss_fraction: float = 0.01,
+    budget_fraction: float = 1.0,
 ) -> dict[str, float | bool]:
     """Duty cycle, missed fraction, worst overrun and highest sustainable rate of one (engine, n)."""
     if control_rate_hz <= 0 or n_action_steps < 1:
         raise ValueError("control_rate_hz must be > 0 and n_action_steps >= 1")
     if execution not in EXECUTIONS:
         raise ValueError(f"execution={execution!r} is not valid; valid: {', '.join(EXECUTIONS)}")
+    if not 0 < budget_fraction <= 1:
+        raise ValueError(f"budget_fraction must be in (0, 1], got {budget_fraction}")
     x = _latencies(latencies_ms)
     period_ms = 1000.0 / control_rate_hz
-    deadline_ms = period_ms if execution == "blocking" else n_action_steps * period_ms
+    d = deadline_ms(period_ms, n_action_steps, execution, budget_fraction)
     duty = float(x.mean() / (n_action_steps * period_ms))
-    missed = missed_fraction(x, period_ms, n_action_steps, execution)
+    missed = missed_fraction(x, period_ms, n_action_steps, execution, budget_fraction)
     return {
         "duty_cycle": duty,
         "missed_fraction": missed,
-        "deadline_ms": deadline_ms,
+        "late_inference_fraction": float(np.mean(x > d)),
+        "deadline_ms": d,
         # Positive: how late the slowest inference was past its deadline; negative: its headroom.
-        "worst_overrun_ms": float(x.max() - deadline_ms),
-        "max_rate_hz": max_sustainable_rate_hz(x, n_action_steps, execution, max_miss_fraction),
+        "worst_overrun_ms": float(x.max() - d),
+        "max_rate_hz": max_sustainable_rate_hz(
+            x, n_action_steps, execution, max_miss_fraction, budget_fraction
+        ),
         "sustainable": bool(duty <= 1.0 and missed <= max_miss_fraction),
     }
 
@@ -114,6 +127,7 @@ def feasibility_table(
     n_action_steps_grid: Sequence[int],
     execution: Execution = "blocking",
     max_miss_fraction: float = 0.01,
+    budget_fraction: float = 1.0,
 ) -> list[dict]:
     """One row per (precision, n_action_steps), with its verdict.
 
@@ -123,6 +137,7 @@ def feasibility_table(
         n_action_steps_grid: the n_action_steps values to assess.
         execution: ``blocking`` or ``pipelined`` (module docstring).
         max_miss_fraction: the tolerated fraction of missed control steps.
+        budget_fraction: with ``blocking``, the fraction of a period the asking tick waits.
     """
     unknown = sorted(set(latencies_by_precision) - set(PRECISION_ORDER))
     if unknown:
@@ -136,6 +151,7 @@ def feasibility_table(
                 n_action_steps=n,
                 execution=execution,
                 max_miss_fraction=max_miss_fraction,
+                budget_fraction=budget_fraction,
             )
             for p, lat in latencies_by_precision.items()
         }

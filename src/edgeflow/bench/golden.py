@@ -62,7 +62,8 @@ def golden_stage(cfg: FidelityGoldenStageConfig, args: Any) -> None:
         chunks = np.stack([ref.predict_chunk(o) for o in tqdm(obs, desc="golden", unit="frame", leave=False)])
         meta = {
             "checkpoint": str(checkpoint),
-            "policy": cfg.fidelity_golden.policy,
+            "policy": export.get("policy", {}).get("type"),
+            "source_onnx_sha256": export.get("onnx_sha256"),
             "frames_from": where,
             "reference": "pytorch eager fp32 (LeRobot preprocessor → predict_action_chunk → postprocessor)",
         }
@@ -83,6 +84,6 @@ def golden_stage(cfg: FidelityGoldenStageConfig, args: Any) -> None:
         cfg,
         body,
         out_dir=paths.stage_dir("fidelity-golden"),
-        inputs={"checkpoint": checkpoint, "split": split, "stats": stats},
+        inputs={"export": export_json, "checkpoint": checkpoint, "split": split, "stats": stats},
         experiment=cfg.base.experiment,
     )

@@ -170,6 +170,7 @@ def feasibility_stage(cfg: FeasibilityStageConfig, args: Any) -> None:
             n_action_steps_grid=f.n_action_steps_grid,
             execution=f.execution,
             max_miss_fraction=f.max_miss_fraction,
+            budget_fraction=f.budget_fraction,
         )
         n_dep = f.n_action_steps or chunks[f.precision]
         if n_dep > chunks[f.precision]:
@@ -182,6 +183,7 @@ def feasibility_stage(cfg: FeasibilityStageConfig, args: Any) -> None:
             n_action_steps_grid=[n_dep],
             execution=f.execution,
             max_miss_fraction=f.max_miss_fraction,
+            budget_fraction=f.budget_fraction,
         )
         deployed = next(r for r in deployed_rows if r["precision"] == f.precision)
         eager = {}
@@ -198,6 +200,7 @@ def feasibility_stage(cfg: FeasibilityStageConfig, args: Any) -> None:
                             n_action_steps=n,
                             execution=f.execution,
                             max_miss_fraction=f.max_miss_fraction,
+                            budget_fraction=f.budget_fraction,
                         ),
                     }
                     for n in f.n_action_steps_grid
@@ -206,6 +209,7 @@ def feasibility_stage(cfg: FeasibilityStageConfig, args: Any) -> None:
 
         out = {
             "control_rate_hz": f.control_rate_hz,
+            "budget_fraction": f.budget_fraction,
             "execution": f.execution,
             "max_miss_fraction": f.max_miss_fraction,
             "rows": rows,
