@@ -8,7 +8,8 @@ Protocol (identical for every backend, so the backend is the only difference):
 2. Per run: connect the cameras, run ``warmup_frames`` ticks, then ``frames_per_run`` ticks at
    ``fps`` on an absolute schedule. Each tick hands off one frame per camera with
    ``async_read_frame`` (the control loop's view: newest completed frame, never a queue).
-3. Per hand-off: its latency (the call's duration); received = a frame that is not stale; the
+3. Per hand-off: its latency (the call's duration); received = a frame that is not stale (with
+   the paced source: true capture age ≤ ``camera.stale_after_ms``, one clock for both backends); the
    blocking read time the reader spent producing that frame (the seed's "pipeline latency": it
    includes waiting for the next frame, so ~one period); its true capture-to-hand-off age from the
    index code the paced source stamps into each frame (``frame_age_ms``: the loop's view, which
@@ -41,7 +42,7 @@ import numpy as np
 from edgeflow.core.config import require_positive, validate_choice
 from edgeflow.core.errors import EdgeflowError
 from edgeflow.core.sections import BaseConfig, PathsConfig
-from edgeflow.sensing.camera import CameraError, ThreadedCamera
+from edgeflow.sensing.camera import CameraError, CameraStatus, ThreadedCamera
 from edgeflow.sensing.config import CameraConfig
 from edgeflow.sensing.monitor import ResourceSampler, summarize_samples
 from edgeflow.sensing.registry import CAMERAS, make_camera
@@ -162,6 +163,7 @@ class _CamTally:
     received: int = 0
     repeated: int = 0
     errors: int = 0
+    flagged: int = 0
 
 
 def measure_run(
@@ -226,20 +228,33 @@ def measure_run(
                 handoff_ms.append((t1 - t0) * 1000)
                 if tally.first_index < 0:
                     tally.first_index = f.index
-                if f.stale:
-                    continue
-                tally.received += 1
-                ts_age_ms.append((t1 - f.capture_time_s) * 1000)
+                # Latencies of every hand-off / every new frame, dropped ones included (a late
+                # frame must not vanish from the worst case).
                 captured_s = src.capture_time_s(decode_frame_index(f.image), t1) if src is not None else None
+                ts_age_ms.append((t1 - f.capture_time_s) * 1000)
                 if captured_s is not None:
                     capture_age_ms.append((t1 - captured_s) * 1000)
-                if f.index == tally.last_index:
-                    tally.repeated += 1
-                else:
+                new = f.index != tally.last_index
+                if new:
                     read_ms.append(f.read_ms)
                     if captured_s is not None:
                         delivery_ms.append((f.published_s - captured_s) * 1000)
+                # Dropped = stale. With a paced source, judged on the true capture age, so both
+                # backends are held to one clock (their own timestamps are taken at different points:
+                # GStreamer's on arrival, OpenCV's after decode); elsewhere the camera's own flag.
+                tally.flagged += int(f.stale)
+                if captured_s is not None:
+                    stale = (
+                        f.status != CameraStatus.STREAMING
+                        or (t1 - captured_s) * 1000 > cam.config.stale_after_ms
+                    )
+                else:
+                    stale = f.stale
                 tally.last_index = f.index
+                if stale:
+                    continue
+                tally.received += 1
+                tally.repeated += int(not new)
             bar.update(1)
     finally:
         bar.close()
@@ -252,6 +267,7 @@ def measure_run(
         "frames_received": float(received),
         "drop_rate_pct": 100.0 * (1.0 - received / attempted),
         "frames_repeated": float(sum(t.repeated for t in tallies)),
+        "frames_flagged_stale": float(sum(t.flagged for t in tallies)),
         "frames_decoded": float(decoded),
         "handoff_errors": float(sum(t.errors for t in tallies)),
         "late_ticks": float(late_ticks),
@@ -415,6 +431,7 @@ TABLE_ROWS: list[tuple[str, str, str, int]] = [
     ("Frames attempted", "frames_attempted", "", 0),
     ("Frames received", "frames_received", "", 0),
     ("Drop rate", "drop_rate_pct", "%", 2),
+    ("Frames the camera flagged stale", "frames_flagged_stale", "", 0),
     ("Avg system RAM", "ram_used_mb.mean", "MB", 0),
     ("Peak system RAM", "ram_used_mb.peak", "MB", 0),
     ("Avg swap", "swap_used_mb.mean", "MB", 0),
