@@ -83,8 +83,16 @@ def sim_robot(task):
 class FaultPolicy:
     """A real policy whose ``fault_call``-th inference sleeps ``stall_s`` or returns NaN."""
 
-    def __init__(self, policy, fault_call: int, stall_s: float = 0.0, nan: bool = False) -> None:
-        self.policy, self.fault_call, self.stall_s, self.nan = policy, fault_call, stall_s, nan
+    def __init__(
+        self, policy, fault_call: int, stall_s: float = 0.0, nan: bool = False, fail: bool = False
+    ) -> None:
+        self.policy, self.fault_call, self.stall_s, self.nan, self.fail = (
+            policy,
+            fault_call,
+            stall_s,
+            nan,
+            fail,
+        )
         self.chunk_size, self.action_dim = policy.chunk_size, policy.action_dim
         self.calls = 0
         self.chunks: list[np.ndarray] = []
@@ -98,6 +106,8 @@ class FaultPolicy:
         if self.calls == self.fault_call:
             if self.stall_s:
                 time.sleep(self.stall_s)
+            if self.fail:
+                raise RuntimeError("engine lost its device")
             if self.nan:
                 chunk = chunk.copy()
                 chunk[0, 3] = np.nan

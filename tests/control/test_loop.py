@@ -106,6 +106,13 @@ def test_nan_actions_stop_the_loop_before_they_are_sent(onnx_policy, sim_robot):
     assert robot.held == 1
 
 
+def test_an_engine_error_stops_the_loop_and_holds(onnx_policy, sim_robot):
+    robot = RecordingRobot(sim_robot)
+    res = _run(FaultPolicy(onnx_policy, fault_call=2, fail=True), robot, 30, n_action_steps=3)
+    assert res.stop_reason == "inference_error" and "engine lost its device" in res.detail
+    assert robot.held == 1 and len(robot.commands) in (3, 4) and res.steps[-1].t_act_s is None
+
+
 def test_ctrl_c_and_a_stop_request_end_in_a_hold(onnx_policy, sim_robot):
     robot = RecordingRobot(sim_robot)
     pressed = []

@@ -288,6 +288,7 @@ class ControlLoop:
         self.cfg = cfg
         self.safety = safety
         self.chunk_size = int(policy.chunk_size)
+        self.action_dim = int(policy.action_dim)
         self.n_action_steps = cfg.n_action_steps or self.chunk_size
         if self.n_action_steps > self.chunk_size:
             raise ConfigError(
@@ -420,10 +421,11 @@ class ControlLoop:
                         fault = ("inference_error", res.error, rel(res.t_done_s))
                         break
                     chunk = res.chunk
-                    if chunk.ndim != 2 or chunk.shape[0] < self.n_action_steps:
+                    if chunk.shape != (self.chunk_size, self.action_dim):
                         fault = (
                             "inference_error",
-                            f"policy returned a chunk of shape {chunk.shape}",
+                            f"policy returned a chunk of shape {chunk.shape}, expected "
+                            f"{(self.chunk_size, self.action_dim)}",
                             rel(res.t_done_s),
                         )
                         break
@@ -436,7 +438,7 @@ class ControlLoop:
                         break
                     delay = tick - res.tick
                     if ens is not None:
-                        ens.add(chunk[: self.chunk_size], res.tick)
+                        ens.add(chunk, res.tick)
                     else:
                         action_queue = deque(chunk[delay : self.n_action_steps])
                         tail = deque(chunk[max(delay, self.n_action_steps) :])
