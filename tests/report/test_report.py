@@ -45,9 +45,11 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
         "fidelity",
         "feasibility",
         "int4",
+        "export",
+        "build",
     }
     # Stages this smoke tree ran fill their tables; collect/dataset/export are reported missing.
-    for key in keys - {"int4"}:
+    for key in keys - {"int4", "export"}:
         assert report.table(key).filled, key
     assert {"collect", "dataset", "export-onnx", "calibrate"} <= set(report.missing)
     assert "train@act" not in report.missing
@@ -63,7 +65,9 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
     cam = report.table("camera")
     legacy = read_json(smoke_artifacts / "camera-bench/legacy/metrics.json")["camera_bench"]
     row = cam.row("peak single-core CPU (%)")
-    assert row[1].startswith(f"{legacy['cpu_single_core_pct']['peak']['mean']:.1f} ± ")
+    assert row[1] == f"{legacy['cpu_single_core_pct']['peak']['mean']:.1f}"  # sd 0 across runs: no ±
+    worst = legacy["pipeline_latency_ms"]["max"]
+    assert cam.row("worst-case pipeline latency (ms)")[1] == f"{worst['mean']:.2f} ± {worst['std']:.2f} (sd)"
     assert row[4:6] == ["98", "77"]  # the seed's legacy → GStreamer figures beside ours
 
     inf = report.table("inference")
@@ -75,7 +79,16 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
     assert inf.row("PyTorch eager fp32")[6] == "1.00×"
 
     assert report.table("layers").row("all transformer layers")[1:4] == ["145", "0", EMPTY]
-    assert "transformer layers running INT8: 0 of 145" in report.sections[6].intro
+    assert (
+        "transformer layers running INT8: 0 of 145"
+        in next(x for x in report.sections if x.key == "layers").intro
+    )
+    build = report.table("build")
+    assert (
+        build.row("onnxruntime int8")[1:4] == ["1.0", "2.0", "900"]
+        and build.row("onnxruntime int8")[6] == "20 / 166"
+    )
+    assert report.table("export").missing == ["export-onnx"]
 
     fid = read_json(smoke_artifacts / "fidelity/int8/fidelity.json")
     assert report.table("fidelity").row("int8")[7] == f"{fid['worst_dim_max_pct']:.3g}"
@@ -218,7 +231,7 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
     }
     rec = {r["setting"]: r for r in read_json(out / "recommendation.json")}
     assert rec["precision"]["choice"] == "int8" and rec["precision"]["rule"]
-    assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 10
+    assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 11
     assert (out / "manifest.json").is_file() and (out / "mlflow_run.json").is_file()
 
     int4 = {r["capability"]: r for r in read_json(out / "int4_audit.json")}

@@ -20,8 +20,10 @@ from edgeflow.report.plots import (
 from edgeflow.report.rules import recommend, recommendation_table
 from edgeflow.report.sources import PipelineOutputs, RunLinker
 from edgeflow.report.tables import (
+    build_table,
     camera_table,
     convergence_table,
+    export_table,
     feasibility_table,
     fidelity_table,
     inference_table,
@@ -90,6 +92,7 @@ def build_report(
             tables=[inference_table(outs)],
             plots=[draw(latency_plot)],
         ),
+        Section("engines", "Export and engine builds", tables=[export_table(outs), build_table(outs)]),
         Section("layers", "Layer-level INT8 outcome", intro=sentence or "", tables=[layers]),
         Section(
             "fidelity",

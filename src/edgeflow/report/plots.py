@@ -187,7 +187,7 @@ def deviation_plot(outs: PipelineOutputs, cfg: ReportConfig) -> Plot:
                     s=80,
                     color="black",
                     zorder=3,
-                    label=f"{name} mean" if i == 0 else None,
+                    label="mean (ticks)" if i == 0 else None,
                 )
         ax.axhline(
             cfg.max_dim_deviation_pct,
@@ -196,12 +196,14 @@ def deviation_plot(outs: PipelineOutputs, cfg: ReportConfig) -> Plot:
             lw=1,
             label=f"{cfg.max_dim_deviation_pct:g} % limit",
         )
-        ax.set_yscale("symlog", linthresh=0.01)
+        ax.set_yscale("log")
         ax.set_xticks(xs)
         ax.set_xlabel("action dimension")
         ax.set_ylabel("deviation (% of range)")
         ax.grid(alpha=0.3, axis="y")
-        ax.legend(fontsize=8, ncol=2)
+        ax.legend(
+            fontsize=8, ncol=len(rows) + 2, loc="upper center", bbox_to_anchor=(0.5, -0.18), frameon=False
+        )
 
     return Plot(
         "deviation",
@@ -216,29 +218,47 @@ def duty_plot(outs: PipelineOutputs, cfg: ReportConfig) -> Plot:
     _, rows, ctx = feasibility_rows(outs)
     if not rows:
         return Plot("duty", "Inference duty cycle vs n_action_steps", None, missing=["feasibility"])
+    precs = [q for q in PRECISIONS if any(r["precision"] == q for r in rows)]
+    ns = sorted({int(r["n_action_steps"]) for r in rows})
+    plt = _plt()
+    from matplotlib.ticker import NullFormatter
 
-    def draw(ax: Any) -> None:
-        for p in [q for q in PRECISIONS if any(r["precision"] == q for r in rows)]:
-            pts = sorted(
-                (int(r["n_action_steps"]), float(r["duty_cycle"])) for r in rows if r["precision"] == p
-            )
-            ax.plot([a for a, _ in pts], [b for _, b in pts], "o-", label=p, color=_color(p))
-        ax.axhline(1.0, ls="--", color="red", lw=1, label="duty cycle = 1 (inference never idle)")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("n_action_steps (actions executed per inference)")
-        ax.set_ylabel("inference duty cycle")
-        ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=8)
-
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10.0, 3.6))
+    for p in precs:
+        pts = sorted((int(r["n_action_steps"]), r) for r in rows if r["precision"] == p)
+        ax.plot([n for n, _ in pts], [float(r["duty_cycle"]) for _, r in pts], "o-", label=p, color=_color(p))
+        ax2.plot(
+            [n for n, _ in pts],
+            [100 * float(r["missed_fraction"]) for _, r in pts],
+            "o-",
+            label=p,
+            color=_color(p),
+        )
+    ax.axhline(1.0, ls="--", color="red", lw=1, label="duty cycle = 1")
+    ax.set_yscale("log")
+    ax.set_ylabel("inference duty cycle")
+    ax2.set_ylabel("control steps missing their deadline (%)")
+    mm = ctx.get("max_miss_fraction")
+    if isinstance(mm, (int, float)):
+        ax2.axhline(100 * mm, ls="--", color="red", lw=1, label=f"tolerated {100 * mm:g} %")
+    for a in (ax, ax2):
+        a.set_xscale("log")
+        a.set_xticks(ns, [str(n) for n in ns])
+        a.xaxis.set_minor_formatter(NullFormatter())
+        a.set_xlabel("n_action_steps (actions executed per inference)")
+        a.grid(alpha=0.3, which="both")
+        a.legend(fontsize=8)
+    fig.tight_layout()
     rate = ctx.get("control_rate_hz")
     return Plot(
         "duty",
         "Inference duty cycle vs n_action_steps",
-        _figure(draw, cfg.plot_dpi),
-        "Mean inference latency / (n_action_steps × control period)"
+        _png(fig, cfg.plot_dpi),
+        "Left: mean inference latency / (n_action_steps × control period)"
         + (f" at {rate:g} Hz" if isinstance(rate, (int, float)) else "")
-        + "; above the red line the loop cannot keep up.",
+        + " — above 1 the loop cannot keep up. Right: share of control steps whose deadline is missed "
+        f"({ctx.get('execution', '?')} execution) — a duty cycle well below 1 can still miss deadlines when each "
+        "inference blocks its step.",
     )
 
 

@@ -18,8 +18,8 @@ def _md_cell(c: Cell) -> str:
     return f"[{t}]({c.url})" if c.url and c.text != EMPTY else t
 
 
-def table_markdown(t: Table) -> str:
-    lines = [f"### {t.title}", ""]
+def table_markdown(t: Table, heading: bool = True) -> str:
+    lines = [f"### {t.title}", ""] if heading else []
     if t.missing:
         lines += [f"> Missing: {', '.join(t.missing)} — run `dvc repro` (or the named stage) to fill it.", ""]
     if t.rows:
@@ -46,7 +46,7 @@ def to_markdown(report: Report) -> str:
         if s.intro:
             out += [f"**{s.intro}**", ""]
         for t in s.tables:
-            out += [table_markdown(t), ""]
+            out += [table_markdown(t, heading=t.title != s.title), ""]
         for p in s.plots:
             out += [plot_markdown(p), ""]
         out += [*s.paragraphs]
@@ -76,8 +76,8 @@ def _html_cell(c: Cell) -> str:
     return f"<td>{t}</td>"
 
 
-def table_html(t: Table) -> str:
-    parts = [f'<h3 id="{t.key}">{html.escape(t.title)}</h3>']
+def table_html(t: Table, heading: bool = True) -> str:
+    parts = [f'<h3 id="{t.key}">{html.escape(t.title)}</h3>' if heading else f'<a id="{t.key}"></a>']
     if t.missing:
         parts.append(
             f'<div class="missing">Missing: {html.escape(", ".join(t.missing))} — run <code>dvc repro</code> '
@@ -122,7 +122,7 @@ def to_html(report: Report) -> str:
         body.append(f'<h2 id="{s.key}">{html.escape(s.title)}</h2>')
         if s.intro:
             body.append(f"<p><strong>{html.escape(s.intro)}</strong></p>")
-        body += [table_html(t) for t in s.tables]
+        body += [table_html(t, heading=t.title != s.title) for t in s.tables]
         body += [plot_html(p) for p in s.plots]
         body += [f"<p>{html.escape(x)}</p>" for x in s.paragraphs]
     return (

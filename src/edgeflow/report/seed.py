@@ -42,3 +42,9 @@ LAYERS = {"transformer_int8": 0, "transformer_total": 145, "backbone": "quantize
 
 # Control loop (issues 5, 6): 10 Hz; n_action_steps 1 (temporal ensembling) and 100 (full chunk).
 N_ACTION_STEPS = (1, 100)
+
+# Parameters of the paper-size ACT (issue 4; MEASURED.md counts 51,609,484 for LeRobot 0.6.1's build).
+PARAMETERS = 52_609_484
+
+# Engine building swapped this much on the 8 GB device (issue 4).
+BUILD_SWAP_GB = 2.9

@@ -47,7 +47,7 @@ def _pm(value: Any, fmt: str = "{:.3g}") -> str | None:
             return f"{s} [{fmt.format(lo)}, {fmt.format(hi)}]"
         if spread is None:
             spread, label = as_float(lookup(value, "std", "spread")), "sd"
-        if spread is not None:
+        if spread is not None and spread > 0:
             s += f" ± {fmt.format(spread)} ({label})"
     return s
 
@@ -346,7 +346,14 @@ def conditions(outs: PipelineOutputs) -> dict[str, Condition]:
                 achieved_rate_hz=as_float(lookup(m, "achieved_rate_hz_mean", "achieved_rate_hz")),
                 overruns=as_float(m.get("overruns")),
             )
-    return found
+    return {k: found[k] for k in sorted(found, key=_condition_rank)}
+
+
+def _condition_rank(name: str) -> tuple[int, int, str]:
+    """PyTorch references first, then engines fp32 → fp16 → int8, other policies (diffusion) last."""
+    prec = next((i for i, p in enumerate(PRECISIONS) if name.endswith(p)), len(PRECISIONS))
+    group = 2 if "diffusion" in name else (0 if "torch" in name else 1)
+    return group, prec, name
 
 
 def mcnemar_vs(ref: Condition, cand: Condition) -> tuple[int, int, int, float] | None:
@@ -609,7 +616,8 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
     run = rep.get("runtime")
     final = run or graph
     comps = graph.get("components", {})
-    for name, c in comps.items():
+    order = ("vision_backbone", "transformer_encoder", "transformer_decoder", "heads", "denoiser", "other")
+    for name, c in sorted(comps.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)):
         r = (run or {}).get("components", {}).get(name, {})
         q = r.get("int8", c.get("int8")) if run else c.get("int8")
         share = 100 * q / c["layers"] if q is not None and c.get("layers") else None
@@ -899,5 +907,84 @@ def convergence_table(outs: PipelineOutputs) -> Table:
     t.notes.append(
         "Each policy trains at its own budget (the seed: ACT 100k steps, Diffusion Policy 200k). Held-out "
         "success is select's closed-loop evaluation on seeds used neither by collect nor by eval."
+    )
+    return t
+
+
+# ---- export and engine build ----------------------------------------------------------------------------
+
+
+def export_table(outs: PipelineOutputs) -> Table:
+    """The exported inference graph against its checkpoint (export-onnx's metrics: VAE encoder
+    excluded, sizes, parity vs PyTorch on held-out frames)."""
+    o = outs.get("export-onnx")
+    t = Table("export", "Exported inference graph", ["item", "this run", "seed"])
+    if o is None:
+        t.missing.append("export-onnx")
+        return t
+    m = _metric_root(o)
+    t.add("parameters, whole checkpoint", num(m.get("params_total"), "{:,.0f}", o), f"{seed.PARAMETERS:,}")
+    t.add(
+        "parameters, VAE encoder (training only, excluded)",
+        num(m.get("params_vae_encoder"), "{:,.0f}", o),
+        EMPTY,
+    )
+    t.add("parameters, inference graph", num(m.get("params_inference"), "{:,.0f}", o), EMPTY)
+    t.add("checkpoint size (MB)", num(m.get("checkpoint_mb"), "{:.1f}", o), EMPTY)
+    t.add("ONNX size (MB)", num(m.get("onnx_mb"), "{:.1f}", o), EMPTY)
+    t.add("ONNX nodes", num(m.get("nodes"), "{:.0f}", o), EMPTY)
+    t.add(
+        "parity vs PyTorch: max deviation (fraction of range)",
+        num(m.get("parity_max_dev_of_range"), "{:.2e}", o),
+        EMPTY,
+    )
+    t.add("parity vs PyTorch: min cosine similarity", num(m.get("parity_cosine_min"), "{:.6f}", o), EMPTY)
+    t.notes.append(
+        "ORT fp32 against the PyTorch checkpoint on real held-out observations; the normalization travels "
+        "in the engine manifest."
+    )
+    return t
+
+
+def build_table(outs: PipelineOutputs) -> Table:
+    """Engine builds: file size, build time and the build's memory peak (build-engine's metrics) —
+    the seed found building, not inference, to be the device's largest memory event."""
+    engines = outs.items("build-engine")
+    t = Table(
+        "build",
+        "Engine builds",
+        [
+            "engine",
+            "model (MB)",
+            "build time (s)",
+            "build peak RSS (MB)",
+            "min available memory (MB)",
+            "peak swap (MB)",
+            "layers INT8 / total",
+        ],
+    )
+    if not engines:
+        t.missing.append("build-engine")
+    for name in _order(list(engines)):
+        o = engines[name]
+        m = _metric_root(o)
+        backend = lookup(o.json.get("engine.json"), "backend") or ""
+        layers = (
+            f"{m['int8_layers']:.0f} / {m['layers_total']:.0f}"
+            if as_float(m.get("int8_layers")) is not None and as_float(m.get("layers_total")) is not None
+            else None
+        )
+        t.add(
+            f"{backend} {name}".strip(),
+            num(m.get("model_mb"), "{:.1f}", o),
+            num(m.get("build_s"), "{:.1f}", o),
+            num(m.get("peak_rss_mb"), "{:.0f}", o),
+            num(m.get("min_available_mb"), "{:.0f}", o),
+            num(m.get("peak_swap_used_mb"), "{:.0f}", o),
+            cell(layers, "{}", o),
+        )
+    t.notes.append(
+        f"Seed: engine building on the 8 GB Jetson swapped {seed.BUILD_SWAP_GB:g} GB — a larger memory "
+        "event than inference."
     )
     return t
