@@ -119,6 +119,11 @@ def test_timing_protocol_measures_each_engine_in_its_own_process(engines, golden
         assert r["summary"]["p50_ms"] > 0 and r["mean_ms_95"]["runs"] == 2
         assert r["peak_rss_mb"] >= r["loaded_rss_mb"] > 0 and r["output_shape"] == [tiny.CHUNK, tiny.ADIM]
         assert r["golden_sha256"] == load_golden(golden).sha256
+    # Each worker's own peak (not the parent's, which ru_maxrss would carry across the exec).
+    import resource
+
+    parent_peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    assert all(res[p]["peak_rss_mb"] < parent_peak_mb for p in ("fp32", "int8")), (parent_peak_mb, res)
     sp = speedups(res, "fp32")
     assert set(sp) == {"int8"} and sp["int8"]["mean"] > 0
 

@@ -82,6 +82,18 @@ def _rss_mb() -> float:
 
 
 def _peak_rss_mb() -> float:
+    """Peak resident memory of this process's own address space.
+
+    Linux's VmHWM, not ``ru_maxrss``: a spawned worker is forked from the parent before it execs,
+    and ``ru_maxrss`` survives the exec, so every worker would report at least the parent's peak.
+    """
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 2**10
+    except OSError:
+        pass
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / 2**20 if sys.platform == "darwin" else peak / 2**10
 
