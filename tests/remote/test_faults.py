@@ -5,6 +5,7 @@ ever left in artifacts/."""
 from __future__ import annotations
 
 import os
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -112,8 +113,9 @@ def test_connection_cut_mid_phase_is_retried_and_resumed(make_echo_project, sshd
     if phase == "run":  # re-attached to the same remote run: the stage ran once, its log was not repeated
         assert len(list(workdir.glob("runs/*"))) == 1
         assert proc.stderr.count("[device] remote-echo: read") == 1
-    if phase == "send":  # resumed: far fewer bytes went over the wire than twice the input
-        assert "0 retries" not in proc.stderr
+    if phase == "send":  # resumed: the retry sent only what the partial blob on the device lacked
+        sent = [float(m) for m in re.findall(r"sending \d+ file\(s\), ([\d.]+) MB", proc.stderr)]
+        assert len(sent) >= 2 and sent[-1] < len(data) / 1e6 - 0.05, sent  # less than the input blob itself
 
 
 @pytest.mark.slow

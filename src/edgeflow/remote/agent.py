@@ -354,7 +354,10 @@ def run(req):
         with contextlib.suppress(FileNotFoundError):
             os.unlink(os.path.join(run_dir, "supervisor.pid"))
         _ensure_started(run_dir)
-    return _follow(run_dir, req.get("offset", 0))
+    status = _follow(run_dir, req.get("offset", 0))
+    if status.get("returncode") == 0 and req.get("outs"):
+        status["outputs"] = ls({"run_dir": run_dir, "outs": req["outs"]})["outs"]  # saves a round trip
+    return status
 
 
 # A run marked started whose supervisor has not written its pid within this time has lost its starter.

@@ -209,6 +209,7 @@ def run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: Pa
                     "argv": remote_argv,
                     "env": env,
                     "keep_runs": device.keep_runs,
+                    "outs": list(spec.outs),
                 },
                 tail,
             )
@@ -220,7 +221,7 @@ def run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: Pa
                     f"{spec.address} failed on device '{device.host}' (exit {status.get('returncode')}): "
                     f"{tail.last_error()} (remote run folder: {run_dir})"
                 )
-            listing = session.list_outputs(run_dir, list(spec.outs))
+            listing = status.get("outputs") or session.list_outputs(run_dir, list(spec.outs))
             for out in outs:
                 clean_stale_tmp(out)
                 staging[out] = out.parent / f".tmp-{out.name}-remote-{os.getpid()}"
