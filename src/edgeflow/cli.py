@@ -27,6 +27,7 @@ COMMAND_MODULES = [
     "edgeflow.bench.cli",
     # Adds "camera" under an existing "bench" verb (or creates it): keep it after other bench modules.
     "edgeflow.sensing.cli",
+    "edgeflow.report.cli",
 ]
 
 

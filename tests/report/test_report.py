@@ -260,3 +260,21 @@ def test_wilson_and_mcnemar_match_known_values() -> None:
     assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(0, 10)[1] == pytest.approx(0.2775, abs=1e-3)
     assert mcnemar_exact(0, 5) == pytest.approx(0.0625)
     assert mcnemar_exact(3, 3) == 1.0
+
+
+def test_cli_builds_a_report_from_any_artifacts_root(tmp_path: Path, capsys) -> None:
+    from edgeflow.cli import main
+
+    params = tmp_path / "params.yaml"
+    params.write_text("base: {profile: smoke}\npaths: {artifacts: nowhere}\nreport: {}\n", encoding="utf-8")
+    root = tmp_path / "results"
+    write_camera(root, "legacy")
+    with pytest.raises(SystemExit) as exc:
+        main(["report", "--params", str(params), "--artifacts", str(root), "--no-int4-probe"])
+    assert exc.value.code == 0
+    assert f"report: {(root / 'report' / 'report.html').resolve()}" in capsys.readouterr().out
+    md = (root / "report" / "report.md").read_text(encoding="utf-8")
+    assert (
+        "Missing: camera-bench@gstreamer" in md
+        and "| peak single-core CPU (%) | [96.0](http://127.0.0.1:5000/#/experiments/" in md
+    )

@@ -116,17 +116,23 @@ def system_table(outs: PipelineOutputs, tags: Mapping[str, str]) -> Table:
     )
     dataset = outs.get("dataset")
     split = (dataset.json.get("split.json") if dataset else None) or {}
-    episodes = lookup(collect.metrics if collect else None, "collect.episodes", "episodes")
-    frames = lookup(collect.metrics if collect else None, "collect.frames", "frames")
+    dm = _metric_root(dataset) if dataset else {}
+    cm = _metric_root(collect) if collect else {}
+    parts = []
+    episodes = as_float(dm.get("episodes", cm.get("episodes")))
+    if episodes is not None:
+        parts.append(f"{episodes:g} episodes")
     if split:
-        parts = [
-            f"{len(split.get('train_episodes', []))} train / {len(split.get('heldout_episodes', []))} held-out episodes"
-        ]
-    else:
-        parts = [f"{as_float(episodes):g} episodes" if as_float(episodes) is not None else ""]
-    if as_float(frames) is not None:
-        parts.append(f"{as_float(frames):g} frames")
-    dtext = ", ".join(p for p in parts if p) or None
+        parts.append(
+            f"{len(split.get('train_episodes', []))} train / {len(split.get('heldout_episodes', []))} held out"
+        )
+    frames = as_float(dm.get("frames", cm.get("frames")))
+    if frames is not None:
+        parts.append(f"{frames:g} frames")
+    expert = as_float(cm.get("expert_success_rate"))
+    if expert is not None:
+        parts.append(f"scripted expert success {100 * expert:.0f} %")
+    dtext = ", ".join(parts) or None
     t.add("dataset", cell(dtext, "{}", dataset or collect), "—")
     t.add("seeds", cell(_seeds(outs, params), "{}", outs.get("eval") or first), "—")
     versions: dict[str, str] = {}
