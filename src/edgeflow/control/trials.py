@@ -23,6 +23,10 @@ Design:
   (0: one per two CPU cores). Each worker's loop keeps its own real-time rate; on a small machine
   parallel workers compete for the CPU, which shows up as overruns in the trial records.
 - **Success** is the task's criterion (gym-aloha's max reward reached, ``task.success_reward``).
+- **Why not** ``edgeflow.evaluation.evaluate_policy``: that harness runs lockstep (the world waits
+  for every inference), which is the right tool for checkpoint selection but cannot show what a
+  late chunk does to a real-time loop; here the trials run on the deployment loop itself. The
+  Wilson interval is the harness's own (``edgeflow.evaluation.stats.wilson_interval``).
 
 Outputs (``artifacts/eval/``): ``trials.jsonl`` / ``trials.csv`` (one row per trial, in run
 order: condition, trial, seed, success, steps, stop reason, overruns, worst lateness, achieved
