@@ -38,7 +38,7 @@ def test_mcnemar_exact_is_the_two_sided_binomial_on_discordant_pairs():
 def test_schedule_is_seeded_blocked_and_covers_every_trial():
     trials = {"a": 3, "b": 3, "c": 1}
     s1, s2 = interleaved_schedule(trials, 7), interleaved_schedule(trials, 7)
-    assert s1 == s2 and s1 != interleaved_schedule(trials, 8) or s1 == s2
+    assert s1 == s2  # same seed, same schedule
     assert sorted(s1) == [("a", 0), ("a", 1), ("a", 2), ("b", 0), ("b", 1), ("b", 2), ("c", 0)]
     # randomized blocks: trial i of every condition runs before trial i+1 of any
     assert [i for _, i in s1] == [0, 0, 0, 1, 1, 2, 2]
