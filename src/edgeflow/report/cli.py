@@ -14,7 +14,9 @@ import dataclasses
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("report", help="build report.md/report.html from the stage outputs under an artifacts root")
+    p = sub.add_parser(
+        "report", help="build report.md/report.html from the stage outputs under an artifacts root"
+    )
     p.add_argument("--params", default="params.yaml", help="params file (default: params.yaml)")
     p.add_argument("--artifacts", default=None, help="artifacts root to read (default: paths.artifacts)")
     p.add_argument("--no-int4-probe", action="store_true", help="skip the ONNX Runtime INT4 probes")

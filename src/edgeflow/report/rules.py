@@ -243,7 +243,8 @@ def recommend(outs: PipelineOutputs, cfg: ReportConfig) -> list[Choice]:
             "task success",
             f"{c.successes}/{c.trials} ({100 * c.rate:.0f} %)",
             succ_rule,
-            f"Wilson {100 * (1 - cfg.alpha):g} % [{100 * lo:.0f} %, {100 * hi:.0f} %], condition {cond_name}",
+            f"Wilson {100 * (1 - cfg.alpha):g} % [{100 * lo:.0f} %, {100 * hi:.0f} %], condition {cond_name}"
+            + _eval_setting_note(outs, n_choice.value),
             src=c.src,
         )
     else:
@@ -251,6 +252,22 @@ def recommend(outs: PipelineOutputs, cfg: ReportConfig) -> list[Choice]:
             "task success", None, succ_rule, "no chosen condition was evaluated", missing=prec.missing
         )
     return [sensing, policy, n_choice, prec, rate, success]
+
+
+def _eval_setting_note(outs: PipelineOutputs, chosen_n: str | None) -> str:
+    """Under which loop setting eval measured the success, and whether it is the recommended one."""
+    ev = outs.get("eval")
+    ctl = (ev.json.get("summary.json") or {}).get("control") if ev else None
+    if not isinstance(ctl, dict):
+        return ""
+    n = ctl.get("n_action_steps")
+    n_text = "the policy's own n_action_steps" if n is None else f"n_action_steps = {n}"
+    note = f"; measured at {ctl.get('rate_hz', '?')} Hz with {n_text}"
+    if ctl.get("temporal_ensemble_coeff") is not None:
+        note += f", temporal ensembling {ctl['temporal_ensemble_coeff']}"
+    if chosen_n is not None and n is not None and str(n) != chosen_n:
+        note += f" — not the recommended n_action_steps = {chosen_n}: rerun eval with control.n_action_steps={chosen_n}"
+    return note
 
 
 def recommendation_table(choices: list[Choice]) -> Table:

@@ -13,13 +13,17 @@ curves in tidy form, which the top-level ``plots:`` of ``dvc.yaml`` name so that
 compares them across experiments (the loss curves are the train stage's own ``loss.csv``).
 
 How it depends on the other stages (the DVC choice). ``deps`` in ``dvc.yaml`` are the small files
-the report reads — each stage's ``metrics.json``, ``manifest.json``, ``mlflow_run.json`` and its
-small JSON/CSV results (``selected.json``, loss curves, per-trial records, layer reports), paths
-templated from ``${paths.artifacts}`` — never models, datasets or videos, so a re-encoded video or
-an engine rebuilt byte-identically does not rerun it. DVC links a dep inside another stage's output
+the report reads — each stage's ``metrics.json`` or result JSON/CSV (``selected.json``, ``loss.csv``,
+``benchmark.json``, ``trials.csv``, ``layers.json`` …) and its ``manifest.json``, paths templated
+from ``${paths.artifacts}`` — never models, datasets or videos, so checking the report's status
+hashes kilobytes, not the engines. (``mlflow_run.json`` is read but not a dep: it is absent when
+tracking is off, and the manifest already hashes it.) DVC links a dep inside another stage's output
 folder to that stage, so ``dvc repro report`` runs what is out of date upstream first. A declared dep
 that no stage produces makes ``dvc repro`` fail ("missing dependency"), so the report's block lists
-only files of stages that exist in ``dvc.yaml`` (``tests/report`` checks both directions). What the
+only files of stages that exist in ``dvc.yaml`` (``tests/report`` checks both directions), and only
+files those stages always write. A file a stage writes only sometimes (camera-bench's per-core trace
+``cpu_per_core.csv``) is covered through the stage's ``manifest.json``, which is a dep and lists the
+sha256 of every file the stage wrote: any change to it reruns the report. What the
 report can read beyond its deps — outputs of stages this ``dvc.yaml`` does not define, or that did
 not run (``python stages/report.py`` on a partial tree) — it reads if present and lists as missing
 otherwise; nothing a stage did not produce is filled in from elsewhere.
