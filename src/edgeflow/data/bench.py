@@ -34,10 +34,12 @@ log = logging.getLogger(__name__)
 # Benchmark name → "module:function" with fn(params: dict, quick: bool) -> dict (imported when run).
 BENCHMARKS: dict[str, str] = {
     "collect": "edgeflow.data.bench:bench_collect",
+    "expert": "edgeflow.data.bench:bench_expert",
 }
 # One line of --help per benchmark.
 BENCH_HELP: dict[str, str] = {
     "collect": "scripted-expert collect throughput at 3x480x640 and at the smoke size",
+    "expert": "scripted-expert success rate over 50 seeded episodes, transfer cube and insertion",
 }
 
 
@@ -152,4 +154,43 @@ def _step_times(cfg: Any, steps: int) -> dict[str, Any]:
         finally:
             env.close()
         out[label] = {"median_ms": statistics.median(times), "render": dataclasses.asdict(render)}
+    return out
+
+
+# -- expert ---------------------------------------------------------------------------------------
+
+# The two gym-aloha tasks the expert knows.
+EXPERT_TASKS = {"sim_transfer_cube": "gym_aloha/AlohaTransferCube-v0", "sim_insertion": "gym_aloha/AlohaInsertion-v0"}
+
+
+def bench_expert(params: dict[str, Any], quick: bool = False) -> dict[str, Any]:
+    """Success rate of the scripted expert (judged on the joint-space replay, as collect does) over
+    the first 50 attempt seeds of ``base.seed`` (the seeds collect uses), for both sim tasks, at
+    params.yaml's episode length and record_fps; images are rendered tiny (they do not affect
+    physics)."""
+    from edgeflow.core.config import load_stage_config
+    from edgeflow.data.collect import _attempts, attempt_seed
+    from edgeflow.data.config import CollectStageConfig
+
+    cfg = load_stage_config(CollectStageConfig, params)
+    n = 4 if quick else 50
+    seeds = [attempt_seed(cfg.base.seed, i) for i in range(n)]
+    out: dict[str, Any] = {"episodes": n, "base_seed": cfg.base.seed, "record_fps": cfg.task.record_fps,
+                           "episode_length_s": cfg.task.episode_length_s, "workers": cfg.collect.workers, "tasks": {}}
+    for name, env_id in EXPERT_TASKS.items():
+        task = dataclasses.replace(cfg.task, name=name, env_id=env_id, robot="sim_aloha", state_dim=14,
+                                   action_dim=14, cameras=cfg.task.cameras[:1] or ["top"], image_height_px=24,
+                                   image_width_px=32, sim_fps=50)
+        with tempfile.TemporaryDirectory(prefix="edgeflow-bench-expert-") as tmp:
+            t0 = time.perf_counter()
+            atts = list(_attempts(task, cfg.collect.render, False, cfg.collect.workers, seeds, Path(tmp)))
+        ok = [a for a in atts if a.success]
+        out["tasks"][name] = {
+            "success_rate": len(ok) / n, "successes": len(ok), "episodes": n,
+            "failed_seeds": [a.seed for a in atts if not a.success],
+            "replay_reward_max_mean": sum(a.reward_max for a in atts) / n,
+            "plan_success_rate": sum(a.plan_reward_max >= task.success_reward for a in atts) / n,
+            "cpu_s_per_episode": sum(a.cpu_s for a in atts) / n, "wall_s": time.perf_counter() - t0,
+        }
+        log.info("bench expert: %s %d/%d", name, len(ok), n)
     return out

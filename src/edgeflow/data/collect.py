@@ -132,11 +132,13 @@ def collect_sim(cfg: CollectStageConfig, out_dir: Path) -> dict[str, Any]:
     from tqdm import tqdm
 
     from edgeflow.core.optional import require
+    from edgeflow.sim.env import validate_sim_task
 
+    task, c = cfg.task, cfg.collect
+    validate_sim_task(task)  # before anything is written or a worker started
     require("lerobot", "writing the LeRobotDataset")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    task, c = cfg.task, cfg.collect
     seeds = [attempt_seed(cfg.base.seed, i) for i in range(c.max_attempts)]
     features = dataset_features(task, c.use_videos)
     root = out_dir / DATASET_DIR
@@ -150,9 +152,10 @@ def collect_sim(cfg: CollectStageConfig, out_dir: Path) -> dict[str, Any]:
     t0 = time.perf_counter()
     write_s = 0.0
     scratch = Path(tempfile.mkdtemp(prefix="edgeflow-collect-"))
+    bar = tqdm(total=c.episodes, desc=f"collect {task.name}", unit="episode")
     try:
-        bar = tqdm(total=c.episodes, desc=f"collect {task.name}", unit="episode")
-        for att in _attempts(task, c.render, c.keep_failed, c.workers, seeds, scratch):
+        attempts = _attempts(task, c.render, c.keep_failed, c.workers, seeds, scratch)
+        for att in attempts:
             successes += att.success
             rec = {k: v for k, v in att.__dict__.items() if k != "path"}
             rec["episode_index"] = None
@@ -169,9 +172,10 @@ def collect_sim(cfg: CollectStageConfig, out_dir: Path) -> dict[str, Any]:
             bar.set_postfix(attempts=len(records), success=f"{successes / len(records):.0%}")
             if kept >= c.episodes:
                 break
-        bar.close()
+        attempts.close()  # stop the workers still busy on attempts no longer needed
         dataset.finalize()
     finally:
+        bar.close()
         shutil.rmtree(scratch, ignore_errors=True)
     elapsed = time.perf_counter() - t0
     write_json(out_dir / ATTEMPTS_FILE, {"attempts": records, "render": to_dict(c.render), "keep_failed": c.keep_failed})

@@ -83,6 +83,27 @@ class CameraRenderer:
             self._renderer = None
 
 
+def validate_sim_task(task: TaskConfig, physics: Any = None) -> SimTaskSpec:
+    """Check that ``task`` is one the simulator can run (robot, env id, dimensions, rates, cameras);
+    a one-line ConfigError otherwise. Loads the model (no GL context) to check the camera names."""
+    if task.robot != "sim_aloha":
+        raise ConfigError(f"task.robot={task.robot!r} has no simulator; use a sim task (task=sim_transfer_cube)")
+    spec = sim_task_spec(task.env_id)
+    if task.state_dim != ALOHA_STATE_DIM or task.action_dim != ALOHA_STATE_DIM:
+        raise ConfigError(f"task.state_dim/action_dim: the ALOHA sim has {ALOHA_STATE_DIM} joints, "
+                          f"got {task.state_dim}/{task.action_dim}; set both to {ALOHA_STATE_DIM}")
+    if task.sim_fps != round(1 / ALOHA_CONTROL_DT_S):
+        raise ConfigError(f"task.sim_fps: the ALOHA sim controls at {round(1 / ALOHA_CONTROL_DT_S)} Hz, "
+                          f"got {task.sim_fps}; set task.sim_fps=50")
+    model = (physics or load_physics(spec.joint_xml)).model.ptr
+    known = [model.camera(i).name for i in range(model.ncam)]
+    missing = [c for c in task.cameras if c not in known]
+    if missing:
+        raise ConfigError(f"task.cameras: camera '{missing[0]}' is not in the simulator's model; "
+                          f"available: {', '.join(known)}")
+    return spec
+
+
 class SimEnv:
     """One gym-aloha joint-space task at the task's recording rate.
 
@@ -93,15 +114,7 @@ class SimEnv:
     """
 
     def __init__(self, task: TaskConfig, render: RenderConfig) -> None:
-        if task.robot != "sim_aloha":
-            raise ConfigError(f"task.robot={task.robot!r} has no simulator; use a sim task (task=sim_transfer_cube)")
-        self.spec: SimTaskSpec = sim_task_spec(task.env_id)
-        if task.state_dim != ALOHA_STATE_DIM or task.action_dim != ALOHA_STATE_DIM:
-            raise ConfigError(f"task.state_dim/action_dim: the ALOHA sim has {ALOHA_STATE_DIM} joints, "
-                              f"got {task.state_dim}/{task.action_dim}; set both to {ALOHA_STATE_DIM}")
-        if task.sim_fps != round(1 / ALOHA_CONTROL_DT_S):
-            raise ConfigError(f"task.sim_fps: the ALOHA sim controls at {round(1 / ALOHA_CONTROL_DT_S)} Hz, "
-                              f"got {task.sim_fps}; set task.sim_fps=50")
+        self.spec: SimTaskSpec = validate_sim_task(task)
         import gym_aloha.tasks.sim as aloha_sim
 
         self.task = task
