@@ -18,6 +18,8 @@ from edgeflow.core.entry import run_main
 # Modules that add subcommands: each defines add_parser(subparsers). Keep their imports light.
 COMMAND_MODULES = [
     "edgeflow.data.bench",
+    # "bench train" and "bench eval" under the data area's "bench" verb.
+    "edgeflow.training.bench",
     "edgeflow.core.cli_config",
     "edgeflow.remote.cli",
     "edgeflow.control.deploy",

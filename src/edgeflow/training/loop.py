@@ -68,6 +68,15 @@ class TrainResult:
     checkpoint_bytes: int = 0
     # Folder of the newest checkpoint.
     checkpoint_dir: str = ""
+    # Seconds this process spent writing checkpoints (excluded from train_wall_s).
+    checkpoint_s: float = 0.0
+
+    @property
+    def steps_per_s_with_checkpoints(self) -> float:
+        """Steps/s counting checkpoint writes as part of training."""
+        done = self.step - self.resumed_from_step
+        wall = self.train_wall_s + self.checkpoint_s
+        return done / wall if done and wall > 0 else 0.0
 
 
 def run_key(policy_cfg: PolicyConfig, seed: int, dataset_root: str | os.PathLike[str],
@@ -222,6 +231,7 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
     window_t0 = time.perf_counter()
     run_t0 = time.perf_counter()
     last_ckpt = ckpt
+    ckpt_s = 0.0
     bar = tqdm(total=total, initial=step, desc=f"train {policy_cfg.name}", unit="step", disable=not progress,
                dynamic_ncols=True)
     try:
@@ -264,8 +274,10 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
                 t_pause = time.perf_counter()
                 last_ckpt = save_checkpoint(run_dir, step, parts, history, policy_cfg.batch_size,
                                             train_cfg.keep_checkpoints)
-                window_t0 += time.perf_counter() - t_pause  # checkpoint I/O is not step time
-                run_t0 += time.perf_counter() - t_pause
+                paused = time.perf_counter() - t_pause
+                window_t0 += paused  # checkpoint I/O is not step time
+                run_t0 += paused
+                ckpt_s += paused
     finally:
         bar.close()
     wall = time.perf_counter() - run_t0
@@ -284,7 +296,7 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
         samples_per_s=done * policy_cfg.batch_size / wall if done and wall > 0 else 0.0,
         train_wall_s=wall, n_parameters=n_params,
         checkpoint_bytes=_dir_bytes(last_ckpt) if last_ckpt is not None else 0,
-        checkpoint_dir=str(last_ckpt or ""),
+        checkpoint_dir=str(last_ckpt or ""), checkpoint_s=ckpt_s,
     )
 
 

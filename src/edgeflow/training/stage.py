@@ -61,6 +61,7 @@ def train_body(cfg: TrainRunConfig, ctx: StageContext) -> None:
         "steps_per_s": result.steps_per_s, "samples_per_s": result.samples_per_s,
         "train_wall_s": result.train_wall_s, "n_parameters": result.n_parameters,
         "checkpoint_bytes": result.checkpoint_bytes, "checkpoint_dir": result.checkpoint_dir,
+        "checkpoint_s": result.checkpoint_s, "steps_per_s_with_checkpoints": result.steps_per_s_with_checkpoints,
         "batch_size": cfg.policy.batch_size, "chunk_size": cfg.policy.chunk_size,
         "n_action_steps": cfg.policy.executed_steps,
     }

@@ -1,0 +1,150 @@
+"""The closed-loop harness on the real simulator, with ChunkPolicies that need no torch."""
+
+from __future__ import annotations
+
+import functools
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from edgeflow.core.errors import ConfigError
+from edgeflow.core.sections import TaskConfig
+from edgeflow.evaluation import evaluate_policy, wilson_interval
+from edgeflow.sim.config import RenderConfig
+
+
+def _task(**kw) -> TaskConfig:
+    base = dict(name="sim_transfer_cube", robot="sim_aloha", description="transfer", state_dim=14, action_dim=14,
+                cameras=["top"], image_height_px=32, image_width_px=48, record_fps=50, episode_length_s=0.4,
+                env_id="gym_aloha/AlohaTransferCube-v0")
+    return TaskConfig(**{**base, **kw})
+
+
+class HoldPolicy:
+    """Holds the current joint state for a whole chunk; counts its queries."""
+
+    chunk_size = 8
+    action_dim = 14
+    n_action_steps = 5
+
+    def __init__(self) -> None:
+        self.queries = 0
+        self.observed = 0
+
+    def reset(self) -> None:
+        self.queries = self.observed = 0
+
+    def predict_chunk(self, obs):
+        self.queries += 1
+        return np.tile(obs["observation.state"], (self.chunk_size, 1)).astype(np.float32)
+
+    def observe(self, obs) -> None:
+        self.observed += 1
+
+
+class ReplayPolicy:
+    """Replays a recorded joint-action trajectory chunk by chunk (the scripted expert's)."""
+
+    action_dim = 14
+
+    def __init__(self, actions: np.ndarray, chunk_size: int = 25) -> None:
+        self.actions, self.chunk_size, self.t = actions, chunk_size, 0
+
+    def reset(self) -> None:
+        self.t = 0
+
+    def predict_chunk(self, obs):
+        chunk = self.actions[self.t : self.t + self.chunk_size]
+        if len(chunk) < self.chunk_size:
+            chunk = np.concatenate([chunk, np.repeat(self.actions[-1:], self.chunk_size - len(chunk), 0)])
+        self.t += self.chunk_size
+        return chunk.astype(np.float32)
+
+
+@pytest.mark.parametrize(("k", "n", "low", "high"), [
+    # Wilson 95 % score intervals (z = 1.959964), e.g. Brown, Cai & DasGupta (2001); R's prop.test(correct=FALSE)
+    (19, 20, 0.763869, 0.991123),
+    (0, 10, 0.0, 0.277540),
+    (5, 10, 0.236590, 0.763410),
+    (10, 10, 0.722460, 1.0),
+    (1, 3, 0.061490, 0.792340),
+])
+def test_wilson_interval_known_values(k, n, low, high):
+    lo, hi = wilson_interval(k, n)
+    assert lo == pytest.approx(low, abs=1e-5) and hi == pytest.approx(high, abs=1e-5)
+
+
+def test_wilson_interval_rejects_bad_counts():
+    with pytest.raises(ValueError, match="trials must be > 0"):
+        wilson_interval(0, 0)
+    with pytest.raises(ValueError, match="successes must be in 0..3"):
+        wilson_interval(4, 3)
+
+
+def test_importing_the_harness_does_not_import_torch():
+    code = "import sys, edgeflow.evaluation; assert 'torch' not in sys.modules and 'lerobot' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.sim
+def test_episodes_are_seeded_recorded_and_filmed(tmp_path):
+    import imageio.v2 as imageio
+
+    task = _task()
+    res = evaluate_policy(HoldPolicy, task, RenderConfig(), [3, 4, 3], video_dir=tmp_path, n_videos=1,
+                          progress=False)
+    assert [e.seed for e in res.episodes] == [3, 4, 3]
+    assert all(e.steps == task.episode_frames == 20 for e in res.episodes)
+    # n_action_steps=5 of each 8-action chunk: 20 steps -> 4 queries
+    assert all(e.inferences == 4 for e in res.episodes) and res.n_action_steps == 5
+    assert res.successes == 0 and res.success_ci95 == wilson_interval(0, 3)
+    assert res.episodes[0].episode_return == res.episodes[2].episode_return  # same seed, same episode
+    assert res.episodes[0].video == "episode_3.mp4" and res.episodes[1].video == ""
+    frames = imageio.mimread(tmp_path / "episode_3.mp4")
+    assert len(frames) == 21 and frames[0].shape[:2] == (32, 48)
+    summary = res.summary()
+    assert summary["seeds"] == [3, 4, 3] and summary["success_rate"] == 0.0 and summary["episodes_per_s"] > 0
+
+
+@pytest.mark.sim
+def test_n_action_steps_override_and_bad_value():
+    task = _task(episode_length_s=0.2)
+    res = evaluate_policy(HoldPolicy, task, None, [0], n_action_steps=2, progress=False)
+    assert res.episodes[0].inferences == 5 and res.n_action_steps == 2
+    with pytest.raises(ConfigError, match="n_action_steps=9 must be in 1..8"):
+        evaluate_policy(HoldPolicy, task, None, [0], n_action_steps=9, progress=False)
+
+
+@pytest.mark.sim
+def test_process_pool_gives_the_same_episodes_as_in_process():
+    task = _task(episode_length_s=0.2)
+    seeds = [11, 12, 13]
+    serial = evaluate_policy(HoldPolicy, task, None, seeds, progress=False)
+    pooled = evaluate_policy(HoldPolicy, task, None, seeds, workers=2, progress=False)
+    assert pooled.workers == 2
+    assert [(e.seed, e.steps, e.episode_return) for e in pooled.episodes] == \
+           [(e.seed, e.steps, e.episode_return) for e in serial.episodes]
+
+
+def _expert_replay(actions):
+    return ReplayPolicy(actions)
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_success_criterion_met_by_replaying_the_scripted_expert():
+    from edgeflow.sim.expert import scripted_episode
+
+    task = _task(episode_length_s=8.0)
+    for seed in range(3):
+        ep = scripted_episode(task, RenderConfig(), seed)
+        if ep.success:
+            break
+    else:
+        pytest.skip("the scripted expert failed on seeds 0-2")
+    res = evaluate_policy(functools.partial(_expert_replay, ep.actions), task, None, [seed], progress=False)
+    rec = res.episodes[0]
+    assert rec.success and rec.max_reward == 4.0 and rec.steps < task.episode_frames  # stops at success
+    assert res.success_rate == 1.0 and res.success_ci95[1] == 1.0

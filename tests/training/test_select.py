@@ -1,0 +1,96 @@
+"""select: the criterion on qualifying / non-qualifying inputs, and the real stage on smoke policies."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+
+from edgeflow.core.errors import DataError
+from edgeflow.training.select import SelectConfig, decide, judge, loss_flatness, read_selection
+
+CFG = SelectConfig(min_success_rate=0.8, memory_budget_mb=100.0, max_relative_drop=0.05, min_window_points=5)
+
+
+def _curve(fn, n=50):
+    return [{"step": 10 * (i + 1), "loss": fn(i)} for i in range(n)]
+
+
+def test_loss_flatness_flat_falling_and_too_short():
+    flat = loss_flatness(_curve(lambda i: 1.0 + 0.01 * (-1) ** i), 0.2, 5, 0.05)
+    assert flat["flattened"] and abs(flat["relative_drop"]) < 0.01 and flat["window_points"] == 10
+    falling = loss_flatness(_curve(lambda i: 10.0 - 0.15 * i), 0.2, 5, 0.05)
+    # the last 10 points: 4.0 .. 2.65, a fitted drop of 1.35 over a mean of 3.325
+    assert not falling["flattened"] and falling["relative_drop"] == pytest.approx(1.35 / 3.325, rel=1e-6)
+    short = loss_flatness(_curve(lambda i: 1.0, n=3), 0.2, 5, 0.05)
+    assert not short["flattened"] and "only 3 logged loss points" in short["why"]
+
+
+def _mem(mb):
+    return {"inference_mb": mb, "weights_mb": mb * 0.8, "activation_peak_mb": mb * 0.2}
+
+
+FLAT = {"flattened": True, "why": "flat"}
+FALLING = {"flattened": False, "why": "falling"}
+
+
+def test_qualifying_policy_is_selected_and_failing_one_reported_with_reasons():
+    cands = {"act": judge("act", 0.95, 19, 20, FLAT, _mem(50), CFG),
+             "diffusion": judge("diffusion", 0.0, 0, 10, FALLING, _mem(80), CFG)}
+    assert cands["act"]["qualifies"] and not cands["diffusion"]["qualifies"]
+    assert cands["act"]["success_ci95"] == pytest.approx([0.763869, 0.991123], abs=1e-5)
+    assert "19/20 = 95 %" in cands["act"]["reasons"][0] and ">=" in cands["act"]["reasons"][0]
+    assert "0/10 = 0 %" in cands["diffusion"]["reasons"][0] and "<" in cands["diffusion"]["reasons"][0]
+    d = decide(cands, allow_unqualified=False)
+    assert d["policy"] == "act" and d["qualified"] and not d["fallback"]
+
+
+def test_memory_budget_disqualifies_and_ties_break_on_success_then_memory():
+    big = judge("act", 1.0, 10, 10, FLAT, _mem(150), CFG)
+    assert not big["qualifies"] and big["converged"] and not big["fits_memory"] and "over the 100 MiB" in big["reasons"][2]
+    a = judge("act", 0.9, 9, 10, FLAT, _mem(60), CFG)
+    b = judge("diffusion", 0.9, 9, 10, FLAT, _mem(40), CFG)
+    assert decide({"act": a, "diffusion": b}, False)["policy"] == "diffusion"
+    c = judge("act", 1.0, 10, 10, FLAT, _mem(60), CFG)
+    assert decide({"act": c, "diffusion": b}, False)["policy"] == "act"
+
+
+def test_none_qualifies_stops_or_falls_back_when_allowed(tmp_path: Path):
+    cands = {"act": judge("act", 0.1, 1, 10, FLAT, _mem(50), CFG),
+             "diffusion": judge("diffusion", 0.0, 0, 10, FALLING, _mem(20), CFG)}
+    d = decide(cands, allow_unqualified=False)
+    assert d["policy"] is None and "no policy qualifies" in d["message"] and "allow_unqualified" in d["message"]
+    (tmp_path / "selected.json").write_text(json.dumps(d))
+    with pytest.raises(DataError, match="select chose no policy: no policy qualifies") as exc:
+        read_selection(tmp_path)
+    assert "\n" not in str(exc.value)
+    fb = decide(cands, allow_unqualified=True)
+    assert fb["policy"] == "act" and fb["fallback"] and not fb["qualified"] and "NOT a qualified" in fb["message"]
+
+
+@pytest.mark.slow
+@pytest.mark.sim
+def test_select_stage_on_trained_smoke_policies(trained: Path, smoke_project: Path):
+    from edgeflow.core.config import load_stage_config
+    from edgeflow.training.select import SelectStageConfig, select_stage
+
+    params = smoke_project / "params.yaml"
+    cfg = load_stage_config(SelectStageConfig, params)
+    select_stage(cfg, argparse.Namespace(params=str(params)))
+    out = trained / "select"
+    sel = json.loads((out / "selected.json").read_text())
+    assert set(sel["candidates"]) == {"act", "diffusion"}  # failing policies are reported, not dropped
+    # tiny 6-step policies never succeed: the smoke profile's fallback picks one, recorded as such
+    assert sel["qualified"] is False and sel["fallback"] is True and sel["policy"] in ("act", "diffusion")
+    assert sel["selected"] == sel["policy"] and read_selection(out)["policy"] == sel["policy"]
+    for name, c in sel["candidates"].items():
+        assert c["episodes"] == 2 and len(c["reasons"]) == 3 and c["qualifies"] is False
+        mem = c["memory"]
+        assert mem["weights_bytes"] > 0 and mem["activation_peak_bytes"] > 0
+        assert (out / f"eval_{name}.json").is_file() and (out / "videos" / name / "episode_200000.mp4").is_file()
+    # ACT's VAE encoder is training-only: its weights are not counted
+    act = sel["candidates"]["act"]
+    assert act["memory"]["weights_bytes"] < 4 * act["train"]["n_parameters"]
+    assert json.loads((out / "metrics.json").read_text())["select"]["act"]["success_rate"] == 0.0
