@@ -9,6 +9,12 @@ import html
 from edgeflow.report.model import EMPTY, Cell, Plot, Report, Table
 
 
+def _repro_hint(missing: list[str]) -> str:
+    """``dvc repro a b`` for the missing stage outputs that are DVC stage names."""
+    names = [m for m in missing if " " not in m]
+    return f"dvc repro {' '.join(names)}" if names else "dvc repro"
+
+
 def _md_escape(s: str) -> str:
     return s.replace("|", "\\|").replace("\n", " ")
 
@@ -21,7 +27,7 @@ def _md_cell(c: Cell) -> str:
 def table_markdown(t: Table, heading: bool = True) -> str:
     lines = [f"### {t.title}", ""] if heading else []
     if t.missing:
-        lines += [f"> Missing: {', '.join(t.missing)} — run `dvc repro` (or the named stage) to fill it.", ""]
+        lines += [f"> Missing: {', '.join(t.missing)} — `{_repro_hint(t.missing)}` fills it.", ""]
     if t.rows:
         lines.append("| " + " | ".join(_md_escape(c) for c in t.columns) + " |")
         lines.append("| " + " | ".join("---" for _ in t.columns) + " |")
@@ -80,8 +86,8 @@ def table_html(t: Table, heading: bool = True) -> str:
     parts = [f'<h3 id="{t.key}">{html.escape(t.title)}</h3>' if heading else f'<a id="{t.key}"></a>']
     if t.missing:
         parts.append(
-            f'<div class="missing">Missing: {html.escape(", ".join(t.missing))} — run <code>dvc repro</code> '
-            "(or the named stage) to fill it.</div>"
+            f'<div class="missing">Missing: {html.escape(", ".join(t.missing))} — '
+            f"<code>{html.escape(_repro_hint(t.missing))}</code> fills it.</div>"
         )
     if t.rows:
         parts.append(
