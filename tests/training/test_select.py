@@ -91,6 +91,10 @@ def test_select_stage_on_trained_smoke_policies(trained: Path, smoke_project: Pa
         assert mem["weights_bytes"] > 0 and mem["activation_peak_bytes"] > 0
         assert (out / f"eval_{name}.json").is_file() and (out / "videos" / name / "episode_200000.mp4").is_file()
     # ACT's VAE encoder is training-only: its weights are not counted
-    act = sel["candidates"]["act"]
-    assert act["memory"]["weights_bytes"] < 4 * act["train"]["n_parameters"]
+    from edgeflow.training import load_torch_policy
+
+    net = load_torch_policy(trained / "train" / "act" / "pretrained_model").policy
+    everything = sum(t.numel() * 4 for t in [*net.parameters(), *net.buffers()] if t.is_floating_point())
+    vae = sum(p.numel() * 4 for n, p in net.named_parameters() if "vae_encoder" in n)
+    assert vae > 0 and sel["candidates"]["act"]["memory"]["weights_bytes"] == everything - vae
     assert json.loads((out / "metrics.json").read_text())["select"]["act"]["success_rate"] == 0.0
