@@ -37,7 +37,10 @@ def _minimal_pipeline(project: Path) -> None:
         }
     }
     stages.update({k: real[k] for k in MINE})
-    (project / "dvc.yaml").write_text(yaml.safe_dump({"stages": stages}, sort_keys=False))
+    full = yaml.safe_load((REPO / "dvc.yaml").read_text())
+    # dvc exp show lists only the metrics files dvc.yaml declares.
+    metrics = [m for m in full.get("metrics", []) if m.split("/")[1] in MINE]
+    (project / "dvc.yaml").write_text(yaml.safe_dump({"stages": stages, "metrics": metrics}, sort_keys=False))
     _drop_stdlib_shadows(project)
     shutil.copy(Path(__file__).with_name("upstream_standin.py"), project / "upstream_standin.py")
 
