@@ -27,6 +27,6 @@ def test_act_budget_change_reruns_only_train_act_and_dependents(project: Path):
     run_cmd(["edgeflow", "config", "compose", "policy.act.steps=7"], cwd=project)
     status = json.loads(run_cmd(["dvc", "status", "--json", *UPSTREAM], cwd=project).stdout)
     assert set(status) == {"train@act"}, status
-    assert "policy.act.steps" in json.dumps(status["train@act"])
+    assert '"policy.act": "modified"' in json.dumps(status["train@act"])
     dag = run_cmd(["dvc", "dag", "--md", "select"], cwd=project).stdout
     assert "train@act" in dag and "train@diffusion" in dag  # select depends on both trainings
