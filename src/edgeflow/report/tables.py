@@ -575,8 +575,9 @@ def inference_table(outs: PipelineOutputs) -> Table:
             f"{proto.get('threads')} threads, one process per candidate, byte-identical golden inputs."
         )
     t.notes.append(
-        "Mean ± the 95 % interval of the per-repeat means; speed-up vs eager is paired with the PyTorch "
-        "eager FP32 baseline measured in the same run (95 % interval over paired repeats). "
+        "Mean ± the 95 % interval of the per-repeat means. Speed-up vs eager = eager median / engine median "
+        "per repeat, paired with the PyTorch eager FP32 baseline measured in the same run, [95 % interval over "
+        "the paired repeats]. "
         "Speed-up vs fp32 = the ratio of the two engines' speed-ups over their own runs' baselines, which "
         "cancels load drift between runs; eager → fp32 is the compilation effect, fp32 → fp16/int8 the "
         "precision effect."
