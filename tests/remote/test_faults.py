@@ -19,12 +19,12 @@ from edgeflow.remote.testing import LoopbackSshd
 pytestmark = pytest.mark.sshd
 
 
-def partial_blob(workdir: Path) -> Callable[[], bool]:
-    """True while an input blob is half-way into the device store."""
+def partial_blob(workdir: Path, min_bytes: int = 2_000_000) -> Callable[[], bool]:
+    """True while an input blob is half-way into the device store (at least ``min_bytes`` of it)."""
 
     def check() -> bool:
         store = workdir / "store"
-        return any(p.stat().st_size > 0 for p in store.glob(".part-*")) if store.is_dir() else False
+        return any(p.stat().st_size >= min_bytes for p in store.glob(".part-*")) if store.is_dir() else False
 
     return check
 
@@ -115,7 +115,7 @@ def test_connection_cut_mid_phase_is_retried_and_resumed(make_echo_project, sshd
         assert proc.stderr.count("[device] remote-echo: read") == 1
     if phase == "send":  # resumed: the retry sent only what the partial blob on the device lacked
         sent = [float(m) for m in re.findall(r"sending \d+ file\(s\), ([\d.]+) MB", proc.stderr)]
-        assert len(sent) >= 2 and sent[-1] < len(data) / 1e6 - 0.05, sent  # less than the input blob itself
+        assert len(sent) >= 2 and sent[-1] <= sent[0] - 1.9, sent  # the >= 2 MB already there were not resent
 
 
 @pytest.mark.slow
