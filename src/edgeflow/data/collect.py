@@ -13,6 +13,8 @@ attempt: seed, success, rewards, kept as which episode), ``metrics.json``, ``man
 from __future__ import annotations
 
 import argparse
+import collections
+import itertools
 import logging
 import multiprocessing as mp
 import shutil
@@ -115,9 +117,19 @@ def _attempts(task: TaskConfig, render: RenderConfig, keep_failed: bool, workers
             _WORKER.pop("env").close()
         return
     # spawn: each worker gets a fresh interpreter and its own EGL context (fork would share GL state).
+    # At most workers + 1 attempts are in flight, so finished episodes waiting on disk for the
+    # parent's writer stay few (an episode at 3x480x640, 400 frames, is 1.1 GB).
     ctx = mp.get_context("spawn")
     with ctx.Pool(workers, initializer=_init_worker, initargs=init) as pool:
-        yield from pool.imap(_run_attempt, jobs, chunksize=1)
+        todo = iter(jobs)
+        pending = collections.deque(pool.apply_async(_run_attempt, (job,))
+                                    for job in itertools.islice(todo, workers + 1))
+        while pending:
+            result = pending.popleft().get()
+            nxt = next(todo, None)
+            if nxt is not None:
+                pending.append(pool.apply_async(_run_attempt, (nxt,)))
+            yield result
         # Leaving the with-block terminates workers still busy on attempts no longer needed.
 
 
