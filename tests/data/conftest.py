@@ -14,27 +14,43 @@ from edgeflow.sim import RenderConfig
 
 
 def tiny_task(**kw) -> TaskConfig:
-    base = dict(name="sim_transfer_cube", robot="sim_aloha", description="Transfer the cube.", state_dim=14,
-                action_dim=14, cameras=["top", "left_wrist"], image_height_px=24, image_width_px=32,
-                record_fps=50, episode_length_s=0.2, env_id="gym_aloha/AlohaTransferCube-v0")
+    base = dict(
+        name="sim_transfer_cube",
+        robot="sim_aloha",
+        description="Transfer the cube.",
+        state_dim=14,
+        action_dim=14,
+        cameras=["top", "left_wrist"],
+        image_height_px=24,
+        image_width_px=32,
+        record_fps=50,
+        episode_length_s=0.2,
+        env_id="gym_aloha/AlohaTransferCube-v0",
+    )
     base.update(kw)
     return TaskConfig(**base)
 
 
-def collect_cfg(artifacts: Path, *, episodes: int = 3, use_videos: bool = False, **task_kw) -> CollectStageConfig:
+def collect_cfg(
+    artifacts: Path, *, episodes: int = 3, use_videos: bool = False, **task_kw
+) -> CollectStageConfig:
     return CollectStageConfig(
         base=BaseConfig(profile="smoke", seed=0, experiment="edgeflow-tests"),
         paths=PathsConfig(artifacts=str(artifacts)),
         task=tiny_task(**task_kw),
-        collect=CollectConfig(episodes=episodes, keep_failed=True, workers=1, use_videos=use_videos,
-                              render=RenderConfig()),
+        collect=CollectConfig(
+            episodes=episodes, keep_failed=True, workers=1, use_videos=use_videos, render=RenderConfig()
+        ),
     )
 
 
 def dataset_cfg(artifacts: Path, **task_kw) -> DatasetStageConfig:
-    return DatasetStageConfig(base=BaseConfig(profile="smoke", seed=0, experiment="edgeflow-tests"),
-                              paths=PathsConfig(artifacts=str(artifacts)), task=tiny_task(**task_kw),
-                              dataset=DatasetConfig(heldout_fraction=0.34, min_heldout_episodes=1))
+    return DatasetStageConfig(
+        base=BaseConfig(profile="smoke", seed=0, experiment="edgeflow-tests"),
+        paths=PathsConfig(artifacts=str(artifacts)),
+        task=tiny_task(**task_kw),
+        dataset=DatasetConfig(heldout_fraction=0.34, min_heldout_episodes=1),
+    )
 
 
 def _collect(tmp: Path, use_videos: bool) -> Path:

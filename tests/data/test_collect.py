@@ -57,18 +57,23 @@ def test_parallel_workers_record_the_same_episodes_in_the_same_order(tmp_path):
     collect_sim(collect_cfg(tmp_path, episodes=2), one)
     cfg2 = collect_cfg(tmp_path, episodes=2)
     collect_sim(dataclasses.replace(cfg2, collect=dataclasses.replace(cfg2.collect, workers=2)), two)
-    seeds = [[a["seed"] for a in json.loads((d / "attempts.json").read_text())["attempts"]] for d in (one, two)]
+    seeds = [
+        [a["seed"] for a in json.loads((d / "attempts.json").read_text())["attempts"]] for d in (one, two)
+    ]
     assert seeds[0] == seeds[1]
     data = [pq.read_table(d / "dataset/data/chunk-000/file-000.parquet").to_pydict() for d in (one, two)]
-    np.testing.assert_array_equal(np.asarray(data[0]["observation.state"]), np.asarray(data[1]["observation.state"]))
+    np.testing.assert_array_equal(
+        np.asarray(data[0]["observation.state"]), np.asarray(data[1]["observation.state"])
+    )
     assert data[0]["observation.images.top"] == data[1]["observation.images.top"]
 
 
 def test_too_few_successes_is_one_line_and_writes_nothing(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     cfg = collect_cfg(tmp_path / "artifacts", episodes=1)  # 0.2 s: far too short for the 8 s plan
-    cfg = dataclasses.replace(cfg, collect=dataclasses.replace(cfg.collect, keep_failed=False,
-                                                               max_attempts_per_episode=1))
+    cfg = dataclasses.replace(
+        cfg, collect=dataclasses.replace(cfg.collect, keep_failed=False, max_attempts_per_episode=1)
+    )
     with pytest.raises(DataError) as exc:
         collect_stage(cfg)
     assert "only 0 of 1 episodes succeeded in 1 attempts" in str(exc.value) and "\n" not in str(exc.value)
@@ -91,6 +96,7 @@ def _set(keys: str, value):
         for k in head:
             node = node[k]
         node[last] = value
+
     return edit
 
 
@@ -107,9 +113,14 @@ def _set(keys: str, value):
 )
 def test_bad_params_exit_2_with_one_line_and_no_output(tmp_path, edit, message):
     params = _smoke_params(tmp_path, edit)
-    proc = subprocess.run([sys.executable, str(REPO / "stages/collect.py"), "--params", str(params)],
-                          capture_output=True, text=True, cwd=tmp_path, timeout=300,
-                          env={**__import__("os").environ, "EDGEFLOW_TRACKING": "0"})
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "stages/collect.py"), "--params", str(params)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=300,
+        env={**__import__("os").environ, "EDGEFLOW_TRACKING": "0"},
+    )
     assert proc.returncode == 2, proc.stderr[-2000:]
     errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("collect: error:")]
     assert len(errors) == 1 and message in errors[0], proc.stderr[-2000:]
@@ -124,7 +135,9 @@ def _so101_cfg() -> CollectStageConfig:
 def test_so101_record_config_is_lerobots_bimanual_pair_with_the_tasks_cameras(tmp_path):
     rc = build_record_config(_so101_cfg(), tmp_path / "ds")
     assert type(rc.robot).__name__ == "BiSOFollowerConfig" and type(rc.teleop).__name__ == "BiSOLeaderConfig"
-    assert rc.robot.left_arm_config.port == "/dev/ttyACM0" and rc.teleop.right_arm_config.port == "/dev/ttyACM3"
+    assert (
+        rc.robot.left_arm_config.port == "/dev/ttyACM0" and rc.teleop.right_arm_config.port == "/dev/ttyACM3"
+    )
     assert sorted(rc.robot.cameras) == ["head", "left_wrist", "right_wrist"]
     assert rc.robot.cameras["head"].width == 640 and rc.robot.cameras["head"].fps == 10
     assert rc.dataset.fps == 10 and rc.dataset.push_to_hub is False and rc.dataset.root == tmp_path / "ds"
@@ -133,7 +146,9 @@ def test_so101_record_config_is_lerobots_bimanual_pair_with_the_tasks_cameras(tm
 def test_so101_without_ports_is_one_line_and_writes_nothing(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     cfg = _so101_cfg()
-    cfg = dataclasses.replace(cfg, paths=dataclasses.replace(cfg.paths, artifacts=str(tmp_path / "artifacts")))
+    cfg = dataclasses.replace(
+        cfg, paths=dataclasses.replace(cfg.paths, artifacts=str(tmp_path / "artifacts"))
+    )
     with pytest.raises(HardwareMissingError) as exc:
         collect_stage(cfg)
     assert str(exc.value).startswith("task.extra.left_follower_port=/dev/ttyACM0: no such serial port")

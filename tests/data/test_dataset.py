@@ -28,20 +28,29 @@ def test_stage_writes_split_stats_card_and_metrics(collected_png, artifacts_from
     out = dataset_stage(dataset_cfg(artifacts))
     split = json.loads((out / "split.json").read_text())
     assert sorted(split["train_episodes"] + split["heldout_episodes"]) == [0, 1, 2]
-    assert len(split["heldout_episodes"]) == 1 and not set(split["train_episodes"]) & set(split["heldout_episodes"])
+    assert len(split["heldout_episodes"]) == 1 and not set(split["train_episodes"]) & set(
+        split["heldout_episodes"]
+    )
     stats = json.loads((out / "stats.json").read_text())
     table = pq.read_table(artifacts / DATA).to_pydict()
     rows = [i for i, e in enumerate(table["episode_index"]) if e in split["train_episodes"]]
     state = np.asarray(table["observation.state"], dtype=np.float64)[rows]
-    for key, arr in (("observation.state", state),
-                     ("action", np.asarray(table["action"], dtype=np.float64)[rows])):
+    for key, arr in (
+        ("observation.state", state),
+        ("action", np.asarray(table["action"], dtype=np.float64)[rows]),
+    ):
         assert set(stats[key]) >= {"min", "max", "mean", "std"} and len(stats[key]["mean"]) == 14
         np.testing.assert_allclose(stats[key]["mean"], arr.mean(0), rtol=1e-9)
         np.testing.assert_allclose(stats[key]["std"], arr.std(0), rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(stats[key]["min"], arr.min(0))
     card = (out / "card.md").read_text()
-    for text in ("| episodes | 3 (train 2, held out 1) |", "| frames | 30 |", "| fps | 50 |", "top, left_wrist",
-                 "failed expert episodes kept"):
+    for text in (
+        "| episodes | 3 (train 2, held out 1) |",
+        "| frames | 30 |",
+        "| fps | 50 |",
+        "top, left_wrist",
+        "failed expert episodes kept",
+    ):
         assert text in card
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["dataset"]["frames"] == 30 and metrics["dataset"]["train_frames"] == 20
@@ -106,19 +115,40 @@ def _empty(artifacts: Path) -> None:
 
 
 CASES = {
-    "missing dataset": (lambda a: __import__("shutil").rmtree(a / "collect/dataset"), {}, "dataset folder not found"),
-    "corrupt info.json": (lambda a: (a / INFO).write_text('{"fps": 50, "features": {'), {},
-                          "meta/info.json is corrupt"),
+    "missing dataset": (
+        lambda a: __import__("shutil").rmtree(a / "collect/dataset"),
+        {},
+        "dataset folder not found",
+    ),
+    "corrupt info.json": (
+        lambda a: (a / INFO).write_text('{"fps": 50, "features": {'),
+        {},
+        "meta/info.json is corrupt",
+    ),
     "truncated data parquet": (lambda a: _truncate(a / DATA), {}, "is corrupt or truncated"),
     "truncated episode table": (lambda a: _truncate(a / EPISODES), {}, "is corrupt or truncated"),
-    "NaN in state": (lambda a: _rewrite(a / DATA, "observation.state", _nan_state), {},
-                     "observation.state has NaN/Inf (episode 0, frame 3)"),
+    "NaN in state": (
+        lambda a: _rewrite(a / DATA, "observation.state", _nan_state),
+        {},
+        "observation.state has NaN/Inf (episode 0, frame 3)",
+    ),
     "Inf in action": (lambda a: _rewrite(a / DATA, "action", _inf_action), {}, "action has NaN/Inf"),
-    "wrong state dim": (None, {"state_dim": 12, "action_dim": 12}, "'observation.state' has shape [14], the task expects [12]"),
-    "missing camera": (None, {"cameras": ["top", "left_wrist", "right_wrist"]},
-                       "feature 'observation.images.right_wrist' missing"),
+    "wrong state dim": (
+        None,
+        {"state_dim": 12, "action_dim": 12},
+        "'observation.state' has shape [14], the task expects [12]",
+    ),
+    "missing camera": (
+        None,
+        {"cameras": ["top", "left_wrist", "right_wrist"]},
+        "feature 'observation.images.right_wrist' missing",
+    ),
     "fps mismatch": (None, {"record_fps": 10}, "recorded at 50 fps, the task expects 10"),
-    "image size mismatch": (None, {"image_height_px": 48, "image_width_px": 64}, "has shape [24, 32, 3], the task expects [48, 64, 3]"),
+    "image size mismatch": (
+        None,
+        {"image_height_px": 48, "image_width_px": 64},
+        "has shape [24, 32, 3], the task expects [48, 64, 3]",
+    ),
     "missing frames": (_drop_frames, {}, "episode 1 has 8 of 10 frames (missing e.g. [2, 3])"),
     "empty dataset": (_empty, {}, "the dataset is empty"),
 }

@@ -21,8 +21,16 @@ def _smoke_project(project: Path) -> None:
     assert "  - profile: default\n" in text
     config.write_text(text.replace("  - profile: default\n", "  - profile: smoke\n"))
     run_cmd(["edgeflow", "config", "compose"], cwd=project)
-    run_cmd(["git", "commit", "-qam", "smoke profile"], cwd=project,
-            env={"GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t", "GIT_COMMITTER_EMAIL": "t@t"})
+    run_cmd(
+        ["git", "commit", "-qam", "smoke profile"],
+        cwd=project,
+        env={
+            "GIT_AUTHOR_NAME": "t",
+            "GIT_AUTHOR_EMAIL": "t@t",
+            "GIT_COMMITTER_NAME": "t",
+            "GIT_COMMITTER_EMAIL": "t@t",
+        },
+    )
 
 
 def test_repro_then_noop_then_exp_run_reruns_both_and_mlflow_shows_the_runs(project, mlflow_uri):
@@ -38,7 +46,9 @@ def test_repro_then_noop_then_exp_run_reruns_both_and_mlflow_shows_the_runs(proj
     again = run_cmd(["dvc", "repro", "dataset"], cwd=project)
     assert "didn't change, skipping" in again.stdout and "Running stage" not in again.stdout
 
-    run_cmd(["dvc", "exp", "run", "dataset", "-S", "collect.episodes=3", "-n", "three"], cwd=project, timeout=900)
+    run_cmd(
+        ["dvc", "exp", "run", "dataset", "-S", "collect.episodes=3", "-n", "three"], cwd=project, timeout=900
+    )
     params = yaml.safe_load((project / "params.yaml").read_text())
     assert params["collect"]["episodes"] == 3 and params["base"]["profile"] == "smoke"
     assert json.loads((project / "artifacts/collect/metrics.json").read_text())["collect"]["episodes"] == 3
@@ -59,4 +69,6 @@ def test_repro_then_noop_then_exp_run_reruns_both_and_mlflow_shows_the_runs(proj
         tags = tagged[0].data.tags
         assert tags["git_commit"] != "unknown" and len(tags["params_hash"]) == 16
         assert tagged[0].info.status == "FINISHED"
-    assert "input.dataset" in [r for r in by_stage["dataset"] if r.data.tags.get("dvc_experiment")][0].data.tags
+    assert (
+        "input.dataset" in [r for r in by_stage["dataset"] if r.data.tags.get("dvc_experiment")][0].data.tags
+    )

@@ -16,9 +16,19 @@ pytestmark = pytest.mark.sim
 
 
 def sim_task(**kw) -> TaskConfig:
-    base = dict(name="sim_transfer_cube", robot="sim_aloha", description="transfer", state_dim=14, action_dim=14,
-                cameras=["top", "left_wrist", "right_wrist"], image_height_px=24, image_width_px=32,
-                record_fps=50, episode_length_s=0.2, env_id="gym_aloha/AlohaTransferCube-v0")
+    base = dict(
+        name="sim_transfer_cube",
+        robot="sim_aloha",
+        description="transfer",
+        state_dim=14,
+        action_dim=14,
+        cameras=["top", "left_wrist", "right_wrist"],
+        image_height_px=24,
+        image_width_px=32,
+        record_fps=50,
+        episode_length_s=0.2,
+        env_id="gym_aloha/AlohaTransferCube-v0",
+    )
     base.update(kw)
     return TaskConfig(**base)
 
@@ -32,7 +42,9 @@ def env():
 
 def test_observation_has_exactly_the_tasks_cameras_at_its_size(env):
     obs = env.reset(seed=0)
-    assert sorted(obs) == sorted([STATE_KEY] + [IMAGE_PREFIX + c for c in ("top", "left_wrist", "right_wrist")])
+    assert sorted(obs) == sorted(
+        [STATE_KEY] + [IMAGE_PREFIX + c for c in ("top", "left_wrist", "right_wrist")]
+    )
     assert obs[STATE_KEY].dtype == np.float32 and obs[STATE_KEY].shape == (14,)
     for cam in ("top", "left_wrist", "right_wrist"):
         img = obs[IMAGE_PREFIX + cam]

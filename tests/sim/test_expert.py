@@ -13,9 +13,19 @@ pytestmark = pytest.mark.sim
 
 
 def task(env_id: str, record_fps: int = 10) -> TaskConfig:
-    return TaskConfig(name="t", robot="sim_aloha", description="d", state_dim=14, action_dim=14, cameras=["top"],
-                      image_height_px=24, image_width_px=32, record_fps=record_fps, episode_length_s=8.0,
-                      env_id=env_id)
+    return TaskConfig(
+        name="t",
+        robot="sim_aloha",
+        description="d",
+        state_dim=14,
+        action_dim=14,
+        cameras=["top"],
+        image_height_px=24,
+        image_width_px=32,
+        record_fps=record_fps,
+        episode_length_s=8.0,
+        env_id=env_id,
+    )
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -42,7 +52,10 @@ def test_expert_is_deterministic_per_seed():
 
 
 def test_interpolation_and_quaternions():
-    wps = [(0.0, np.zeros(3), np.array([1.0, 0, 0, 0]), 0.0), (10.0, np.ones(3), np.array([1.0, 0, 0, 0]), 1.0)]
+    wps = [
+        (0.0, np.zeros(3), np.array([1.0, 0, 0, 0]), 0.0),
+        (10.0, np.ones(3), np.array([1.0, 0, 0, 0]), 1.0),
+    ]
     np.testing.assert_allclose(interpolate(wps, 5.0), [0.5, 0.5, 0.5, 1, 0, 0, 0, 0.5])
     np.testing.assert_allclose(interpolate(wps, 20.0)[:3], [1, 1, 1])  # holds the last waypoint
     q = np.array([np.cos(0.3), np.sin(0.3), 0, 0])

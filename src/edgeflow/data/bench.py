@@ -56,7 +56,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     bsub = bench_subparsers(sub)
     for name, target in BENCHMARKS.items():
         p = bsub.add_parser(name, help=BENCH_HELP.get(name, name))
-        p.add_argument("--out", default="artifacts/bench", help="folder for the JSON (default: artifacts/bench)")
+        p.add_argument(
+            "--out", default="artifacts/bench", help="folder for the JSON (default: artifacts/bench)"
+        )
         p.add_argument("--params", default="params.yaml", help="composed params (default: params.yaml)")
         p.add_argument("--quick", action="store_true", help="tiny sizes, to check that the benchmark runs")
         p.set_defaults(func=_run_one, _bench_target=target, _bench=name)
@@ -87,8 +89,15 @@ def _run_one(args: argparse.Namespace) -> int:
     params = read_params(args.params)
     started = time.time()
     result = fn(params, args.quick)
-    result = {"benchmark": args._bench, "quick": args.quick, "started_unix_s": started,
-              "duration_s": time.time() - started, "host": host_info(), "versions": package_versions(), **result}
+    result = {
+        "benchmark": args._bench,
+        "quick": args.quick,
+        "started_unix_s": started,
+        "duration_s": time.time() - started,
+        "host": host_info(),
+        "versions": package_versions(),
+        **result,
+    }
     path = Path(args.out) / f"{args._bench}.json"
     write_json(path, result)
     print(path)
@@ -111,25 +120,52 @@ def bench_collect(params: dict[str, Any], quick: bool = False) -> dict[str, Any]
 
     base_cfg = load_stage_config(CollectStageConfig, params)
     if base_cfg.task.robot != "sim_aloha":
-        raise ConfigError(f"bench collect needs a sim task, params.yaml has task={base_cfg.task.name}; "
-                          "compose with task=sim_transfer_cube")
+        raise ConfigError(
+            f"bench collect needs a sim task, params.yaml has task={base_cfg.task.name}; "
+            "compose with task=sim_transfer_cube"
+        )
     episodes = 1 if quick else 2
     length_s = 0.4 if quick else base_cfg.task.episode_length_s
     results = []
     for label, (h, w) in COLLECT_RESOLUTIONS.items():
-        task = dataclasses.replace(base_cfg.task, image_height_px=h, image_width_px=w, episode_length_s=length_s)
+        task = dataclasses.replace(
+            base_cfg.task, image_height_px=h, image_width_px=w, episode_length_s=length_s
+        )
         collect = dataclasses.replace(base_cfg.collect, episodes=episodes, workers=1, keep_failed=True)
         cfg = dataclasses.replace(base_cfg, task=task, collect=collect)
         with tempfile.TemporaryDirectory(prefix="edgeflow-bench-collect-") as tmp:
             log.info("bench collect: %s %dx%d, %d episode(s) of %.1f s", label, h, w, episodes, length_s)
             m = collect_sim(cfg, Path(tmp))
-        results.append({"resolution": label, "image_height_px": h, "image_width_px": w,
-                        "cameras": len(task.cameras), **{k: m[k] for k in (
-                            "episodes", "frames", "frames_per_s", "s_per_episode", "episodes_per_s",
-                            "expert_cpu_s_per_episode", "write_s", "expert_success_rate")}})
-    return {"task": base_cfg.task.name, "record_fps": base_cfg.task.record_fps, "workers": 1,
-            "use_videos": base_cfg.collect.use_videos, "render": to_dict(base_cfg.collect.render),
-            "results": results, "step_ms": _step_times(base_cfg, 5 if quick else 30)}
+        results.append(
+            {
+                "resolution": label,
+                "image_height_px": h,
+                "image_width_px": w,
+                "cameras": len(task.cameras),
+                **{
+                    k: m[k]
+                    for k in (
+                        "episodes",
+                        "frames",
+                        "frames_per_s",
+                        "s_per_episode",
+                        "episodes_per_s",
+                        "expert_cpu_s_per_episode",
+                        "write_s",
+                        "expert_success_rate",
+                    )
+                },
+            }
+        )
+    return {
+        "task": base_cfg.task.name,
+        "record_fps": base_cfg.task.record_fps,
+        "workers": 1,
+        "use_videos": base_cfg.collect.use_videos,
+        "render": to_dict(base_cfg.collect.render),
+        "results": results,
+        "step_ms": _step_times(base_cfg, 5 if quick else 30),
+    }
 
 
 def _step_times(cfg: Any, steps: int) -> dict[str, Any]:
@@ -141,8 +177,10 @@ def _step_times(cfg: Any, steps: int) -> dict[str, Any]:
 
     task = dataclasses.replace(cfg.task, image_height_px=480, image_width_px=640)
     out = {}
-    for label, render in (("configured", cfg.collect.render),
-                          ("stock", RenderConfig(shadows=True, multisample=True, shadow_size_px=4096))):
+    for label, render in (
+        ("configured", cfg.collect.render),
+        ("stock", RenderConfig(shadows=True, multisample=True, shadow_size_px=4096)),
+    ):
         env = make_sim_env(task, render)
         try:
             obs = env.reset(0)
@@ -160,7 +198,10 @@ def _step_times(cfg: Any, steps: int) -> dict[str, Any]:
 # -- expert ---------------------------------------------------------------------------------------
 
 # The two gym-aloha tasks the expert knows.
-EXPERT_TASKS = {"sim_transfer_cube": "gym_aloha/AlohaTransferCube-v0", "sim_insertion": "gym_aloha/AlohaInsertion-v0"}
+EXPERT_TASKS = {
+    "sim_transfer_cube": "gym_aloha/AlohaTransferCube-v0",
+    "sim_insertion": "gym_aloha/AlohaInsertion-v0",
+}
 
 
 def bench_expert(params: dict[str, Any], quick: bool = False) -> dict[str, Any]:
@@ -175,22 +216,40 @@ def bench_expert(params: dict[str, Any], quick: bool = False) -> dict[str, Any]:
     cfg = load_stage_config(CollectStageConfig, params)
     n = 4 if quick else 50
     seeds = [attempt_seed(cfg.base.seed, i) for i in range(n)]
-    out: dict[str, Any] = {"episodes": n, "base_seed": cfg.base.seed, "record_fps": cfg.task.record_fps,
-                           "episode_length_s": cfg.task.episode_length_s, "workers": cfg.collect.workers, "tasks": {}}
+    out: dict[str, Any] = {
+        "episodes": n,
+        "base_seed": cfg.base.seed,
+        "record_fps": cfg.task.record_fps,
+        "episode_length_s": cfg.task.episode_length_s,
+        "workers": cfg.collect.workers,
+        "tasks": {},
+    }
     for name, env_id in EXPERT_TASKS.items():
-        task = dataclasses.replace(cfg.task, name=name, env_id=env_id, robot="sim_aloha", state_dim=14,
-                                   action_dim=14, cameras=cfg.task.cameras[:1] or ["top"], image_height_px=24,
-                                   image_width_px=32, sim_fps=50)
+        task = dataclasses.replace(
+            cfg.task,
+            name=name,
+            env_id=env_id,
+            robot="sim_aloha",
+            state_dim=14,
+            action_dim=14,
+            cameras=cfg.task.cameras[:1] or ["top"],
+            image_height_px=24,
+            image_width_px=32,
+            sim_fps=50,
+        )
         with tempfile.TemporaryDirectory(prefix="edgeflow-bench-expert-") as tmp:
             t0 = time.perf_counter()
             atts = list(_attempts(task, cfg.collect.render, False, cfg.collect.workers, seeds, Path(tmp)))
         ok = [a for a in atts if a.success]
         out["tasks"][name] = {
-            "success_rate": len(ok) / n, "successes": len(ok), "episodes": n,
+            "success_rate": len(ok) / n,
+            "successes": len(ok),
+            "episodes": n,
             "failed_seeds": [a.seed for a in atts if not a.success],
             "replay_reward_max_mean": sum(a.reward_max for a in atts) / n,
             "plan_success_rate": sum(a.plan_reward_max >= task.success_reward for a in atts) / n,
-            "cpu_s_per_episode": sum(a.cpu_s for a in atts) / n, "wall_s": time.perf_counter() - t0,
+            "cpu_s_per_episode": sum(a.cpu_s for a in atts) / n,
+            "wall_s": time.perf_counter() - t0,
         }
         log.info("bench expert: %s %d/%d", name, len(ok), n)
     return out

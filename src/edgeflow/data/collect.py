@@ -17,6 +17,7 @@ import collections
 import itertools
 import logging
 import multiprocessing as mp
+import os
 import shutil
 import tempfile
 import time
@@ -79,8 +80,13 @@ _WORKER: dict[str, Any] = {}
 def _init_worker(task: TaskConfig, render: RenderConfig, keep_failed: bool, scratch: str) -> None:
     from edgeflow.sim.env import make_sim_env
 
-    _WORKER.update(task=task, render=render, keep_failed=keep_failed, scratch=Path(scratch),
-                   env=make_sim_env(task, render))
+    _WORKER.update(
+        task=task,
+        render=render,
+        keep_failed=keep_failed,
+        scratch=Path(scratch),
+        env=make_sim_env(task, render),
+    )
 
 
 def _run_attempt(job: tuple[int, int]) -> Attempt:
@@ -98,13 +104,22 @@ def _run_attempt(job: tuple[int, int]) -> Attempt:
         for cam, frames in ep.images.items():
             np.save(folder / f"{cam}.npy", frames)
         path = str(folder)
-    return Attempt(index=index, seed=seed, success=ep.success, reward_max=ep.reward_max,
-                   plan_reward_max=ep.plan_reward_max, frames=ep.frames,
-                   duration_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0, path=path)
+    return Attempt(
+        index=index,
+        seed=seed,
+        success=ep.success,
+        reward_max=ep.reward_max,
+        plan_reward_max=ep.plan_reward_max,
+        frames=ep.frames,
+        duration_s=time.perf_counter() - t0,
+        cpu_s=time.process_time() - c0,
+        path=path,
+    )
 
 
-def _attempts(task: TaskConfig, render: RenderConfig, keep_failed: bool, workers: int, seeds: list[int],
-              scratch: Path) -> Iterator[Attempt]:
+def _attempts(
+    task: TaskConfig, render: RenderConfig, keep_failed: bool, workers: int, seeds: list[int], scratch: Path
+) -> Iterator[Attempt]:
     """Attempts in seed order (results of a pool of ``workers`` simulator processes)."""
     jobs = list(enumerate(seeds))
     init = (task, render, keep_failed, str(scratch))
@@ -122,8 +137,9 @@ def _attempts(task: TaskConfig, render: RenderConfig, keep_failed: bool, workers
     ctx = mp.get_context("spawn")
     with ctx.Pool(workers, initializer=_init_worker, initargs=init) as pool:
         todo = iter(jobs)
-        pending = collections.deque(pool.apply_async(_run_attempt, (job,))
-                                    for job in itertools.islice(todo, workers + 1))
+        pending = collections.deque(
+            pool.apply_async(_run_attempt, (job,)) for job in itertools.islice(todo, workers + 1)
+        )
         while pending:
             result = pending.popleft().get()
             nxt = next(todo, None)
@@ -151,14 +167,23 @@ def collect_sim(cfg: CollectStageConfig, out_dir: Path) -> dict[str, Any]:
     require("lerobot", "writing the LeRobotDataset")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    # SVT-AV1 (LeRobot's default codec) prints a dozen info lines per video; keep its warnings.
+    os.environ.setdefault("SVT_LOG", "2")
+
     seeds = [attempt_seed(cfg.base.seed, i) for i in range(c.max_attempts)]
     features = dataset_features(task, c.use_videos)
     root = out_dir / DATASET_DIR
     # Videos are encoded as frames arrive (LeRobot's streaming encoder), not via temporary PNGs:
     # measured ~1.7x less wall time per episode on this CPU.
-    dataset = LeRobotDataset.create(repo_id=f"edgeflow/{task.name}", root=root, fps=task.record_fps,
-                                    features=features, robot_type=task.robot, use_videos=c.use_videos,
-                                    streaming_encoding=c.use_videos)
+    dataset = LeRobotDataset.create(
+        repo_id=f"edgeflow/{task.name}",
+        root=root,
+        fps=task.record_fps,
+        features=features,
+        robot_type=task.robot,
+        use_videos=c.use_videos,
+        streaming_encoding=c.use_videos,
+    )
     records: list[dict[str, Any]] = []
     kept = successes = 0
     t0 = time.perf_counter()
@@ -190,11 +215,16 @@ def collect_sim(cfg: CollectStageConfig, out_dir: Path) -> dict[str, Any]:
         bar.close()
         shutil.rmtree(scratch, ignore_errors=True)
     elapsed = time.perf_counter() - t0
-    write_json(out_dir / ATTEMPTS_FILE, {"attempts": records, "render": to_dict(c.render), "keep_failed": c.keep_failed})
+    write_json(
+        out_dir / ATTEMPTS_FILE,
+        {"attempts": records, "render": to_dict(c.render), "keep_failed": c.keep_failed},
+    )
     if kept < c.episodes:
-        raise DataError(f"collect: only {kept} of {c.episodes} episodes succeeded in {len(records)} attempts "
-                        f"(expert success {successes}/{len(records)}); raise collect.max_attempts_per_episode "
-                        "or set collect.keep_failed=true")
+        raise DataError(
+            f"collect: only {kept} of {c.episodes} episodes succeeded in {len(records)} attempts "
+            f"(expert success {successes}/{len(records)}); raise collect.max_attempts_per_episode "
+            "or set collect.keep_failed=true"
+        )
     frames = kept * task.episode_frames
     return {
         "expert_success_rate": successes / len(records),
@@ -240,9 +270,18 @@ def collect_stage(cfg: CollectStageConfig, args: argparse.Namespace | None = Non
             metrics = collect_teleop(cfg, ctx.out_dir)
         ctx.tracker.log_metrics({STAGE: metrics})
         r = cfg.collect.render
-        ctx.tracker.set_tags({"render.shadows": str(r.shadows), "render.multisample": str(r.multisample),
-                              "render.shadow_size_px": str(r.shadow_size_px)})
-        log.info("collect: %d episodes, expert success %.0f%%, %.1f frames/s", metrics["episodes"],
-                 100 * metrics.get("expert_success_rate", 1.0), metrics["frames_per_s"])
+        ctx.tracker.set_tags(
+            {
+                "render.shadows": str(r.shadows),
+                "render.multisample": str(r.multisample),
+                "render.shadow_size_px": str(r.shadow_size_px),
+            }
+        )
+        log.info(
+            "collect: %d episodes, expert success %.0f%%, %.1f frames/s",
+            metrics["episodes"],
+            100 * metrics.get("expert_success_rate", 1.0),
+            metrics["frames_per_s"],
+        )
 
     return run_stage(STAGE, cfg, body, out_dir=cfg.paths.stage_dir(STAGE), experiment=cfg.base.experiment)

@@ -25,8 +25,11 @@ class CollectConfig:
     render: RenderConfig = RenderConfig()
 
     def __post_init__(self) -> None:
-        require_positive(episodes=self.episodes, max_attempts_per_episode=self.max_attempts_per_episode,
-                         workers=self.workers)
+        require_positive(
+            episodes=self.episodes,
+            max_attempts_per_episode=self.max_attempts_per_episode,
+            workers=self.workers,
+        )
 
     @property
     def max_attempts(self) -> int:

@@ -77,7 +77,9 @@ def _read_info(root: Path) -> dict[str, Any]:
     try:
         info = json.loads(info_path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise _fail(root, f"meta/info.json is corrupt ({exc.msg if hasattr(exc, 'msg') else exc})", RECOLLECT) from exc
+        raise _fail(
+            root, f"meta/info.json is corrupt ({exc.msg if hasattr(exc, 'msg') else exc})", RECOLLECT
+        ) from exc
     for key in ("fps", "features", "total_episodes", "total_frames", "data_path"):
         if key not in info:
             raise _fail(root, f"meta/info.json lacks '{key}'", RECOLLECT)
@@ -93,8 +95,11 @@ def _read_parquet(path: Path, root: Path, columns: list[str] | None = None) -> A
     try:
         return pq.read_table(path, columns=columns)
     except (pa.ArrowException, OSError, ValueError) as exc:
-        raise _fail(root, f"{path.relative_to(root)} is corrupt or truncated ({str(exc).splitlines()[0][:120]})",
-                    RECOLLECT) from exc
+        raise _fail(
+            root,
+            f"{path.relative_to(root)} is corrupt or truncated ({str(exc).splitlines()[0][:120]})",
+            RECOLLECT,
+        ) from exc
 
 
 def _check_feature(root: Path, features: dict[str, Any], key: str, shape: tuple[int, ...], what: str) -> None:
@@ -102,8 +107,11 @@ def _check_feature(root: Path, features: dict[str, Any], key: str, shape: tuple[
         raise _fail(root, f"feature '{key}' missing ({what})", "collect with the same task config (task=…)")
     got = tuple(features[key].get("shape", ()))
     if got != shape:
-        raise _fail(root, f"feature '{key}' has shape {list(got)}, the task expects {list(shape)}",
-                    "collect with the same task config, or fix task.state_dim/action_dim/image size")
+        raise _fail(
+            root,
+            f"feature '{key}' has shape {list(got)}, the task expects {list(shape)}",
+            "collect with the same task config, or fix task.state_dim/action_dim/image size",
+        )
 
 
 def validate_dataset(root: str | Path, task: TaskConfig) -> DatasetSummary:
@@ -117,10 +125,15 @@ def validate_dataset(root: str | Path, task: TaskConfig) -> DatasetSummary:
     info = _read_info(root)
     features = info["features"]
     if int(info["fps"]) != task.record_fps:
-        raise _fail(root, f"recorded at {info['fps']} fps, the task expects {task.record_fps}",
-                    "set task.record_fps to match or re-run collect")
+        raise _fail(
+            root,
+            f"recorded at {info['fps']} fps, the task expects {task.record_fps}",
+            "set task.record_fps to match or re-run collect",
+        )
     if int(info["total_episodes"]) == 0 or int(info["total_frames"]) == 0:
-        raise _fail(root, "the dataset is empty (0 episodes)", "collect at least one episode (collect.episodes)")
+        raise _fail(
+            root, "the dataset is empty (0 episodes)", "collect at least one episode (collect.episodes)"
+        )
     _check_feature(root, features, STATE_KEY, (task.state_dim,), "joint state")
     _check_feature(root, features, ACTION_KEY, (task.action_dim,), "action")
     for key in task.image_keys:
@@ -136,8 +149,11 @@ def validate_dataset(root: str | Path, task: TaskConfig) -> DatasetSummary:
         table = _read_parquet(f, root, ["episode_index", "length"]).to_pydict()
         lengths.update({int(e): int(n) for e, n in zip(table["episode_index"], table["length"], strict=True)})
     if len(lengths) != int(info["total_episodes"]):
-        raise _fail(root, f"meta/episodes lists {len(lengths)} episodes, info.json says {info['total_episodes']}",
-                    RECOLLECT)
+        raise _fail(
+            root,
+            f"meta/episodes lists {len(lengths)} episodes, info.json says {info['total_episodes']}",
+            RECOLLECT,
+        )
 
     data_files = sorted((root / "data").glob("chunk-*/file-*.parquet"))
     if not data_files:
@@ -157,27 +173,44 @@ def validate_dataset(root: str | Path, task: TaskConfig) -> DatasetSummary:
         bad = ~np.isfinite(arr)
         if bad.any():
             row = int(np.argwhere(bad)[0][0])
-            raise _fail(root, f"{name} has NaN/Inf (episode {int(e[row])}, frame {int(fi[row])})",
-                        "re-run collect; check the simulator or robot for the faulty joint")
+            raise _fail(
+                root,
+                f"{name} has NaN/Inf (episode {int(e[row])}, frame {int(fi[row])})",
+                "re-run collect; check the simulator or robot for the faulty joint",
+            )
     for ep, n in sorted(lengths.items()):
         rows = e == ep
         got = np.sort(fi[rows])
         if len(got) != n or not np.array_equal(got, np.arange(n)):
             missing = sorted(set(range(n)) - set(got.tolist()))[:3]
-            raise _fail(root, f"episode {ep} has {len(got)} of {n} frames (missing e.g. {missing})", RECOLLECT)
+            raise _fail(
+                root, f"episode {ep} has {len(got)} of {n} frames (missing e.g. {missing})", RECOLLECT
+            )
         order = np.argsort(fi[rows])
         drift = np.abs(ts[rows][order] - np.arange(n) / task.record_fps)
         if drift.max() > TIMESTAMP_TOLERANCE_S + 1e-6:
-            raise _fail(root, f"episode {ep} timestamps are not frame_index / {task.record_fps} fps "
-                        f"(off by {drift.max():.4f} s)", "set task.record_fps to match or re-run collect")
+            raise _fail(
+                root,
+                f"episode {ep} timestamps are not frame_index / {task.record_fps} fps "
+                f"(off by {drift.max():.4f} s)",
+                "set task.record_fps to match or re-run collect",
+            )
     if len(e) != int(info["total_frames"]):
         raise _fail(root, f"data holds {len(e)} frames, info.json says {info['total_frames']}", RECOLLECT)
     if use_videos:
         _check_videos(root, info, task, ep_files)
     else:
         _check_images(root, data_files, task)
-    return DatasetSummary(root=root, fps=int(info["fps"]), episode_lengths=lengths, cameras=list(task.cameras),
-                          states=s, actions=a, episode_of_frame=e, use_videos=use_videos)
+    return DatasetSummary(
+        root=root,
+        fps=int(info["fps"]),
+        episode_lengths=lengths,
+        cameras=list(task.cameras),
+        states=s,
+        actions=a,
+        episode_of_frame=e,
+        use_videos=use_videos,
+    )
 
 
 def _matrix(table: Any, key: str, dim: int, root: Path, f: Path) -> np.ndarray:
@@ -187,8 +220,12 @@ def _matrix(table: Any, key: str, dim: int, root: Path, f: Path) -> np.ndarray:
     except ValueError as exc:
         raise _fail(root, f"{f.relative_to(root)}: '{key}' rows have ragged lengths", RECOLLECT) from exc
     if arr.ndim != 2 or arr.shape[1] != dim:
-        raise _fail(root, f"{f.relative_to(root)}: '{key}' rows have {arr.shape[1:] or 'no'} values, "
-                    f"the task expects {dim}", "collect with the same task config")
+        raise _fail(
+            root,
+            f"{f.relative_to(root)}: '{key}' rows have {arr.shape[1:] or 'no'} values, "
+            f"the task expects {dim}",
+            "collect with the same task config",
+        )
     return arr
 
 
@@ -205,14 +242,24 @@ def _check_images(root: Path, data_files: list[Path], task: TaskConfig) -> None:
             for i in (0, len(col) - 1):
                 item = col[i].as_py()
                 try:
-                    img = Image.open(io.BytesIO(item["bytes"])) if item.get("bytes") else Image.open(root / item["path"])
+                    img = (
+                        Image.open(io.BytesIO(item["bytes"]))
+                        if item.get("bytes")
+                        else Image.open(root / item["path"])
+                    )
                     size = img.size
                     img.load()
                 except (OSError, ValueError, TypeError, KeyError) as exc:
-                    raise _fail(root, f"{f.relative_to(root)}: image '{key}' row {i} does not decode", RECOLLECT) from exc
+                    raise _fail(
+                        root, f"{f.relative_to(root)}: image '{key}' row {i} does not decode", RECOLLECT
+                    ) from exc
                 if size != (task.image_width_px, task.image_height_px):
-                    raise _fail(root, f"image '{key}' is {size[0]}x{size[1]}, the task expects "
-                                f"{task.image_width_px}x{task.image_height_px}", "collect with the same task config")
+                    raise _fail(
+                        root,
+                        f"image '{key}' is {size[0]}x{size[1]}, the task expects "
+                        f"{task.image_width_px}x{task.image_height_px}",
+                        "collect with the same task config",
+                    )
 
 
 def _check_videos(root: Path, info: dict[str, Any], task: TaskConfig, ep_files: list[Path]) -> None:
@@ -244,11 +291,18 @@ def _check_videos(root: Path, info: dict[str, Any], task: TaskConfig, ep_files: 
             except (av.error.FFmpegError, OSError, ValueError, IndexError) as exc:
                 raise _fail(root, f"{f.relative_to(root)} is corrupt or truncated", RECOLLECT) from exc
             if packets < frames:
-                raise _fail(root, f"{f.relative_to(root)} is corrupt or truncated ({packets} of {frames} frames)",
-                            RECOLLECT)
+                raise _fail(
+                    root,
+                    f"{f.relative_to(root)} is corrupt or truncated ({packets} of {frames} frames)",
+                    RECOLLECT,
+                )
             if (w, h) != (task.image_width_px, task.image_height_px):
-                raise _fail(root, f"video '{key}' is {w}x{h}, the task expects "
-                            f"{task.image_width_px}x{task.image_height_px}", "collect with the same task config")
+                raise _fail(
+                    root,
+                    f"video '{key}' is {w}x{h}, the task expects "
+                    f"{task.image_width_px}x{task.image_height_px}",
+                    "collect with the same task config",
+                )
 
 
 def split_episodes(episodes: list[int], cfg: DatasetConfig, seed: int) -> tuple[list[int], list[int]]:
@@ -265,18 +319,27 @@ def split_episodes(episodes: list[int], cfg: DatasetConfig, seed: int) -> tuple[
 
 def dimension_stats(x: np.ndarray) -> dict[str, Any]:
     """Per-dimension min, max, mean, std (population) of ``x [frames, dim]``."""
-    return {"min": x.min(0).tolist(), "max": x.max(0).tolist(), "mean": x.mean(0).tolist(),
-            "std": x.std(0).tolist(), "count": int(len(x))}
+    return {
+        "min": x.min(0).tolist(),
+        "max": x.max(0).tolist(),
+        "mean": x.mean(0).tolist(),
+        "std": x.std(0).tolist(),
+        "count": int(len(x)),
+    }
 
 
-def dataset_card(task: TaskConfig, summary: DatasetSummary, train: list[int], held: list[int],
-                 collect_info: dict[str, Any]) -> str:
+def dataset_card(
+    task: TaskConfig, summary: DatasetSummary, train: list[int], held: list[int], collect_info: dict[str, Any]
+) -> str:
     """A small markdown card describing the dataset."""
     attempts = collect_info.get("attempts", [])
     kept = [a for a in attempts if a.get("episode_index") is not None]
     n_success = sum(1 for a in kept if a.get("success"))
-    filt = "failed expert episodes kept (collect.keep_failed)" if collect_info.get("keep_failed") else (
-        "successful expert episodes only (gym-aloha reward reached its maximum)")
+    filt = (
+        "failed expert episodes kept (collect.keep_failed)"
+        if collect_info.get("keep_failed")
+        else ("successful expert episodes only (gym-aloha reward reached its maximum)")
+    )
     render = collect_info.get("render", {})
     lines = [
         f"# Dataset card: {task.name}",
@@ -296,17 +359,22 @@ def dataset_card(task: TaskConfig, summary: DatasetSummary, train: list[int], he
         f"| success filter | {filt} |",
     ]
     if attempts:
-        lines.append(f"| expert attempts | {len(attempts)} ({sum(1 for a in attempts if a.get('success'))} "
-                     f"succeeded; {n_success} of the {len(kept)} kept episodes are successes) |")
+        lines.append(
+            f"| expert attempts | {len(attempts)} ({sum(1 for a in attempts if a.get('success'))} "
+            f"succeeded; {n_success} of the {len(kept)} kept episodes are successes) |"
+        )
     if render:
-        lines.append(f"| render | shadows {render.get('shadows')}, multisample {render.get('multisample')}, "
-                     f"shadow map {render.get('shadow_size_px')} px |")
+        lines.append(
+            f"| render | shadows {render.get('shadows')}, multisample {render.get('multisample')}, "
+            f"shadow map {render.get('shadow_size_px')} px |"
+        )
     lines += ["", f"Train episodes: {train}", "", f"Held-out episodes: {held}", ""]
     return "\n".join(lines)
 
 
-def open_dataset(root: str | Path, episodes: list[int] | None = None, task: TaskConfig | None = None,
-                 **kwargs: Any) -> Any:
+def open_dataset(
+    root: str | Path, episodes: list[int] | None = None, task: TaskConfig | None = None, **kwargs: Any
+) -> Any:
     """Open the LeRobotDataset at ``root`` (LeRobot's own class), optionally only ``episodes``.
 
     Args:
@@ -323,13 +391,16 @@ def open_dataset(root: str | Path, episodes: list[int] | None = None, task: Task
         n = int(info["total_episodes"])
         bad = [e for e in episodes if not 0 <= int(e) < n]
         if bad:
-            raise _fail(root, f"episode {bad[0]} not in the dataset (0..{n - 1})", "use split.json's episodes")
+            raise _fail(
+                root, f"episode {bad[0]} not in the dataset (0..{n - 1})", "use split.json's episodes"
+            )
     require("lerobot", "opening the LeRobotDataset")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     repo_id = kwargs.pop("repo_id", f"edgeflow/{root.name}")
-    return LeRobotDataset(repo_id, root=root, episodes=None if episodes is None else [int(e) for e in episodes],
-                          **kwargs)
+    return LeRobotDataset(
+        repo_id, root=root, episodes=None if episodes is None else [int(e) for e in episodes], **kwargs
+    )
 
 
 def dataset_stage(cfg: DatasetStageConfig, args: argparse.Namespace | None = None) -> Path:
@@ -341,23 +412,51 @@ def dataset_stage(cfg: DatasetStageConfig, args: argparse.Namespace | None = Non
         summary = validate_dataset(root, cfg.task)
         train, held = split_episodes(list(summary.episode_lengths), cfg.dataset, cfg.base.seed)
         in_train = np.isin(summary.episode_of_frame, train)
-        stats = {STATE_KEY: dimension_stats(summary.states[in_train]),
-                 ACTION_KEY: dimension_stats(summary.actions[in_train])}
+        stats = {
+            STATE_KEY: dimension_stats(summary.states[in_train]),
+            ACTION_KEY: dimension_stats(summary.actions[in_train]),
+        }
         attempts_path = collect_dir / "attempts.json"
         collect_info = read_json(attempts_path) if attempts_path.is_file() else {}
-        write_json(ctx.out_dir / SPLIT_FILE, {"train_episodes": train, "heldout_episodes": held,
-                                              "seed": cfg.base.seed, "heldout_fraction": cfg.dataset.heldout_fraction})
+        write_json(
+            ctx.out_dir / SPLIT_FILE,
+            {
+                "train_episodes": train,
+                "heldout_episodes": held,
+                "seed": cfg.base.seed,
+                "heldout_fraction": cfg.dataset.heldout_fraction,
+            },
+        )
         write_json(ctx.out_dir / STATS_FILE, stats)
-        (ctx.out_dir / CARD_FILE).write_text(dataset_card(cfg.task, summary, train, held, collect_info),
-                                             encoding="utf-8")
+        (ctx.out_dir / CARD_FILE).write_text(
+            dataset_card(cfg.task, summary, train, held, collect_info), encoding="utf-8"
+        )
         ctx.tracker.set_tags({"task": cfg.task.name})
-        ctx.tracker.log_metrics({STAGE: {
-            "episodes": len(summary.episode_lengths), "frames": summary.frames,
-            "train_episodes": len(train), "heldout_episodes": len(held),
-            "train_frames": int(in_train.sum()), "heldout_frames": int((~in_train).sum()),
-        }})
-        log.info("dataset: %d episodes (%d train, %d held out), %d frames", len(summary.episode_lengths),
-                 len(train), len(held), summary.frames)
+        ctx.tracker.log_metrics(
+            {
+                STAGE: {
+                    "episodes": len(summary.episode_lengths),
+                    "frames": summary.frames,
+                    "train_episodes": len(train),
+                    "heldout_episodes": len(held),
+                    "train_frames": int(in_train.sum()),
+                    "heldout_frames": int((~in_train).sum()),
+                }
+            }
+        )
+        log.info(
+            "dataset: %d episodes (%d train, %d held out), %d frames",
+            len(summary.episode_lengths),
+            len(train),
+            len(held),
+            summary.frames,
+        )
 
-    return run_stage(STAGE, cfg, body, out_dir=cfg.paths.stage_dir(STAGE), inputs={"dataset": root},
-                     experiment=cfg.base.experiment)
+    return run_stage(
+        STAGE,
+        cfg,
+        body,
+        out_dir=cfg.paths.stage_dir(STAGE),
+        inputs={"dataset": root},
+        experiment=cfg.base.experiment,
+    )

@@ -26,8 +26,16 @@ def joint_names(task: TaskConfig, dim: int) -> list[str]:
 def dataset_features(task: TaskConfig, use_videos: bool) -> dict[str, dict[str, Any]]:
     """The ``features`` argument of ``LeRobotDataset.create`` for ``task``."""
     features: dict[str, dict[str, Any]] = {
-        STATE_KEY: {"dtype": "float32", "shape": (task.state_dim,), "names": joint_names(task, task.state_dim)},
-        ACTION_KEY: {"dtype": "float32", "shape": (task.action_dim,), "names": joint_names(task, task.action_dim)},
+        STATE_KEY: {
+            "dtype": "float32",
+            "shape": (task.state_dim,),
+            "names": joint_names(task, task.state_dim),
+        },
+        ACTION_KEY: {
+            "dtype": "float32",
+            "shape": (task.action_dim,),
+            "names": joint_names(task, task.action_dim),
+        },
     }
     for key in task.image_keys:
         features[key] = {

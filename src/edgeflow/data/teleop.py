@@ -37,8 +37,10 @@ class HardwareMissingError(EdgeflowError):
 def _extra(cfg: CollectStageConfig, key: str) -> str:
     value = cfg.task.extra.get(key, "")
     if not value:
-        raise ConfigError(f"task.extra.{key}: missing; set it in conf/task/{cfg.task.name}.yaml or with "
-                          f"-S task.extra.{key}=…")
+        raise ConfigError(
+            f"task.extra.{key}: missing; set it in conf/task/{cfg.task.name}.yaml or with "
+            f"-S task.extra.{key}=…"
+        )
     return value
 
 
@@ -60,21 +62,33 @@ def build_record_config(cfg: CollectStageConfig, root: Path) -> Any:
 
     task = cfg.task
     cameras = {
-        cam: OpenCVCameraConfig(index_or_path=Path(dev), fps=task.record_fps, width=task.image_width_px,
-                                height=task.image_height_px)
+        cam: OpenCVCameraConfig(
+            index_or_path=Path(dev),
+            fps=task.record_fps,
+            width=task.image_width_px,
+            height=task.image_height_px,
+        )
         for cam, dev in camera_devices(cfg).items()
     }
     robot = BiSOFollowerConfig(
-        id="edgeflow", left_arm_config=SOFollowerConfig(port=_extra(cfg, "left_follower_port")),
-        right_arm_config=SOFollowerConfig(port=_extra(cfg, "right_follower_port")), cameras=cameras,
+        id="edgeflow",
+        left_arm_config=SOFollowerConfig(port=_extra(cfg, "left_follower_port")),
+        right_arm_config=SOFollowerConfig(port=_extra(cfg, "right_follower_port")),
+        cameras=cameras,
     )
     teleop = BiSOLeaderConfig(
-        id="edgeflow", left_arm_config=SOLeaderConfig(port=_extra(cfg, "left_leader_port")),
+        id="edgeflow",
+        left_arm_config=SOLeaderConfig(port=_extra(cfg, "left_leader_port")),
         right_arm_config=SOLeaderConfig(port=_extra(cfg, "right_leader_port")),
     )
     dataset = DatasetRecordConfig(
-        repo_id=f"edgeflow/{task.name}", single_task=task.description, root=root, fps=task.record_fps,
-        episode_time_s=task.episode_length_s, num_episodes=cfg.collect.episodes, video=cfg.collect.use_videos,
+        repo_id=f"edgeflow/{task.name}",
+        single_task=task.description,
+        root=root,
+        fps=task.record_fps,
+        episode_time_s=task.episode_length_s,
+        num_episodes=cfg.collect.episodes,
+        video=cfg.collect.use_videos,
         push_to_hub=False,
     )
     return RecordConfig(robot=robot, dataset=dataset, teleop=teleop, play_sounds=False)
@@ -85,12 +99,16 @@ def check_hardware(cfg: CollectStageConfig) -> None:
     for key in PORT_KEYS:
         port = _extra(cfg, key)
         if not Path(port).exists():
-            raise HardwareMissingError(f"task.extra.{key}={port}: no such serial port; connect the SO-101 arm "
-                                       f"or set -S task.extra.{key}=<port> (lerobot-find-port lists them)")
+            raise HardwareMissingError(
+                f"task.extra.{key}={port}: no such serial port; connect the SO-101 arm "
+                f"or set -S task.extra.{key}=<port> (lerobot-find-port lists them)"
+            )
     for cam, dev in camera_devices(cfg).items():
         if not Path(dev).exists():
-            raise HardwareMissingError(f"task.extra.{cam}_camera={dev}: no such camera device; plug it in or set "
-                                       f"-S task.extra.{cam}_camera=<device> (lerobot-find-cameras lists them)")
+            raise HardwareMissingError(
+                f"task.extra.{cam}_camera={dev}: no such camera device; plug it in or set "
+                f"-S task.extra.{cam}_camera=<device> (lerobot-find-cameras lists them)"
+            )
 
 
 def collect_teleop(cfg: CollectStageConfig, out_dir: Path) -> dict[str, Any]:
@@ -103,5 +121,9 @@ def collect_teleop(cfg: CollectStageConfig, out_dir: Path) -> dict[str, Any]:
     dataset = record(record_cfg)
     elapsed = time.perf_counter() - t0
     frames = int(dataset.meta.total_frames)
-    return {"episodes": int(dataset.meta.total_episodes), "frames": frames, "duration_s": elapsed,
-            "frames_per_s": frames / elapsed if elapsed else 0.0}
+    return {
+        "episodes": int(dataset.meta.total_episodes),
+        "frames": frames,
+        "duration_s": elapsed,
+        "frames_per_s": frames / elapsed if elapsed else 0.0,
+    }

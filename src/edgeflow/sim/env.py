@@ -50,15 +50,19 @@ def control_substeps(physics: Any) -> int:
 class CameraRenderer:
     """Renders named cameras of a MuJoCo model at one size and quality (offscreen, one GL context)."""
 
-    def __init__(self, physics: Any, cameras: list[str], height_px: int, width_px: int, render: RenderConfig) -> None:
+    def __init__(
+        self, physics: Any, cameras: list[str], height_px: int, width_px: int, render: RenderConfig
+    ) -> None:
         import mujoco
 
         model = physics.model.ptr
         known = [model.camera(i).name for i in range(model.ncam)]
         missing = [c for c in cameras if c not in known]
         if missing:
-            raise ConfigError(f"task.cameras: camera '{missing[0]}' is not in the simulator's model; "
-                              f"available: {', '.join(known)}")
+            raise ConfigError(
+                f"task.cameras: camera '{missing[0]}' is not in the simulator's model; "
+                f"available: {', '.join(known)}"
+            )
         # The offscreen buffer and shadow map are sized when the GL context is made: set them first.
         model.vis.quality.offsamples = render.offscreen_samples
         model.vis.quality.shadowsize = render.shadow_size_px
@@ -87,20 +91,28 @@ def validate_sim_task(task: TaskConfig, physics: Any = None) -> SimTaskSpec:
     """Check that ``task`` is one the simulator can run (robot, env id, dimensions, rates, cameras);
     a one-line ConfigError otherwise. Loads the model (no GL context) to check the camera names."""
     if task.robot != "sim_aloha":
-        raise ConfigError(f"task.robot={task.robot!r} has no simulator; use a sim task (task=sim_transfer_cube)")
+        raise ConfigError(
+            f"task.robot={task.robot!r} has no simulator; use a sim task (task=sim_transfer_cube)"
+        )
     spec = sim_task_spec(task.env_id)
     if task.state_dim != ALOHA_STATE_DIM or task.action_dim != ALOHA_STATE_DIM:
-        raise ConfigError(f"task.state_dim/action_dim: the ALOHA sim has {ALOHA_STATE_DIM} joints, "
-                          f"got {task.state_dim}/{task.action_dim}; set both to {ALOHA_STATE_DIM}")
+        raise ConfigError(
+            f"task.state_dim/action_dim: the ALOHA sim has {ALOHA_STATE_DIM} joints, "
+            f"got {task.state_dim}/{task.action_dim}; set both to {ALOHA_STATE_DIM}"
+        )
     if task.sim_fps != round(1 / ALOHA_CONTROL_DT_S):
-        raise ConfigError(f"task.sim_fps: the ALOHA sim controls at {round(1 / ALOHA_CONTROL_DT_S)} Hz, "
-                          f"got {task.sim_fps}; set task.sim_fps=50")
+        raise ConfigError(
+            f"task.sim_fps: the ALOHA sim controls at {round(1 / ALOHA_CONTROL_DT_S)} Hz, "
+            f"got {task.sim_fps}; set task.sim_fps=50"
+        )
     model = (physics or load_physics(spec.joint_xml)).model.ptr
     known = [model.camera(i).name for i in range(model.ncam)]
     missing = [c for c in task.cameras if c not in known]
     if missing:
-        raise ConfigError(f"task.cameras: camera '{missing[0]}' is not in the simulator's model; "
-                          f"available: {', '.join(known)}")
+        raise ConfigError(
+            f"task.cameras: camera '{missing[0]}' is not in the simulator's model; "
+            f"available: {', '.join(known)}"
+        )
     return spec
 
 
@@ -128,7 +140,9 @@ class SimEnv:
         self.n_substeps = control_substeps(self.physics)
         self.control_steps_per_frame = task.sim_fps // task.record_fps
         self.max_steps = task.episode_frames
-        self._renderer = CameraRenderer(self.physics, task.cameras, task.image_height_px, task.image_width_px, render)
+        self._renderer = CameraRenderer(
+            self.physics, task.cameras, task.image_height_px, task.image_width_px, render
+        )
         self._initial_pose: np.ndarray | None = None
         self._steps = 0
         self._reward_max = 0.0
@@ -140,7 +154,9 @@ class SimEnv:
         else at gym-aloha's own pose for ``seed`` (``sample_box_pose`` / ``sample_insertion_pose``)."""
         from gym_aloha.constants import START_ARM_POSE
 
-        pose = self.spec.sample_pose(seed) if object_pose is None else np.asarray(object_pose, dtype=np.float64)
+        pose = (
+            self.spec.sample_pose(seed) if object_pose is None else np.asarray(object_pose, dtype=np.float64)
+        )
         if pose.shape != (self.spec.object_pose_dim,):
             raise ValueError(f"object_pose must have shape ({self.spec.object_pose_dim},), got {pose.shape}")
         physics = self.physics

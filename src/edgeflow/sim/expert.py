@@ -37,12 +37,14 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of two wxyz quaternions."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return np.array([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ])
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
 
 
 def axis_angle_quat(axis: tuple[float, float, float], degrees: float) -> np.ndarray:
@@ -54,11 +56,13 @@ def axis_angle_quat(axis: tuple[float, float, float], degrees: float) -> np.ndar
 def quat_to_mat(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a (not necessarily unit) wxyz quaternion."""
     w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _wp(t: float, xyz: np.ndarray, quat: np.ndarray, gripper: float) -> Waypoint:
@@ -89,23 +93,23 @@ def plan_transfer_cube(scene: Scene) -> tuple[list[Waypoint], list[Waypoint]]:
     meet = np.array([0.0, 0.5, 0.25])
     held = meet - [0, 0, CUBE_GRASP_DZ_M]  # where the cube hangs when the right grasp point is at meet
     left = [
-        _wp(0, left0[:3], left0[3:], 0),                           # rest
-        _wp(100, meet + [-0.1, 0, 0], meet_left, 1),               # approach the meeting point, open
-        _wp(260, held, meet_left, 1),                              # move onto the cube
-        _wp(310, held, meet_left, 0),                              # close
-        _wp(360, held + [-0.1, 0, 0], meet_left, 0),               # pull the cube away
-        _wp(400, held + [-0.1, 0, 0], meet_left, 0),               # hold
+        _wp(0, left0[:3], left0[3:], 0),  # rest
+        _wp(100, meet + [-0.1, 0, 0], meet_left, 1),  # approach the meeting point, open
+        _wp(260, held, meet_left, 1),  # move onto the cube
+        _wp(310, held, meet_left, 0),  # close
+        _wp(360, held + [-0.1, 0, 0], meet_left, 0),  # pull the cube away
+        _wp(400, held + [-0.1, 0, 0], meet_left, 0),  # hold
     ]
     right = [
-        _wp(0, right0[:3], right0[3:], 0),                         # rest
-        _wp(90, cube + [0, 0, 0.08], pick, 1),                     # hover above the cube, open
-        _wp(130, cube + [0, 0, CUBE_GRASP_DZ_M], pick, 1),         # descend around it
-        _wp(170, cube + [0, 0, CUBE_GRASP_DZ_M], pick, 0),         # close
-        _wp(200, meet + [0.05, 0, 0], pick, 0),                    # carry towards the meeting point
-        _wp(220, meet, pick, 0),                                   # arrive
-        _wp(310, meet, pick, 1),                                   # open (the left arm holds it now)
-        _wp(360, meet + [0.1, 0, 0.05], pick, 1),                  # retreat
-        _wp(400, meet + [0.1, 0, 0.05], pick, 1),                  # hold
+        _wp(0, right0[:3], right0[3:], 0),  # rest
+        _wp(90, cube + [0, 0, 0.08], pick, 1),  # hover above the cube, open
+        _wp(130, cube + [0, 0, CUBE_GRASP_DZ_M], pick, 1),  # descend around it
+        _wp(170, cube + [0, 0, CUBE_GRASP_DZ_M], pick, 0),  # close
+        _wp(200, meet + [0.05, 0, 0], pick, 0),  # carry towards the meeting point
+        _wp(220, meet, pick, 0),  # arrive
+        _wp(310, meet, pick, 1),  # open (the left arm holds it now)
+        _wp(360, meet + [0.1, 0, 0.05], pick, 1),  # retreat
+        _wp(400, meet + [0.1, 0, 0.05], pick, 1),  # hold
     ]
     return left, right
 
@@ -126,19 +130,19 @@ def plan_insertion(scene: Scene) -> tuple[list[Waypoint], list[Waypoint]]:
     left_meet = meet + [0, 0, socket_hang]
     left = [
         _wp(0, left0[:3], left0[3:], 0),
-        _wp(120, socket_grasp + [0, 0, 0.08], pick_left, 1),       # hover above the socket
-        _wp(170, socket_grasp, pick_left, 1),                      # descend around it
-        _wp(220, socket_grasp, pick_left, 0),                      # close
-        _wp(285, left_meet + [-0.12, 0, 0], pick_left, 0),         # bring it to the meeting point
-        _wp(340, left_meet + [-INSERT_GAP_M, 0, 0], pick_left, 0), # push towards the peg
+        _wp(120, socket_grasp + [0, 0, 0.08], pick_left, 1),  # hover above the socket
+        _wp(170, socket_grasp, pick_left, 1),  # descend around it
+        _wp(220, socket_grasp, pick_left, 0),  # close
+        _wp(285, left_meet + [-0.12, 0, 0], pick_left, 0),  # bring it to the meeting point
+        _wp(340, left_meet + [-INSERT_GAP_M, 0, 0], pick_left, 0),  # push towards the peg
         _wp(400, left_meet + [-INSERT_GAP_M, 0, 0], pick_left, 0),
     ]
     right = [
         _wp(0, right0[:3], right0[3:], 0),
-        _wp(120, peg_grasp + [0, 0, 0.08], pick_right, 1),         # hover above the peg
-        _wp(170, peg_grasp, pick_right, 1),                        # descend around it
-        _wp(220, peg_grasp, pick_right, 0),                        # close
-        _wp(285, right_meet + [0.12, 0, 0], pick_right, 0),        # bring it to the meeting point
+        _wp(120, peg_grasp + [0, 0, 0.08], pick_right, 1),  # hover above the peg
+        _wp(170, peg_grasp, pick_right, 1),  # descend around it
+        _wp(220, peg_grasp, pick_right, 0),  # close
+        _wp(285, right_meet + [0.12, 0, 0], pick_right, 0),  # bring it to the meeting point
         _wp(340, right_meet + [INSERT_GAP_M, 0, 0], pick_right, 0),  # insert
         _wp(400, right_meet + [INSERT_GAP_M, 0, 0], pick_right, 0),
     ]
@@ -186,11 +190,17 @@ def _arms(physics) -> tuple[_Arm, _Arm]:
     model, data = physics.model.ptr, physics.data.ptr
     arms = []
     for i, side in enumerate(("left", "right")):
-        weld = next(j for j in range(model.neq) if model.eq_type[j] == mujoco.mjtEq.mjEQ_WELD
-                    and model.eq_obj2id[j] == model.body(f"vx300s_{side}/gripper_link").id)
+        weld = next(
+            j
+            for j in range(model.neq)
+            if model.eq_type[j] == mujoco.mjtEq.mjEQ_WELD
+            and model.eq_obj2id[j] == model.body(f"vx300s_{side}/gripper_link").id
+        )
         rel_pos, rel_quat = model.eq_data[weld, 3:6].copy(), model.eq_data[weld, 6:10].copy()
         g = model.body(f"vx300s_{side}/gripper_link").id
-        pads = [data.geom_xpos[model.geom(f"vx300s_{side}/10_{f}_gripper_finger").id] for f in ("left", "right")]
+        pads = [
+            data.geom_xpos[model.geom(f"vx300s_{side}/10_{f}_gripper_finger").id] for f in ("left", "right")
+        ]
         r_g = data.xmat[g].reshape(3, 3)
         pad_in_gripper = r_g.T @ (np.mean(pads, axis=0) - data.xpos[g])
         pad_in_gripper[1] = 0.0  # centred between the fingers whatever their opening
@@ -206,10 +216,15 @@ def _resting_centres(physics, n_objects: int) -> np.ndarray:
     out = []
     for k in range(n_objects):
         qadr = 16 + 7 * k
-        body = next(b for b in range(model.nbody)
-                    if model.body_jntnum[b] and model.jnt_qposadr[model.body_jntadr[b]] == qadr)
-        lows = [model.geom_pos[gi][2] - model.geom_size[gi][2]
-                for gi in range(model.body_geomadr[body], model.body_geomadr[body] + model.body_geomnum[body])]
+        body = next(
+            b
+            for b in range(model.nbody)
+            if model.body_jntnum[b] and model.jnt_qposadr[model.body_jntadr[b]] == qadr
+        )
+        lows = [
+            model.geom_pos[gi][2] - model.geom_size[gi][2]
+            for gi in range(model.body_geomadr[body], model.body_geomadr[body] + model.body_geomnum[body])
+        ]
         xyz = np.array(physics.data.qpos[qadr : qadr + 3])
         xyz[2] = TABLE_TOP_Z_M - min(lows)
         out.append(xyz)
@@ -239,7 +254,9 @@ def stiffen_mocap_welds(physics) -> None:
             model.eq_solimp[j, :3] = WELD_SOLIMP
 
 
-def rollout_end_effector(spec: SimTaskSpec, object_pose: np.ndarray, n_steps: int) -> tuple[np.ndarray, float]:
+def rollout_end_effector(
+    spec: SimTaskSpec, object_pose: np.ndarray, n_steps: int
+) -> tuple[np.ndarray, float]:
     """Roll the plan out open loop in the end-effector model for ``n_steps`` 50 Hz control steps.
 
     Returns the joint trajectory ``[n_steps + 1, 14]`` (state before each step and after the last;
@@ -256,9 +273,11 @@ def rollout_end_effector(spec: SimTaskSpec, object_pose: np.ndarray, n_steps: in
             task.initialize_robots(physics)
             physics.data.qpos[16 : 16 + object_pose.size] = object_pose
         # Read the scene at step 0 and plan; the plan's waypoints are grasp points → mocap targets.
-        scene = Scene(left0=np.concatenate([physics.data.mocap_pos[0], physics.data.mocap_quat[0]]),
-                      right0=np.concatenate([physics.data.mocap_pos[1], physics.data.mocap_quat[1]]),
-                      objects=_resting_centres(physics, spec.n_objects))
+        scene = Scene(
+            left0=np.concatenate([physics.data.mocap_pos[0], physics.data.mocap_quat[0]]),
+            right0=np.concatenate([physics.data.mocap_pos[1], physics.data.mocap_quat[1]]),
+            objects=_resting_centres(physics, spec.n_objects),
+        )
         left_arm, right_arm = _arms(physics)
         left, right = PLANNERS[spec.name](scene)
         left = left[:1] + [left_arm.mocap_for(w) for w in left[1:]]  # the rest pose is a mocap pose
@@ -312,7 +331,9 @@ class ExpertEpisode:
         return len(self.actions)
 
 
-def scripted_episode(task: TaskConfig, render: RenderConfig, seed: int, *, env: SimEnv | None = None) -> ExpertEpisode:
+def scripted_episode(
+    task: TaskConfig, render: RenderConfig, seed: int, *, env: SimEnv | None = None
+) -> ExpertEpisode:
     """Plan, roll out and replay one expert demonstration for ``seed``.
 
     Args:
@@ -334,8 +355,10 @@ def scripted_episode(task: TaskConfig, render: RenderConfig, seed: int, *, env: 
         actions = joint_traj[np.arange(frames) * k + (k - 1)].astype(np.float32)
         obs = env.reset(object_pose=pose)
         states = np.empty((frames, task.state_dim), dtype=np.float32)
-        images = {cam: np.empty((frames, task.image_height_px, task.image_width_px, 3), dtype=np.uint8)
-                  for cam in task.cameras}
+        images = {
+            cam: np.empty((frames, task.image_height_px, task.image_width_px, 3), dtype=np.uint8)
+            for cam in task.cameras
+        }
         info: dict = {"is_success": False, "reward_max": 0.0}
         for f in range(frames):
             states[f] = obs[STATE_KEY]
@@ -343,9 +366,16 @@ def scripted_episode(task: TaskConfig, render: RenderConfig, seed: int, *, env: 
                 images[cam][f] = obs[IMAGE_PREFIX + cam]
             obs, _, _, _, info = env.step(actions[f])
         log.debug("seed %d: plan reward %.0f, replay reward %.0f", seed, plan_best, info["reward_max"])
-        return ExpertEpisode(seed=seed, object_pose=pose, states=states, actions=actions, images=images,
-                             success=bool(info["is_success"]), reward_max=float(info["reward_max"]),
-                             plan_reward_max=plan_best)
+        return ExpertEpisode(
+            seed=seed,
+            object_pose=pose,
+            states=states,
+            actions=actions,
+            images=images,
+            success=bool(info["is_success"]),
+            reward_max=float(info["reward_max"]),
+            plan_reward_max=plan_best,
+        )
     finally:
         if own:
             env.close()

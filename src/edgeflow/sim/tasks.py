@@ -58,16 +58,24 @@ SIM_TASKS: dict[str, SimTaskSpec] = {
     spec.env_id: spec
     for spec in (
         SimTaskSpec(
-            env_id="gym_aloha/AlohaTransferCube-v0", name="transfer_cube",
-            joint_xml="bimanual_viperx_transfer_cube.xml", ee_xml="bimanual_viperx_end_effector_transfer_cube.xml",
-            n_objects=1, sample_pose=_box_pose,
-            joint_task_class="TransferCubeTask", ee_task_class="TransferCubeEndEffectorTask",
+            env_id="gym_aloha/AlohaTransferCube-v0",
+            name="transfer_cube",
+            joint_xml="bimanual_viperx_transfer_cube.xml",
+            ee_xml="bimanual_viperx_end_effector_transfer_cube.xml",
+            n_objects=1,
+            sample_pose=_box_pose,
+            joint_task_class="TransferCubeTask",
+            ee_task_class="TransferCubeEndEffectorTask",
         ),
         SimTaskSpec(
-            env_id="gym_aloha/AlohaInsertion-v0", name="insertion",
-            joint_xml="bimanual_viperx_insertion.xml", ee_xml="bimanual_viperx_end_effector_insertion.xml",
-            n_objects=2, sample_pose=_insertion_pose,
-            joint_task_class="InsertionTask", ee_task_class="InsertionEndEffectorTask",
+            env_id="gym_aloha/AlohaInsertion-v0",
+            name="insertion",
+            joint_xml="bimanual_viperx_insertion.xml",
+            ee_xml="bimanual_viperx_end_effector_insertion.xml",
+            n_objects=2,
+            sample_pose=_insertion_pose,
+            joint_task_class="InsertionTask",
+            ee_task_class="InsertionEndEffectorTask",
         ),
     )
 }
@@ -78,4 +86,6 @@ def sim_task_spec(env_id: str) -> SimTaskSpec:
     try:
         return SIM_TASKS[env_id]
     except KeyError:
-        raise ConfigError(f"task.env_id: unknown simulator task '{env_id}'; known: {', '.join(SIM_TASKS)}") from None
+        raise ConfigError(
+            f"task.env_id: unknown simulator task '{env_id}'; known: {', '.join(SIM_TASKS)}"
+        ) from None
