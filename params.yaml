@@ -80,6 +80,7 @@ device:
   host_key_checking: 'yes'
   connect_timeout_s: 10
   keepalive_s: 10
+  multiplex: true
   workdir: edgeflow
   python: python3
   venv: venv
@@ -125,6 +126,7 @@ train:
   num_workers: 0
   torch_threads: 0
   checkpoints_dir: artifacts/train/checkpoints
+  max_wall_s: 0
 select:
   policies:
   - act
@@ -196,6 +198,7 @@ benchmark:
   min_iters: 10
   repeats: 3
   threads: 0
+  with_fp32_engine: true
   peak:
     sizes:
     - 256
@@ -210,7 +213,8 @@ feasibility:
   - 25
   - 50
   - 100
-  execution: pipelined
+  execution: blocking
+  budget_fraction: 0.7
   max_miss_fraction: 0.01
   precision: int8
   n_action_steps: null

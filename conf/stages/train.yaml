@@ -16,3 +16,5 @@ train:
   torch_threads: 0
   # Resumable checkpoints live outside the stage's DVC out (DVC deletes outs before it runs a stage).
   checkpoints_dir: ${paths.artifacts}/train/checkpoints
+  # Stop at this much training wall time (s) with a checkpoint and a complete output (0 = no limit).
+  max_wall_s: 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -164,3 +165,30 @@ def test_act_config_maps_to_lerobot_names():
 
     lr_cfg = ACTConfig(**kw)
     assert (lr_cfg.chunk_size, lr_cfg.n_action_steps, lr_cfg.get_optimizer_preset().lr) == (4, 2, 1e-5)
+
+
+def test_max_wall_s_stops_early_with_a_complete_output_and_says_so(smoke_project: Path, tmp_path: Path):
+    """A fixed-length GPU lease: train.max_wall_s ends training at the step reached, with a checkpoint,
+    a loadable pretrained_model and train.json saying it stopped before the budget."""
+    import argparse
+
+    from edgeflow.core.config import load_stage_config
+    from edgeflow.training.config import TrainStageConfig
+    from edgeflow.training.stage import train_stage
+
+    params = yaml.safe_load((smoke_project / "params.yaml").read_text())
+    params["train"] = {**params["train"], "max_wall_s": 1e-6, "checkpoints_dir": str(tmp_path / "ckpt")}
+    params["paths"] = {**params["paths"], "artifacts": str(smoke_project / "artifacts")}
+    out_root = tmp_path / "art"
+    shutil.copytree(smoke_project / "artifacts" / "collect", out_root / "collect")
+    shutil.copytree(smoke_project / "artifacts" / "dataset", out_root / "dataset")
+    params["paths"]["artifacts"] = str(out_root)
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    cfg = load_stage_config(TrainStageConfig, path)
+    train_stage(cfg, argparse.Namespace(policy="act", params=str(path)))
+    summary = json.loads((out_root / "train" / "act" / "train.json").read_text())
+    assert summary["steps"] == 1 and summary["budget_steps"] == params["policy"]["act"]["steps"] > 1
+    assert summary["stopped_early"] is True
+    assert (out_root / "train" / "act" / "pretrained_model" / "model.safetensors").is_file()
+    assert list((tmp_path / "ckpt" / "act").glob("*/last.json")), "the stop must leave a resumable checkpoint"

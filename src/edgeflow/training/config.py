@@ -238,12 +238,18 @@ class TrainConfig:
     torch_threads: int = 0
     # Folder for resumable checkpoints, outside the stage's DVC out (DVC deletes outs before a run).
     checkpoints_dir: str = "artifacts/train/checkpoints"
+    # Stop after this much training wall time in seconds, before policy.<name>.steps if need be, with a
+    # checkpoint and a complete output at the step reached (0 = no limit). For fixed-length GPU leases:
+    # train.json records the step reached and stopped_early; a rerun with more time resumes from it.
+    max_wall_s: float = 0.0
 
     def __post_init__(self) -> None:
         require_positive(checkpoint_every_steps=self.checkpoint_every_steps, log_every_steps=self.log_every_steps,
                          keep_checkpoints=self.keep_checkpoints)
         if self.num_workers < 0 or self.torch_threads < 0:
             raise ValueError("num_workers and torch_threads must be >= 0")
+        if self.max_wall_s < 0:
+            raise ValueError(f"max_wall_s must be >= 0 (0 = no limit), got {self.max_wall_s}")
         if not self.checkpoints_dir:
             raise ValueError("checkpoints_dir must name a folder")
 

@@ -257,7 +257,11 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
             window_n += 1
             bar.update(1)
             bar.set_postfix(loss=f"{loss_v:.4f}", refresh=False)
-            if step % train_cfg.log_every_steps == 0 or step == total:
+            out_of_time = train_cfg.max_wall_s > 0 and time.perf_counter() - run_t0 >= train_cfg.max_wall_s
+            if out_of_time and step < total:
+                log.warning("%s: train.max_wall_s=%.0f reached at step %d of %d; stopping with a checkpoint",
+                            policy_cfg.name, train_cfg.max_wall_s, step, total)
+            if step % train_cfg.log_every_steps == 0 or step == total or out_of_time:
                 dt = time.perf_counter() - window_t0
                 row = {
                     "step": step, "loss": window_loss / window_n, "lr": float(parts.optimizer.param_groups[0]["lr"]),
@@ -270,7 +274,7 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
                     log_metrics({f"train.{k}": v for k, v in row.items() if k != "step"}, step)
                 window_loss, window_grad, window_n = 0.0, 0.0, 0
                 window_t0 = time.perf_counter()
-            if step % train_cfg.checkpoint_every_steps == 0 or step == total:
+            if step % train_cfg.checkpoint_every_steps == 0 or step == total or out_of_time:
                 t_pause = time.perf_counter()
                 last_ckpt = save_checkpoint(run_dir, step, parts, history, policy_cfg.batch_size,
                                             train_cfg.keep_checkpoints)
@@ -278,6 +282,8 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
                 window_t0 += paused  # checkpoint I/O is not step time
                 run_t0 += paused
                 ckpt_s += paused
+            if out_of_time:
+                break
     finally:
         bar.close()
     wall = time.perf_counter() - run_t0

@@ -57,6 +57,7 @@ def train_body(cfg: TrainRunConfig, ctx: StageContext) -> None:
     final_loss = result.history[-1]["loss"] if result.history else float("nan")
     summary = {
         "policy": cfg.policy.name, "device": result.device, "steps": result.step,
+        "budget_steps": cfg.policy.steps, "stopped_early": result.step < cfg.policy.steps,
         "resumed_from_step": result.resumed_from_step, "final_loss": final_loss,
         "steps_per_s": result.steps_per_s, "samples_per_s": result.samples_per_s,
         "train_wall_s": result.train_wall_s, "n_parameters": result.n_parameters,
