@@ -16,6 +16,8 @@ host_key_checking: "yes"
 connect_timeout_s: 10
 # Seconds between SSH keepalives (3 missed = connection dropped, then retried).
 keepalive_s: 10
+# Share one SSH connection (OpenSSH ControlMaster, 60 s persist) between the steps of a run.
+multiplex: true
 # Work folder on the device (relative: to the login's home): store/, runs/, wheels/, the venv.
 workdir: edgeflow
 # Python the device venv is made with (JetPack 6: /usr/bin/python3 is 3.10, with TensorRT's bindings).

@@ -11,6 +11,7 @@ ssh_options: []
 host_key_checking: "yes"
 connect_timeout_s: 10
 keepalive_s: 10
+multiplex: true
 workdir: edgeflow
 python: python3
 venv: venv

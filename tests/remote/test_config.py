@@ -104,6 +104,8 @@ def test_ssh_failures_are_sorted_into_fatal_and_transient():
         "Connection to 127.0.0.1 closed by remote host.\n",
         "client_loop: send disconnect: Broken pipe\n",
         "kex_exchange_identification: read: Connection reset by peer\n",
+        # The shared master connection going down under a running command.
+        "Master refused session request: Permission denied\nConnection to 127.0.0.1 closed by remote host.\n",
         "",
     ):
         assert isinstance(classify_ssh_failure("j", transient), TransientSshError)

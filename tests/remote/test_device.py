@@ -113,6 +113,9 @@ def test_setup_needs_a_wheelhouse_or_online(device_params, tmp_path):
 
 
 def test_unknown_host_key_is_refused(device_params, sshd, tmp_path):
+    data = yaml.safe_load(device_params.read_text())
+    data["device"]["multiplex"] = False  # a master connection made earlier was verified already
+    device_params.write_text(yaml.safe_dump(data))
     saved = sshd.known_hosts.read_text()
     sshd.known_hosts.write_text("")
     try:

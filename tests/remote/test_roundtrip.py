@@ -107,7 +107,8 @@ def test_corrupted_remote_output_is_caught_and_the_old_output_kept(make_echo_pro
 
 
 def test_changed_host_key_is_refused(make_echo_project, sshd, tmp_path):
-    proj = make_echo_project()
+    # No shared master connection: it would have been verified against the old key already.
+    proj = make_echo_project(multiplex=False)
     # known_hosts trusts a different key than the one the server presents (a reinstalled device,
     # or a man in the middle).
     from edgeflow.remote.testing import keygen

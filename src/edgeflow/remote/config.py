@@ -46,6 +46,8 @@ class DeviceConfig:
     connect_timeout_s: int = 10
     # Seconds between SSH keepalives; a connection silent for 3 of them counts as dropped.
     keepalive_s: int = 10
+    # Share one SSH connection between the steps of a run (OpenSSH ControlMaster); off: one per step.
+    multiplex: bool = True
     # Work folder on the device (relative: to the remote login's home); holds store/, runs/, the venv.
     workdir: str = "edgeflow"
     # Python the device venv is created with (JetPack 6: python3 is 3.10 with TensorRT bindings).

@@ -10,9 +10,11 @@ Everything else (user, port, key, ProxyJump) comes from the user's ssh config fo
 from __future__ import annotations
 
 import logging
+import os
 import shlex
 import shutil
 import subprocess
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -53,7 +55,9 @@ _FATAL = (
     ("Host key verification failed", "host_key_unknown"),
     ("No ED25519 host key is known", "host_key_unknown"),
     ("host key is known for", "host_key_unknown"),
-    ("Permission denied", "auth"),
+    # "user@host: Permission denied (publickey)." — not the master's "refused session request:
+    # Permission denied", which only means the shared connection is going down (transient).
+    ("Permission denied (", "auth"),
     ("Too many authentication failures", "auth"),
     ("Could not resolve hostname", "resolve"),
     ("Bad configuration option", "config"),
@@ -109,6 +113,7 @@ class SshClient:
         if not self.ssh:
             raise DeviceError("the OpenSSH client (`ssh`) is not installed: apt-get install openssh-client")
         self.retries_used = 0
+        self._master_checked = False
 
     def base_argv(self) -> list[str]:
         """``ssh`` and its options, up to and including the destination."""
@@ -136,11 +141,57 @@ class SshClient:
             f"ServerAliveInterval={d.keepalive_s}",
             "-o",
             "ServerAliveCountMax=3",
-            "-T",
-            "--",
-            d.host,
         ]
-        return argv
+        if self.control_path:
+            # Reuse the master connection when it is up; without it ssh connects directly.
+            argv += ["-o", "ControlMaster=no", "-o", f"ControlPath={self.control_path}"]
+        return [*argv, "-T", "--", d.host]
+
+    @property
+    def control_path(self) -> str | None:
+        """The master connection's socket (``device.multiplex``), in a private per-user folder."""
+        if not self.device.multiplex:
+            return None
+        folder = Path(tempfile.gettempdir()) / f"edgeflow-ssh-{os.getuid()}"
+        folder.mkdir(mode=0o700, exist_ok=True)
+        return str(folder / "%C")
+
+    def ensure_master(self) -> None:
+        """Start the shared master connection if it is not running (``device.multiplex``).
+
+        Started on its own with its stdio on /dev/null (``ssh -M -N -f``), so no command's pipes are
+        held open by it; it exits ``ControlPersist`` seconds after its last use. If it cannot start,
+        commands simply connect directly and report their own error.
+        """
+        if not self.control_path or self._master_checked:
+            return
+        check = [*self.base_argv()[:-3], "-O", "check", "--", self.device.host]
+        if subprocess.run(check, stdin=subprocess.DEVNULL, capture_output=True).returncode == 0:
+            self._master_checked = True
+            return
+        start = [
+            *self.base_argv()[:-3],
+            "-o",
+            "ControlMaster=yes",
+            "-o",
+            "ControlPersist=60",
+            "-M",
+            "-N",
+            "-f",
+            "--",
+            self.device.host,
+        ]
+        # Options given first win: drop the ControlMaster=no of base_argv for this one.
+        i = start.index("ControlMaster=no")
+        del start[i - 1 : i + 1]
+        subprocess.run(
+            start,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            timeout=self.device.connect_timeout_s * 3,
+        )
+        self._master_checked = True
 
     def command(self, remote_argv: list[str]) -> list[str]:
         """The full local argv running ``remote_argv`` on the device, each word shell-quoted."""
@@ -178,8 +229,10 @@ class SshClient:
         d = self.device
         for attempt in range(d.retries + 1):
             try:
+                self.ensure_master()
                 return fn(attempt)
             except TransientSshError as exc:
+                self._master_checked = False  # the master went down with the connection: restart it
                 if attempt == d.retries:
                     raise DeviceUnreachable(
                         f"{what}: the connection to device '{d.host}' failed {attempt + 1} times (last: {exc}); "
