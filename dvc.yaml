@@ -112,6 +112,7 @@ stages:
       precision: [fp32, fp16, int8]
     cmd: python stages/build_engine.py ${item.precision}
     deps:
+      - src/edgeflow/remote
       - stages/build_engine.py
       - src/edgeflow/core
       - src/edgeflow/engines
@@ -121,6 +122,7 @@ stages:
       - base
       - paths
       - build_engine
+      - device
     outs:
       - artifacts/build-engine/${item.precision}
   camera-bench:
@@ -129,6 +131,7 @@ stages:
       backend: [legacy, gstreamer]
     cmd: python stages/camera_bench.py ${item.backend}
     deps:
+      - src/edgeflow/remote
       - stages/camera_bench.py
       - src/edgeflow/core
       - src/edgeflow/sensing
@@ -137,6 +140,7 @@ stages:
       - paths
       - camera
       - camera_bench
+      - device
     outs:
       - artifacts/camera-bench/${item.backend}
   fidelity-golden:
@@ -162,6 +166,7 @@ stages:
       precision: [fp32, fp16, int8]
     cmd: python stages/fidelity.py ${item.precision}
     deps:
+      - src/edgeflow/remote
       - stages/fidelity.py
       - src/edgeflow/core
       - src/edgeflow/bench
@@ -172,6 +177,7 @@ stages:
       - base
       - paths
       - fidelity
+      - device
     outs:
       - artifacts/fidelity/${item.precision}
   benchmark:
@@ -179,6 +185,7 @@ stages:
       precision: [fp32, fp16, int8]
     cmd: python stages/benchmark.py ${item.precision}
     deps:
+      - src/edgeflow/remote
       - stages/benchmark.py
       - src/edgeflow/core
       - src/edgeflow/bench
@@ -192,6 +199,7 @@ stages:
       - base
       - paths
       - benchmark
+      - device
     outs:
       - artifacts/benchmark/${item.precision}
   feasibility:
@@ -214,6 +222,7 @@ stages:
     # states, which separate matrix items could not do (see edgeflow.control.trials).
     cmd: python stages/eval.py
     deps:
+      - src/edgeflow/remote
       - stages/eval.py
       - src/edgeflow/core
       - src/edgeflow/control
@@ -233,6 +242,7 @@ stages:
       - task
       - control
       - eval
+      - device
     outs:
       - artifacts/eval
   report:

@@ -10,6 +10,7 @@ from typing import Literal
 
 from edgeflow.core.config import require_positive, validate_choice
 from edgeflow.core.sections import BaseConfig, PathsConfig
+from edgeflow.remote.config import DeviceConfig
 
 PrecisionName = Literal["fp32", "fp16", "int8"]
 PRECISIONS: tuple[str, ...] = ("fp32", "fp16", "int8")
@@ -141,6 +142,8 @@ class FidelityStageConfig:
     paths: PathsConfig
     # Tolerance, threads.
     fidelity: FidelitySectionConfig
+    # Where device-bound work runs (local, or a Jetson over SSH): switching it reruns the stage.
+    device: DeviceConfig
 
 
 @dataclass(frozen=True)
@@ -151,6 +154,8 @@ class BenchmarkStageConfig:
     paths: PathsConfig
     # The timing protocol.
     benchmark: BenchmarkSectionConfig
+    # Where device-bound work runs (local, or a Jetson over SSH): switching it reruns the stage.
+    device: DeviceConfig
 
 
 @dataclass(frozen=True)

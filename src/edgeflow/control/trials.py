@@ -54,6 +54,7 @@ from edgeflow.core.config import require_positive
 from edgeflow.core.errors import ConfigError, EdgeflowError
 from edgeflow.core.sections import BaseConfig, PathsConfig, TaskConfig
 from edgeflow.evaluation.stats import wilson_interval
+from edgeflow.remote.config import DeviceConfig
 from edgeflow.sim.config import RenderConfig
 
 log = logging.getLogger(__name__)
@@ -132,6 +133,8 @@ class EvalStageConfig:
     control: ControlConfig
     # Conditions, trials, schedule, videos.
     eval: EvalConfig
+    # Where device-bound work runs (local, or a Jetson over SSH): switching it reruns the stage.
+    device: DeviceConfig
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ _PROVIDERS: dict[str, str] = {
     "cv2": "pip install 'edgeflow[device]'",
     "gym_aloha": "pip install 'edgeflow[sim]'",
     "mujoco": "pip install 'edgeflow[sim]'",
-    "gi": "apt-get install python3-gi gir1.2-gstreamer-1.0 (or pip install PyGObject)",
+    "gi": "pip install 'edgeflow[sensing]' (and apt-get install gir1.2-gstreamer-1.0)",
     "tensorrt": "install TensorRT (JetPack 6 ships it for Python 3.10)",
     "matplotlib": "pip install 'edgeflow[host]'",
 }

@@ -23,6 +23,7 @@ from edgeflow.core.registry import Registry
 from edgeflow.core.sections import BaseConfig, PathsConfig
 from edgeflow.engines.manifest import ENGINE_MANIFEST, SCHEMA_VERSION
 from edgeflow.engines.memory import MemorySampler
+from edgeflow.remote.config import DeviceConfig
 
 log = logging.getLogger(__name__)
 
@@ -103,6 +104,8 @@ class BuildEngineStageConfig:
     paths: PathsConfig
     # This stage's settings.
     build_engine: BuildEngineConfig
+    # Where device-bound work runs (local, or a Jetson over SSH): switching it reruns the stage.
+    device: DeviceConfig
 
 
 def _calibration(calib_dir: Path | None, export: dict[str, Any], int8: Int8Config) -> dict[str, Any]:

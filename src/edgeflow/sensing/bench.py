@@ -42,6 +42,7 @@ import numpy as np
 from edgeflow.core.config import require_positive, validate_choice
 from edgeflow.core.errors import EdgeflowError
 from edgeflow.core.sections import BaseConfig, PathsConfig
+from edgeflow.remote.config import DeviceConfig
 from edgeflow.sensing.camera import CameraError, CameraStatus, ThreadedCamera
 from edgeflow.sensing.config import CameraConfig
 from edgeflow.sensing.monitor import ResourceSampler, summarize_samples
@@ -118,6 +119,8 @@ class CameraBenchStageConfig:
     camera: CameraConfig
     # The workload.
     camera_bench: CameraBenchConfig
+    # Where device-bound work runs (local, or a Jetson over SSH): switching it reruns the stage.
+    device: DeviceConfig
 
 
 # ------------------------------------------------------------------------------------ statistics
