@@ -174,7 +174,8 @@ def collect_sim(cfg: CollectStageConfig, out_dir: Path) -> dict[str, Any]:
     features = dataset_features(task, c.use_videos)
     root = out_dir / DATASET_DIR
     # Videos are encoded as frames arrive (LeRobot's streaming encoder), not via temporary PNGs:
-    # measured ~1.7x less wall time per episode on this CPU.
+    # measured ~1.7x less wall time per episode on this CPU. That encoder drops frames when its
+    # queue is full (it is made for live cameras); a queue of a whole episode never fills.
     dataset = LeRobotDataset.create(
         repo_id=f"edgeflow/{task.name}",
         root=root,
@@ -183,6 +184,7 @@ def collect_sim(cfg: CollectStageConfig, out_dir: Path) -> dict[str, Any]:
         robot_type=task.robot,
         use_videos=c.use_videos,
         streaming_encoding=c.use_videos,
+        encoder_queue_maxsize=task.episode_frames + 1,
     )
     records: list[dict[str, Any]] = []
     kept = successes = 0
