@@ -217,6 +217,10 @@ def collect_sim(cfg: CollectStageConfig, out_dir: Path) -> dict[str, Any]:
         bar.close()
         shutil.rmtree(scratch, ignore_errors=True)
     elapsed = time.perf_counter() - t0
+    if kept:  # never publish a dataset the dataset stage would refuse (e.g. frames lost in encoding)
+        from edgeflow.data.dataset import validate_dataset
+
+        validate_dataset(root, task)
     write_json(
         out_dir / ATTEMPTS_FILE,
         {"attempts": records, "render": to_dict(c.render), "keep_failed": c.keep_failed},
