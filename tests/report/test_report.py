@@ -245,12 +245,12 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
     )
     assert int4["TensorRT INT4 weight-only (W4A16, AWQ via ModelOpt)"]["outcome"] == "not checkable here"
     assert int4["build-engine accepts precision int4"]["outcome"] == "no"
-    # From the fp32 engine's layers.json (conftest: 96 MatMul, 49 + 1 Gemm, 20 Conv).
+    # From the fp16 engine's layers.json (conftest: 96 MatMul, 49 + 1 Gemm, 20 Conv).
     cov = int4["layers of the exported policy INT4 weight-only would cover"]
     assert (
         "MatMul nodes" in cov["evidence"]
         and "): 96;" in cov["evidence"]
-        and "Conv 20, Gemm 50" in cov["evidence"]
+        and "Conv 20, Gemm 50 (of 166 layers in build-engine@fp16's" in cov["evidence"]
     )
 
 

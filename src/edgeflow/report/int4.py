@@ -7,8 +7,8 @@ Every row is a probe that ran (or a statement of why it could not run here), nev
   with constant weights into ``MatMulNBits``, and does this ORT build run that node, and how far is
   the result from FP32?
 - Which of the exported graph's layers INT4 weight-only could touch: ``MatMulNBits`` replaces
-  ``MatMul`` with a constant weight (and ``Gather``); ``Conv`` and ``Gemm`` stay as they are, so a
-  ResNet backbone is not covered. Read from the fp32 engine's per-layer report when it ran.
+  ``MatMul`` with a constant weight; ``Conv`` and ``Gemm`` stay as they are, so a ResNet backbone is
+  not covered. Read from an engine's per-layer report (the fp16 one first: same ops as the export).
 - TensorRT: INT4 weight-only (block-quantized, W4A16, AWQ through NVIDIA ModelOpt) needs TensorRT 10
   and, per ModelOpt's support matrix, an Ampere or newer GPU (Jetson Orin is Ampere, sm_87). Checked
   only where TensorRT and ModelOpt import; here that is reported as not checkable.
@@ -125,39 +125,42 @@ def probe_ort_matmulnbits(k: int = 128, n: int = 64, block_size: int = 32, seed:
     return probes
 
 
-def _op_counts(outs: PipelineOutputs) -> dict[str, int] | None:
-    """Op type → count of the fp32 engine's graph, from its per-layer report."""
+def _op_counts(outs: PipelineOutputs) -> tuple[str, dict[str, int]] | None:
+    """(engine, op type → count) of the graph closest to the export: the fp16 engine's (a float16
+    copy of the exported graph), else int8's Q/DQ graph, else fp32's (ORT-optimized: MatMuls fused)."""
     engines = outs.items("build-engine")
-    o = next((engines[k] for k in engines if k == "fp32" or k.endswith("fp32")), None)
-    layers = o.json.get("layers.json") if o else None
-    rows = lookup(layers, "layers", "nodes") if isinstance(layers, Mapping) else layers
-    if not isinstance(rows, list):
-        return None
-    counts: dict[str, int] = {}
-    for r in rows:
-        if isinstance(r, Mapping):
-            op = str(r.get("op_type") or r.get("op") or r.get("type") or "?")
-            counts[op] = counts.get(op, 0) + 1
-    return counts or None
+    for prec in ("fp16", "int8", "fp32"):
+        o = next((engines[k] for k in engines if k == prec or k.endswith(prec)), None)
+        layers = o.json.get("layers.json") if o else None
+        rows = lookup(layers, "layers", "nodes") if isinstance(layers, Mapping) else layers
+        if not isinstance(rows, list) or not rows:
+            continue
+        counts: dict[str, int] = {}
+        for r in rows:
+            if isinstance(r, Mapping):
+                op = str(r.get("op_type") or r.get("op") or r.get("type") or "?")
+                counts[op] = counts.get(op, 0) + 1
+        return o.name, counts
+    return None
 
 
 def probe_graph_coverage(outs: PipelineOutputs) -> Probe:
-    counts = _op_counts(outs)
-    if counts is None:
+    found = _op_counts(outs)
+    capability = "layers of the exported policy INT4 weight-only would cover"
+    if found is None:
         return Probe(
-            "layers of the exported policy INT4 weight-only would cover",
-            "not checkable here",
-            "needs build-engine@fp32's layers.json with per-node op types",
+            capability, "not checkable here", "needs a build-engine layers.json with per-node op types"
         )
+    name, counts = found
     covered = counts.get("MatMul", 0)
-    not_cov = {k: v for k, v in counts.items() if k in ("Conv", "Gemm")}
-    detail = ", ".join(f"{k} {v}" for k, v in sorted(not_cov.items()))
+    weighted = {k: v for k, v in counts.items() if k in ("Conv", "FusedConv", "Gemm", "FusedMatMul")}
+    detail = ", ".join(f"{k} {v}" for k, v in sorted(weighted.items()))
     return Probe(
-        "layers of the exported policy INT4 weight-only would cover",
+        capability,
         "partly" if covered else "no",
         f"MatMul nodes (MatMulNBits replaces those whose weight is a constant; attention's activation × "
-        f"activation MatMuls stay): {covered}; not covered by MatMulNBits: {detail or 'none'} "
-        f"(of {sum(counts.values())} layers in build-engine@fp32's layers.json)",
+        f"activation MatMuls stay): {covered}; weight-bearing layers it does not cover: {detail or 'none'} "
+        f"(of {sum(counts.values())} layers in {name}'s layers.json)",
     )
 
 

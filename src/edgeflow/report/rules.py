@@ -65,8 +65,8 @@ def _camera_value(o: StageOutput, key: str, scale: float = 1.0) -> float | None:
 
 def choose_sensing(outs: PipelineOutputs, cfg: ReportConfig) -> Choice:
     rule = (
-        f"fewest dropped frames; within {cfg.camera_cpu_tolerance_pct:g} pp of it, lowest peak single-core CPU, then lowest peak "
-        "all-core CPU"
+        f"fewest dropped frames; within {cfg.camera_cpu_tolerance_pct:g} pp of the lowest, lowest peak single-core "
+        "CPU, then lowest peak all-core CPU, then lowest capture-process CPU"
     )
     cams = outs.items("camera-bench")
     if len(cams) < 2:
@@ -77,19 +77,31 @@ def choose_sensing(outs: PipelineOutputs, cfg: ReportConfig) -> Choice:
         drops = _camera_value(o, "drop_rate_pct")
         single = _camera_value(o, "cpu_single_core_pct.peak")
         allc = _camera_value(o, "cpu_all_core_pct.peak")
-        stats[name] = (drops if drops is not None else 0.0, single, allc)
+        proc = _camera_value(o, "process_cpu_pct.mean")
+        stats[name] = (drops if drops is not None else 0.0, single, allc, proc)
     if any(s[1] is None for s in stats.values()):
         return Choice("sensing", None, rule, "peak single-core CPU not measured for every backend")
     best_drop = min(s[0] for s in stats.values())
     pool = [n for n, s in stats.items() if s[0] <= best_drop + 1e-9]
     lowest = min(stats[n][1] for n in pool)
     pool = [n for n in pool if stats[n][1] <= lowest + cfg.camera_cpu_tolerance_pct]
-    pick = min(pool, key=lambda n: (stats[n][1], stats[n][2] if stats[n][2] is not None else 0.0))
+
+    def key(n: str) -> tuple[float, float, float]:
+        s = stats[n]
+        return s[1], s[2] if s[2] is not None else 0.0, s[3] if s[3] is not None else 0.0
+
+    pick = min(pool, key=key)
     basis = "; ".join(
         f"{n}: drops {s[0]:.2f} %, peak single-core {s[1]:.3g} %, peak all-core "
-        f"{'—' if s[2] is None else f'{s[2]:.3g}'} %"
+        f"{'—' if s[2] is None else f'{s[2]:.3g}'} %, capture process {'—' if s[3] is None else f'{s[3]:.3g}'} %"
         for n, s in stats.items()
     )
+    if sum(1 for n in pool if key(n) == key(pick)) > 1:
+        basis += " — a tie on every criterion: the measurement does not separate the backends"
+    if all(s[1] >= 99.5 for s in stats.values()):
+        basis += (
+            " (peak single-core CPU saturated at 100 % for both: the machine was loaded during the bench)"
+        )
     return Choice("sensing", pick, rule, basis, src=cams[pick])
 
 

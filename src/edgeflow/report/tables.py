@@ -626,8 +626,9 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
     order = ("vision_backbone", "transformer_encoder", "transformer_decoder", "heads", "denoiser", "other")
     for name, c in sorted(comps.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)):
         r = (run or {}).get("components", {}).get(name, {})
-        q = r.get("int8", c.get("int8")) if run else c.get("int8")
-        share = 100 * q / c["layers"] if q is not None and c.get("layers") else None
+        # Share of the layers that run INT8, counted in the graph that runs (ORT's fusions merge layers).
+        q, n = (r.get("int8"), r.get("layers")) if run else (c.get("int8"), c.get("layers"))
+        share = 100 * q / n if q is not None and n else None
         t.add(
             name,
             num(c.get("layers"), "{:.0f}", o),
