@@ -613,7 +613,16 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
     t = Table(
         "layers",
         "Layer-level INT8 outcome",
-        ["component", "layers", "INT8 (graph)", "INT8 (as run)", "FP16", "FP32", "share INT8", "seed"],
+        [
+            "component",
+            "layers (graph)",
+            "INT8 (graph)",
+            "INT8 (as run)",
+            "FP16",
+            "FP32",
+            "share INT8 (as run)",
+            "seed",
+        ],
     )
     if o is None or "layers.json" not in o.json:
         t.missing.append("build-engine@int8")
@@ -644,7 +653,7 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
     if sentence:
         t.add(
             "all transformer layers",
-            num(tf_n, "{:.0f}", o),
+            num(graph.get("transformer_layers"), "{:.0f}", o),
             num(graph.get("transformer_int8_layers"), "{:.0f}", o),
             num(run.get("transformer_int8_layers") if run else None, "{:.0f}", o),
             num(final.get("transformer_fp16_layers"), "{:.0f}", o),
@@ -657,6 +666,7 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
             f"{seed.LAYERS['transformer_total']} transformer layers accepted INT8; ResNet18 backbone quantized."
         )
     t.notes.append(
+        "Share INT8 counts the graph that runs (ORT's fusions merge layers, so its totals are smaller). "
         f"Source: {rep.get('source', '?')}. Graph: a compute node is INT8 when its activation inputs come "
         "from DequantizeLinear; as run: only integer kernels (QLinear*, MatMulInteger, QGemm …) in the "
         "graph ONNX Runtime executes after its optimizations"
