@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import logging
 
+from edgeflow.core.entry import bench_subparsers
+
 log = logging.getLogger(__name__)
 
 
@@ -66,11 +68,7 @@ def run(args: argparse.Namespace) -> int:
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Add ``inference`` under the ``bench`` verb (edgeflow.data.bench's dispatcher, which runs it in
     ``bench all``; created here when absent)."""
-    bench = sub.choices.get("bench")
-    if bench is None:
-        bench = sub.add_parser("bench", help="benchmarks (JSON out)")
-        bench.add_subparsers(dest="bench_name", metavar="NAME", required=True)
-    bsub = next(a for a in bench._actions if isinstance(a, argparse._SubParsersAction))
+    bsub = bench_subparsers(sub)
     q = bsub.add_parser("inference", help="PyTorch eager vs ORT fp32/fp16/int8 on the paper-size ACT")
     add_arguments(q)
     q.set_defaults(func=run)

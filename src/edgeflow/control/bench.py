@@ -32,6 +32,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from edgeflow.core.entry import bench_subparsers
+
 log = logging.getLogger(__name__)
 
 MODES = ("chunk", "ensemble")
@@ -266,11 +268,7 @@ def run(args: argparse.Namespace) -> int:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Add ``control`` under an existing ``bench`` verb, or create ``bench``."""
-    bench = sub.choices.get("bench")
-    if bench is None:
-        bench = sub.add_parser("bench", help="benchmarks (JSON out)")
-        bench.add_subparsers(dest="bench_name", metavar="NAME", required=True)
-    bsub = next(a for a in bench._actions if isinstance(a, argparse._SubParsersAction))
+    bsub = bench_subparsers(sub)
     p = bsub.add_parser(
         "control", help="control-loop rate, overruns and inference time per precision and mode"
     )

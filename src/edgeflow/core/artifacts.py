@@ -162,13 +162,15 @@ def stage_output(
             "host": host_info(),
         }
         write_json(tmp / MANIFEST, manifest)
-        _swap_into_place(tmp, out_dir)
+        swap_into_place(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 
-def _swap_into_place(tmp: Path, out_dir: Path) -> None:
+def swap_into_place(tmp: Path, out_dir: Path, note: str = "") -> None:
+    """Rename a complete folder ``tmp`` to ``out_dir`` (the old one, if any, goes aside first and is
+    removed after): readers see the old output or the new one, never a mix."""
     old = None
     if out_dir.exists():
         old = out_dir.parent / f"{_tmp_prefix(out_dir)}old-{os.getpid()}"
@@ -176,7 +178,7 @@ def _swap_into_place(tmp: Path, out_dir: Path) -> None:
     os.replace(tmp, out_dir)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
-    log.info("wrote %s", out_dir)
+    log.info("wrote %s%s", out_dir, f" ({note})" if note else "")
 
 
 def verify_manifest(out_dir: str | os.PathLike[str]) -> list[str]:

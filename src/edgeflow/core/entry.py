@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import logging
 import sys
 from collections.abc import Callable
@@ -25,3 +26,16 @@ def run_main(fn: Callable[[], int | None], prog: str = "edgeflow") -> None:
         print(f"{prog}: interrupted", file=sys.stderr)
         sys.exit(130)
     sys.exit(code or 0)
+
+
+BENCH_DESCRIPTION = "``edgeflow bench NAME``: benchmarks, each writing one JSON file (``<out>/<name>.json``)."
+
+
+def bench_subparsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """The sub-command table of the ``edgeflow bench`` verb, created on first use: each area adds its
+    own benchmark to it from its ``add_parser``."""
+    bench = sub.choices.get("bench")
+    if bench is None:
+        bench = sub.add_parser("bench", help="benchmarks (JSON out)", description=BENCH_DESCRIPTION)
+        bench.add_subparsers(dest="bench_name", metavar="NAME", required=True)
+    return next(a for a in bench._actions if isinstance(a, argparse._SubParsersAction))

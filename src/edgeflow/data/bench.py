@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from edgeflow.core.entry import bench_subparsers
 from edgeflow.core.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -41,15 +42,6 @@ BENCH_HELP: dict[str, str] = {
     "collect": "scripted-expert collect throughput at 3x480x640 and at the smoke size",
     "expert": "scripted-expert success rate over 50 seeded episodes, transfer cube and insertion",
 }
-
-
-def bench_subparsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
-    """The sub-command table of the ``bench`` verb (created when missing)."""
-    bench = sub.choices.get("bench")
-    if bench is None:
-        bench = sub.add_parser("bench", help="benchmarks (JSON out)", description=__doc__.splitlines()[0])
-        bench.add_subparsers(dest="bench_name", metavar="NAME", required=True)
-    return next(a for a in bench._actions if isinstance(a, argparse._SubParsersAction))
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

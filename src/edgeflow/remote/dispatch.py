@@ -34,7 +34,14 @@ from pathlib import Path
 from typing import Any
 
 import edgeflow
-from edgeflow.core.artifacts import MANIFEST, clean_stale_tmp, read_json, sha256_file, verify_manifest
+from edgeflow.core.artifacts import (
+    MANIFEST,
+    clean_stale_tmp,
+    read_json,
+    sha256_file,
+    swap_into_place,
+    verify_manifest,
+)
 from edgeflow.core.config import from_dict, read_params, to_dict
 from edgeflow.core.errors import ConfigError, DataError
 from edgeflow.remote.config import DeviceConfig
@@ -335,11 +342,4 @@ def _fetch_verified(
 
 def _promote(tmp: Path, out: Path) -> None:
     """Rename the verified staging folder into place (the old out, if any, goes aside first)."""
-    old = None
-    if out.exists():
-        old = out.parent / f".tmp-{out.name}-old-{os.getpid()}"
-        os.replace(out, old)
-    os.replace(tmp, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-    log.info("wrote %s (verified against the device's manifest)", out)
+    swap_into_place(tmp, out, note="verified against the device's manifest")

@@ -14,6 +14,8 @@ import dataclasses
 import logging
 from pathlib import Path
 
+from edgeflow.core.entry import bench_subparsers
+
 log = logging.getLogger(__name__)
 
 
@@ -89,11 +91,7 @@ def run(args: argparse.Namespace) -> int:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Add ``camera`` under an existing ``bench`` verb (another area's dispatcher), or create ``bench``."""
-    bench = sub.choices.get("bench")
-    if bench is None:
-        bench = sub.add_parser("bench", help="benchmarks (JSON out)")
-        bench.add_subparsers(dest="bench_name", metavar="NAME", required=True)
-    bsub = next(a for a in bench._actions if isinstance(a, argparse._SubParsersAction))
+    bsub = bench_subparsers(sub)
     p = bsub.add_parser("camera", help="legacy (OpenCV) vs GStreamer capture, 3 cameras at 640x480, 10 fps")
     add_arguments(p)
     p.set_defaults(func=run)
