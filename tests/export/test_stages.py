@@ -13,6 +13,7 @@ from edgeflow.core.sections import BaseConfig, PathsConfig
 from edgeflow.export.calibrate import CalibrateConfig, CalibrateStageConfig
 from edgeflow.export.frames import stratified_indices
 from edgeflow.export.stage import ExportOnnxConfig, ExportOnnxStageConfig, calibrate_stage, export_onnx_stage
+from edgeflow.remote.config import DeviceConfig
 
 pytestmark = pytest.mark.slow
 
@@ -50,7 +51,7 @@ def test_export_calibrate_build_on_real_observations(pipeline_artifacts, tmp_pat
     table = json.loads((cal / "calibration_table.json").read_text())
     assert "Entropy" in json.dumps(table)[:2000] or info["table"]["method"] == "entropy"
 
-    eng = build_engine_stage(BuildEngineStageConfig(base, paths, BuildEngineConfig()), argparse.Namespace(precision="int8"))
+    eng = build_engine_stage(BuildEngineStageConfig(base, paths, BuildEngineConfig(), DeviceConfig()), argparse.Namespace(precision="int8"))
     m = json.loads((eng / "engine.json").read_text())
     assert m["calibration_sha256"] == info["calib_set_sha256"] and m["calibration_method"] == "entropy"
     chunk = load_engine_policy(eng, threads=1).predict_chunk(

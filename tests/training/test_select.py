@@ -94,7 +94,8 @@ def test_select_stage_on_trained_smoke_policies(trained: Path, smoke_project: Pa
     from edgeflow.training import load_torch_policy
 
     net = load_torch_policy(trained / "train" / "act" / "pretrained_model").policy
-    everything = sum(t.numel() * 4 for t in [*net.parameters(), *net.buffers()] if t.is_floating_point())
-    vae = sum(p.numel() * 4 for n, p in net.named_parameters() if "vae_encoder" in n)
-    assert vae > 0 and sel["candidates"]["act"]["memory"]["weights_bytes"] == everything - vae
+    tensors = [*net.named_parameters(), *net.named_buffers()]
+    nbytes = {n: t.numel() * (4 if t.is_floating_point() else t.element_size()) for n, t in tensors}
+    vae = sum(b for n, b in nbytes.items() if "vae_encoder" in n)  # its parameters and its position buffer
+    assert vae > 0 and sel["candidates"]["act"]["memory"]["weights_bytes"] == sum(nbytes.values()) - vae
     assert json.loads((out / "metrics.json").read_text())["select"]["act"]["success_rate"] == 0.0
