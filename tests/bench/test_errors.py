@@ -6,7 +6,6 @@ import sys
 
 import pytest
 
-from tests.bench.test_pipeline import _drop_stdlib_shadows
 from tests.conftest import run_cmd
 
 
@@ -21,7 +20,6 @@ from tests.conftest import run_cmd
     ],
 )
 def test_missing_inputs_fail_with_one_line_and_write_nothing(project, argv, message):
-    _drop_stdlib_shadows(project)
     proc = run_cmd([sys.executable, *argv], cwd=project, check=False, env={"EDGEFLOW_TRACKING": "0"})
     assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if "error:" in ln]

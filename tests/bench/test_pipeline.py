@@ -41,24 +41,7 @@ def _minimal_pipeline(project: Path) -> None:
     # dvc exp show lists only the metrics files dvc.yaml declares.
     metrics = [m for m in full.get("metrics", []) if m.split("/")[1] in MINE]
     (project / "dvc.yaml").write_text(yaml.safe_dump({"stages": stages, "metrics": metrics}, sort_keys=False))
-    _drop_stdlib_shadows(project)
     shutil.copy(Path(__file__).with_name("upstream_standin.py"), project / "upstream_standin.py")
-
-
-def _drop_stdlib_shadows(project: Path) -> None:
-    """`python stages/x.py` puts stages/ first on sys.path, so a stage script named like a stdlib module
-    (stages/select.py) shadows it for every stage. Not this area's file: the minimal pipeline has no
-    such stage, so its copy is removed here (reported to its owner)."""
-    import sysconfig
-
-    stdlib = Path(sysconfig.get_paths()["stdlib"])
-    for script in (project / "stages").glob("*.py"):
-        if (
-            (stdlib / script.name).exists()
-            or script.stem in sys.builtin_module_names
-            or script.stem == "select"
-        ):
-            script.unlink()
 
 
 def _git(project: Path, *args: str) -> None:
