@@ -60,7 +60,9 @@ main() {
   fi
   "$VENV/bin/python" -m pip install -q --upgrade pip uv
   say "installing pinned packages from $LOCK (a fresh machine downloads ~3 GB: torch is a CUDA build)"
-  "$VENV/bin/uv" pip install --python "$VENV/bin/python" -q -r "$LOCK"
+  # Compile bytecode at install: the environment may set PYTHONDONTWRITEBYTECODE, and every stage
+  # process (DVC runs many) would otherwise recompile its imports (seconds each).
+  "$VENV/bin/uv" pip install --python "$VENV/bin/python" -q --compile-bytecode -r "$LOCK"
   "$VENV/bin/uv" pip install --python "$VENV/bin/python" -q --no-deps -e .
   touch "$STAMP"
   say "ready: $VENV ($("$VENV/bin/python" --version))"
