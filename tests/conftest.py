@@ -67,3 +67,24 @@ def run_cmd(args: list[str], cwd: Path, timeout: float = 600, check: bool = True
     if check and proc.returncode != 0:
         raise AssertionError(f"{args} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
     return proc
+
+
+def sim_task_config(**overrides):
+    """A small gym-aloha transfer-cube TaskConfig for tests; each area overrides what it needs."""
+    from edgeflow.core.sections import TaskConfig
+
+    fields = dict(
+        name="sim_transfer_cube",
+        robot="sim_aloha",
+        description="Transfer the cube.",
+        state_dim=14,
+        action_dim=14,
+        cameras=["top", "left_wrist", "right_wrist"],
+        image_height_px=24,
+        image_width_px=32,
+        record_fps=50,
+        episode_length_s=0.2,
+        env_id="gym_aloha/AlohaTransferCube-v0",
+    )
+    fields.update(overrides)
+    return TaskConfig(**fields)

@@ -18,27 +18,14 @@ from edgeflow.control.policies import build_mlp_policy_onnx, load_policy
 from edgeflow.control.robots.base import ActResult, RobotObservation
 from edgeflow.control.safety import SafetyFilter, limits_from_stats
 from edgeflow.core.sections import TaskConfig
+from tests.conftest import sim_task_config
 
 CHUNK = 20
 DIM = 14
 
 
 def small_task(**kw) -> TaskConfig:
-    base = dict(
-        name="sim_transfer_cube",
-        robot="sim_aloha",
-        description="transfer the cube",
-        state_dim=DIM,
-        action_dim=DIM,
-        cameras=["top", "left_wrist", "right_wrist"],
-        image_height_px=48,
-        image_width_px=64,
-        record_fps=50,
-        episode_length_s=2.0,
-        env_id="gym_aloha/AlohaTransferCube-v0",
-    )
-    base.update(kw)
-    return TaskConfig(**base)
+    return sim_task_config(**{"state_dim": DIM, "action_dim": DIM, "image_height_px": 48, "image_width_px": 64, "episode_length_s": 2.0, **kw})
 
 
 @pytest.fixture(scope="session")

@@ -11,24 +11,11 @@ from edgeflow.core.sections import BaseConfig, PathsConfig, TaskConfig
 from edgeflow.data.collect import collect_sim
 from edgeflow.data.config import CollectConfig, CollectStageConfig, DatasetConfig, DatasetStageConfig
 from edgeflow.sim import RenderConfig
+from tests.conftest import sim_task_config
 
 
 def tiny_task(**kw) -> TaskConfig:
-    base = dict(
-        name="sim_transfer_cube",
-        robot="sim_aloha",
-        description="Transfer the cube.",
-        state_dim=14,
-        action_dim=14,
-        cameras=["top", "left_wrist"],
-        image_height_px=24,
-        image_width_px=32,
-        record_fps=50,
-        episode_length_s=0.2,
-        env_id="gym_aloha/AlohaTransferCube-v0",
-    )
-    base.update(kw)
-    return TaskConfig(**base)
+    return sim_task_config(**{"cameras": ["top", "left_wrist"], **kw})
 
 
 def collect_cfg(

@@ -13,13 +13,12 @@ from edgeflow.core.errors import ConfigError
 from edgeflow.core.sections import TaskConfig
 from edgeflow.evaluation import evaluate_policy, wilson_interval
 from edgeflow.sim.config import RenderConfig
+from tests.conftest import sim_task_config
 
 
 def _task(**kw) -> TaskConfig:
-    base = dict(name="sim_transfer_cube", robot="sim_aloha", description="transfer", state_dim=14, action_dim=14,
-                cameras=["top"], image_height_px=32, image_width_px=48, record_fps=50, episode_length_s=0.4,
-                env_id="gym_aloha/AlohaTransferCube-v0")
-    return TaskConfig(**{**base, **kw})
+    return sim_task_config(**{"cameras": ["top"], "image_height_px": 32, "image_width_px": 48,
+                              "episode_length_s": 0.4, **kw})
 
 
 class HoldPolicy:

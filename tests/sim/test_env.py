@@ -11,26 +11,13 @@ from edgeflow.core.errors import ConfigError
 from edgeflow.core.policy import IMAGE_PREFIX, STATE_KEY
 from edgeflow.core.sections import TaskConfig
 from edgeflow.sim import RenderConfig, make_sim_env
+from tests.conftest import sim_task_config
 
 pytestmark = pytest.mark.sim
 
 
 def sim_task(**kw) -> TaskConfig:
-    base = dict(
-        name="sim_transfer_cube",
-        robot="sim_aloha",
-        description="transfer",
-        state_dim=14,
-        action_dim=14,
-        cameras=["top", "left_wrist", "right_wrist"],
-        image_height_px=24,
-        image_width_px=32,
-        record_fps=50,
-        episode_length_s=0.2,
-        env_id="gym_aloha/AlohaTransferCube-v0",
-    )
-    base.update(kw)
-    return TaskConfig(**base)
+    return sim_task_config(**kw)
 
 
 @pytest.fixture(scope="module")
