@@ -47,7 +47,8 @@ class ACTInference(nn.Module):
         else:
             state, images = None, inputs
         bsz = images[0].shape[0] if images else state.shape[0]
-        latent = torch.zeros(bsz, self.latent_dim, dtype=torch.float32, device=m.encoder_latent_input_proj.weight.device)
+        w = m.encoder_latent_input_proj.weight
+        latent = torch.zeros(bsz, self.latent_dim, dtype=w.dtype, device=w.device)
         tokens = [m.encoder_latent_input_proj(latent)[None]]
         if state is not None:
             tokens.append(m.encoder_robot_state_input_proj(state)[None])

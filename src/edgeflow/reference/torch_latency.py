@@ -39,6 +39,8 @@ log = logging.getLogger(__name__)
 
 ALL_PATHS = ("eager_fp32", "eager_tf32", "eager_fp16", "autocast_fp16", "cudagraph_fp16", "compile_fp16",
              "compile_cudagraph_fp16")
+# --random: the seed's ACT (ResNet18, dim_model 512, 4+1 layers, chunk 100) at 480x640 per camera
+RANDOM_GEOMETRY = {"reference": ["top"], "paper": ["top", "left_wrist", "right_wrist"]}
 CUDA_ONLY = {"eager_tf32", "eager_fp16", "autocast_fp16", "cudagraph_fp16", "compile_cudagraph_fp16"}
 
 
@@ -190,7 +192,10 @@ class _null:
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     p = argparse.ArgumentParser(prog="python -m edgeflow.reference.torch_latency", description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoint", required=True, help="a pretrained_model/ folder of ACT")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--checkpoint", help="a pretrained_model/ folder of ACT")
+    src.add_argument("--random", choices=sorted(RANDOM_GEOMETRY),
+                     help="a randomly initialised ACT of this geometry (latency does not depend on the weights' values)")
     p.add_argument("--out", required=True, help="JSON file to write")
     p.add_argument("--paths", default=",".join(ALL_PATHS))
     p.add_argument("--device", default="cuda")
@@ -199,12 +204,23 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     from edgeflow.export.checkpoint import load_checkpoint
 
+    if a.random:
+        import tempfile
+
+        from edgeflow.export.bench_engines import SIZES
+        from edgeflow.export.checkpoint import make_random_checkpoint, synthetic_stats
+
+        cams = RANDOM_GEOMETRY[a.random]
+        ck_dir = Path(tempfile.mkdtemp(prefix="edgeflow-latency-")) / "ck"
+        make_random_checkpoint(ck_dir, cameras=cams, height_px=480, width_px=640, state_dim=14, action_dim=14,
+                               stats=synthetic_stats(14, 14, cams), **SIZES["paper"]["config"])
+        a.checkpoint = str(ck_dir)
     ck = load_checkpoint(a.checkpoint)
     cfg = ck.policy.config
     shapes = [tuple(cfg.image_features[k].shape) for k in cfg.image_features]
     res = measure(ck.policy, shapes, a.paths.split(","), device=a.device, warmup=a.warmup,
                   min_duration_s=a.min_duration_s)
-    res["context"]["checkpoint"] = str(a.checkpoint)
+    res["context"]["checkpoint"] = f"random:{a.random}" if a.random else str(a.checkpoint)
     Path(a.out).write_text(json.dumps(res, indent=2))
     print(json.dumps({k: (v.get("mean_ms"), v.get("speedup_vs_eager_fp32")) for k, v in res["paths"].items()}))
     return 0
