@@ -7,7 +7,7 @@
 # so everything lives outside the synced tree, under $LEASE_HOME (default /root/lease): the wheels' site,
 # the dataset slices, and a copy of the repository that training runs in.
 #
-#   lease.sh install DIR        pip-install the wheels in DIR into $LEASE_HOME/site (no index, no deps)
+#   lease.sh install DIR        (DIR from scripts/gpu/wheels.sh) pip-install the wheels in DIR into $LEASE_HOME/site (no index, no deps)
 #   lease.sh stage DIR...       copy carried folders (dataset slices, .gpu/cfg) into $LEASE_HOME/g
 #   lease.sh check              GPU, torch, and the import chain of the train stage
 #   lease.sh join               rebuild artifacts/collect/dataset and artifacts/dataset from the staged slices
