@@ -121,10 +121,17 @@ def test_ctrl_c_and_a_stop_request_end_in_a_hold(onnx_policy, sim_robot):
         pressed.append(now_s())
         _thread.interrupt_main()
 
-    timer = threading.Timer(0.8, ctrl_c)
-    timer.start()
+    # Armed once the episode runs (its first command sent), so a slow reset on a loaded machine cannot
+    # swallow the interrupt before the loop starts; it then lands at an arbitrary point of a tick.
+    timer = threading.Timer(0.35, ctrl_c)
+
+    def arm(rec):
+        if not timer.is_alive() and not pressed:
+            timer.start()
+
     try:
-        res = _run(onnx_policy, robot, 40)
+        with ControlLoop(onnx_policy, ControlConfig(rate_hz=RATE_HZ), wide_safety()) as loop:
+            res = loop.run_episode(robot, max_steps=40, seed=0, on_step=arm)
     finally:
         timer.cancel()
     assert res.stop_reason == "interrupted" and robot.held == 1

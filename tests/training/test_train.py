@@ -151,10 +151,9 @@ def test_kill_9_mid_training_resumes_to_the_same_final_step_and_weights(smoke_pr
     b = load_file(str(tmp_path / "out2" / "pretrained_model" / "model.safetensors"))
     assert a.keys() == b.keys()
     worst = max(float((a[k].float() - b[k].float()).abs().max()) for k in a)
-    # Known gap (see the issue note): resumed weights are not yet bit-identical to the uninterrupted run
-    # (seen: max |diff| 1.2e-4 after 10 steps at lr 1e-5); the resumed run must still be the same training
-    # continued, not a restart: far closer to the reference than a run from scratch would be.
-    assert worst < 1e-2, f"resumed weights differ from the uninterrupted run by up to {worst}"
+    # Bit-identical: weights, optimizer, scheduler, RNG and the sampler's position are all restored, and the
+    # loader draws its workers' seed from its own generator (not the global RNG a resume restores).
+    assert worst == 0.0, f"resumed weights differ from the uninterrupted run by up to {worst}"
 
 
 def test_act_config_maps_to_lerobot_names():

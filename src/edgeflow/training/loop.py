@@ -214,6 +214,10 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
         parts.dataset, batch_size=policy_cfg.batch_size, sampler=parts.sampler, num_workers=train_cfg.num_workers,
         pin_memory=parts.device.type == "cuda", drop_last=False,
         persistent_workers=train_cfg.num_workers > 0,
+        # Each iter(loader) draws the workers' base seed from this generator. Without it the draw comes
+        # from the global RNG, and a resumed run (RNG restored from the checkpoint, then a fresh iter)
+        # would draw once more than the uninterrupted run: every later dropout mask would shift.
+        generator=torch.Generator().manual_seed(seed),
     )
     n_params = sum(p.numel() for p in parts.policy.parameters())
     log.info("training %s on %s: %d parameters, %d frames of %d episodes, steps %d→%d, batch %d",
