@@ -74,5 +74,5 @@ PY
   fetch)
     lo=${3%-*}; hi=${3#*-}
     $PY -m edgeflow.reference.slices split "artifacts/train/$2" "$OUT_DIR" --part-mib 15 --only "$lo-$hi" ;;
-  *) sed -n 2,16p "$0"; exit 2 ;;
+  *) sed -n 2,20p "$0"; exit 2 ;;
 esac

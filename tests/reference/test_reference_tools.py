@@ -44,3 +44,21 @@ def test_latency_harness_times_eager_fp32_on_cpu_and_skips_cuda_paths(tmp_path):
     assert eager["n"] >= 5 and 0 < eager["p50_ms"] <= eager["max_ms"]
     assert eager["speedup_vs_eager_fp32"] == pytest.approx(1.0) and eager["max_abs_dev_vs_fp32"] == 0.0
     assert res["paths"]["cudagraph_fp16"] == {"skipped": "needs CUDA"}
+
+
+def test_latency_cli_random_reference_geometry_writes_its_json_and_cleans_up(tmp_path, monkeypatch):
+    import tempfile
+
+    from edgeflow.reference.torch_latency import main
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    out = tmp_path / "latency.json"
+    assert main(["--random", "reference", "--device", "cpu", "--paths", "eager_fp32,eager_fp16",
+                 "--warmup", "1", "--min-duration-s", "0.05", "--out", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["context"]["checkpoint"] == "random:reference"
+    assert res["context"]["image_shapes"] == [[3, 480, 640]]
+    assert res["paths"]["eager_fp32"]["n"] >= 1 and res["paths"]["eager_fp16"] == {"skipped": "needs CUDA"}
+    left = [p.name for p in (tmp_path / "tmp").iterdir() if p.name.startswith("edgeflow-latency-")]
+    assert not left, f"the random checkpoint was left behind: {left}"

@@ -202,20 +202,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=int, default=20)
     p.add_argument("--min-duration-s", type=float, default=3.0)
     a = p.parse_args(argv)
+    import tempfile
+
     from edgeflow.export.checkpoint import load_checkpoint
 
-    if a.random:
-        import tempfile
+    with tempfile.TemporaryDirectory(prefix="edgeflow-latency-") as tmp:
+        if a.random:
+            from edgeflow.export.bench_engines import SIZES
+            from edgeflow.export.checkpoint import make_random_checkpoint, synthetic_stats
 
-        from edgeflow.export.bench_engines import SIZES
-        from edgeflow.export.checkpoint import make_random_checkpoint, synthetic_stats
-
-        cams = RANDOM_GEOMETRY[a.random]
-        ck_dir = Path(tempfile.mkdtemp(prefix="edgeflow-latency-")) / "ck"
-        make_random_checkpoint(ck_dir, cameras=cams, height_px=480, width_px=640, state_dim=14, action_dim=14,
-                               stats=synthetic_stats(14, 14, cams), **SIZES["paper"]["config"])
-        a.checkpoint = str(ck_dir)
-    ck = load_checkpoint(a.checkpoint)
+            cams = RANDOM_GEOMETRY[a.random]
+            a.checkpoint = str(make_random_checkpoint(
+                Path(tmp) / "ck", cameras=cams, height_px=480, width_px=640, state_dim=14, action_dim=14,
+                stats=synthetic_stats(14, 14, cams), **SIZES["paper"]["config"]))
+        ck = load_checkpoint(a.checkpoint)
     cfg = ck.policy.config
     shapes = [tuple(cfg.image_features[k].shape) for k in cfg.image_features]
     res = measure(ck.policy, shapes, a.paths.split(","), device=a.device, warmup=a.warmup,
