@@ -5,6 +5,7 @@ loop's own timestamps."""
 from __future__ import annotations
 
 import _thread
+import signal
 import threading
 
 import numpy as np
@@ -129,11 +130,15 @@ def test_ctrl_c_and_a_stop_request_end_in_a_hold(onnx_policy, sim_robot):
         if not timer.is_alive() and not pressed:
             timer.start()
 
+    # A process started in the background by a non-interactive shell inherits SIGINT ignored, and then
+    # interrupt_main() does nothing: give Ctrl-C Python's own handler for the test.
+    old_handler = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with ControlLoop(onnx_policy, ControlConfig(rate_hz=RATE_HZ), wide_safety()) as loop:
             res = loop.run_episode(robot, max_steps=40, seed=0, on_step=arm)
     finally:
         timer.cancel()
+        signal.signal(signal.SIGINT, old_handler)
     assert res.stop_reason == "interrupted" and robot.held == 1
     # Python delivers Ctrl-C between bytecodes: at the latest once the sim step running then returns.
     slowest_tick_s = max(s.act_ms for s in res.steps) / 1e3
