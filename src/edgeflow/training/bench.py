@@ -99,7 +99,7 @@ def bench_train(policy: str = "act", steps: int = 30, repeats: int = 3, quick: b
     profile = "smoke" if quick else "default"
     params = yaml.safe_load(compose_params([f"profile={profile}", f"policy.{policy}.steps={steps}"]))
     pcfg = policy_config(policy, params)
-    ours, bare = [], []
+    ours, ours_steps_only, bare = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         root = _smoke_dataset(Path(tmp), params["task"], episodes=2, frames=60 if quick else 120)
         for r in range(repeats):
@@ -109,6 +109,7 @@ def bench_train(policy: str = "act", steps: int = 30, repeats: int = 3, quick: b
             res = train_policy(pcfg, tc, root, seed=0, progress=True)
             log.info("edgeflow round %d: %.3f steps/s (%.1f s)", r, res.steps_per_s, time.perf_counter() - t0)
             ours.append(res.steps_per_s_with_checkpoints)
+            ours_steps_only.append(res.steps_per_s)
             bare.append(_bare_lerobot_rate(pcfg, root, steps, threads))
             log.info("bare LeRobot round %d: %.3f steps/s", r, bare[-1])
     med_ours, med_bare = statistics.median(ours), statistics.median(bare)
@@ -118,6 +119,9 @@ def bench_train(policy: str = "act", steps: int = 30, repeats: int = 3, quick: b
         "edgeflow_steps_per_s": ours, "bare_lerobot_steps_per_s": bare,
         "edgeflow_steps_per_s_median": med_ours, "bare_lerobot_steps_per_s_median": med_bare,
         "ratio_median": med_ours / med_bare, "goal_ratio": 0.95, "meets_goal": med_ours / med_bare >= 0.95,
+        # the same rounds with the checkpoint writes (every steps/2: far denser than a real run's) left out
+        "edgeflow_steps_per_s_excluding_checkpoints": ours_steps_only,
+        "ratio_median_excluding_checkpoints": statistics.median(ours_steps_only) / med_bare,
         "note": "edgeflow's rate includes its checkpoint writes (every steps/2) and logging; interleaved rounds",
         "host": host_info(), "versions": package_versions(),
     }
