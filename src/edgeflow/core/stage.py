@@ -57,13 +57,15 @@ def run_stage(
 
     params = to_dict(cfg)
     out_dir = Path(out_dir)
-    with stage_output(out_dir, stage=stage, inputs=dict(inputs or {}), params=params) as tmp:
-        with stage_run(stage, experiment=experiment, params=params, inputs=inputs,
-                       metrics_path=tmp / "metrics.json") as tracker:
-            body(cfg, StageContext(stage=stage, out_dir=tmp, tracker=tracker, final_dir=out_dir))
-            tracker.set_tags({"mlflow_run_id_file": "mlflow_run.json"})
-            if tracker.run_id:
-                (tmp / "mlflow_run.json").write_text(f'{{"run_id": "{tracker.run_id}"}}\n', encoding="utf-8")
+    with (
+        stage_output(out_dir, stage=stage, inputs=dict(inputs or {}), params=params) as tmp,
+        stage_run(stage, experiment=experiment, params=params, inputs=inputs,
+                  metrics_path=tmp / "metrics.json") as tracker,
+    ):
+        body(cfg, StageContext(stage=stage, out_dir=tmp, tracker=tracker, final_dir=out_dir))
+        tracker.set_tags({"mlflow_run_id_file": "mlflow_run.json"})
+        if tracker.run_id:
+            (tmp / "mlflow_run.json").write_text(f'{{"run_id": "{tracker.run_id}"}}\n', encoding="utf-8")
     return out_dir
 
 
