@@ -1,6 +1,6 @@
 """DVC stage ``collect``: demonstrations → artifacts/collect/dataset (a LeRobotDataset).
 
-    python stages/collect.py [--params params.yaml]
+python stages/collect.py [--params params.yaml]
 """
 
 import sys  # noqa: I001

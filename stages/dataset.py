@@ -1,6 +1,6 @@
 """DVC stage ``dataset``: validate artifacts/collect/dataset, split it, stats and card → artifacts/dataset.
 
-    python stages/dataset.py [--params params.yaml]
+python stages/dataset.py [--params params.yaml]
 """
 
 import sys  # noqa: I001

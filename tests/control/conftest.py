@@ -25,7 +25,16 @@ DIM = 14
 
 
 def small_task(**kw) -> TaskConfig:
-    return sim_task_config(**{"state_dim": DIM, "action_dim": DIM, "image_height_px": 48, "image_width_px": 64, "episode_length_s": 2.0, **kw})
+    return sim_task_config(
+        **{
+            "state_dim": DIM,
+            "action_dim": DIM,
+            "image_height_px": 48,
+            "image_width_px": 64,
+            "episode_length_s": 2.0,
+            **kw,
+        }
+    )
 
 
 @pytest.fixture(scope="session")

@@ -31,7 +31,9 @@ def _options():
 @pytest.mark.parametrize(("group", "option"), list(_options()))
 def test_every_group_option_composes_and_validates_for_every_stage(group, option):
     if group == "policy":
-        overrides = [f"policy@policy.act={option}"] if option == "act" else [f"policy@policy.diffusion={option}"]
+        overrides = (
+            [f"policy@policy.act={option}"] if option == "act" else [f"policy@policy.diffusion={option}"]
+        )
     else:
         overrides = [f"{group}={option}"]
     params = yaml.safe_load(compose_params(overrides, conf_dir=REPO / "conf"))
@@ -42,7 +44,10 @@ def test_every_group_option_composes_and_validates_for_every_stage(group, option
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        (["task=nope"], "Could not find 'task/nope'; available options in 'task': sim_insertion, sim_transfer_cube"),
+        (
+            ["task=nope"],
+            "Could not find 'task/nope'; available options in 'task': sim_insertion, sim_transfer_cube",
+        ),
         (["profile=huge"], "available options in 'profile': default, paper, reference, smoke"),
         (["collect.episodez=3"], "Could not override 'collect.episodez': no such key in conf/"),
     ],
@@ -83,7 +88,14 @@ def test_every_stage_script_drops_stages_dir_from_sys_path_first():
     for script in sorted((REPO / "stages").glob("*.py")):
         code = script.read_text()
         first_import = code.index("\nfrom edgeflow") if "\nfrom edgeflow" in code else len(code)
-        assert "del sys.path[0]" in code[:first_import], f"{script.name}: add the sys.path guard (see stages/collect.py)"
-    proc = subprocess.run([sys.executable, str(REPO / "stages" / "collect.py"), "--help"], capture_output=True,
-                          text=True, cwd=REPO, timeout=120)
+        assert "del sys.path[0]" in code[:first_import], (
+            f"{script.name}: add the sys.path guard (see stages/collect.py)"
+        )
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "stages" / "collect.py"), "--help"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=120,
+    )
     assert proc.returncode == 0 and "DVC stage collect" in proc.stdout, proc.stderr

@@ -36,15 +36,26 @@ def test_from_dict_builds_nested_and_converts_int_to_float():
     cfg = from_dict(Outer, {"name": "x", "inner": {"rate_hz": 10}, "sizes": [1, 2], "maybe": None})
     assert cfg.inner.rate_hz == 10.0 and isinstance(cfg.inner.rate_hz, float)
     assert cfg.sizes == [1, 2] and cfg.maybe is None
-    assert to_dict(cfg) == {"name": "x", "inner": {"rate_hz": 10.0, "mode": "a"}, "sizes": [1, 2], "maybe": None}
+    assert to_dict(cfg) == {
+        "name": "x",
+        "inner": {"rate_hz": 10.0, "mode": "a"},
+        "sizes": [1, 2],
+        "maybe": None,
+    }
 
 
 @pytest.mark.parametrize(
     ("data", "message"),
     [
-        ({"name": "x", "inner": {"rate_hz": 1}, "sise": []}, "sise: unknown key; valid keys: inner, maybe, name, sizes"),
+        (
+            {"name": "x", "inner": {"rate_hz": 1}, "sise": []},
+            "sise: unknown key; valid keys: inner, maybe, name, sizes",
+        ),
         ({"name": "x", "inner": {"rate_hz": "fast"}}, "inner.rate_hz: expected a number, got 'fast'"),
-        ({"name": "x", "inner": {"rate_hz": 1, "mode": "c"}}, "inner.mode: 'c' is not a valid choice; valid: a, b"),
+        (
+            {"name": "x", "inner": {"rate_hz": 1, "mode": "c"}},
+            "inner.mode: 'c' is not a valid choice; valid: a, b",
+        ),
         ({"name": "x", "inner": {"rate_hz": True}}, "inner.rate_hz: expected a number, got True"),
         ({"name": "x", "inner": {"rate_hz": 1}, "sizes": [1, "2"]}, "sizes[1]: expected an integer, got '2'"),
         ({"inner": {"rate_hz": 1}}, "name: missing required key"),

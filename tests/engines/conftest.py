@@ -7,8 +7,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-ACT_SMALL = dict(dim_model=32, dim_feedforward=64, n_heads=2, n_encoder_layers=1, n_decoder_layers=1,
-                 chunk_size=5, n_action_steps=5, latent_dim=8, n_vae_encoder_layers=1)
+ACT_SMALL = dict(
+    dim_model=32,
+    dim_feedforward=64,
+    n_heads=2,
+    n_encoder_layers=1,
+    n_decoder_layers=1,
+    chunk_size=5,
+    n_action_steps=5,
+    latent_dim=8,
+    n_vae_encoder_layers=1,
+)
 
 
 def export_small_act(root: Path, cameras=("top",), seed: int = 0) -> tuple[Path, dict]:
@@ -18,12 +27,25 @@ def export_small_act(root: Path, cameras=("top",), seed: int = 0) -> tuple[Path,
     from edgeflow.export.onnx_export import export_act
     from edgeflow.export.stage import policy_summary
 
-    make_random_checkpoint(root / "ck", cameras=list(cameras), height_px=48, width_px=64, state_dim=14,
-                           action_dim=14, seed=seed, **ACT_SMALL)
+    make_random_checkpoint(
+        root / "ck",
+        cameras=list(cameras),
+        height_px=48,
+        width_px=64,
+        state_dim=14,
+        action_dim=14,
+        seed=seed,
+        **ACT_SMALL,
+    )
     ck = load_checkpoint(root / "ck")
     info = export_act(ck, root / "model.onnx")
-    export = {"policy": policy_summary(ck), "inputs": info["inputs"], "outputs": info["outputs"],
-              "normalization": ck.normalization(), "onnx_sha256": sha256_file(root / "model.onnx")}
+    export = {
+        "policy": policy_summary(ck),
+        "inputs": info["inputs"],
+        "outputs": info["outputs"],
+        "normalization": ck.normalization(),
+        "onnx_sha256": sha256_file(root / "model.onnx"),
+    }
     return root / "model.onnx", export
 
 
@@ -35,11 +57,18 @@ def write_calibration(root: Path, export: dict, n: int = 6, method: str = "minma
     rng = np.random.default_rng(seed)
     arrays = {i["name"]: rng.normal(size=(n, *i["shape"][1:])).astype(np.float32) for i in export["inputs"]}
     root.mkdir(parents=True, exist_ok=True)
-    info = save_calibration_set(root, arrays, [(0, i) for i in range(n)], {"source_onnx_sha256": export["onnx_sha256"]})
+    info = save_calibration_set(
+        root, arrays, [(0, i) for i in range(n)], {"source_onnx_sha256": export["onnx_sha256"]}
+    )
     cfg = CalibrateConfig(method=method, num_bins=128)
     compute_ranges(root.parent / "model.onnx", arrays, cfg, root / "calibration_table.json")
-    info.update({"method": method, "op_types": list(cfg.op_types),
-                 "table_sha256": sha256_file(root / "calibration_table.json")})
+    info.update(
+        {
+            "method": method,
+            "op_types": list(cfg.op_types),
+            "table_sha256": sha256_file(root / "calibration_table.json"),
+        }
+    )
     write_json(root / "calibration.json", info)
     return root
 
@@ -59,8 +88,13 @@ def built_engines(small_export: dict, tmp_path_factory: pytest.TempPathFactory) 
     out = tmp_path_factory.mktemp("engines")
     folders = {}
     for p in ("fp32", "fp16", "int8"):
-        build_engine(small_export["onnx"], p, out / p, export=small_export["export"],
-                     calib_dir=small_export["calib"] if p == "int8" else None)
+        build_engine(
+            small_export["onnx"],
+            p,
+            out / p,
+            export=small_export["export"],
+            calib_dir=small_export["calib"] if p == "int8" else None,
+        )
         folders[p] = out / p
     return folders
 

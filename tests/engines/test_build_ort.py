@@ -45,7 +45,9 @@ def test_fp16_and_int8_stay_close_to_fp32_and_io_is_float32(built_engines):
         assert {o.type.tensor_type.elem_type for o in model.graph.output} == {onnx.TensorProto.FLOAT}
     fp16 = onnx.load(str(built_engines["fp16"] / "model.onnx"))
     assert any(t.data_type == onnx.TensorProto.FLOAT16 for t in fp16.graph.initializer)
-    assert (built_engines["int8"] / "model.onnx").stat().st_size < 0.5 * (built_engines["fp32"] / "model.onnx").stat().st_size
+    assert (built_engines["int8"] / "model.onnx").stat().st_size < 0.5 * (
+        built_engines["fp32"] / "model.onnx"
+    ).stat().st_size
 
 
 def test_layer_report_counts_precision_by_component(built_engines):
@@ -56,16 +58,30 @@ def test_layer_report_counts_precision_by_component(built_engines):
     assert reps["fp16"]["graph"]["fp16_layers"] > 0.5 * reps["fp16"]["graph"]["layers_total"]
     int8 = reps["int8"]["runtime"]
     assert int8["backbone_int8_layers"] > 0 and int8["transformer_int8_layers"] > 0
-    assert int8["headline"].startswith(f"transformer layers running INT8: {int8['transformer_int8_layers']} of ")
+    assert int8["headline"].startswith(
+        f"transformer layers running INT8: {int8['transformer_int8_layers']} of "
+    )
     kernels = {layer["op_type"] for layer in reps["int8"]["runtime_layers"] if layer["precision"] == "int8"}
     assert {"QLinearConv", "QLinearMatMul"} & kernels
-    assert set(int8["components"]) <= {"vision_backbone", "transformer_encoder", "transformer_decoder", "heads", "other"}
+    assert set(int8["components"]) <= {
+        "vision_backbone",
+        "transformer_encoder",
+        "transformer_decoder",
+        "heads",
+        "other",
+    }
 
 
 def test_int8_scopes_from_config_keep_the_transformer_float(small_export, tmp_path):
     cfg = BuildEngineConfig(int8=Int8Config(exclude_scopes=["/encoder/", "/decoder/"]))
-    m = build_engine(small_export["onnx"], "int8", tmp_path / "int8", export=small_export["export"], cfg=cfg,
-                     calib_dir=small_export["calib"])
+    m = build_engine(
+        small_export["onnx"],
+        "int8",
+        tmp_path / "int8",
+        export=small_export["export"],
+        cfg=cfg,
+        calib_dir=small_export["calib"],
+    )
     rep = json.loads((tmp_path / "int8" / "layers.json").read_text())["runtime"]
     assert rep["transformer_int8_layers"] == 0 and rep["backbone_int8_layers"] > 0
     assert m["build"]["int8_excluded_nodes"] > 0
@@ -104,7 +120,9 @@ def test_unknown_precision_and_backend_name_the_known_ones(small_export, tmp_pat
 def test_int8_without_calibration_set_is_one_line(small_export, tmp_path):
     out = tmp_path / "int8"
     with pytest.raises(DataError) as exc:
-        build_engine(small_export["onnx"], "int8", out, export=small_export["export"], calib_dir=tmp_path / "nope")
+        build_engine(
+            small_export["onnx"], "int8", out, export=small_export["export"], calib_dir=tmp_path / "nope"
+        )
     _assert_one_line_nothing_written(exc, out, "int8 needs the calibrate stage", "dvc repro calibrate")
 
 
@@ -118,15 +136,23 @@ def test_calibration_set_with_wrong_shapes_is_one_line(small_export, tmp_path):
     out = tmp_path / "int8"
     with pytest.raises(DataError) as exc:
         build_engine(small_export["onnx"], "int8", out, export=small_export["export"], calib_dir=calib)
-    _assert_one_line_nothing_written(exc, out, "'observation.images.top' is float32 [3, 24, 64]", "[3, 48, 64]")
+    _assert_one_line_nothing_written(
+        exc, out, "'observation.images.top' is float32 [3, 24, 64]", "[3, 48, 64]"
+    )
 
 
 def test_int8_op_types_must_have_been_calibrated(small_export, tmp_path):
     cfg = BuildEngineConfig(int8=Int8Config(op_types=["Conv", "Softmax"]))
     out = tmp_path / "int8"
     with pytest.raises(ConfigError) as exc:
-        build_engine(small_export["onnx"], "int8", out, export=small_export["export"], cfg=cfg,
-                     calib_dir=small_export["calib"])
+        build_engine(
+            small_export["onnx"],
+            "int8",
+            out,
+            export=small_export["export"],
+            cfg=cfg,
+            calib_dir=small_export["calib"],
+        )
     _assert_one_line_nothing_written(exc, out, "Softmax", "calibrate.op_types")
 
 

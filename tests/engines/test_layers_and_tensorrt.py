@@ -29,9 +29,15 @@ def test_trt_inspector_json_gives_precision_by_component():
     assert all(layer["op_type"] != "Reformat" for layer in rep["layers"])
 
 
-@pytest.mark.parametrize(("fmt", "want"), [
-    ("Int8 NC/32HW32", "int8"), ("Row major linear FP32", "fp32"),
-    ("Channel major FP16 format where channel % 8 == 0", "fp16"), ("Row major linear Int32", "other")])
+@pytest.mark.parametrize(
+    ("fmt", "want"),
+    [
+        ("Int8 NC/32HW32", "int8"),
+        ("Row major linear FP32", "fp32"),
+        ("Channel major FP16 format where channel % 8 == 0", "fp16"),
+        ("Row major linear Int32", "other"),
+    ],
+)
 def test_trt_datatype_strings(fmt, want):
     assert trt_precision(fmt) == want
 
@@ -43,10 +49,18 @@ def test_inspector_without_detail_or_not_json_is_one_line():
         assert "\n" not in str(exc.value)
 
 
-@pytest.mark.parametrize(("name", "comp"), [
-    ("/backbone/layer4/layer4.1/conv2/Conv", "vision_backbone"), ("/encoder_img_feat_input_proj/Conv", "vision_backbone"),
-    ("/encoder/layers.3/linear2/MatMul", "transformer_encoder"), ("/decoder/layers.0/norm3/LayerNormalization", "transformer_decoder"),
-    ("/encoder_robot_state_input_proj/Gemm", "heads"), ("/action_head/MatMul", "heads"), ("Concat_12", "other")])
+@pytest.mark.parametrize(
+    ("name", "comp"),
+    [
+        ("/backbone/layer4/layer4.1/conv2/Conv", "vision_backbone"),
+        ("/encoder_img_feat_input_proj/Conv", "vision_backbone"),
+        ("/encoder/layers.3/linear2/MatMul", "transformer_encoder"),
+        ("/decoder/layers.0/norm3/LayerNormalization", "transformer_decoder"),
+        ("/encoder_robot_state_input_proj/Gemm", "heads"),
+        ("/action_head/MatMul", "heads"),
+        ("Concat_12", "other"),
+    ],
+)
 def test_component_of_node_names(name, comp):
     assert component_of(name) == comp
 
@@ -54,9 +68,13 @@ def test_component_of_node_names(name, comp):
 def test_cache_key_changes_with_each_ingredient():
     base = cache_key("10.3.0", "int8", "sm87", "ab" * 32, "explicit")
     assert base.startswith("trt10.3.0-int8-explicit-sm87-")
-    others = {cache_key("10.4.0", "int8", "sm87", "ab" * 32, "explicit"), cache_key("10.3.0", "fp16", "sm87", "ab" * 32),
-              cache_key("10.3.0", "int8", "sm72", "ab" * 32, "explicit"), cache_key("10.3.0", "int8", "sm87", "cd" * 32, "explicit"),
-              cache_key("10.3.0", "int8", "sm87", "ab" * 32, "implicit")}
+    others = {
+        cache_key("10.4.0", "int8", "sm87", "ab" * 32, "explicit"),
+        cache_key("10.3.0", "fp16", "sm87", "ab" * 32),
+        cache_key("10.3.0", "int8", "sm72", "ab" * 32, "explicit"),
+        cache_key("10.3.0", "int8", "sm87", "cd" * 32, "explicit"),
+        cache_key("10.3.0", "int8", "sm87", "ab" * 32, "implicit"),
+    }
     assert base not in others and len(others) == 5
 
 
@@ -77,17 +95,24 @@ def test_tensorrt_backend_without_tensorrt_is_one_line_and_writes_nothing(small_
 
     out = tmp_path / "trt-fp16"
     with pytest.raises(MissingDependencyError) as exc:
-        build_engine(small_export["onnx"], "fp16", out, export=small_export["export"],
-                     cfg=BuildEngineConfig(backend="tensorrt"))
+        build_engine(
+            small_export["onnx"],
+            "fp16",
+            out,
+            export=small_export["export"],
+            cfg=BuildEngineConfig(backend="tensorrt"),
+        )
     assert "tensorrt" in str(exc.value) and "JetPack" in str(exc.value) and "\n" not in str(exc.value)
     assert not out.exists() and not list(tmp_path.glob(".tmp-*"))
 
 
 def test_engines_package_is_device_safe():
-    code = ("import sys, edgeflow.engines, edgeflow.engines.build, edgeflow.engines.tensorrt, edgeflow.engines.layers, "
-            "edgeflow.engines.build_ort, edgeflow.engines.ort, edgeflow.engines.memory, edgeflow.engines.inputs; "
-            "bad = [m for m in ('torch', 'lerobot', 'mlflow', 'tensorrt', 'onnxruntime') if m in sys.modules]; "
-            "print(bad); sys.exit(1 if bad else 0)")
+    code = (
+        "import sys, edgeflow.engines, edgeflow.engines.build, edgeflow.engines.tensorrt, edgeflow.engines.layers, "
+        "edgeflow.engines.build_ort, edgeflow.engines.ort, edgeflow.engines.memory, edgeflow.engines.inputs; "
+        "bad = [m for m in ('torch', 'lerobot', 'mlflow', 'tensorrt', 'onnxruntime') if m in sys.modules]; "
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert json.loads(proc.stdout.strip().replace("'", '"')) == []

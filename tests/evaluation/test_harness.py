@@ -17,8 +17,9 @@ from tests.conftest import sim_task_config
 
 
 def _task(**kw) -> TaskConfig:
-    return sim_task_config(**{"cameras": ["top"], "image_height_px": 32, "image_width_px": 48,
-                              "episode_length_s": 0.4, **kw})
+    return sim_task_config(
+        **{"cameras": ["top"], "image_height_px": 32, "image_width_px": 48, "episode_length_s": 0.4, **kw}
+    )
 
 
 class HoldPolicy:
@@ -62,14 +63,17 @@ class ReplayPolicy:
         return chunk.astype(np.float32)
 
 
-@pytest.mark.parametrize(("k", "n", "low", "high"), [
-    # Wilson 95 % score intervals (z = 1.959964), e.g. Brown, Cai & DasGupta (2001); R's prop.test(correct=FALSE)
-    (19, 20, 0.763869, 0.991123),
-    (0, 10, 0.0, 0.277540),
-    (5, 10, 0.236590, 0.763410),
-    (10, 10, 0.722460, 1.0),
-    (1, 3, 0.061490, 0.792340),
-])
+@pytest.mark.parametrize(
+    ("k", "n", "low", "high"),
+    [
+        # Wilson 95 % score intervals (z = 1.959964), e.g. Brown, Cai & DasGupta (2001); R's prop.test(correct=FALSE)
+        (19, 20, 0.763869, 0.991123),
+        (0, 10, 0.0, 0.277540),
+        (5, 10, 0.236590, 0.763410),
+        (10, 10, 0.722460, 1.0),
+        (1, 3, 0.061490, 0.792340),
+    ],
+)
 def test_wilson_interval_known_values(k, n, low, high):
     lo, hi = wilson_interval(k, n)
     assert lo == pytest.approx(low, abs=1e-5) and hi == pytest.approx(high, abs=1e-5)
@@ -83,7 +87,9 @@ def test_wilson_interval_rejects_bad_counts():
 
 
 def test_importing_the_harness_does_not_import_torch():
-    code = "import sys, edgeflow.evaluation; assert 'torch' not in sys.modules and 'lerobot' not in sys.modules"
+    code = (
+        "import sys, edgeflow.evaluation; assert 'torch' not in sys.modules and 'lerobot' not in sys.modules"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
@@ -92,8 +98,9 @@ def test_episodes_are_seeded_recorded_and_filmed(tmp_path):
     import imageio.v2 as imageio
 
     task = _task()
-    res = evaluate_policy(HoldPolicy, task, RenderConfig(), [3, 4, 3], video_dir=tmp_path, n_videos=1,
-                          progress=False)
+    res = evaluate_policy(
+        HoldPolicy, task, RenderConfig(), [3, 4, 3], video_dir=tmp_path, n_videos=1, progress=False
+    )
     assert [e.seed for e in res.episodes] == [3, 4, 3]
     assert all(e.steps == task.episode_frames == 20 for e in res.episodes)
     # n_action_steps=5 of each 8-action chunk: 20 steps -> 4 queries
@@ -123,8 +130,9 @@ def test_process_pool_gives_the_same_episodes_as_in_process():
     serial = evaluate_policy(HoldPolicy, task, None, seeds, progress=False)
     pooled = evaluate_policy(HoldPolicy, task, None, seeds, workers=2, progress=False)
     assert pooled.workers == 2
-    assert [(e.seed, e.steps, e.episode_return) for e in pooled.episodes] == \
-           [(e.seed, e.steps, e.episode_return) for e in serial.episodes]
+    assert [(e.seed, e.steps, e.episode_return) for e in pooled.episodes] == [
+        (e.seed, e.steps, e.episode_return) for e in serial.episodes
+    ]
 
 
 def _expert_replay(actions):

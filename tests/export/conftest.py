@@ -17,16 +17,24 @@ def make_tiny_dataset(root: Path, episodes: int = 3, frames: int = 6, seed: int 
     features = {
         "observation.state": {"dtype": "float32", "shape": (14,), "names": None},
         "action": {"dtype": "float32", "shape": (14,), "names": None},
-        "observation.images.top": {"dtype": "image", "shape": (48, 64, 3), "names": ["height", "width", "channels"]},
+        "observation.images.top": {
+            "dtype": "image",
+            "shape": (48, 64, 3),
+            "names": ["height", "width", "channels"],
+        },
     }
     ds = LeRobotDataset.create(repo_id="local/tiny", fps=10, features=features, root=root, use_videos=False)
     rng = np.random.default_rng(seed)
     for _ in range(episodes):
         for _ in range(frames):
-            ds.add_frame({"observation.state": rng.normal(0, 0.3, 14).astype(np.float32),
-                          "action": rng.normal(0, 0.3, 14).astype(np.float32),
-                          "observation.images.top": rng.integers(0, 256, (48, 64, 3), dtype=np.uint8),
-                          "task": "tiny"})
+            ds.add_frame(
+                {
+                    "observation.state": rng.normal(0, 0.3, 14).astype(np.float32),
+                    "action": rng.normal(0, 0.3, 14).astype(np.float32),
+                    "observation.images.top": rng.integers(0, 256, (48, 64, 3), dtype=np.uint8),
+                    "task": "tiny",
+                }
+            )
         ds.save_episode()
     ds.finalize()
 
@@ -40,9 +48,23 @@ def pipeline_artifacts(tmp_path_factory: pytest.TempPathFactory) -> Path:
     make_tiny_dataset(arts / "collect" / "dataset")
     stats = synthetic_stats(14, 14, ["top"])
     write_json(arts / "dataset" / "split.json", {"train_episodes": [0, 1], "heldout_episodes": [2]})
-    write_json(arts / "dataset" / "stats.json", {k: {s: v.tolist() for s, v in d.items()} for k, d in stats.items()
-                                                 if not k.startswith("observation.images")})
-    make_random_checkpoint(arts / "train" / "act" / "pretrained_model", cameras=["top"], height_px=48, width_px=64,
-                           state_dim=14, action_dim=14, stats=stats, **ACT_SMALL)
+    write_json(
+        arts / "dataset" / "stats.json",
+        {
+            k: {s: v.tolist() for s, v in d.items()}
+            for k, d in stats.items()
+            if not k.startswith("observation.images")
+        },
+    )
+    make_random_checkpoint(
+        arts / "train" / "act" / "pretrained_model",
+        cameras=["top"],
+        height_px=48,
+        width_px=64,
+        state_dim=14,
+        action_dim=14,
+        stats=stats,
+        **ACT_SMALL,
+    )
     write_json(arts / "select" / "selected.json", {"policy": "act"})
     return arts

@@ -21,7 +21,11 @@ pytestmark = pytest.mark.slow
 def test_stratified_sampling_is_seeded_and_spread_over_episodes():
     ep_of = np.repeat([0, 1, 2, 3], 50)
     a = stratified_indices(ep_of, [0, 1, 3], 12, seed=3)
-    assert a == stratified_indices(ep_of, [0, 1, 3], 12, seed=3) != stratified_indices(ep_of, [0, 1, 3], 12, seed=4)
+    assert (
+        a
+        == stratified_indices(ep_of, [0, 1, 3], 12, seed=3)
+        != stratified_indices(ep_of, [0, 1, 3], 12, seed=4)
+    )
     eps = ep_of[a]
     assert sorted(set(eps)) == [0, 1, 3] and all((eps == e).sum() == 4 for e in (0, 1, 3))
     frames = np.array(a)[eps == 0]
@@ -36,26 +40,50 @@ def test_export_calibrate_build_on_real_observations(pipeline_artifacts, tmp_pat
     out = export_onnx_stage(ExportOnnxStageConfig(base, paths, ExportOnnxConfig(parity_frames=3)))
     spec = json.loads((out / "export.json").read_text())
     parity = json.loads((out / "parity.json").read_text())
-    assert parity["max_dev_of_range"] <= 1e-4 and parity["cosine_min"] > 0.999999 and parity["shape"] == [5, 14]
+    assert (
+        parity["max_dev_of_range"] <= 1e-4 and parity["cosine_min"] > 0.999999 and parity["shape"] == [5, 14]
+    )
     assert {f["episode"] for f in parity["frames_used"]} == {2}  # held-out only
-    assert spec["params"]["vae_encoder"] > 0 and spec["params"]["inference"] == spec["params"]["total"] - spec["params"]["vae_encoder"]
-    assert spec["opset"] == 17 and spec["checkpoint_bytes"] > 0 and spec["normalization"]["observation.images.top"]["mode"] == "MEAN_STD"
+    assert (
+        spec["params"]["vae_encoder"] > 0
+        and spec["params"]["inference"] == spec["params"]["total"] - spec["params"]["vae_encoder"]
+    )
+    assert (
+        spec["opset"] == 17
+        and spec["checkpoint_bytes"] > 0
+        and spec["normalization"]["observation.images.top"]["mode"] == "MEAN_STD"
+    )
     assert (out / "manifest.json").is_file() and (out / "metrics.json").is_file()
 
-    cal = calibrate_stage(CalibrateStageConfig(base, paths, CalibrateConfig(samples=5, method="entropy", num_bins=128)))
+    cal = calibrate_stage(
+        CalibrateStageConfig(base, paths, CalibrateConfig(samples=5, method="entropy", num_bins=128))
+    )
     info = json.loads((cal / "calibration.json").read_text())
-    assert info["samples"] == 5 and set(info["episodes_used"]) == {0, 1} and len({f["sha256"] for f in info["frames"]}) == 5
+    assert (
+        info["samples"] == 5
+        and set(info["episodes_used"]) == {0, 1}
+        and len({f["sha256"] for f in info["frames"]}) == 5
+    )
     with np.load(cal / "calib_set.npz") as z:
-        assert z["observation.images.top"].shape == (5, 3, 48, 64) and z["observation.state"].dtype == np.float32
+        assert (
+            z["observation.images.top"].shape == (5, 3, 48, 64) and z["observation.state"].dtype == np.float32
+        )
         assert abs(float(z["observation.images.top"].mean())) < 3  # normalized, not raw pixels
     table = json.loads((cal / "calibration_table.json").read_text())
     assert "Entropy" in json.dumps(table)[:2000] or info["table"]["method"] == "entropy"
 
-    eng = build_engine_stage(BuildEngineStageConfig(base, paths, BuildEngineConfig(), DeviceConfig()), argparse.Namespace(precision="int8"))
+    eng = build_engine_stage(
+        BuildEngineStageConfig(base, paths, BuildEngineConfig(), DeviceConfig()),
+        argparse.Namespace(precision="int8"),
+    )
     m = json.loads((eng / "engine.json").read_text())
     assert m["calibration_sha256"] == info["calib_set_sha256"] and m["calibration_method"] == "entropy"
     chunk = load_engine_policy(eng, threads=1).predict_chunk(
-        {"observation.state": np.zeros(14, np.float32), "observation.images.top": np.zeros((48, 64, 3), np.uint8)})
+        {
+            "observation.state": np.zeros(14, np.float32),
+            "observation.images.top": np.zeros((48, 64, 3), np.uint8),
+        }
+    )
     assert chunk.shape == (5, 14)
 
 
@@ -66,15 +94,21 @@ def test_entropy_with_a_bin_count_is_not_minmax(pipeline_artifacts, tmp_path):
     if not onnx_path.is_file():
         pytest.skip("needs the export of the previous test")
     rng = np.random.default_rng(0)
-    arrays = {"observation.state": rng.normal(size=(4, 14)).astype(np.float32),
-              "observation.images.top": rng.normal(size=(4, 3, 48, 64)).astype(np.float32)}
+    arrays = {
+        "observation.state": rng.normal(size=(4, 14)).astype(np.float32),
+        "observation.images.top": rng.normal(size=(4, 3, 48, 64)).astype(np.float32),
+    }
     tables = {}
     for method in ("minmax", "entropy"):
-        compute_ranges(onnx_path, arrays, CalibrateConfig(method=method, num_bins=128), tmp_path / f"{method}.json")
+        compute_ranges(
+            onnx_path, arrays, CalibrateConfig(method=method, num_bins=128), tmp_path / f"{method}.json"
+        )
         tables[method] = json.loads((tmp_path / f"{method}.json").read_text())
+
     def ranges(t):
         data = t.get("data", t)
         return {k: v for k, v in data.items() if isinstance(v, dict)}
+
     mm, en = ranges(tables["minmax"]), ranges(tables["entropy"])
     assert set(mm) == set(en) and json.dumps(mm, sort_keys=True) != json.dumps(en, sort_keys=True)
 

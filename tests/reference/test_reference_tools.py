@@ -34,12 +34,29 @@ def test_latency_harness_times_eager_fp32_on_cpu_and_skips_cuda_paths(tmp_path):
     from edgeflow.export.checkpoint import load_checkpoint, make_random_checkpoint
     from edgeflow.reference.torch_latency import measure
 
-    ck_dir = make_random_checkpoint(tmp_path / "ck", cameras=["top"], height_px=48, width_px=64, state_dim=14,
-                                    action_dim=14, dim_model=64, dim_feedforward=128, n_encoder_layers=1,
-                                    chunk_size=10, n_action_steps=10)
+    ck_dir = make_random_checkpoint(
+        tmp_path / "ck",
+        cameras=["top"],
+        height_px=48,
+        width_px=64,
+        state_dim=14,
+        action_dim=14,
+        dim_model=64,
+        dim_feedforward=128,
+        n_encoder_layers=1,
+        chunk_size=10,
+        n_action_steps=10,
+    )
     ck = load_checkpoint(ck_dir)
-    res = measure(ck.policy, [(3, 48, 64)], ["eager_fp32", "cudagraph_fp16"], device="cpu", warmup=2,
-                  min_duration_s=0.2, min_iters=5)
+    res = measure(
+        ck.policy,
+        [(3, 48, 64)],
+        ["eager_fp32", "cudagraph_fp16"],
+        device="cpu",
+        warmup=2,
+        min_duration_s=0.2,
+        min_iters=5,
+    )
     eager = res["paths"]["eager_fp32"]
     assert eager["n"] >= 5 and 0 < eager["p50_ms"] <= eager["max_ms"]
     assert eager["speedup_vs_eager_fp32"] == pytest.approx(1.0) and eager["max_abs_dev_vs_fp32"] == 0.0
@@ -54,8 +71,25 @@ def test_latency_cli_random_reference_geometry_writes_its_json_and_cleans_up(tmp
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
     (tmp_path / "tmp").mkdir()
     out = tmp_path / "latency.json"
-    assert main(["--random", "reference", "--device", "cpu", "--paths", "eager_fp32,eager_fp16",
-                 "--warmup", "1", "--min-duration-s", "0.05", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "--random",
+                "reference",
+                "--device",
+                "cpu",
+                "--paths",
+                "eager_fp32,eager_fp16",
+                "--warmup",
+                "1",
+                "--min-duration-s",
+                "0.05",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     res = json.loads(out.read_text())
     assert res["context"]["checkpoint"] == "random:reference"
     assert res["context"]["image_shapes"] == [[3, 480, 640]]

@@ -17,8 +17,13 @@ def test_stage_run_records_tags_params_metrics_and_metrics_json(tmp_path, mlflow
     src = tmp_path / "in.txt"
     src.write_text("x")
     metrics_path = tmp_path / "metrics.json"
-    with stage_run("build-engine@int8", experiment="t-track", params={"a": {"b": 1}},
-                   inputs={"onnx": src}, metrics_path=metrics_path) as run:
+    with stage_run(
+        "build-engine@int8",
+        experiment="t-track",
+        params={"a": {"b": 1}},
+        inputs={"onnx": src},
+        metrics_path=metrics_path,
+    ) as run:
         run.log_metrics({"loss": 1.0}, step=0)
         run.log_metrics({"loss": 0.5}, step=1)
         run.log_metrics({"latency_ms": {"p50": 3.5}, "ok": 1})
@@ -44,14 +49,20 @@ def test_failed_stage_marks_run_failed_and_writes_nothing(tmp_path, mlflow_uri):
         run_stage("s", {"k": 1}, body, out_dir=out, experiment="t-fail")
     assert not out.exists()
     runs = MlflowClient(mlflow_uri).search_runs(
-        [MlflowClient(mlflow_uri).get_experiment_by_name("t-fail").experiment_id])
+        [MlflowClient(mlflow_uri).get_experiment_by_name("t-fail").experiment_id]
+    )
     assert [r.info.status for r in runs] == ["FAILED"]
 
 
 def test_run_stage_writes_metrics_and_run_id_into_the_output(tmp_path, mlflow_uri):
     out = tmp_path / "artifacts" / "s"
-    run_stage("s", {"k": 1}, lambda cfg, ctx: ctx.tracker.log_metrics({"s": {"value": 2}}), out_dir=out,
-              experiment="t-ok")
+    run_stage(
+        "s",
+        {"k": 1},
+        lambda cfg, ctx: ctx.tracker.log_metrics({"s": {"value": 2}}),
+        out_dir=out,
+        experiment="t-ok",
+    )
     assert read_json(out / "metrics.json") == {"s": {"value": 2.0}}
     run_id = read_json(out / "mlflow_run.json")["run_id"]
     assert MlflowClient(mlflow_uri).get_run(run_id).data.metrics == {"s.value": 2.0}

@@ -13,16 +13,23 @@ from edgeflow.core.compose import compose_params
 
 REPO = Path(__file__).resolve().parents[2]
 TEST_OVERRIDES = (
-    "task.cameras=[top]", "task.image_height_px=32", "task.image_width_px=32", "task.episode_length_s=0.4",
-    "policy.act.steps=6", "policy.diffusion.steps=6", "train.log_every_steps=2", "train.checkpoint_every_steps=3",
+    "task.cameras=[top]",
+    "task.image_height_px=32",
+    "task.image_width_px=32",
+    "task.episode_length_s=0.4",
+    "policy.act.steps=6",
+    "policy.diffusion.steps=6",
+    "train.log_every_steps=2",
+    "train.checkpoint_every_steps=3",
     "train.torch_threads=1",
 )
 
 
 def smoke_params(root: Path, *overrides: str) -> Path:
     """Compose the smoke profile with every path under ``root``; returns the params file."""
-    text = compose_params(["profile=smoke", f"paths.artifacts={root / 'artifacts'}", *overrides],
-                          conf_dir=REPO / "conf")
+    text = compose_params(
+        ["profile=smoke", f"paths.artifacts={root / 'artifacts'}", *overrides], conf_dir=REPO / "conf"
+    )
     path = root / "params.yaml"
     path.write_text(text)
     return path
@@ -39,8 +46,15 @@ def smoke_project(tmp_path_factory: pytest.TempPathFactory) -> Path:
     params = yaml.safe_load(smoke_params(root, *TEST_OVERRIDES).read_text())
     task = params["task"]
     scratch = root / "scratch"
-    make_synthetic_dataset(scratch, episodes=3, frames=30, cameras=tuple(task["cameras"]),
-                           height=task["image_height_px"], width=task["image_width_px"], fps=task["record_fps"])
+    make_synthetic_dataset(
+        scratch,
+        episodes=3,
+        frames=30,
+        cameras=tuple(task["cameras"]),
+        height=task["image_height_px"],
+        width=task["image_width_px"],
+        fps=task["record_fps"],
+    )
     art = root / "artifacts"
     (art / "collect").mkdir(parents=True)
     (scratch / "dataset").rename(art / "collect" / "dataset")

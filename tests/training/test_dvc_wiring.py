@@ -15,8 +15,13 @@ UPSTREAM = ("collect", "dataset", "train@act", "train@diffusion", "select")
 @pytest.mark.slow
 def test_act_budget_change_reruns_only_train_act_and_dependents(project: Path):
     # Stand-in outputs, committed to dvc.lock as if the stages had run (dvc commit records their hashes).
-    for out in ("artifacts/collect/dataset/meta", "artifacts/dataset", "artifacts/train/act",
-                "artifacts/train/diffusion", "artifacts/select"):
+    for out in (
+        "artifacts/collect/dataset/meta",
+        "artifacts/dataset",
+        "artifacts/train/act",
+        "artifacts/train/diffusion",
+        "artifacts/select",
+    ):
         (project / out).mkdir(parents=True, exist_ok=True)
         (project / out / "x.json").write_text("{}")
     for f in ("split.json", "stats.json"):

@@ -37,8 +37,10 @@ FALLING = {"flattened": False, "why": "falling"}
 
 
 def test_qualifying_policy_is_selected_and_failing_one_reported_with_reasons():
-    cands = {"act": judge("act", 0.95, 19, 20, FLAT, _mem(50), CFG),
-             "diffusion": judge("diffusion", 0.0, 0, 10, FALLING, _mem(80), CFG)}
+    cands = {
+        "act": judge("act", 0.95, 19, 20, FLAT, _mem(50), CFG),
+        "diffusion": judge("diffusion", 0.0, 0, 10, FALLING, _mem(80), CFG),
+    }
     assert cands["act"]["qualifies"] and not cands["diffusion"]["qualifies"]
     assert cands["act"]["success_ci95"] == pytest.approx([0.763869, 0.991123], abs=1e-5)
     assert "19/20 = 95 %" in cands["act"]["reasons"][0] and ">=" in cands["act"]["reasons"][0]
@@ -49,7 +51,12 @@ def test_qualifying_policy_is_selected_and_failing_one_reported_with_reasons():
 
 def test_memory_budget_disqualifies_and_ties_break_on_success_then_memory():
     big = judge("act", 1.0, 10, 10, FLAT, _mem(150), CFG)
-    assert not big["qualifies"] and big["converged"] and not big["fits_memory"] and "over the 100 MiB" in big["reasons"][2]
+    assert (
+        not big["qualifies"]
+        and big["converged"]
+        and not big["fits_memory"]
+        and "over the 100 MiB" in big["reasons"][2]
+    )
     a = judge("act", 0.9, 9, 10, FLAT, _mem(60), CFG)
     b = judge("diffusion", 0.9, 9, 10, FLAT, _mem(40), CFG)
     assert decide({"act": a, "diffusion": b}, False)["policy"] == "diffusion"
@@ -58,16 +65,25 @@ def test_memory_budget_disqualifies_and_ties_break_on_success_then_memory():
 
 
 def test_none_qualifies_stops_or_falls_back_when_allowed(tmp_path: Path):
-    cands = {"act": judge("act", 0.1, 1, 10, FLAT, _mem(50), CFG),
-             "diffusion": judge("diffusion", 0.0, 0, 10, FALLING, _mem(20), CFG)}
+    cands = {
+        "act": judge("act", 0.1, 1, 10, FLAT, _mem(50), CFG),
+        "diffusion": judge("diffusion", 0.0, 0, 10, FALLING, _mem(20), CFG),
+    }
     d = decide(cands, allow_unqualified=False)
-    assert d["policy"] is None and "no policy qualifies" in d["message"] and "allow_unqualified" in d["message"]
+    assert (
+        d["policy"] is None and "no policy qualifies" in d["message"] and "allow_unqualified" in d["message"]
+    )
     (tmp_path / "selected.json").write_text(json.dumps(d))
     with pytest.raises(DataError, match="select chose no policy: no policy qualifies") as exc:
         read_selection(tmp_path)
     assert "\n" not in str(exc.value)
     fb = decide(cands, allow_unqualified=True)
-    assert fb["policy"] == "act" and fb["fallback"] and not fb["qualified"] and "NOT a qualified" in fb["message"]
+    assert (
+        fb["policy"] == "act"
+        and fb["fallback"]
+        and not fb["qualified"]
+        and "NOT a qualified" in fb["message"]
+    )
 
 
 @pytest.mark.slow
@@ -89,7 +105,9 @@ def test_select_stage_on_trained_smoke_policies(trained: Path, smoke_project: Pa
         assert c["episodes"] == 2 and len(c["reasons"]) == 3 and c["qualifies"] is False
         mem = c["memory"]
         assert mem["weights_bytes"] > 0 and mem["activation_peak_bytes"] > 0
-        assert (out / f"eval_{name}.json").is_file() and (out / "videos" / name / "episode_200000.mp4").is_file()
+        assert (out / f"eval_{name}.json").is_file() and (
+            out / "videos" / name / "episode_200000.mp4"
+        ).is_file()
     # ACT's VAE encoder is training-only: its weights are not counted
     from edgeflow.training import load_torch_policy
 

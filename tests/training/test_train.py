@@ -32,21 +32,39 @@ def test_policy_sections_validate_for_every_profile(profile):
     load_stage_config(TrainStageConfig, params)
     load_stage_config(SelectStageConfig, params)
     if profile == "paper":  # the seed's budgets and sizes
-        assert (act.steps, dp.steps, act.batch_size, dp.batch_size, act.chunk_size) == (100000, 200000, 8, 8, 100)
+        assert (act.steps, dp.steps, act.batch_size, dp.batch_size, act.chunk_size) == (
+            100000,
+            200000,
+            8,
+            8,
+            100,
+        )
 
 
 def test_bad_policy_config_is_one_line_naming_the_key():
-    params = yaml.safe_load(compose_params(["profile=smoke", "policy.act.n_action_steps=500"], conf_dir=REPO / "conf"))
+    params = yaml.safe_load(
+        compose_params(["profile=smoke", "policy.act.n_action_steps=500"], conf_dir=REPO / "conf")
+    )
     with pytest.raises(ConfigError) as exc:
         policy_config("act", params)
     msg = str(exc.value)
-    assert "policy.act" in msg and "n_action_steps (500) must be <= chunk_size (10)" in msg and "\n" not in msg
+    assert (
+        "policy.act" in msg and "n_action_steps (500) must be <= chunk_size (10)" in msg and "\n" not in msg
+    )
     with pytest.raises(ConfigError, match="policy 'vqbet' is not known; valid: act, diffusion"):
         policy_config("vqbet", params)
     with pytest.raises(ValueError, match="horizon"):
         from edgeflow.training.config import DiffusionPolicyConfig
-        DiffusionPolicyConfig(name="diffusion", steps=1, batch_size=1, n_obs_steps=2, horizon=12, n_action_steps=4,
-                              down_dims=[8, 16, 32])
+
+        DiffusionPolicyConfig(
+            name="diffusion",
+            steps=1,
+            batch_size=1,
+            n_obs_steps=2,
+            horizon=12,
+            n_action_steps=4,
+            down_dims=[8, 16, 32],
+        )
 
 
 @pytest.mark.slow
@@ -57,7 +75,12 @@ def test_train_stage_outputs_and_torch_policy(trained: Path):
     for name, chunk in (("act", 10), ("diffusion", 4)):
         out = trained / "train" / name
         pm = out / "pretrained_model"
-        for f in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json"):
+        for f in (
+            "config.json",
+            "model.safetensors",
+            "policy_preprocessor.json",
+            "policy_postprocessor.json",
+        ):
             assert (pm / f).is_file(), f"{name}: {f} missing"
         info = json.loads((out / "train.json").read_text())
         assert info["steps"] == 6 and info["device"] == "cpu" and info["resumed_from_step"] == 0
@@ -127,7 +150,9 @@ def test_kill_9_mid_training_resumes_to_the_same_final_step_and_weights(smoke_pr
             except ValueError:
                 pass
         time.sleep(0.05)
-    assert proc.poll() is None, "training finished before it could be killed: " + proc.stdout.read().decode()[-2000:]
+    assert proc.poll() is None, (
+        "training finished before it could be killed: " + proc.stdout.read().decode()[-2000:]
+    )
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert proc.returncode == -signal.SIGKILL

@@ -29,8 +29,19 @@ _CHUNK = 1 << 20
 
 # Packages whose versions every manifest records (those installed).
 _TRACKED_PACKAGES = (
-    "edgeflow", "numpy", "torch", "lerobot", "onnx", "onnxruntime", "tensorrt", "gym-aloha",
-    "mujoco", "opencv-python-headless", "dvc", "mlflow", "hydra-core",
+    "edgeflow",
+    "numpy",
+    "torch",
+    "lerobot",
+    "onnx",
+    "onnxruntime",
+    "tensorrt",
+    "gym-aloha",
+    "mujoco",
+    "opencv-python-headless",
+    "dvc",
+    "mlflow",
+    "hydra-core",
 )
 
 

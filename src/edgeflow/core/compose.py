@@ -14,8 +14,9 @@ from edgeflow.core.errors import ConfigError
 from edgeflow.core.optional import require
 
 
-def compose_params(overrides: list[str] | None = None, conf_dir: str | os.PathLike[str] = "conf",
-                   config_name: str = "config") -> str:
+def compose_params(
+    overrides: list[str] | None = None, conf_dir: str | os.PathLike[str] = "conf", config_name: str = "config"
+) -> str:
     """The YAML text of the composed config (Hydra override syntax, as with ``dvc exp run -S``)."""
     require("hydra", "composing params.yaml")
     from hydra import compose, initialize_config_dir

@@ -68,7 +68,9 @@ def _convert(value: Any, tp: Any, key: str) -> Any:
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(args) != len(value):
                 raise ConfigError(f"{key}: expected {len(args)} items, got {len(value)}")
-            return tuple(_convert(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+            return tuple(
+                _convert(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True))
+            )
         item = args[0] if args else Any
         items = [_convert(v, item, f"{key}[{i}]") for i, v in enumerate(value)]
         return tuple(items) if origin is tuple else items
@@ -151,13 +153,17 @@ def read_params(path: str | os.PathLike[str] = PARAMS_FILE) -> dict[str, Any]:
     """Read ``params.yaml``; a missing or malformed file is a one-line ConfigError."""
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"{path}: not found; run 'edgeflow config compose' (or 'make params') in the repo root")
+        raise ConfigError(
+            f"{path}: not found; run 'edgeflow config compose' (or 'make params') in the repo root"
+        )
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f" line {mark.line + 1}" if mark else ""
-        raise ConfigError(f"{path}:{line} is not valid YAML; recompose it with 'edgeflow config compose'") from exc
+        raise ConfigError(
+            f"{path}:{line} is not valid YAML; recompose it with 'edgeflow config compose'"
+        ) from exc
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of sections at the top level")
     return data
@@ -178,7 +184,9 @@ def load_stage_config(cls: type[T], params: str | os.PathLike[str] | dict[str, A
     subset = {}
     for name in stage_sections(cls):
         if name not in data:
-            raise ConfigError(f"{name}: section missing from params.yaml; recompose it with 'edgeflow config compose'")
+            raise ConfigError(
+                f"{name}: section missing from params.yaml; recompose it with 'edgeflow config compose'"
+            )
         subset[name] = data[name]
     return from_dict(cls, subset)
 

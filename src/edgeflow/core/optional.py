@@ -52,4 +52,6 @@ def require(module: str, purpose: str = "") -> ModuleType:
         top = module.split(".")[0]
         how = _PROVIDERS.get(top, f"pip install {top}")
         need = f" for {purpose}" if purpose else ""
-        raise MissingDependencyError(f"'{module}' is needed{need} but is not installed ({exc}); fix: {how}") from exc
+        raise MissingDependencyError(
+            f"'{module}' is needed{need} but is not installed ({exc}); fix: {how}"
+        ) from exc

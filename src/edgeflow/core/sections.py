@@ -68,8 +68,12 @@ class TaskConfig:
 
     def __post_init__(self) -> None:
         require_positive(
-            state_dim=self.state_dim, action_dim=self.action_dim, image_height_px=self.image_height_px,
-            image_width_px=self.image_width_px, record_fps=self.record_fps, episode_length_s=self.episode_length_s,
+            state_dim=self.state_dim,
+            action_dim=self.action_dim,
+            image_height_px=self.image_height_px,
+            image_width_px=self.image_width_px,
+            record_fps=self.record_fps,
+            episode_length_s=self.episode_length_s,
         )
         if not self.cameras:
             raise ValueError("cameras must name at least one camera")
@@ -79,7 +83,9 @@ class TaskConfig:
             if not self.env_id:
                 raise ValueError("env_id is required for robot=sim_aloha")
             if self.sim_fps % self.record_fps:
-                raise ValueError(f"sim_fps ({self.sim_fps}) must be a multiple of record_fps ({self.record_fps})")
+                raise ValueError(
+                    f"sim_fps ({self.sim_fps}) must be a multiple of record_fps ({self.record_fps})"
+                )
 
     @property
     def episode_frames(self) -> int:

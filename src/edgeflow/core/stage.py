@@ -59,8 +59,9 @@ def run_stage(
     out_dir = Path(out_dir)
     with (
         stage_output(out_dir, stage=stage, inputs=dict(inputs or {}), params=params) as tmp,
-        stage_run(stage, experiment=experiment, params=params, inputs=inputs,
-                  metrics_path=tmp / "metrics.json") as tracker,
+        stage_run(
+            stage, experiment=experiment, params=params, inputs=inputs, metrics_path=tmp / "metrics.json"
+        ) as tracker,
     ):
         body(cfg, StageContext(stage=stage, out_dir=tmp, tracker=tracker, final_dir=out_dir))
         tracker.set_tags({"mlflow_run_id_file": "mlflow_run.json"})
@@ -84,7 +85,9 @@ def stage_main(
     runs on the device instead when ``device.kind`` is remote (``edgeflow.remote.dispatch``)."""
 
     def _main() -> None:
-        p = argparse.ArgumentParser(prog=f"stages/{stage.replace('-', '_')}.py", description=f"DVC stage {stage}")
+        p = argparse.ArgumentParser(
+            prog=f"stages/{stage.replace('-', '_')}.py", description=f"DVC stage {stage}"
+        )
         p.add_argument("--params", default=PARAMS_FILE, help="params file (default: params.yaml)")
         if item_arg:
             p.add_argument(item_arg, help=f"matrix item of {stage}")

@@ -113,8 +113,10 @@ def _calibration(calib_dir: Path | None, export: dict[str, Any], int8: Int8Confi
     from edgeflow.engines.inputs import CALIB_JSON, CALIB_TABLE, load_calibration_set
 
     if calib_dir is None or not (Path(calib_dir) / CALIB_TABLE).is_file():
-        raise DataError(f"{calib_dir}: no calibration set/table; int8 needs the calibrate stage's output "
-                        "(dvc repro calibrate)")
+        raise DataError(
+            f"{calib_dir}: no calibration set/table; int8 needs the calibrate stage's output "
+            "(dvc repro calibrate)"
+        )
     calib_dir = Path(calib_dir)
     load_calibration_set(calib_dir, export["inputs"])
     info = read_json(calib_dir / CALIB_JSON)
@@ -122,14 +124,22 @@ def _calibration(calib_dir: Path | None, export: dict[str, Any], int8: Int8Confi
         raise DataError(f"{calib_dir}: calibrated a different ONNX export; re-run calibrate")
     missing = sorted(set(int8.op_types) - set(info.get("op_types", [])))
     if missing:
-        raise ConfigError(f"build_engine.int8.op_types has {', '.join(missing)} but calibrate.op_types calibrated "
-                          f"only {', '.join(info.get('op_types', []))}; add them to calibrate.op_types")
+        raise ConfigError(
+            f"build_engine.int8.op_types has {', '.join(missing)} but calibrate.op_types calibrated "
+            f"only {', '.join(info.get('op_types', []))}; add them to calibrate.op_types"
+        )
     return info
 
 
-def build_engine(onnx_path: str | os.PathLike[str], precision: str, out_dir: str | os.PathLike[str], *,
-                 export: dict[str, Any], cfg: BuildEngineConfig | None = None,
-                 calib_dir: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+def build_engine(
+    onnx_path: str | os.PathLike[str],
+    precision: str,
+    out_dir: str | os.PathLike[str],
+    *,
+    export: dict[str, Any],
+    cfg: BuildEngineConfig | None = None,
+    calib_dir: str | os.PathLike[str] | None = None,
+) -> dict[str, Any]:
     """Build one engine folder ``out_dir`` (model file + engine.json + layers.json) from ``onnx_path``.
 
     Args:
@@ -151,7 +161,11 @@ def build_engine(onnx_path: str | os.PathLike[str], precision: str, out_dir: str
     builder = BACKENDS.get(cfg.backend)
     onnx_path = Path(onnx_path)
     check_onnx_file(onnx_path)
-    calib = _calibration(Path(calib_dir) if calib_dir else None, export, cfg.int8) if precision == "int8" else None
+    calib = (
+        _calibration(Path(calib_dir) if calib_dir else None, export, cfg.int8)
+        if precision == "int8"
+        else None
+    )
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     clean_stale_tmp(out_dir)
@@ -163,15 +177,25 @@ def build_engine(onnx_path: str | os.PathLike[str], precision: str, out_dir: str
         build_s = time.perf_counter() - t0
         model_file = tmp / built["model_file"]
         manifest = {
-            "schema": SCHEMA_VERSION, "backend": cfg.backend, "precision": precision,
-            "model_file": built["model_file"], "model_bytes": model_file.stat().st_size,
+            "schema": SCHEMA_VERSION,
+            "backend": cfg.backend,
+            "precision": precision,
+            "model_file": built["model_file"],
+            "model_bytes": model_file.stat().st_size,
             "model_sha256": sha256_file(model_file),
-            "policy": export["policy"], "inputs": export["inputs"], "outputs": export["outputs"],
-            "normalization": export["normalization"], "source_onnx_sha256": export["onnx_sha256"],
+            "policy": export["policy"],
+            "inputs": export["inputs"],
+            "outputs": export["outputs"],
+            "normalization": export["normalization"],
+            "source_onnx_sha256": export["onnx_sha256"],
             "calibration_sha256": calib["calib_set_sha256"] if calib else None,
             "calibration_table_sha256": calib["table_sha256"] if calib else None,
             "calibration_method": calib["method"] if calib else None,
-            "build": {**built.get("settings", {}), "build_s": round(build_s, 3), "memory": mem.result.as_metrics()},
+            "build": {
+                **built.get("settings", {}),
+                "build_s": round(build_s, 3),
+                "memory": mem.result.as_metrics(),
+            },
             "layers": {k: v for k, v in built["report"].items() if k in ("headline",)},
             "versions": {**package_versions(), **built.get("versions", {})},
         }
@@ -191,13 +215,26 @@ def build_engine(onnx_path: str | os.PathLike[str], precision: str, out_dir: str
 
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    log.info("built %s %s engine in %.1f s (peak RSS %.0f MB): %s", cfg.backend, precision, build_s,
-             mem.result.peak_rss_mb, built["report"]["headline"])
+    log.info(
+        "built %s %s engine in %.1f s (peak RSS %.0f MB): %s",
+        cfg.backend,
+        precision,
+        build_s,
+        mem.result.peak_rss_mb,
+        built["report"]["headline"],
+    )
     return manifest
 
 
-def _build_onnxruntime(onnx_path: Path, precision: str, tmp: Path, *, cfg: BuildEngineConfig,
-                       calib_dir: Any, export: dict[str, Any]) -> dict[str, Any]:
+def _build_onnxruntime(
+    onnx_path: Path,
+    precision: str,
+    tmp: Path,
+    *,
+    cfg: BuildEngineConfig,
+    calib_dir: Any,
+    export: dict[str, Any],
+) -> dict[str, Any]:
     from edgeflow.engines import build_ort
     from edgeflow.engines.layers import ort_report
 
@@ -206,13 +243,22 @@ def _build_onnxruntime(onnx_path: Path, precision: str, tmp: Path, *, cfg: Build
     if precision == "fp32":
         settings = build_ort.build_fp32(onnx_path, model, threads)
     elif precision == "fp16":
-        settings = build_ort.build_fp16(onnx_path, model, block_ops=cfg.fp16.block_ops, block_nodes=cfg.fp16.block_nodes)
+        settings = build_ort.build_fp16(
+            onnx_path, model, block_ops=cfg.fp16.block_ops, block_nodes=cfg.fp16.block_nodes
+        )
     else:
         calib = read_json(Path(calib_dir) / "calibration.json")
-        settings = build_ort.build_int8(onnx_path, model, table_path=Path(calib_dir) / "calibration_table.json",
-                                        method=calib["method"], op_types=cfg.int8.op_types,
-                                        exclude_scopes=cfg.int8.exclude_scopes, include_scopes=cfg.int8.include_scopes,
-                                        per_channel=cfg.int8.per_channel, activation_type=cfg.int8.activation_type)
+        settings = build_ort.build_int8(
+            onnx_path,
+            model,
+            table_path=Path(calib_dir) / "calibration_table.json",
+            method=calib["method"],
+            op_types=cfg.int8.op_types,
+            exclude_scopes=cfg.int8.exclude_scopes,
+            include_scopes=cfg.int8.include_scopes,
+            per_channel=cfg.int8.per_channel,
+            activation_type=cfg.int8.activation_type,
+        )
         settings["int8_op_types"] = list(cfg.int8.op_types)
     with tempfile.TemporaryDirectory(prefix="edgeflow-opt-") as t:
         # the session both proves the engine loads and writes the graph ORT runs, for the report
@@ -220,12 +266,23 @@ def _build_onnxruntime(onnx_path: Path, precision: str, tmp: Path, *, cfg: Build
         report = ort_report(model, optimized)
     import onnxruntime
 
-    return {"model_file": model.name, "settings": settings, "report": report,
-            "versions": {"onnxruntime": onnxruntime.__version__}}
+    return {
+        "model_file": model.name,
+        "settings": settings,
+        "report": report,
+        "versions": {"onnxruntime": onnxruntime.__version__},
+    }
 
 
-def _build_tensorrt(onnx_path: Path, precision: str, tmp: Path, *, cfg: BuildEngineConfig,
-                    calib_dir: Any, export: dict[str, Any]) -> dict[str, Any]:
+def _build_tensorrt(
+    onnx_path: Path,
+    precision: str,
+    tmp: Path,
+    *,
+    cfg: BuildEngineConfig,
+    calib_dir: Any,
+    export: dict[str, Any],
+) -> dict[str, Any]:
     from edgeflow.engines.tensorrt import build_trt_engine
 
     return build_trt_engine(onnx_path, precision, tmp, cfg=cfg, calib_dir=calib_dir, export=export)
@@ -237,7 +294,9 @@ BACKENDS.add("tensorrt", _build_tensorrt)
 
 def engine_dir(paths: PathsConfig, precision: str, backend: str = "onnxruntime") -> Path:
     """``artifacts/build-engine/<precision>`` (``<backend>-<precision>`` for a non-default backend)."""
-    return paths.stage_dir("build-engine", precision if backend == "onnxruntime" else f"{backend}-{precision}")
+    return paths.stage_dir(
+        "build-engine", precision if backend == "onnxruntime" else f"{backend}-{precision}"
+    )
 
 
 def build_engine_stage(cfg: BuildEngineStageConfig, args: argparse.Namespace) -> Path:
@@ -255,23 +314,44 @@ def build_engine_stage(cfg: BuildEngineStageConfig, args: argparse.Namespace) ->
     export = read_export_json(export_dir)
     inputs = {"onnx": export_dir / "model.onnx", "export": export_dir / "export.json"}
     if precision == "int8":
-        inputs.update({"calib_set": calib_dir / "calib_set.npz", "calib_table": calib_dir / "calibration_table.json"})
+        inputs.update(
+            {"calib_set": calib_dir / "calib_set.npz", "calib_table": calib_dir / "calibration_table.json"}
+        )
     out = engine_dir(paths, precision, bc.backend)
 
     def body(c: BuildEngineStageConfig, ctx: StageContext) -> None:
-        m = build_engine(export_dir / "model.onnx", precision, ctx.out_dir / "engine", export=export, cfg=bc,
-                         calib_dir=calib_dir if precision == "int8" else None)
+        m = build_engine(
+            export_dir / "model.onnx",
+            precision,
+            ctx.out_dir / "engine",
+            export=export,
+            cfg=bc,
+            calib_dir=calib_dir if precision == "int8" else None,
+        )
         # the engine folder is the stage output: move its files up next to manifest.json
         for p in (ctx.out_dir / "engine").iterdir():
             os.replace(p, ctx.out_dir / p.name)
         (ctx.out_dir / "engine").rmdir()
         g = read_json(ctx.out_dir / LAYERS_JSON)
         summ = g.get("runtime", g["graph"])
-        ctx.tracker.log_metrics({"build_engine": {
-            "model_mb": m["model_bytes"] / 1e6, "build_s": m["build"]["build_s"], **m["build"]["memory"],
-            "layers_total": summ["layers_total"], "int8_layers": summ["int8_layers"], "fp16_layers": summ["fp16_layers"],
-            "transformer_layers": summ["transformer_layers"], "transformer_int8_layers": summ["transformer_int8_layers"],
-            "backbone_layers": summ["backbone_layers"], "backbone_int8_layers": summ["backbone_int8_layers"]}})
+        ctx.tracker.log_metrics(
+            {
+                "build_engine": {
+                    "model_mb": m["model_bytes"] / 1e6,
+                    "build_s": m["build"]["build_s"],
+                    **m["build"]["memory"],
+                    "layers_total": summ["layers_total"],
+                    "int8_layers": summ["int8_layers"],
+                    "fp16_layers": summ["fp16_layers"],
+                    "transformer_layers": summ["transformer_layers"],
+                    "transformer_int8_layers": summ["transformer_int8_layers"],
+                    "backbone_layers": summ["backbone_layers"],
+                    "backbone_int8_layers": summ["backbone_int8_layers"],
+                }
+            }
+        )
         ctx.tracker.set_tags({"precision": precision, "backend": bc.backend})
 
-    return run_stage(f"build-engine@{precision}", cfg, body, out_dir=out, inputs=inputs, experiment=cfg.base.experiment)
+    return run_stage(
+        f"build-engine@{precision}", cfg, body, out_dir=out, inputs=inputs, experiment=cfg.base.experiment
+    )

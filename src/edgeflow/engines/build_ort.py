@@ -29,7 +29,9 @@ def build_fp32(src: Path, dst: Path, threads: int | None = None) -> dict[str, An
     return {"ort_optimization_level": "extended"}
 
 
-def build_fp16(src: Path, dst: Path, *, block_ops: Sequence[str] = (), block_nodes: Sequence[str] = ()) -> dict[str, Any]:
+def build_fp16(
+    src: Path, dst: Path, *, block_ops: Sequence[str] = (), block_nodes: Sequence[str] = ()
+) -> dict[str, Any]:
     """fp16 engine: float16 weights and compute, float32 inputs and outputs (``keep_io_types``).
 
     ``block_nodes`` are regexes on node names kept in FP32 (e.g. a position-embedding Cast that
@@ -42,9 +44,12 @@ def build_fp16(src: Path, dst: Path, *, block_ops: Sequence[str] = (), block_nod
     model = onnx.load(str(src))
     patterns = [re.compile(p) for p in block_nodes]
     blocked = [n.name for n in model.graph.node if any(p.search(n.name) for p in patterns)]
-    op_block = list(float16.DEFAULT_OP_BLOCK_LIST) + [o for o in block_ops if o not in float16.DEFAULT_OP_BLOCK_LIST]
-    converted = float16.convert_float_to_float16(model, keep_io_types=True, op_block_list=op_block,
-                                                 node_block_list=blocked)
+    op_block = list(float16.DEFAULT_OP_BLOCK_LIST) + [
+        o for o in block_ops if o not in float16.DEFAULT_OP_BLOCK_LIST
+    ]
+    converted = float16.convert_float_to_float16(
+        model, keep_io_types=True, op_block_list=op_block, node_block_list=blocked
+    )
     onnx.save(converted, str(dst))
     return {"fp16_blocked_nodes": blocked, "fp16_blocked_op_types": sorted(set(block_ops))}
 
@@ -55,10 +60,20 @@ def node_names_matching(model: Any, patterns: Sequence[str]) -> list[str]:
     return [n.name for n in model.graph.node if any(r.search(n.name) for r in rx)]
 
 
-def build_int8(src: Path, dst: Path, *, table_path: Path, method: str, op_types: Sequence[str],
-               exclude_scopes: Sequence[str] = (), include_scopes: Sequence[str] = (), per_channel: bool = False,
-               activation_type: str = "QUInt8", weight_type: str = "QInt8", symmetric_activations: bool = False,
-               ) -> dict[str, Any]:
+def build_int8(
+    src: Path,
+    dst: Path,
+    *,
+    table_path: Path,
+    method: str,
+    op_types: Sequence[str],
+    exclude_scopes: Sequence[str] = (),
+    include_scopes: Sequence[str] = (),
+    per_channel: bool = False,
+    activation_type: str = "QUInt8",
+    weight_type: str = "QInt8",
+    symmetric_activations: bool = False,
+) -> dict[str, Any]:
     """int8 engine: static QDQ quantization of ``op_types`` with the ranges in ``table_path``.
 
     Args:
@@ -71,14 +86,19 @@ def build_int8(src: Path, dst: Path, *, table_path: Path, method: str, op_types:
     require("onnxruntime", "INT8 quantization")
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
 
-    methods = {"minmax": CalibrationMethod.MinMax, "entropy": CalibrationMethod.Entropy,
-               "percentile": CalibrationMethod.Percentile}
+    methods = {
+        "minmax": CalibrationMethod.MinMax,
+        "entropy": CalibrationMethod.Entropy,
+        "percentile": CalibrationMethod.Percentile,
+    }
     model = onnx.load(str(src), load_external_data=False)
     exclude = node_names_matching(model, exclude_scopes)
     include = node_names_matching(model, include_scopes) if include_scopes else []
     if include_scopes and not include:
-        raise DataError(f"int8.include_scopes {list(include_scopes)} match no node; node names look like "
-                        f"'{model.graph.node[0].name}'")
+        raise DataError(
+            f"int8.include_scopes {list(include_scopes)} match no node; node names look like "
+            f"'{model.graph.node[0].name}'"
+        )
     del model
     with tempfile.TemporaryDirectory(prefix="edgeflow-int8-") as tmp:
         # quantize_static reads the cache and never rewrites an existing one; copy it anyway so the
@@ -86,10 +106,17 @@ def build_int8(src: Path, dst: Path, *, table_path: Path, method: str, op_types:
         cache = Path(tmp) / "calibration_table.json"
         cache.write_bytes(Path(table_path).read_bytes())
         quantize_static(
-            str(src), str(dst), calibration_data_reader=None, quant_format=QuantFormat.QDQ,
-            op_types_to_quantize=list(op_types), per_channel=per_channel,
-            activation_type=getattr(QuantType, activation_type), weight_type=getattr(QuantType, weight_type),
-            nodes_to_exclude=exclude, nodes_to_quantize=include, calibrate_method=methods[method],
+            str(src),
+            str(dst),
+            calibration_data_reader=None,
+            quant_format=QuantFormat.QDQ,
+            op_types_to_quantize=list(op_types),
+            per_channel=per_channel,
+            activation_type=getattr(QuantType, activation_type),
+            weight_type=getattr(QuantType, weight_type),
+            nodes_to_exclude=exclude,
+            nodes_to_quantize=include,
+            calibrate_method=methods[method],
             calibration_cache_path=str(cache),
             extra_options={"ActivationSymmetric": symmetric_activations, "WeightSymmetric": True},
         )

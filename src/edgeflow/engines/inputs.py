@@ -41,7 +41,9 @@ def read_export_json(folder: str | os.PathLike[str]) -> dict[str, Any]:
     return read_json(path)
 
 
-def load_calibration_set(folder: str | os.PathLike[str], inputs: list[dict[str, Any]] | None = None) -> dict[str, np.ndarray]:
+def load_calibration_set(
+    folder: str | os.PathLike[str], inputs: list[dict[str, Any]] | None = None
+) -> dict[str, np.ndarray]:
     """Read ``calib_set.npz`` and check it against a graph's input specs (names, shapes, float32)."""
     folder = Path(folder)
     path = folder / CALIB_SET
@@ -59,6 +61,8 @@ def load_calibration_set(folder: str | os.PathLike[str], inputs: list[dict[str, 
                 raise DataError(f"{path}: lacks input '{name}'; re-run calibrate for this export")
             got = list(arrays[name].shape[1:])
             if got != shape or arrays[name].dtype != np.float32:
-                raise DataError(f"{path}: '{name}' is {arrays[name].dtype} {got} per sample but the graph takes "
-                                f"float32 {shape}; re-run calibrate for this export")
+                raise DataError(
+                    f"{path}: '{name}' is {arrays[name].dtype} {got} per sample but the graph takes "
+                    f"float32 {shape}; re-run calibrate for this export"
+                )
     return arrays

@@ -30,8 +30,11 @@ TRANSFORMER = ("transformer_encoder", "transformer_decoder")
 
 # Scope patterns (searched in a node name) → component, first match wins.
 _SCOPES: tuple[tuple[str, str], ...] = (
-    (r"action_head|encoder_robot_state_input_proj|encoder_latent_input_proj|encoder_env_state_input_proj"
-     r"|encoder_1d_feature_pos_embed|decoder_pos_embed", "heads"),
+    (
+        r"action_head|encoder_robot_state_input_proj|encoder_latent_input_proj|encoder_env_state_input_proj"
+        r"|encoder_1d_feature_pos_embed|decoder_pos_embed",
+        "heads",
+    ),
     (r"(^|/)(m/)?backbone(/|\.|$)|encoder_img_feat_input_proj|encoder_cam_feat_pos_embed", "vision_backbone"),
     (r"(^|/)(m/)?encoder(/|\.|$)", "transformer_encoder"),
     (r"(^|/)(m/)?decoder(/|\.|$)", "transformer_decoder"),
@@ -41,16 +44,53 @@ _SCOPE_RE = [(re.compile(p), c) for p, c in _SCOPES]
 
 # Op types that are data movement / bookkeeping rather than a "layer" (not counted).
 _NON_LAYER_OPS = {
-    "QuantizeLinear", "DequantizeLinear", "Cast", "Constant", "Shape", "Gather", "Unsqueeze", "Squeeze",
-    "Reshape", "Transpose", "Concat", "Slice", "Identity", "Flatten", "Expand", "ConstantOfShape", "Split",
-    "Range", "Equal", "Where", "ReorderInput", "ReorderOutput", "DynamicQuantizeLinear",
+    "QuantizeLinear",
+    "DequantizeLinear",
+    "Cast",
+    "Constant",
+    "Shape",
+    "Gather",
+    "Unsqueeze",
+    "Squeeze",
+    "Reshape",
+    "Transpose",
+    "Concat",
+    "Slice",
+    "Identity",
+    "Flatten",
+    "Expand",
+    "ConstantOfShape",
+    "Split",
+    "Range",
+    "Equal",
+    "Where",
+    "ReorderInput",
+    "ReorderOutput",
+    "DynamicQuantizeLinear",
 }
 # Kernels that compute in integer arithmetic after ORT's optimizations.
 _ORT_INT8_KERNELS = {
-    "QLinearConv", "QLinearMatMul", "MatMulInteger", "ConvInteger", "QGemm", "QLinearAdd", "QLinearMul",
-    "QLinearSoftmax", "QAttention", "DynamicQuantizeMatMul", "MatMulIntegerToFloat", "QLinearGlobalAveragePool",
-    "QLinearSigmoid", "QLinearConcat", "QLinearLeakyRelu", "QLinearAveragePool", "QLinearReduceMean",
-    "QLinearWhere", "QLinearConvTranspose", "QLinearMaxPool", "QLinearLayerNormalization",
+    "QLinearConv",
+    "QLinearMatMul",
+    "MatMulInteger",
+    "ConvInteger",
+    "QGemm",
+    "QLinearAdd",
+    "QLinearMul",
+    "QLinearSoftmax",
+    "QAttention",
+    "DynamicQuantizeMatMul",
+    "MatMulIntegerToFloat",
+    "QLinearGlobalAveragePool",
+    "QLinearSigmoid",
+    "QLinearConcat",
+    "QLinearLeakyRelu",
+    "QLinearAveragePool",
+    "QLinearReduceMean",
+    "QLinearWhere",
+    "QLinearConvTranspose",
+    "QLinearMaxPool",
+    "QLinearLayerNormalization",
 }
 
 
@@ -86,7 +126,7 @@ def summarize(layers: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
         "backbone_layers": bb["layers"],
         "backbone_int8_layers": bb["int8"],
         "headline": f"transformer layers running INT8: {tf_int8} of {tf_total} (FP16: {tf_fp16}); "
-                    f"backbone layers running INT8: {bb['int8']} of {bb['layers']} (FP16: {bb.get('fp16', 0)})",
+        f"backbone layers running INT8: {bb['int8']} of {bb['layers']} (FP16: {bb.get('fp16', 0)})",
     }
 
 
@@ -127,8 +167,17 @@ def onnx_layers(model: Any, runtime: bool = False) -> list[dict[str, Any]]:
     for node in model.graph.node:
         if node.op_type in _NON_LAYER_OPS:
             continue
-        acts = [i for i in node.input if i and i not in inits and not (i in producer and producer[i].op_type == "Constant")]
-        if node.op_type in _ORT_INT8_KERNELS or not runtime and acts and all(i in producer and producer[i].op_type == "DequantizeLinear" for i in acts):
+        acts = [
+            i
+            for i in node.input
+            if i and i not in inits and not (i in producer and producer[i].op_type == "Constant")
+        ]
+        if (
+            node.op_type in _ORT_INT8_KERNELS
+            or not runtime
+            and acts
+            and all(i in producer and producer[i].op_type == "DequantizeLinear" for i in acts)
+        ):
             prec = "int8"
         elif node.output and types.get(node.output[0]) == TensorProto.FLOAT16:
             prec = "fp16"
@@ -136,12 +185,16 @@ def onnx_layers(model: Any, runtime: bool = False) -> list[dict[str, Any]]:
             prec = "fp32"
         comp = component_of(node.name)
         if comp == "other":  # fused nodes get new names: their tensors keep the original scopes
-            comp = next((c for c in map(component_of, list(node.input) + list(node.output)) if c != "other"), "other")
+            comp = next(
+                (c for c in map(component_of, list(node.input) + list(node.output)) if c != "other"), "other"
+            )
         layers.append({"name": node.name, "op_type": node.op_type, "component": comp, "precision": prec})
     return layers
 
 
-def ort_report(model_path: str | os.PathLike[str], optimized_path: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+def ort_report(
+    model_path: str | os.PathLike[str], optimized_path: str | os.PathLike[str] | None = None
+) -> dict[str, Any]:
     """The report of an ORT engine: the graph as built and (if given) the graph ORT runs."""
     from edgeflow.core.optional import require
 
@@ -153,8 +206,10 @@ def ort_report(model_path: str | os.PathLike[str], optimized_path: str | os.Path
         report["runtime"] = summarize(runtime)
         report["runtime_layers"] = runtime
         report["runtime_qdq_nodes_left"] = sum(
-            1 for n in onnx.load(str(optimized_path), load_external_data=False).graph.node
-            if n.op_type in ("QuantizeLinear", "DequantizeLinear"))
+            1
+            for n in onnx.load(str(optimized_path), load_external_data=False).graph.node
+            if n.op_type in ("QuantizeLinear", "DequantizeLinear")
+        )
     report["headline"] = report.get("runtime", report["graph"])["headline"]
     return report
 
@@ -186,13 +241,17 @@ def trt_layers(info: Mapping[str, Any] | str) -> list[dict[str, Any]]:
         try:
             info = json.loads(info)
         except json.JSONDecodeError as exc:
-            raise DataError(f"engine inspector output is not JSON ({exc}); rebuild with detailed profiling") from exc
+            raise DataError(
+                f"engine inspector output is not JSON ({exc}); rebuild with detailed profiling"
+            ) from exc
     if not isinstance(info, Mapping) or "Layers" not in info:
         raise DataError("engine inspector JSON has no 'Layers'; rebuild with ProfilingVerbosity.DETAILED")
     layers = []
     for layer in info["Layers"]:
         if isinstance(layer, str):
-            raise DataError("engine inspector lists layer names only; rebuild with ProfilingVerbosity.DETAILED")
+            raise DataError(
+                "engine inspector lists layer names only; rebuild with ProfilingVerbosity.DETAILED"
+            )
         ltype = layer.get("LayerType", "")
         if ltype in ("Reformat", "NoOp", "Shuffle", "Constant"):
             continue
@@ -201,8 +260,15 @@ def trt_layers(info: Mapping[str, Any] | str) -> list[dict[str, Any]]:
         name = layer.get("Name", "")
         # a fused layer's name joins its ONNX nodes with " + "; the first names the component
         first = re.split(r" \+ |\|\|", name.removeprefix("PWN(").strip())[0]
-        layers.append({"name": name, "op_type": ltype, "component": component_of(first), "precision": prec,
-                       "tactic": layer.get("TacticName", "")})
+        layers.append(
+            {
+                "name": name,
+                "op_type": ltype,
+                "component": component_of(first),
+                "precision": prec,
+                "tactic": layer.get("TacticName", ""),
+            }
+        )
     return layers
 
 
@@ -210,4 +276,9 @@ def trt_report(info: Mapping[str, Any] | str) -> dict[str, Any]:
     """The report of a TensorRT engine from its inspector JSON."""
     layers = trt_layers(info)
     summary = summarize(layers)
-    return {"source": "tensorrt-inspector", "graph": summary, "layers": layers, "headline": summary["headline"]}
+    return {
+        "source": "tensorrt-inspector",
+        "graph": summary,
+        "layers": layers,
+        "headline": summary["headline"],
+    }

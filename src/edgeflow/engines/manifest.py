@@ -30,9 +30,13 @@ def read_engine_manifest(folder: str | os.PathLike[str]) -> dict[str, Any]:
     if missing:
         raise DataError(f"{path}: missing keys {', '.join(missing)}; rebuild the engine with this edgeflow")
     if manifest["schema"] != SCHEMA_VERSION:
-        raise DataError(f"{path}: schema {manifest['schema']} but this edgeflow reads {SCHEMA_VERSION}; rebuild it")
+        raise DataError(
+            f"{path}: schema {manifest['schema']} but this edgeflow reads {SCHEMA_VERSION}; rebuild it"
+        )
     if manifest["backend"] not in BACKEND_NAMES:
         raise DataError(f"{path}: unknown backend '{manifest['backend']}'; known: {', '.join(BACKEND_NAMES)}")
     if not (folder / manifest["model_file"]).is_file():
-        raise DataError(f"{folder / manifest['model_file']}: model file named by engine.json is missing; rebuild")
+        raise DataError(
+            f"{folder / manifest['model_file']}: model file named by engine.json is missing; rebuild"
+        )
     return manifest

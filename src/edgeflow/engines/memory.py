@@ -31,8 +31,12 @@ class MemoryPeak:
     extra: dict = field(default_factory=dict)
 
     def as_metrics(self) -> dict[str, float]:
-        return {"peak_rss_mb": round(self.peak_rss_mb, 1), "min_available_mb": round(self.min_available_mb, 1),
-                "peak_swap_used_mb": round(self.peak_swap_used_mb, 1), "duration_s": round(self.duration_s, 3)}
+        return {
+            "peak_rss_mb": round(self.peak_rss_mb, 1),
+            "min_available_mb": round(self.min_available_mb, 1),
+            "peak_swap_used_mb": round(self.peak_swap_used_mb, 1),
+            "duration_s": round(self.duration_s, 3),
+        }
 
 
 class MemorySampler:

@@ -21,10 +21,12 @@ def session_options(threads: int | None = None, level: str = "all", optimized_pa
     default), graph optimization ``level`` (disable | basic | extended | all)."""
     ort = require("onnxruntime", "running an ONNX Runtime engine")
     so = ort.SessionOptions()
-    levels = {"disable": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
-              "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
-              "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
-              "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL}
+    levels = {
+        "disable": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
+        "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
+        "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
+        "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
+    }
     so.graph_optimization_level = levels[level]
     threads = threads or int(os.environ.get("EDGEFLOW_ORT_THREADS", "0") or 0)
     if threads:
@@ -36,16 +38,25 @@ def session_options(threads: int | None = None, level: str = "all", optimized_pa
     return so
 
 
-def open_session(model: str | os.PathLike[str], threads: int | None = None, level: str = "all",
-                 optimized_path: str | None = None) -> Any:
+def open_session(
+    model: str | os.PathLike[str],
+    threads: int | None = None,
+    level: str = "all",
+    optimized_path: str | None = None,
+) -> Any:
     """An ORT CPU InferenceSession; a corrupt model file is a one-line DataError."""
     ort = require("onnxruntime", "running an ONNX Runtime engine")
     try:
-        return ort.InferenceSession(str(model), sess_options=session_options(threads, level, optimized_path),
-                                    providers=["CPUExecutionProvider"])
+        return ort.InferenceSession(
+            str(model),
+            sess_options=session_options(threads, level, optimized_path),
+            providers=["CPUExecutionProvider"],
+        )
     except Exception as exc:  # ORT raises its own Fail/InvalidGraph/InvalidProtobuf types
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise DataError(f"{model}: ONNX Runtime cannot load it ({first[:200]}); re-export or rebuild it") from exc
+        raise DataError(
+            f"{model}: ONNX Runtime cannot load it ({first[:200]}); re-export or rebuild it"
+        ) from exc
 
 
 class OrtRunner:

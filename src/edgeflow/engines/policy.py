@@ -14,7 +14,9 @@ from edgeflow.engines.normalization import image_to_chw_float, normalize, unnorm
 Runner = Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]]
 
 
-def preprocess(obs: Observation, inputs: list[Mapping[str, Any]], norm: Mapping[str, Any]) -> dict[str, np.ndarray]:
+def preprocess(
+    obs: Observation, inputs: list[Mapping[str, Any]], norm: Mapping[str, Any]
+) -> dict[str, np.ndarray]:
     """Observation (contract units, no batch dim) → the graph's feeds (normalized, batch of 1).
 
     Images may be HWC uint8 (the camera contract) or CHW float in [0, 1] (a LeRobotDataset frame).
@@ -23,14 +25,18 @@ def preprocess(obs: Observation, inputs: list[Mapping[str, Any]], norm: Mapping[
     for spec in inputs:
         name, shape = spec["name"], list(spec["shape"])
         if name not in obs:
-            raise DataError(f"observation lacks '{name}'; the engine needs {', '.join(i['name'] for i in inputs)}")
+            raise DataError(
+                f"observation lacks '{name}'; the engine needs {', '.join(i['name'] for i in inputs)}"
+            )
         x = np.asarray(obs[name])
         if spec.get("kind") == "image" and not (x.ndim == 3 and x.shape[0] == 3 and x.dtype != np.uint8):
             x = image_to_chw_float(x)
         x = normalize(x.astype(np.float32, copy=False), name, norm.get(name))[None]
         if list(x.shape) != shape:
-            raise DataError(f"'{name}' has shape {list(x.shape[1:])} but the engine was built for {shape[1:]}; "
-                            "rebuild the engine for this camera/robot configuration")
+            raise DataError(
+                f"'{name}' has shape {list(x.shape[1:])} but the engine was built for {shape[1:]}; "
+                "rebuild the engine for this camera/robot configuration"
+            )
         feeds[name] = np.ascontiguousarray(x, dtype=np.float32)
     return feeds
 

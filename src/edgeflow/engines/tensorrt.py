@@ -39,7 +39,9 @@ INSPECTOR_FILE = "inspector.json"
 
 def cache_key(trt_version: str, precision: str, gpu_arch: str, onnx_sha256: str, int8_mode: str = "") -> str:
     """Key of the timing / calibration cache: changes when TensorRT, precision, GPU or model change."""
-    h = hashlib.sha256(f"{trt_version}|{precision}|{int8_mode}|{gpu_arch}|{onnx_sha256}".encode()).hexdigest()[:16]
+    h = hashlib.sha256(
+        f"{trt_version}|{precision}|{int8_mode}|{gpu_arch}|{onnx_sha256}".encode()
+    ).hexdigest()[:16]
     return f"trt{trt_version}-{precision}{('-' + int8_mode) if int8_mode else ''}-{gpu_arch}-{h}"
 
 
@@ -54,7 +56,9 @@ def builder_flags(precision: str, int8_mode: str) -> list[str]:
     raise DataError(f"unknown precision '{precision}'; valid: fp32, fp16, int8")
 
 
-def calibration_batches(arrays: Mapping[str, np.ndarray], names: list[str]) -> Iterator[dict[str, np.ndarray]]:
+def calibration_batches(
+    arrays: Mapping[str, np.ndarray], names: list[str]
+) -> Iterator[dict[str, np.ndarray]]:
     """Batch-1 feeds in the engine's input order, contiguous float32 (what the calibrator copies)."""
     n = len(arrays[names[0]])
     for i in range(n):
@@ -95,8 +99,14 @@ def make_entropy_calibrator(arrays: Mapping[str, np.ndarray], names: list[str], 
             if feed is None:
                 return None
             for k in tensor_names:
-                _check(cudart.cudaMemcpy(self._dev[k], feed[k].ctypes.data, feed[k].nbytes,
-                                         cudart.cudaMemcpyKind.cudaMemcpyHostToDevice))
+                _check(
+                    cudart.cudaMemcpy(
+                        self._dev[k],
+                        feed[k].ctypes.data,
+                        feed[k].nbytes,
+                        cudart.cudaMemcpyKind.cudaMemcpyHostToDevice,
+                    )
+                )
             return [int(self._dev[k]) for k in tensor_names]
 
         def read_calibration_cache(self) -> bytes | None:
@@ -109,8 +119,9 @@ def make_entropy_calibrator(arrays: Mapping[str, np.ndarray], names: list[str], 
     return _Calibrator()
 
 
-def build_trt_engine(onnx_path: Path, precision: str, out: Path, *, cfg: Any, calib_dir: Any,
-                     export: dict[str, Any]) -> dict[str, Any]:
+def build_trt_engine(
+    onnx_path: Path, precision: str, out: Path, *, cfg: Any, calib_dir: Any, export: dict[str, Any]
+) -> dict[str, Any]:
     """Build a serialized TensorRT plan in ``out`` (called by edgeflow.engines.build)."""
     trt = require("tensorrt", "building a TensorRT engine")
     from edgeflow.engines.inputs import CALIB_JSON, CALIB_TABLE, load_calibration_set
@@ -129,10 +140,18 @@ def build_trt_engine(onnx_path: Path, precision: str, out: Path, *, cfg: Any, ca
         from edgeflow.engines.build_ort import build_int8
 
         src = out / "model_qdq.onnx"  # symmetric Q/DQ, as TensorRT wants
-        build_int8(onnx_path, src, table_path=Path(calib_dir) / CALIB_TABLE,
-                   method=read_json(Path(calib_dir) / CALIB_JSON)["method"], op_types=cfg.int8.op_types,
-                   exclude_scopes=cfg.int8.exclude_scopes, include_scopes=cfg.int8.include_scopes,
-                   per_channel=True, activation_type="QInt8", symmetric_activations=True)
+        build_int8(
+            onnx_path,
+            src,
+            table_path=Path(calib_dir) / CALIB_TABLE,
+            method=read_json(Path(calib_dir) / CALIB_JSON)["method"],
+            op_types=cfg.int8.op_types,
+            exclude_scopes=cfg.int8.exclude_scopes,
+            include_scopes=cfg.int8.include_scopes,
+            per_channel=True,
+            activation_type="QInt8",
+            symmetric_activations=True,
+        )
     key = cache_key(trt.__version__, precision, arch, sha256_file(src), int8_mode)
     cache_dir = Path(os.path.expanduser(cfg.tensorrt.cache_dir)) / key
     cache_dir.mkdir(parents=True, exist_ok=True)
@@ -154,8 +173,9 @@ def build_trt_engine(onnx_path: Path, precision: str, out: Path, *, cfg: Any, ca
     config.set_timing_cache(timing, ignore_mismatch=False)
     if int8_mode == "implicit":
         arrays = load_calibration_set(calib_dir, export["inputs"])
-        config.int8_calibrator = make_entropy_calibrator(arrays, [i["name"] for i in export["inputs"]],
-                                                         cache_dir / "calibration.cache")
+        config.int8_calibrator = make_entropy_calibrator(
+            arrays, [i["name"] for i in export["inputs"]], cache_dir / "calibration.cache"
+        )
     plan = builder.build_serialized_network(network, config)
     if plan is None:
         raise DataError(f"TensorRT failed to build the {precision} engine (see its log above)")
@@ -168,9 +188,18 @@ def build_trt_engine(onnx_path: Path, precision: str, out: Path, *, cfg: Any, ca
     (out / INSPECTOR_FILE).write_text(info, encoding="utf-8")
     if src != onnx_path:
         src.unlink()
-    return {"model_file": PLAN_FILE, "report": trt_report(info), "versions": {"tensorrt": trt.__version__},
-            "settings": {"tensorrt_flags": builder_flags(precision, int8_mode), "int8_mode": int8_mode or None,
-                         "gpu_arch": arch, "cache_key": key, "workspace_mb": cfg.tensorrt.workspace_mb}}
+    return {
+        "model_file": PLAN_FILE,
+        "report": trt_report(info),
+        "versions": {"tensorrt": trt.__version__},
+        "settings": {
+            "tensorrt_flags": builder_flags(precision, int8_mode),
+            "int8_mode": int8_mode or None,
+            "gpu_arch": arch,
+            "cache_key": key,
+            "workspace_mb": cfg.tensorrt.workspace_mb,
+        },
+    }
 
 
 class TrtRunner:
@@ -183,7 +212,9 @@ class TrtRunner:
         logger = trt.Logger(trt.Logger.WARNING)
         self.engine = trt.Runtime(logger).deserialize_cuda_engine(plan.read_bytes())
         if self.engine is None:
-            raise DataError(f"{plan}: TensorRT cannot deserialize it (built by another TensorRT/GPU?); rebuild it")
+            raise DataError(
+                f"{plan}: TensorRT cannot deserialize it (built by another TensorRT/GPU?); rebuild it"
+            )
         self.context = self.engine.create_execution_context()
         err, self.stream = self._cudart.cudaStreamCreate()
         _check(err)
@@ -207,8 +238,11 @@ class TrtRunner:
         if not self.context.execute_async_v3(self.stream):
             raise RuntimeError("TensorRT execution failed")
         for name in self.outputs:
-            _check(c.cudaMemcpyAsync(self.host[name].ctypes.data, self.dev[name], self.host[name].nbytes, d2h,
-                                     self.stream))
+            _check(
+                c.cudaMemcpyAsync(
+                    self.host[name].ctypes.data, self.dev[name], self.host[name].nbytes, d2h, self.stream
+                )
+            )
         _check(c.cudaStreamSynchronize(self.stream))
         return {n: self.host[n].copy() for n in self.outputs}
 

@@ -103,13 +103,23 @@ class EvalResult:
         """JSON-able aggregate (no per-episode rows)."""
         low, high = self.success_ci95
         return {
-            "n_episodes": self.n_episodes, "successes": self.successes, "success_rate": self.success_rate,
-            "success_ci95_low": low, "success_ci95_high": high,
-            "mean_return": float(np.mean([e.episode_return for e in self.episodes])) if self.episodes else 0.0,
+            "n_episodes": self.n_episodes,
+            "successes": self.successes,
+            "success_rate": self.success_rate,
+            "success_ci95_low": low,
+            "success_ci95_high": high,
+            "mean_return": float(np.mean([e.episode_return for e in self.episodes]))
+            if self.episodes
+            else 0.0,
             "mean_steps": float(np.mean([e.steps for e in self.episodes])) if self.episodes else 0.0,
-            "inference_mean_ms": float(np.mean([e.inference_mean_ms for e in self.episodes])) if self.episodes else 0.0,
-            "n_action_steps": self.n_action_steps, "wall_s": self.wall_s, "episodes_per_s": self.episodes_per_s,
-            "workers": self.workers, "seeds": [e.seed for e in self.episodes],
+            "inference_mean_ms": float(np.mean([e.inference_mean_ms for e in self.episodes]))
+            if self.episodes
+            else 0.0,
+            "n_action_steps": self.n_action_steps,
+            "wall_s": self.wall_s,
+            "episodes_per_s": self.episodes_per_s,
+            "workers": self.workers,
+            "seeds": [e.seed for e in self.episodes],
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -117,7 +127,11 @@ class EvalResult:
 
 
 def _executed_steps(policy: ChunkPolicy, n_action_steps: int | None) -> int:
-    n = n_action_steps if n_action_steps is not None else int(getattr(policy, "n_action_steps", policy.chunk_size))
+    n = (
+        n_action_steps
+        if n_action_steps is not None
+        else int(getattr(policy, "n_action_steps", policy.chunk_size))
+    )
     if not 1 <= n <= policy.chunk_size:
         raise ConfigError(f"n_action_steps={n} must be in 1..{policy.chunk_size} (the policy's chunk size)")
     return n
@@ -136,16 +150,29 @@ def write_video(path: str | os.PathLike[str], frames: Sequence[np.ndarray], fps:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
     # Even sizes for yuv420p; macro_block_size=2 pads by at most one pixel instead of resizing to 16s.
-    with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=2,
-                            ffmpeg_log_level="error", pixelformat="yuv420p") as w:
+    with imageio.get_writer(
+        tmp,
+        fps=fps,
+        codec="libx264",
+        quality=7,
+        macro_block_size=2,
+        ffmpeg_log_level="error",
+        pixelformat="yuv420p",
+    ) as w:
         for f in frames:
             w.append_data(f)
     os.replace(tmp, path)
     return path
 
 
-def run_episode(env: Any, policy: ChunkPolicy, seed: int, n_action_steps: int | None = None,
-                video_path: str | os.PathLike[str] | None = None, video_fps: int = 10) -> EpisodeRecord:
+def run_episode(
+    env: Any,
+    policy: ChunkPolicy,
+    seed: int,
+    n_action_steps: int | None = None,
+    video_path: str | os.PathLike[str] | None = None,
+    video_fps: int = 10,
+) -> EpisodeRecord:
     """One closed-loop episode of ``policy`` in ``env`` (a :class:`edgeflow.sim.SimEnv`) from ``seed``."""
     n_exec = _executed_steps(policy, n_action_steps)
     observe = getattr(policy, "observe", None)
@@ -163,8 +190,10 @@ def run_episode(env: Any, policy: ChunkPolicy, seed: int, n_action_steps: int | 
             infer_s += time.perf_counter() - t
             inferences += 1
             if chunk.ndim != 2 or chunk.shape[1] != env.action_dim or chunk.shape[0] < n_exec:
-                raise ValueError(f"policy returned a chunk of shape {chunk.shape}; expected "
-                                 f"[>= {n_exec}, {env.action_dim}]")
+                raise ValueError(
+                    f"policy returned a chunk of shape {chunk.shape}; expected "
+                    f"[>= {n_exec}, {env.action_dim}]"
+                )
             queue = list(chunk[:n_exec])
         elif observe is not None:
             observe(obs)
@@ -181,9 +210,17 @@ def run_episode(env: Any, policy: ChunkPolicy, seed: int, n_action_steps: int | 
     if video_path:
         write_video(video_path, frames, video_fps)
         video = Path(video_path).name
-    return EpisodeRecord(seed=int(seed), success=success, episode_return=ret, max_reward=max_reward, steps=steps,
-                         inferences=inferences, inference_mean_ms=1000 * infer_s / max(1, inferences),
-                         wall_s=time.perf_counter() - t0, video=video)
+    return EpisodeRecord(
+        seed=int(seed),
+        success=success,
+        episode_return=ret,
+        max_reward=max_reward,
+        steps=steps,
+        inferences=inferences,
+        inference_mean_ms=1000 * infer_s / max(1, inferences),
+        wall_s=time.perf_counter() - t0,
+        video=video,
+    )
 
 
 # -- worker processes -------------------------------------------------------------------------------
@@ -202,17 +239,26 @@ def _worker_init(factory: PolicyFactory, task: TaskConfig, render: RenderConfig,
     _WORKER["env"] = make_sim_env(task, render)
 
 
-def _worker_episode(seed: int, n_action_steps: int | None, video_path: str | None,
-                    video_fps: int) -> tuple[EpisodeRecord, int]:
+def _worker_episode(
+    seed: int, n_action_steps: int | None, video_path: str | None, video_fps: int
+) -> tuple[EpisodeRecord, int]:
     policy = _WORKER["policy"]
     n_exec = _executed_steps(policy, n_action_steps)
     return run_episode(_WORKER["env"], policy, seed, n_exec, video_path, video_fps), n_exec
 
 
-def evaluate_policy(policy_factory: PolicyFactory, task: TaskConfig, render: RenderConfig | None,
-                    seeds: Sequence[int], *, n_action_steps: int | None = None, workers: int = 1,
-                    video_dir: str | os.PathLike[str] | None = None, n_videos: int = 0,
-                    progress: bool = True) -> EvalResult:
+def evaluate_policy(
+    policy_factory: PolicyFactory,
+    task: TaskConfig,
+    render: RenderConfig | None,
+    seeds: Sequence[int],
+    *,
+    n_action_steps: int | None = None,
+    workers: int = 1,
+    video_dir: str | os.PathLike[str] | None = None,
+    n_videos: int = 0,
+    progress: bool = True,
+) -> EvalResult:
     """Run ``len(seeds)`` closed-loop episodes and aggregate them.
 
     Args:
@@ -236,7 +282,11 @@ def evaluate_policy(policy_factory: PolicyFactory, task: TaskConfig, render: Ren
         raise ConfigError(f"workers must be >= 1, got {workers}")
     render = render or RenderConfig()
     fps = task.record_fps
-    videos = {s: str(Path(video_dir) / f"episode_{s}.mp4") for s in seeds[:n_videos]} if video_dir and n_videos else {}
+    videos = (
+        {s: str(Path(video_dir) / f"episode_{s}.mp4") for s in seeds[:n_videos]}
+        if video_dir and n_videos
+        else {}
+    )
     workers = min(workers, len(seeds))
     t0 = time.perf_counter()
     records: list[EpisodeRecord] = []
@@ -251,11 +301,17 @@ def evaluate_policy(policy_factory: PolicyFactory, task: TaskConfig, render: Ren
                 for s in seeds:
                     records.append(run_episode(env, policy, s, n_exec, videos.get(s), fps))
                     bar.update(1)
-                    bar.set_postfix(success=f"{sum(r.success for r in records)}/{len(records)}", refresh=False)
+                    bar.set_postfix(
+                        success=f"{sum(r.success for r in records)}/{len(records)}", refresh=False
+                    )
         else:
             threads = max(1, (os.cpu_count() or 1) // workers)
-            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_worker_init,
-                                     initargs=(policy_factory, task, render, threads)) as pool:
+            with ProcessPoolExecutor(
+                max_workers=workers,
+                mp_context=get_context("spawn"),
+                initializer=_worker_init,
+                initargs=(policy_factory, task, render, threads),
+            ) as pool:
                 futures = [pool.submit(_worker_episode, s, n_action_steps, videos.get(s), fps) for s in seeds]
                 for f in futures:
                     record, n_exec = f.result()
@@ -263,10 +319,18 @@ def evaluate_policy(policy_factory: PolicyFactory, task: TaskConfig, render: Ren
                     bar.update(1)
     finally:
         bar.close()
-    result = EvalResult(episodes=records, n_action_steps=n_exec, wall_s=time.perf_counter() - t0, workers=workers)
+    result = EvalResult(
+        episodes=records, n_action_steps=n_exec, wall_s=time.perf_counter() - t0, workers=workers
+    )
     low, high = result.success_ci95
-    log.info("evaluated %d episodes: success %d/%d (%.0f %%, 95 %% CI %.0f–%.0f %%), %.2f episodes/s",
-             result.n_episodes, result.successes, result.n_episodes, 100 * result.success_rate, 100 * low,
-             100 * high, result.episodes_per_s)
+    log.info(
+        "evaluated %d episodes: success %d/%d (%.0f %%, 95 %% CI %.0f–%.0f %%), %.2f episodes/s",
+        result.n_episodes,
+        result.successes,
+        result.n_episodes,
+        100 * result.success_rate,
+        100 * low,
+        100 * high,
+        result.episodes_per_s,
+    )
     return result
-

@@ -26,12 +26,34 @@ from edgeflow.core.artifacts import sha256_file, write_json
 log = logging.getLogger(__name__)
 
 SIZES: dict[str, dict[str, Any]] = {
-    "paper": {"cameras": ["top", "left_wrist", "right_wrist"], "height_px": 480, "width_px": 640,
-              "config": dict(chunk_size=100, n_action_steps=100, dim_model=512, n_heads=8, dim_feedforward=3200,
-                             n_encoder_layers=4, n_decoder_layers=1)},
-    "small": {"cameras": ["top"], "height_px": 96, "width_px": 128,
-              "config": dict(chunk_size=20, n_action_steps=20, dim_model=256, n_heads=8, dim_feedforward=1024,
-                             n_encoder_layers=2, n_decoder_layers=1)},
+    "paper": {
+        "cameras": ["top", "left_wrist", "right_wrist"],
+        "height_px": 480,
+        "width_px": 640,
+        "config": dict(
+            chunk_size=100,
+            n_action_steps=100,
+            dim_model=512,
+            n_heads=8,
+            dim_feedforward=3200,
+            n_encoder_layers=4,
+            n_decoder_layers=1,
+        ),
+    },
+    "small": {
+        "cameras": ["top"],
+        "height_px": 96,
+        "width_px": 128,
+        "config": dict(
+            chunk_size=20,
+            n_action_steps=20,
+            dim_model=256,
+            n_heads=8,
+            dim_feedforward=1024,
+            n_encoder_layers=2,
+            n_decoder_layers=1,
+        ),
+    },
 }
 
 
@@ -43,8 +65,14 @@ def _obs(rng: np.random.Generator, cams: list[str], h: int, w: int, stats: dict)
     return obs
 
 
-def run_engines_bench(out: str | Path, size: str = "paper", calib_samples: int = 4, frames: int = 4,
-                      work_dir: str | None = None, threads: int = 0) -> dict[str, Any]:
+def run_engines_bench(
+    out: str | Path,
+    size: str = "paper",
+    calib_samples: int = 4,
+    frames: int = 4,
+    work_dir: str | None = None,
+    threads: int = 0,
+) -> dict[str, Any]:
     from edgeflow.engines import load_engine_policy
     from edgeflow.engines.build import BuildEngineConfig, build_engine
     from edgeflow.engines.policy import preprocess
@@ -58,45 +86,84 @@ def run_engines_bench(out: str | Path, size: str = "paper", calib_samples: int =
     tmp = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="edgeflow-bench-engines-"))
     tmp.mkdir(parents=True, exist_ok=True)
     stats = synthetic_stats(14, 14, cams)
-    make_random_checkpoint(tmp / "ck", cameras=cams, height_px=h, width_px=w, state_dim=14, action_dim=14,
-                           stats=stats, **spec["config"])
+    make_random_checkpoint(
+        tmp / "ck",
+        cameras=cams,
+        height_px=h,
+        width_px=w,
+        state_dim=14,
+        action_dim=14,
+        stats=stats,
+        **spec["config"],
+    )
     ck = load_checkpoint(tmp / "ck")
     info = export_act(ck, tmp / "model.onnx")
     ckpt_bytes = sum(p.stat().st_size for p in (tmp / "ck").glob("*.safetensors"))
-    export = {"policy": policy_summary(ck), "inputs": info["inputs"], "outputs": info["outputs"],
-              "normalization": ck.normalization(), "onnx_sha256": sha256_file(tmp / "model.onnx")}
+    export = {
+        "policy": policy_summary(ck),
+        "inputs": info["inputs"],
+        "outputs": info["outputs"],
+        "normalization": ck.normalization(),
+        "onnx_sha256": sha256_file(tmp / "model.onnx"),
+    }
     rng = np.random.default_rng(0)
-    feeds = [preprocess(_obs(rng, cams, h, w, stats), export["inputs"], export["normalization"])
-             for _ in range(calib_samples)]
+    feeds = [
+        preprocess(_obs(rng, cams, h, w, stats), export["inputs"], export["normalization"])
+        for _ in range(calib_samples)
+    ]
     arrays = {k: np.concatenate([f[k] for f in feeds]) for k in feeds[0]}
     calib = tmp / "calibrate"
     calib.mkdir(exist_ok=True)
-    cinfo = save_calibration_set(calib, arrays, [(0, i) for i in range(calib_samples)],
-                                 {"source_onnx_sha256": export["onnx_sha256"]})
+    cinfo = save_calibration_set(
+        calib, arrays, [(0, i) for i in range(calib_samples)], {"source_onnx_sha256": export["onnx_sha256"]}
+    )
     ccfg = CalibrateConfig(method="minmax", batch_size=2)
     t0 = time.perf_counter()
     from edgeflow.engines.memory import MemorySampler
 
     with MemorySampler() as cmem:
         compute_ranges(tmp / "model.onnx", arrays, ccfg, calib / "calibration_table.json")
-    cinfo.update({"method": "minmax", "op_types": list(ccfg.op_types),
-                  "table_sha256": sha256_file(calib / "calibration_table.json")})
+    cinfo.update(
+        {
+            "method": "minmax",
+            "op_types": list(ccfg.op_types),
+            "table_sha256": sha256_file(calib / "calibration_table.json"),
+        }
+    )
     write_json(calib / "calibration.json", cinfo)
     calib_s = time.perf_counter() - t0
     eval_obs = [_obs(np.random.default_rng(100 + i), cams, h, w, stats) for i in range(frames)]
     act_range = stats["action"]["max"] - stats["action"]["min"]
     torch_ref = np.stack([torch_reference_chunk(ck, o) for o in eval_obs])
     res: dict[str, Any] = {
-        "size": size, "cameras": cams, "image_hw": [h, w], "config": spec["config"],
-        "params": info["params"], "checkpoint_mb": ckpt_bytes / 1e6, "onnx_mb": info["onnx_bytes"] / 1e6,
-        "onnx_nodes": info["nodes"], "export_s": info["export_s"],
-        "calibration": {"method": "minmax", "samples": calib_samples, "duration_s": calib_s, **cmem.result.as_metrics()},
-        "engines": {}}
+        "size": size,
+        "cameras": cams,
+        "image_hw": [h, w],
+        "config": spec["config"],
+        "params": info["params"],
+        "checkpoint_mb": ckpt_bytes / 1e6,
+        "onnx_mb": info["onnx_bytes"] / 1e6,
+        "onnx_nodes": info["nodes"],
+        "export_s": info["export_s"],
+        "calibration": {
+            "method": "minmax",
+            "samples": calib_samples,
+            "duration_s": calib_s,
+            **cmem.result.as_metrics(),
+        },
+        "engines": {},
+    }
     cfg = BuildEngineConfig(threads=threads)
     fp32_out = None
     for p in ("fp32", "fp16", "int8"):
-        m = build_engine(tmp / "model.onnx", p, tmp / "engines" / p, export=export, cfg=cfg,
-                         calib_dir=calib if p == "int8" else None)
+        m = build_engine(
+            tmp / "model.onnx",
+            p,
+            tmp / "engines" / p,
+            export=export,
+            cfg=cfg,
+            calib_dir=calib if p == "int8" else None,
+        )
         import json
 
         layers = json.loads((tmp / "engines" / p / "layers.json").read_text())
@@ -106,11 +173,15 @@ def run_engines_bench(out: str | Path, size: str = "paper", calib_samples: int =
         fp32_out = got if p == "fp32" else fp32_out
         summ = layers.get("runtime", layers["graph"])
         res["engines"][p] = {
-            "model_mb": m["model_bytes"] / 1e6, "build_s": m["build"]["build_s"], **m["build"]["memory"],
+            "model_mb": m["model_bytes"] / 1e6,
+            "build_s": m["build"]["build_s"],
+            **m["build"]["memory"],
             "layers_graph": {k: v for k, v in layers["graph"].items() if k != "components"},
-            "layers_runtime": {k: v for k, v in summ.items()}, "headline": layers["headline"],
+            "layers_runtime": {k: v for k, v in summ.items()},
+            "headline": layers["headline"],
             "vs_torch": deviation_metrics(torch_ref, got, act_range),
-            "vs_fp32": deviation_metrics(fp32_out, got, act_range)}
+            "vs_fp32": deviation_metrics(fp32_out, got, act_range),
+        }
         for key in ("per_dim_max_dev_of_range",):
             res["engines"][p]["vs_torch"].pop(key)
         log.info("%s: %s", p, layers["headline"])
@@ -123,7 +194,9 @@ def run_engines_bench(out: str | Path, size: str = "paper", calib_samples: int =
 def main(argv: list[str] | None = None) -> None:
     from edgeflow.core.entry import run_main
 
-    p = argparse.ArgumentParser(prog="python -m edgeflow.export.bench_engines", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m edgeflow.export.bench_engines", description=__doc__.splitlines()[0]
+    )
     p.add_argument("--out", default="artifacts/bench", help="folder for engines.json")
     p.add_argument("--size", choices=sorted(SIZES), default="paper")
     p.add_argument("--calib-samples", type=int, default=4, help="MinMax calibration samples (default 4)")

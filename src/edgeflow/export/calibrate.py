@@ -62,12 +62,18 @@ class CalibrateConfig:
     batch_size: int = 4
 
     def __post_init__(self) -> None:
-        require_positive(samples=self.samples, num_bins=self.num_bins, num_quantized_bins=self.num_quantized_bins,
-                         batch_size=self.batch_size)
+        require_positive(
+            samples=self.samples,
+            num_bins=self.num_bins,
+            num_quantized_bins=self.num_quantized_bins,
+            batch_size=self.batch_size,
+        )
         if not 0 < self.percentile <= 100:
             raise ValueError(f"percentile must be in (0, 100], got {self.percentile}")
         if self.method == "entropy" and self.num_bins < self.num_quantized_bins:
-            raise ValueError(f"num_bins ({self.num_bins}) must be >= num_quantized_bins ({self.num_quantized_bins})")
+            raise ValueError(
+                f"num_bins ({self.num_bins}) must be >= num_quantized_bins ({self.num_quantized_bins})"
+            )
         if not self.op_types:
             raise ValueError("op_types must name at least one op type, e.g. [Conv, Gemm, MatMul]")
 
@@ -93,16 +99,19 @@ def sample_sha256(arrays: dict[str, np.ndarray], i: int) -> str:
     return h.hexdigest()
 
 
-def save_calibration_set(out_dir: Path, arrays: dict[str, np.ndarray], origin: list[tuple[int, int]],
-                         meta: dict[str, Any]) -> dict[str, Any]:
+def save_calibration_set(
+    out_dir: Path, arrays: dict[str, np.ndarray], origin: list[tuple[int, int]], meta: dict[str, Any]
+) -> dict[str, Any]:
     """Write ``calib_set.npz`` + ``calibration.json``; returns the JSON written."""
     np.savez(out_dir / CALIB_SET, **arrays)
     info = {
         **meta,
         "samples": len(origin),
         "inputs": {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()},
-        "frames": [{"episode": e, "frame_index": f, "sha256": sample_sha256(arrays, i)}
-                   for i, (e, f) in enumerate(origin)],
+        "frames": [
+            {"episode": e, "frame_index": f, "sha256": sample_sha256(arrays, i)}
+            for i, (e, f) in enumerate(origin)
+        ],
         "calib_set_sha256": sha256_file(out_dir / CALIB_SET),
     }
     write_json(out_dir / CALIB_JSON, info)
@@ -117,19 +126,25 @@ class _Batches:
 
     def __init__(self, arrays: dict[str, np.ndarray], start: int, stop: int) -> None:
         self._it: Iterator[dict[str, np.ndarray]] = (
-            {k: v[i : i + 1] for k, v in arrays.items()} for i in range(start, stop))
+            {k: v[i : i + 1] for k, v in arrays.items()} for i in range(start, stop)
+        )
 
     def get_next(self) -> dict[str, np.ndarray] | None:
         return next(self._it, None)
 
 
-def compute_ranges(onnx_path: Path, arrays: dict[str, np.ndarray], cfg: CalibrateConfig, table_path: Path) -> dict[str, Any]:
+def compute_ranges(
+    onnx_path: Path, arrays: dict[str, np.ndarray], cfg: CalibrateConfig, table_path: Path
+) -> dict[str, Any]:
     """Run ORT's calibrator for ``cfg.method`` over ``arrays`` a batch at a time; write the table."""
     require("onnxruntime", "INT8 calibration")
     from onnxruntime.quantization.calibrate import CalibrationMethod, create_calibrator, save_tensors_data
 
-    method = {"minmax": CalibrationMethod.MinMax, "entropy": CalibrationMethod.Entropy,
-              "percentile": CalibrationMethod.Percentile}[cfg.method]
+    method = {
+        "minmax": CalibrationMethod.MinMax,
+        "entropy": CalibrationMethod.Entropy,
+        "percentile": CalibrationMethod.Percentile,
+    }[cfg.method]
     extra: dict[str, Any] = {"symmetric": cfg.symmetric}
     if cfg.method in ("entropy", "percentile"):
         extra["num_bins"] = cfg.num_bins
@@ -139,9 +154,13 @@ def compute_ranges(onnx_path: Path, arrays: dict[str, np.ndarray], cfg: Calibrat
         extra["percentile"] = cfg.percentile
     n = len(next(iter(arrays.values())))
     with tempfile.TemporaryDirectory(prefix="edgeflow-calib-") as tmp:
-        calibrator = create_calibrator(Path(onnx_path), list(cfg.op_types),
-                                       augmented_model_path=str(Path(tmp) / "augmented.onnx"),
-                                       calibrate_method=method, extra_options=extra)
+        calibrator = create_calibrator(
+            Path(onnx_path),
+            list(cfg.op_types),
+            augmented_model_path=str(Path(tmp) / "augmented.onnx"),
+            calibrate_method=method,
+            extra_options=extra,
+        )
         for start in tqdm(range(0, n, cfg.batch_size), desc=f"calibrate ({cfg.method})", unit="batch"):
             calibrator.collect_data(_Batches(arrays, start, min(n, start + cfg.batch_size)))
         table = calibrator.compute_data()

@@ -69,7 +69,9 @@ def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
     """Load policy and processors from a ``pretrained_model/`` folder (one-line error if it is not one)."""
     path = Path(path)
     if not (path / "config.json").is_file():
-        raise DataError(f"{path}: not a LeRobot pretrained_model folder (no config.json); run the train stage")
+        raise DataError(
+            f"{path}: not a LeRobot pretrained_model folder (no config.json); run the train stage"
+        )
     require("lerobot", "loading the trained policy")
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class
@@ -81,16 +83,23 @@ def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
         cfg.device = "cpu"
         policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
         pre = PolicyProcessorPipeline.from_pretrained(path, config_filename=PREPROCESSOR_FILE)
-        post = PolicyProcessorPipeline.from_pretrained(path, config_filename=POSTPROCESSOR_FILE,
-                                                       to_transition=policy_action_to_transition,
-                                                       to_output=transition_to_policy_action)
+        post = PolicyProcessorPipeline.from_pretrained(
+            path,
+            config_filename=POSTPROCESSOR_FILE,
+            to_transition=policy_action_to_transition,
+            to_output=transition_to_policy_action,
+        )
     except (OSError, ValueError, KeyError) as exc:
-        raise DataError(f"{path}: cannot load the checkpoint ({str(exc).splitlines()[0][:200]}); re-run train") from exc
+        raise DataError(
+            f"{path}: cannot load the checkpoint ({str(exc).splitlines()[0][:200]}); re-run train"
+        ) from exc
     policy.eval()
     return Checkpoint(path=path, policy=policy, preprocessor=pre, postprocessor=post)
 
 
-def synthetic_stats(state_dim: int, action_dim: int, cameras: list[str], seed: int = 0) -> dict[str, dict[str, np.ndarray]]:
+def synthetic_stats(
+    state_dim: int, action_dim: int, cameras: list[str], seed: int = 0
+) -> dict[str, dict[str, np.ndarray]]:
     """Plausible per-dimension statistics (LeRobot's stats layout) for random-weight checkpoints."""
     rng = np.random.default_rng(seed)
     stats: dict[str, dict[str, np.ndarray]] = {}
@@ -100,14 +109,25 @@ def synthetic_stats(state_dim: int, action_dim: int, cameras: list[str], seed: i
         stats[key] = {"mean": mean, "std": std, "min": mean - 3 * std, "max": mean + 3 * std}
     for cam in cameras:
         stats[f"{IMAGE_PREFIX}{cam}"] = {
-            "mean": np.array([0.485, 0.456, 0.406], np.float32), "std": np.array([0.229, 0.224, 0.225], np.float32),
-            "min": np.zeros(3, np.float32), "max": np.ones(3, np.float32)}
+            "mean": np.array([0.485, 0.456, 0.406], np.float32),
+            "std": np.array([0.229, 0.224, 0.225], np.float32),
+            "min": np.zeros(3, np.float32),
+            "max": np.ones(3, np.float32),
+        }
     return stats
 
 
 def make_random_checkpoint(
-    out_dir: str | os.PathLike[str], *, policy_type: str = "act", cameras: list[str], height_px: int, width_px: int,
-    state_dim: int, action_dim: int, seed: int = 0, stats: dict[str, dict[str, np.ndarray]] | None = None,
+    out_dir: str | os.PathLike[str],
+    *,
+    policy_type: str = "act",
+    cameras: list[str],
+    height_px: int,
+    width_px: int,
+    state_dim: int,
+    action_dim: int,
+    seed: int = 0,
+    stats: dict[str, dict[str, np.ndarray]] | None = None,
     **config_kwargs: Any,
 ) -> Path:
     """Write a random-weight LeRobot checkpoint (policy + processors) in ``save_pretrained`` layout.
@@ -122,22 +142,34 @@ def make_random_checkpoint(
     torch.manual_seed(seed)
     inputs = {STATE_KEY: PolicyFeature(type=FeatureType.STATE, shape=(state_dim,))}
     for cam in cameras:
-        inputs[f"{IMAGE_PREFIX}{cam}"] = PolicyFeature(type=FeatureType.VISUAL, shape=(3, height_px, width_px))
+        inputs[f"{IMAGE_PREFIX}{cam}"] = PolicyFeature(
+            type=FeatureType.VISUAL, shape=(3, height_px, width_px)
+        )
     outputs = {ACTION_KEY: PolicyFeature(type=FeatureType.ACTION, shape=(action_dim,))}
     if policy_type == "act":
         from lerobot.policies.act.configuration_act import ACTConfig
         from lerobot.policies.act.modeling_act import ACTPolicy
 
-        cfg = ACTConfig(input_features=inputs, output_features=outputs, pretrained_backbone_weights=None,
-                        device="cpu", **config_kwargs)
+        cfg = ACTConfig(
+            input_features=inputs,
+            output_features=outputs,
+            pretrained_backbone_weights=None,
+            device="cpu",
+            **config_kwargs,
+        )
         policy = ACTPolicy(cfg)
     elif policy_type == "diffusion":
         from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
         from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
 
         config_kwargs.setdefault("crop_shape", None)
-        cfg = DiffusionConfig(input_features=inputs, output_features=outputs, pretrained_backbone_weights=None,
-                              device="cpu", **config_kwargs)
+        cfg = DiffusionConfig(
+            input_features=inputs,
+            output_features=outputs,
+            pretrained_backbone_weights=None,
+            device="cpu",
+            **config_kwargs,
+        )
         policy = DiffusionPolicy(cfg)
     else:
         raise DataError(f"policy type '{policy_type}' has no export; valid: act, diffusion")

@@ -62,7 +62,10 @@ def stratified_indices(episode_of_frame: np.ndarray, episodes: list[int], n: int
         if k == 0:
             continue
         edges = np.linspace(0, len(frames), k + 1).astype(int)
-        out.extend(int(frames[rng.integers(lo, max(hi, lo + 1))]) for lo, hi in zip(edges[:-1], edges[1:], strict=True))
+        out.extend(
+            int(frames[rng.integers(lo, max(hi, lo + 1))])
+            for lo, hi in zip(edges[:-1], edges[1:], strict=True)
+        )
     return sorted(out)
 
 
@@ -71,7 +74,9 @@ def frame_to_observation(item: dict[str, Any], keys: list[str]) -> Observation:
     obs: Observation = {}
     for key in keys:
         if key not in item:
-            raise DataError(f"dataset frame lacks '{key}' which the policy reads; the dataset and policy disagree")
+            raise DataError(
+                f"dataset frame lacks '{key}' which the policy reads; the dataset and policy disagree"
+            )
         v = np.asarray(item[key].numpy() if hasattr(item[key], "numpy") else item[key])
         if key.startswith(IMAGE_PREFIX):
             if v.dtype != np.uint8:  # LeRobot returns CHW float in [0, 1]: undo exactly (frames were uint8)
@@ -85,8 +90,9 @@ def frame_to_observation(item: dict[str, Any], keys: list[str]) -> Observation:
     return obs
 
 
-def sample_observations(root: str | os.PathLike[str], episodes: list[int], n: int, seed: int,
-                        keys: list[str]) -> list[tuple[int, int, Observation]]:
+def sample_observations(
+    root: str | os.PathLike[str], episodes: list[int], n: int, seed: int, keys: list[str]
+) -> list[tuple[int, int, Observation]]:
     """``(episode, frame_index, observation)`` for ``n`` stratified frames of ``episodes``."""
     ds = open_lerobot_dataset(root)
     cols = ds.hf_dataset.select_columns(["episode_index", "frame_index"]).with_format("numpy")

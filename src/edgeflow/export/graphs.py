@@ -37,8 +37,9 @@ class ACTInference(nn.Module):
                 fmap = act_model.backbone(torch.zeros(1, c, h, w))["feature_map"]
                 pe = act_model.encoder_cam_feat_pos_embed(fmap)  # (1, D, h', w')
                 pos.append(pe.flatten(2).permute(2, 0, 1))  # (h'w', 1, D)
-        self.register_buffer("cam_pos", torch.cat(pos, 0) if pos else torch.zeros(0, 1, cfg.dim_model),
-                             persistent=False)
+        self.register_buffer(
+            "cam_pos", torch.cat(pos, 0) if pos else torch.zeros(0, 1, cfg.dim_model), persistent=False
+        )
 
     def forward(self, *inputs: Any) -> Any:
         m = self.m
@@ -60,8 +61,12 @@ class ACTInference(nn.Module):
         pos_embed = torch.cat(pos + ([self.cam_pos] if images else []), 0)
         enc_out = m.encoder(enc_in, pos_embed=pos_embed)
         dec_in = torch.zeros(self.chunk_size, bsz, self.dim_model, dtype=enc_in.dtype, device=enc_in.device)
-        dec_out = m.decoder(dec_in, enc_out, encoder_pos_embed=pos_embed,
-                            decoder_pos_embed=m.decoder_pos_embed.weight.unsqueeze(1))
+        dec_out = m.decoder(
+            dec_in,
+            enc_out,
+            encoder_pos_embed=pos_embed,
+            decoder_pos_embed=m.decoder_pos_embed.weight.unsqueeze(1),
+        )
         return m.action_head(dec_out.transpose(0, 1))
 
 

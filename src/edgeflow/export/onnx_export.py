@@ -31,11 +31,20 @@ def _param_count(module: Any) -> int:
 def act_part_sizes(policy: Any) -> dict[str, int]:
     """Parameter counts of ACT's parts (what the inference graph keeps and what it drops)."""
     m = policy.model
-    parts = {"total": _param_count(m), "backbone": _param_count(m.backbone) if hasattr(m, "backbone") else 0,
-             "encoder": _param_count(m.encoder), "decoder": _param_count(m.decoder)}
+    parts = {
+        "total": _param_count(m),
+        "backbone": _param_count(m.backbone) if hasattr(m, "backbone") else 0,
+        "encoder": _param_count(m.encoder),
+        "decoder": _param_count(m.decoder),
+    }
     vae = 0
-    for name in ("vae_encoder", "vae_encoder_cls_embed", "vae_encoder_robot_state_input_proj",
-                 "vae_encoder_action_input_proj", "vae_encoder_latent_output_proj"):
+    for name in (
+        "vae_encoder",
+        "vae_encoder_cls_embed",
+        "vae_encoder_robot_state_input_proj",
+        "vae_encoder_action_input_proj",
+        "vae_encoder_latent_output_proj",
+    ):
         if hasattr(m, name):
             vae += _param_count(getattr(m, name))
     parts["vae_encoder"] = vae
@@ -48,25 +57,56 @@ def graph_io(ck: Checkpoint) -> tuple[list[dict[str, Any]], list[dict[str, Any]]
     cfg = ck.policy.config
     inputs = []
     if cfg.robot_state_feature:
-        inputs.append({"name": STATE_KEY, "shape": [1, *cfg.robot_state_feature.shape], "dtype": "float32",
-                       "kind": "state"})
+        inputs.append(
+            {
+                "name": STATE_KEY,
+                "shape": [1, *cfg.robot_state_feature.shape],
+                "dtype": "float32",
+                "kind": "state",
+            }
+        )
     for key, feat in cfg.image_features.items():
         inputs.append({"name": key, "shape": [1, *feat.shape], "dtype": "float32", "kind": "image"})
-    outputs = [{"name": ACTION_KEY, "shape": [1, cfg.chunk_size, cfg.action_feature.shape[0]], "dtype": "float32"}]
+    outputs = [
+        {"name": ACTION_KEY, "shape": [1, cfg.chunk_size, cfg.action_feature.shape[0]], "dtype": "float32"}
+    ]
     return inputs, outputs
 
 
-def _export(module: Any, args: tuple, path: Path, input_names: list[str], output_names: list[str],
-            opset: int, exporter: str) -> None:
+def _export(
+    module: Any,
+    args: tuple,
+    path: Path,
+    input_names: list[str],
+    output_names: list[str],
+    opset: int,
+    exporter: str,
+) -> None:
     torch = require("torch", "ONNX export")
     with torch.no_grad():
         if exporter == "dynamo":
-            prog = torch.onnx.export(module, args, dynamo=True, opset_version=opset, input_names=input_names,
-                                     output_names=output_names, external_data=False, optimize=True)
+            prog = torch.onnx.export(
+                module,
+                args,
+                dynamo=True,
+                opset_version=opset,
+                input_names=input_names,
+                output_names=output_names,
+                external_data=False,
+                optimize=True,
+            )
             prog.save(str(path), external_data=False)
         else:
-            torch.onnx.export(module, args, str(path), dynamo=False, opset_version=opset, do_constant_folding=True,
-                              input_names=input_names, output_names=output_names)
+            torch.onnx.export(
+                module,
+                args,
+                str(path),
+                dynamo=False,
+                opset_version=opset,
+                do_constant_folding=True,
+                input_names=input_names,
+                output_names=output_names,
+            )
 
 
 def check_onnx(path: str | os.PathLike[str]) -> Any:
@@ -84,14 +124,18 @@ def check_onnx(path: str | os.PathLike[str]) -> Any:
     return model
 
 
-def export_act(ck: Checkpoint, path: str | os.PathLike[str], *, opset: int = 17, exporter: str = "legacy") -> dict[str, Any]:
+def export_act(
+    ck: Checkpoint, path: str | os.PathLike[str], *, opset: int = 17, exporter: str = "legacy"
+) -> dict[str, Any]:
     """Export ACT's inference graph (no VAE encoder) to ``path``; returns a summary for export.json."""
     torch = require("torch", "ONNX export")
     from edgeflow.export.graphs import ACTInference
 
     if ck.policy_type != "act":
-        raise DataError(f"export of a full '{ck.policy_type}' policy is not supported; export-onnx exports ACT "
-                        "(and Diffusion Policy's denoiser alone): select ACT or add an exporter")
+        raise DataError(
+            f"export of a full '{ck.policy_type}' policy is not supported; export-onnx exports ACT "
+            "(and Diffusion Policy's denoiser alone): select ACT or add an exporter"
+        )
     inputs, outputs = graph_io(ck)
     image_shapes = [tuple(i["shape"][1:]) for i in inputs if i["kind"] == "image"]
     wrapper = ACTInference(ck.policy.model, image_shapes).eval()
@@ -103,13 +147,28 @@ def export_act(ck: Checkpoint, path: str | os.PathLike[str], *, opset: int = 17,
     export_s = time.perf_counter() - t0
     model = check_onnx(path)
     sizes = act_part_sizes(ck.policy)
-    log.info("exported %s (%d nodes, %.1f MB) in %.1f s", path.name, len(model.graph.node), path.stat().st_size / 1e6, export_s)
-    return {"inputs": inputs, "outputs": outputs, "opset": opset, "exporter": exporter, "export_s": export_s,
-            "nodes": len(model.graph.node), "onnx_bytes": path.stat().st_size, "params": sizes}
+    log.info(
+        "exported %s (%d nodes, %.1f MB) in %.1f s",
+        path.name,
+        len(model.graph.node),
+        path.stat().st_size / 1e6,
+        export_s,
+    )
+    return {
+        "inputs": inputs,
+        "outputs": outputs,
+        "opset": opset,
+        "exporter": exporter,
+        "export_s": export_s,
+        "nodes": len(model.graph.node),
+        "onnx_bytes": path.stat().st_size,
+        "params": sizes,
+    }
 
 
-def export_diffusion_denoiser(ck: Checkpoint, path: str | os.PathLike[str], *, opset: int = 17,
-                              exporter: str = "legacy") -> dict[str, Any]:
+def export_diffusion_denoiser(
+    ck: Checkpoint, path: str | os.PathLike[str], *, opset: int = 17, exporter: str = "legacy"
+) -> dict[str, Any]:
     """Export one denoising step of Diffusion Policy's U-Net (the scheduler loop stays outside)."""
     torch = require("torch", "ONNX export")
     from edgeflow.export.graphs import DiffusionDenoiseStep
@@ -133,11 +192,21 @@ def export_diffusion_denoiser(ck: Checkpoint, path: str | os.PathLike[str], *, o
         ref = step(*args).numpy()
     from edgeflow.engines.ort import OrtRunner
 
-    got = OrtRunner(path)({"sample": args[0].numpy(), "timestep": args[1].numpy(), "global_cond": args[2].numpy()})
-    return {"file": path.name, "opset": opset, "nodes": len(onnx_model.graph.node), "onnx_bytes": path.stat().st_size,
-            "export_s": export_s, "unet_params": _param_count(model.unet), "horizon": cfg.horizon,
-            "global_cond_dim": int(gdim), "num_inference_steps": int(model.num_inference_steps),
-            "parity_max_abs": float(np.abs(ref - got["model_output"]).max())}
+    got = OrtRunner(path)(
+        {"sample": args[0].numpy(), "timestep": args[1].numpy(), "global_cond": args[2].numpy()}
+    )
+    return {
+        "file": path.name,
+        "opset": opset,
+        "nodes": len(onnx_model.graph.node),
+        "onnx_bytes": path.stat().st_size,
+        "export_s": export_s,
+        "unet_params": _param_count(model.unet),
+        "horizon": cfg.horizon,
+        "global_cond_dim": int(gdim),
+        "num_inference_steps": int(model.num_inference_steps),
+        "parity_max_abs": float(np.abs(ref - got["model_output"]).max()),
+    }
 
 
 # ---------------------------------------------------------------------------------------------- parity
@@ -151,7 +220,9 @@ def _batch_from_obs(obs: Observation) -> dict[str, Any]:
     out = {}
     for k, v in obs.items():
         v = np.asarray(v)
-        if k.startswith("observation.images.") and not (v.ndim == 3 and v.shape[0] == 3 and v.dtype != np.uint8):
+        if k.startswith("observation.images.") and not (
+            v.ndim == 3 and v.shape[0] == 3 and v.dtype != np.uint8
+        ):
             v = image_to_chw_float(v)
         out[k] = torch.as_tensor(np.asarray(v, dtype=np.float32))
     return out
@@ -176,7 +247,13 @@ def deviation_metrics(ref: np.ndarray, got: np.ndarray, action_range: np.ndarray
     per_dim = (diff.reshape(-1, diff.shape[-1]).max(0)) / rng
     a, b = ref.reshape(len(ref), -1).astype(np.float64), got.reshape(len(got), -1).astype(np.float64)
     cos = (a * b).sum(1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-12)
-    return {"max_abs": float(diff.max()), "mean_abs": float(diff.mean()),
-            "max_dev_of_range": float(per_dim.max()), "per_dim_max_dev_of_range": per_dim.tolist(),
-            "cosine_min": float(cos.min()), "cosine_mean": float(cos.mean()), "shape": list(got.shape[1:]),
-            "frames": int(len(ref))}
+    return {
+        "max_abs": float(diff.max()),
+        "mean_abs": float(diff.mean()),
+        "max_dev_of_range": float(per_dim.max()),
+        "per_dim_max_dev_of_range": per_dim.tolist(),
+        "cosine_min": float(cos.min()),
+        "cosine_mean": float(cos.mean()),
+        "shape": list(got.shape[1:]),
+        "frames": int(len(ref)),
+    }

@@ -49,7 +49,9 @@ class ExportOnnxConfig:
             raise ValueError(f"policy={self.policy!r} is not valid; valid: '' (selected), act, diffusion")
         if self.opset < 17:
             raise ValueError(f"opset must be >= 17 (LayerNormalization as one op), got {self.opset}")
-        require_positive(parity_frames=self.parity_frames, max_parity_dev_of_range=self.max_parity_dev_of_range)
+        require_positive(
+            parity_frames=self.parity_frames, max_parity_dev_of_range=self.max_parity_dev_of_range
+        )
 
 
 @dataclass(frozen=True)
@@ -79,7 +81,11 @@ def selected_policy(paths: PathsConfig, explicit: str = "") -> str:
 def action_range(paths: PathsConfig, normalization: dict[str, Any]) -> np.ndarray:
     """Per-dimension action range (max - min) from artifacts/dataset/stats.json, else the checkpoint's stats."""
     stats_path = paths.stage_dir("dataset") / "stats.json"
-    src = read_json(stats_path).get(ACTION_KEY, {}) if stats_path.is_file() else normalization.get(ACTION_KEY, {})
+    src = (
+        read_json(stats_path).get(ACTION_KEY, {})
+        if stats_path.is_file()
+        else normalization.get(ACTION_KEY, {})
+    )
     if "min" not in src or "max" not in src:
         raise DataError(f"no action min/max in {stats_path} or the checkpoint; re-run the dataset stage")
     return np.asarray(src["max"], np.float64) - np.asarray(src["min"], np.float64)
@@ -87,12 +93,19 @@ def action_range(paths: PathsConfig, normalization: dict[str, Any]) -> np.ndarra
 
 def policy_summary(ck: Any) -> dict[str, Any]:
     cfg = ck.policy.config
-    return {"type": cfg.type, "chunk_size": int(cfg.chunk_size), "action_dim": int(cfg.action_feature.shape[0]),
-            "n_action_steps": int(cfg.n_action_steps), "cameras": list(cfg.image_features),
-            "state_dim": int(cfg.robot_state_feature.shape[0]) if cfg.robot_state_feature else 0}
+    return {
+        "type": cfg.type,
+        "chunk_size": int(cfg.chunk_size),
+        "action_dim": int(cfg.action_feature.shape[0]),
+        "n_action_steps": int(cfg.n_action_steps),
+        "cameras": list(cfg.image_features),
+        "state_dim": int(cfg.robot_state_feature.shape[0]) if cfg.robot_state_feature else 0,
+    }
 
 
-def run_parity(ck: Any, onnx_path: Path, spec: dict[str, Any], observations: list, rng_range: np.ndarray) -> dict[str, Any]:
+def run_parity(
+    ck: Any, onnx_path: Path, spec: dict[str, Any], observations: list, rng_range: np.ndarray
+) -> dict[str, Any]:
     """ORT fp32 engine vs LeRobot's PyTorch path on the same observations (robot units)."""
     from edgeflow.engines.ort import OrtRunner
     from edgeflow.engines.policy import EnginePolicy
@@ -109,8 +122,11 @@ def export_onnx_stage(cfg: ExportOnnxStageConfig, args: argparse.Namespace | Non
     paths = cfg.paths
     policy = selected_policy(paths, cfg.export_onnx.policy)
     ck_dir = paths.stage_dir("train", policy, "pretrained_model")
-    inputs = {"checkpoint": ck_dir, "split": paths.stage_dir("dataset") / "split.json",
-              "stats": paths.stage_dir("dataset") / "stats.json"}
+    inputs = {
+        "checkpoint": ck_dir,
+        "split": paths.stage_dir("dataset") / "split.json",
+        "stats": paths.stage_dir("dataset") / "stats.json",
+    }
     if not ck_dir.is_dir():
         raise DataError(f"{ck_dir}: no trained checkpoint for '{policy}'; run train@{policy}")
 
@@ -124,36 +140,75 @@ def export_onnx_stage(cfg: ExportOnnxStageConfig, args: argparse.Namespace | Non
         onnx_path = ctx.out_dir / MODEL_ONNX
         info = export_act(ck, onnx_path, opset=ec.opset, exporter=ec.exporter)
         ckpt_bytes = sum(p.stat().st_size for p in ck_dir.glob("*.safetensors"))
-        spec = {"policy": policy_summary(ck), "inputs": info["inputs"], "outputs": info["outputs"],
-                "normalization": ck.normalization()}
+        spec = {
+            "policy": policy_summary(ck),
+            "inputs": info["inputs"],
+            "outputs": info["outputs"],
+            "normalization": ck.normalization(),
+        }
         split = read_split(paths.stage_dir("dataset") / "split.json")
         keys = [i["name"] for i in info["inputs"]]
-        obs = sample_observations(paths.stage_dir("collect") / "dataset", split["heldout_episodes"],
-                                  ec.parity_frames, c.base.seed + 17, keys)
+        obs = sample_observations(
+            paths.stage_dir("collect") / "dataset",
+            split["heldout_episodes"],
+            ec.parity_frames,
+            c.base.seed + 17,
+            keys,
+        )
         parity = run_parity(ck, onnx_path, spec, obs, action_range(paths, spec["normalization"]))
         parity["frames_used"] = [{"episode": e, "frame_index": f} for e, f, _ in obs]
         write_json(ctx.out_dir / "parity.json", parity)
-        summary = {**spec, "onnx_file": MODEL_ONNX, "onnx_sha256": sha256_file(onnx_path),
-                   "opset": info["opset"], "exporter": info["exporter"], "nodes": info["nodes"],
-                   "onnx_bytes": info["onnx_bytes"], "checkpoint_bytes": ckpt_bytes, "params": info["params"],
-                   "export_s": info["export_s"], "checkpoint": str(ck_dir)}
+        summary = {
+            **spec,
+            "onnx_file": MODEL_ONNX,
+            "onnx_sha256": sha256_file(onnx_path),
+            "opset": info["opset"],
+            "exporter": info["exporter"],
+            "nodes": info["nodes"],
+            "onnx_bytes": info["onnx_bytes"],
+            "checkpoint_bytes": ckpt_bytes,
+            "params": info["params"],
+            "export_s": info["export_s"],
+            "checkpoint": str(ck_dir),
+        }
         den_dir = paths.stage_dir("train", "diffusion", "pretrained_model")
         if ec.diffusion_denoiser and policy != "diffusion" and (den_dir / "config.json").is_file():
             summary["diffusion_denoiser"] = export_diffusion_denoiser(
-                load_checkpoint(den_dir), ctx.out_dir / DENOISER_ONNX, opset=ec.opset, exporter=ec.exporter)
+                load_checkpoint(den_dir), ctx.out_dir / DENOISER_ONNX, opset=ec.opset, exporter=ec.exporter
+            )
         write_json(ctx.out_dir / EXPORT_JSON, summary)
         p = info["params"]
-        ctx.tracker.log_metrics({"export_onnx": {
-            "onnx_mb": info["onnx_bytes"] / 1e6, "checkpoint_mb": ckpt_bytes / 1e6, "nodes": info["nodes"],
-            "params_inference": p["inference"], "params_vae_encoder": p["vae_encoder"], "params_total": p["total"],
-            "export_s": info["export_s"], "parity_max_abs": parity["max_abs"], "parity_mean_abs": parity["mean_abs"],
-            "parity_max_dev_of_range": parity["max_dev_of_range"], "parity_cosine_min": parity["cosine_min"]}})
+        ctx.tracker.log_metrics(
+            {
+                "export_onnx": {
+                    "onnx_mb": info["onnx_bytes"] / 1e6,
+                    "checkpoint_mb": ckpt_bytes / 1e6,
+                    "nodes": info["nodes"],
+                    "params_inference": p["inference"],
+                    "params_vae_encoder": p["vae_encoder"],
+                    "params_total": p["total"],
+                    "export_s": info["export_s"],
+                    "parity_max_abs": parity["max_abs"],
+                    "parity_mean_abs": parity["mean_abs"],
+                    "parity_max_dev_of_range": parity["max_dev_of_range"],
+                    "parity_cosine_min": parity["cosine_min"],
+                }
+            }
+        )
         if parity["max_dev_of_range"] > ec.max_parity_dev_of_range:
-            raise DataError(f"ORT fp32 deviates {parity['max_dev_of_range']:.2e} of range from PyTorch "
-                            f"(limit {ec.max_parity_dev_of_range:.0e}); the export is wrong, see parity.json")
+            raise DataError(
+                f"ORT fp32 deviates {parity['max_dev_of_range']:.2e} of range from PyTorch "
+                f"(limit {ec.max_parity_dev_of_range:.0e}); the export is wrong, see parity.json"
+            )
 
-    return run_stage("export-onnx", cfg, body, out_dir=paths.stage_dir("export-onnx"), inputs=inputs,
-                     experiment=cfg.base.experiment)
+    return run_stage(
+        "export-onnx",
+        cfg,
+        body,
+        out_dir=paths.stage_dir("export-onnx"),
+        inputs=inputs,
+        experiment=cfg.base.experiment,
+    )
 
 
 def calibrate_stage(cfg: Any, args: argparse.Namespace | None = None) -> Path:
@@ -164,8 +219,11 @@ def calibrate_stage(cfg: Any, args: argparse.Namespace | None = None) -> Path:
     paths = cfg.paths
     export_dir = paths.stage_dir("export-onnx")
     spec = read_export_json(export_dir)
-    inputs = {"export": export_dir / EXPORT_JSON, "onnx": export_dir / MODEL_ONNX,
-              "split": paths.stage_dir("dataset") / "split.json"}
+    inputs = {
+        "export": export_dir / EXPORT_JSON,
+        "onnx": export_dir / MODEL_ONNX,
+        "split": paths.stage_dir("dataset") / "split.json",
+    }
 
     def body(c: Any, ctx: StageContext) -> None:
         from edgeflow.engines.memory import MemorySampler
@@ -175,23 +233,55 @@ def calibrate_stage(cfg: Any, args: argparse.Namespace | None = None) -> Path:
         cc = c.calibrate
         split = read_split(paths.stage_dir("dataset") / "split.json")
         keys = [i["name"] for i in spec["inputs"]]
-        obs = sample_observations(paths.stage_dir("collect") / "dataset", split["train_episodes"], cc.samples,
-                                  c.base.seed + 29, keys)
+        obs = sample_observations(
+            paths.stage_dir("collect") / "dataset",
+            split["train_episodes"],
+            cc.samples,
+            c.base.seed + 29,
+            keys,
+        )
         feeds = [preprocess(o, spec["inputs"], spec["normalization"]) for _, _, o in obs]
         arrays = {k: np.concatenate([f[k] for f in feeds], 0) for k in keys}
-        info = save_calibration_set(ctx.out_dir, arrays, [(e, f) for e, f, _ in obs], {
-            "seed": c.base.seed + 29, "episodes_pool": split["train_episodes"],
-            "episodes_used": sorted({e for e, _, _ in obs}), "source_onnx_sha256": spec["onnx_sha256"],
-            "normalization_from": "export-onnx/export.json"})
+        info = save_calibration_set(
+            ctx.out_dir,
+            arrays,
+            [(e, f) for e, f, _ in obs],
+            {
+                "seed": c.base.seed + 29,
+                "episodes_pool": split["train_episodes"],
+                "episodes_used": sorted({e for e, _, _ in obs}),
+                "source_onnx_sha256": spec["onnx_sha256"],
+                "normalization_from": "export-onnx/export.json",
+            },
+        )
         with MemorySampler() as mem:
             table = compute_ranges(export_dir / MODEL_ONNX, arrays, cc, ctx.out_dir / CALIB_TABLE)
-        info.update({"method": cc.method, "op_types": list(cc.op_types), "table": table,
-                     "table_sha256": sha256_file(ctx.out_dir / CALIB_TABLE), "memory": mem.result.as_metrics()})
+        info.update(
+            {
+                "method": cc.method,
+                "op_types": list(cc.op_types),
+                "table": table,
+                "table_sha256": sha256_file(ctx.out_dir / CALIB_TABLE),
+                "memory": mem.result.as_metrics(),
+            }
+        )
         write_json(ctx.out_dir / "calibration.json", info)
-        ctx.tracker.log_metrics({"calibrate": {"samples": info["samples"], "episodes": len(info["episodes_used"]),
-                                               "tensors": table["tensors"], **mem.result.as_metrics()}})
+        ctx.tracker.log_metrics(
+            {
+                "calibrate": {
+                    "samples": info["samples"],
+                    "episodes": len(info["episodes_used"]),
+                    "tensors": table["tensors"],
+                    **mem.result.as_metrics(),
+                }
+            }
+        )
 
-    return run_stage("calibrate", cfg, body, out_dir=paths.stage_dir("calibrate"), inputs=inputs,
-                     experiment=cfg.base.experiment)
-
-
+    return run_stage(
+        "calibrate",
+        cfg,
+        body,
+        out_dir=paths.stage_dir("calibrate"),
+        inputs=inputs,
+        experiment=cfg.base.experiment,
+    )

@@ -32,21 +32,28 @@ def _tar_bytes(src: Path) -> bytes:
     return buf.getvalue()
 
 
-def split(src: str | os.PathLike[str], out: str | os.PathLike[str], part_mib: float = 15.0,
-          only: range | None = None) -> dict:
+def split(
+    src: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    part_mib: float = 15.0,
+    only: range | None = None,
+) -> dict:
     """Tar ``src`` and write parts of at most ``part_mib`` MiB (those in ``only``) plus the manifest."""
     src, out = Path(src), Path(out)
     blob = _tar_bytes(src)
     size = int(part_mib * 2**20)
     n = (len(blob) + size - 1) // size
     manifest = {
-        "name": src.name, "parts": n, "bytes": len(blob), "sha256": hashlib.sha256(blob).hexdigest(),
-        "part_sha256": [hashlib.sha256(blob[i * size:(i + 1) * size]).hexdigest() for i in range(n)],
+        "name": src.name,
+        "parts": n,
+        "bytes": len(blob),
+        "sha256": hashlib.sha256(blob).hexdigest(),
+        "part_sha256": [hashlib.sha256(blob[i * size : (i + 1) * size]).hexdigest() for i in range(n)],
     }
     out.mkdir(parents=True, exist_ok=True)
     for i in only if only is not None else range(n):
         if i < n:
-            (out / f"{src.name}.part{i:03d}").write_bytes(blob[i * size:(i + 1) * size])
+            (out / f"{src.name}.part{i:03d}").write_bytes(blob[i * size : (i + 1) * size])
     (out / f"{src.name}.slices.json").write_text(json.dumps(manifest, indent=1))
     return manifest
 
@@ -63,7 +70,9 @@ def join(parts_dir: str | os.PathLike[str], dest: str | os.PathLike[str], name: 
         found = sorted(parts_dir.rglob(f"{manifest['name']}.part{i:03d}"))
         good = [p for p in found if hashlib.sha256(p.read_bytes()).hexdigest() == manifest["part_sha256"][i]]
         if not good:
-            raise DataError(f"part {i} of {manifest['parts']} of {manifest['name']} is missing or corrupt; fetch it again")
+            raise DataError(
+                f"part {i} of {manifest['parts']} of {manifest['name']} is missing or corrupt; fetch it again"
+            )
         chunks.append(good[0].read_bytes())
     blob = b"".join(chunks)
     if hashlib.sha256(blob).hexdigest() != manifest["sha256"]:
@@ -80,7 +89,9 @@ def join(parts_dir: str | os.PathLike[str], dest: str | os.PathLike[str], name: 
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m edgeflow.reference.slices", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m edgeflow.reference.slices", description=__doc__.splitlines()[0]
+    )
     sub = p.add_subparsers(dest="cmd", required=True)
     s = sub.add_parser("split")
     s.add_argument("src")

@@ -37,8 +37,15 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-ALL_PATHS = ("eager_fp32", "eager_tf32", "eager_fp16", "autocast_fp16", "cudagraph_fp16", "compile_fp16",
-             "compile_cudagraph_fp16")
+ALL_PATHS = (
+    "eager_fp32",
+    "eager_tf32",
+    "eager_fp16",
+    "autocast_fp16",
+    "cudagraph_fp16",
+    "compile_fp16",
+    "compile_cudagraph_fp16",
+)
 # --random: the seed's ACT (ResNet18, dim_model 512, 4+1 layers, chunk 100) at 480x640 per camera
 RANDOM_GEOMETRY = {"reference": ["top"], "paper": ["top", "left_wrist", "right_wrist"]}
 CUDA_ONLY = {"eager_tf32", "eager_fp16", "autocast_fp16", "cudagraph_fp16", "compile_cudagraph_fp16"}
@@ -46,9 +53,16 @@ CUDA_ONLY = {"eager_tf32", "eager_fp16", "autocast_fp16", "cudagraph_fp16", "com
 
 def _stats(lat_ms: list[float]) -> dict[str, float]:
     a = np.asarray(lat_ms)
-    return {"n": int(a.size), "mean_ms": float(a.mean()), "p50_ms": float(np.percentile(a, 50)),
-            "p95_ms": float(np.percentile(a, 95)), "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()),
-            "std_ms": float(a.std(ddof=1)) if a.size > 1 else 0.0, "throughput_hz": float(1000.0 / a.mean())}
+    return {
+        "n": int(a.size),
+        "mean_ms": float(a.mean()),
+        "p50_ms": float(np.percentile(a, 50)),
+        "p95_ms": float(np.percentile(a, 95)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "max_ms": float(a.max()),
+        "std_ms": float(a.std(ddof=1)) if a.size > 1 else 0.0,
+        "throughput_hz": float(1000.0 / a.mean()),
+    }
 
 
 def build_inference(policy: Any, image_shapes: list[tuple[int, int, int]]) -> Any:
@@ -71,7 +85,9 @@ def make_inputs(policy: Any, image_shapes: list[tuple[int, int, int]], seed: int
     return inputs
 
 
-def _timed(fn: Callable[[], Any], device: Any, warmup: int, min_duration_s: float, min_iters: int) -> list[float]:
+def _timed(
+    fn: Callable[[], Any], device: Any, warmup: int, min_duration_s: float, min_iters: int
+) -> list[float]:
     import torch
 
     for _ in range(warmup):
@@ -105,9 +121,11 @@ def _path_fn(name: str, module: Any, inputs: list[Any], device: Any) -> Callable
         m16, x16 = copy.deepcopy(module).half(), [x.half() for x in inputs]
         return lambda: m16(*x16)
     if name == "autocast_fp16":
+
         def run() -> Any:
             with torch.autocast(device_type=device.type, dtype=torch.float16):
                 return module(*inputs)
+
         return run
     if name == "cudagraph_fp16":
         m16, x16 = copy.deepcopy(module).half(), [x.half() for x in inputs]
@@ -124,13 +142,16 @@ def _path_fn(name: str, module: Any, inputs: list[Any], device: Any) -> Callable
         def replay() -> Any:
             graph.replay()
             return static_out
+
         return replay
     if name == "compile_fp16":
         m16 = copy.deepcopy(module)
         x = inputs
         if device.type == "cuda":
             m16, x = m16.half(), [t.half() for t in inputs]
-        compiled = torch.compile(m16, mode="max-autotune-no-cudagraphs" if device.type == "cuda" else "default")
+        compiled = torch.compile(
+            m16, mode="max-autotune-no-cudagraphs" if device.type == "cuda" else "default"
+        )
         return lambda: compiled(*x)
     if name == "compile_cudagraph_fp16":
         m16, x16 = copy.deepcopy(module).half(), [t.half() for t in inputs]
@@ -139,8 +160,16 @@ def _path_fn(name: str, module: Any, inputs: list[Any], device: Any) -> Callable
     raise ValueError(f"unknown path {name}; known: {', '.join(ALL_PATHS)}")
 
 
-def measure(policy: Any, image_shapes: list[tuple[int, int, int]], paths: list[str], *, device: str = "cuda",
-            warmup: int = 20, min_duration_s: float = 3.0, min_iters: int = 20) -> dict[str, Any]:
+def measure(
+    policy: Any,
+    image_shapes: list[tuple[int, int, int]],
+    paths: list[str],
+    *,
+    device: str = "cuda",
+    warmup: int = 20,
+    min_duration_s: float = 3.0,
+    min_iters: int = 20,
+) -> dict[str, Any]:
     """Time each inference path; returns ``{"paths": {name: stats + ratio + deviation}, "context": …}``."""
     import torch
 
@@ -166,19 +195,37 @@ def measure(policy: Any, image_shapes: list[tuple[int, int, int]], paths: list[s
                 dev_abs = float((out.float() - ref).abs().max())
                 lat = _timed(fn, dev, warmup, min_duration_s, min_iters)
                 results[name] = {**_stats(lat), "setup_s": setup_s, "max_abs_dev_vs_fp32": dev_abs}
-                log.info("%-24s mean %.3f ms  p95 %.3f ms  (setup %.1f s, max dev %.2e)", name,
-                         results[name]["mean_ms"], results[name]["p95_ms"], setup_s, dev_abs)
+                log.info(
+                    "%-24s mean %.3f ms  p95 %.3f ms  (setup %.1f s, max dev %.2e)",
+                    name,
+                    results[name]["mean_ms"],
+                    results[name]["p95_ms"],
+                    setup_s,
+                    dev_abs,
+                )
     base = results.get("eager_fp32", {}).get("mean_ms")
     for r in results.values():
         if base and "mean_ms" in r:
             r["speedup_vs_eager_fp32"] = base / r["mean_ms"]
-    best = max((n for n in results if "speedup_vs_eager_fp32" in results[n] and n.endswith("fp16")),
-               key=lambda n: results[n]["speedup_vs_eager_fp32"], default=None)
-    context = {"device": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu",
-               "torch": torch.__version__, "image_shapes": image_shapes, "warmup": warmup,
-               "min_duration_s": min_duration_s, "n_parameters_inference": sum(p.numel() for p in module.parameters())}
-    return {"paths": results, "best_fp16_path": best,
-            "best_fp16_speedup": results[best]["speedup_vs_eager_fp32"] if best else None, "context": context}
+    best = max(
+        (n for n in results if "speedup_vs_eager_fp32" in results[n] and n.endswith("fp16")),
+        key=lambda n: results[n]["speedup_vs_eager_fp32"],
+        default=None,
+    )
+    context = {
+        "device": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu",
+        "torch": torch.__version__,
+        "image_shapes": image_shapes,
+        "warmup": warmup,
+        "min_duration_s": min_duration_s,
+        "n_parameters_inference": sum(p.numel() for p in module.parameters()),
+    }
+    return {
+        "paths": results,
+        "best_fp16_path": best,
+        "best_fp16_speedup": results[best]["speedup_vs_eager_fp32"] if best else None,
+        "context": context,
+    }
 
 
 class _null:
@@ -191,11 +238,16 @@ class _null:
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    p = argparse.ArgumentParser(prog="python -m edgeflow.reference.torch_latency", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m edgeflow.reference.torch_latency", description=__doc__.splitlines()[0]
+    )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", help="a pretrained_model/ folder of ACT")
-    src.add_argument("--random", choices=sorted(RANDOM_GEOMETRY),
-                     help="a randomly initialised ACT of this geometry (latency does not depend on the weights' values)")
+    src.add_argument(
+        "--random",
+        choices=sorted(RANDOM_GEOMETRY),
+        help="a randomly initialised ACT of this geometry (latency does not depend on the weights' values)",
+    )
     p.add_argument("--out", required=True, help="JSON file to write")
     p.add_argument("--paths", default=",".join(ALL_PATHS))
     p.add_argument("--device", default="cuda")
@@ -212,17 +264,34 @@ def main(argv: list[str] | None = None) -> int:
             from edgeflow.export.checkpoint import make_random_checkpoint, synthetic_stats
 
             cams = RANDOM_GEOMETRY[a.random]
-            a.checkpoint = str(make_random_checkpoint(
-                Path(tmp) / "ck", cameras=cams, height_px=480, width_px=640, state_dim=14, action_dim=14,
-                stats=synthetic_stats(14, 14, cams), **SIZES["paper"]["config"]))
+            a.checkpoint = str(
+                make_random_checkpoint(
+                    Path(tmp) / "ck",
+                    cameras=cams,
+                    height_px=480,
+                    width_px=640,
+                    state_dim=14,
+                    action_dim=14,
+                    stats=synthetic_stats(14, 14, cams),
+                    **SIZES["paper"]["config"],
+                )
+            )
         ck = load_checkpoint(a.checkpoint)
     cfg = ck.policy.config
     shapes = [tuple(cfg.image_features[k].shape) for k in cfg.image_features]
-    res = measure(ck.policy, shapes, a.paths.split(","), device=a.device, warmup=a.warmup,
-                  min_duration_s=a.min_duration_s)
+    res = measure(
+        ck.policy,
+        shapes,
+        a.paths.split(","),
+        device=a.device,
+        warmup=a.warmup,
+        min_duration_s=a.min_duration_s,
+    )
     res["context"]["checkpoint"] = f"random:{a.random}" if a.random else str(a.checkpoint)
     Path(a.out).write_text(json.dumps(res, indent=2))
-    print(json.dumps({k: (v.get("mean_ms"), v.get("speedup_vs_eager_fp32")) for k, v in res["paths"].items()}))
+    print(
+        json.dumps({k: (v.get("mean_ms"), v.get("speedup_vs_eager_fp32")) for k, v in res["paths"].items()})
+    )
     return 0
 
 

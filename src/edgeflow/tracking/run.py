@@ -42,9 +42,16 @@ def git_commit(root: str | os.PathLike[str] | None = None) -> str:
     """HEAD's commit hash, ``+dirty`` when the tree has changes; ``unknown`` outside git."""
     cwd = str(repo_root(root))
     try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd,
-                               capture_output=True, text=True, check=True).stdout.strip()
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=cwd,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
         return head + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -86,8 +93,11 @@ class StageRun:
 
         Without ``step``, values are also kept for ``metrics.json`` (the final metrics).
         """
-        flat = {k: float(v) for k, v in _flatten(metrics).items()
-                if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))}
+        flat = {
+            k: float(v)
+            for k, v in _flatten(metrics).items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))
+        }
         if step is None:
             self.metrics.update(flat)
         if self._client is not None and flat:

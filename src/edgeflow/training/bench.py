@@ -34,18 +34,31 @@ def _smoke_dataset(root: Path, task: dict[str, Any], episodes: int, frames: int)
 
     rng = np.random.default_rng(0)
     sd = task["state_dim"]
-    features = {"observation.state": {"dtype": "float32", "shape": (sd,), "names": None},
-                "action": {"dtype": "float32", "shape": (sd,), "names": None}}
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (sd,), "names": None},
+        "action": {"dtype": "float32", "shape": (sd,), "names": None},
+    }
     h, w = task["image_height_px"], task["image_width_px"]
     for cam in task["cameras"]:
-        features[f"observation.images.{cam}"] = {"dtype": "image", "shape": (h, w, 3),
-                                                 "names": ["height", "width", "channels"]}
-    ds = LeRobotDataset.create(repo_id="edgeflow/bench", fps=task["record_fps"], features=features,
-                               root=root / "dataset", use_videos=False)
+        features[f"observation.images.{cam}"] = {
+            "dtype": "image",
+            "shape": (h, w, 3),
+            "names": ["height", "width", "channels"],
+        }
+    ds = LeRobotDataset.create(
+        repo_id="edgeflow/bench",
+        fps=task["record_fps"],
+        features=features,
+        root=root / "dataset",
+        use_videos=False,
+    )
     for _ in range(episodes):
         for _t in range(frames):
-            frame = {"observation.state": rng.standard_normal(sd).astype(np.float32),
-                     "action": rng.standard_normal(sd).astype(np.float32), "task": "bench"}
+            frame = {
+                "observation.state": rng.standard_normal(sd).astype(np.float32),
+                "action": rng.standard_normal(sd).astype(np.float32),
+                "task": "bench",
+            }
             for cam in task["cameras"]:
                 frame[f"observation.images.{cam}"] = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
             ds.add_frame(frame)
@@ -63,8 +76,9 @@ def _bare_lerobot_rate(policy_cfg: Any, dataset_root: Path, steps: int, threads:
     if threads:
         torch.set_num_threads(threads)
     parts = build_training(policy_cfg, dataset_root, device="cpu", seed=0)
-    loader = torch.utils.data.DataLoader(parts.dataset, batch_size=policy_cfg.batch_size, sampler=parts.sampler,
-                                         num_workers=0, drop_last=False)
+    loader = torch.utils.data.DataLoader(
+        parts.dataset, batch_size=policy_cfg.batch_size, sampler=parts.sampler, num_workers=0, drop_last=False
+    )
 
     def cycle():
         while True:
@@ -87,8 +101,9 @@ def _bare_lerobot_rate(policy_cfg: Any, dataset_root: Path, steps: int, threads:
     return steps / (time.perf_counter() - t0)
 
 
-def bench_train(policy: str = "act", steps: int = 30, repeats: int = 3, quick: bool = False,
-                threads: int = 0) -> dict[str, Any]:
+def bench_train(
+    policy: str = "act", steps: int = 30, repeats: int = 3, quick: bool = False, threads: int = 0
+) -> dict[str, Any]:
     """Edgeflow's loop vs a bare LeRobot loop, interleaved; rates in steps/s (default-profile sizes)."""
     import yaml
 
@@ -103,8 +118,13 @@ def bench_train(policy: str = "act", steps: int = 30, repeats: int = 3, quick: b
     with tempfile.TemporaryDirectory() as tmp:
         root = _smoke_dataset(Path(tmp), params["task"], episodes=2, frames=60 if quick else 120)
         for r in range(repeats):
-            tc = TrainConfig(checkpoint_every_steps=max(1, steps // 2), log_every_steps=max(1, steps // 10),
-                             checkpoints_dir=f"{tmp}/ckpt{r}", torch_threads=threads, device="cpu")
+            tc = TrainConfig(
+                checkpoint_every_steps=max(1, steps // 2),
+                log_every_steps=max(1, steps // 10),
+                checkpoints_dir=f"{tmp}/ckpt{r}",
+                torch_threads=threads,
+                device="cpu",
+            )
             t0 = time.perf_counter()
             res = train_policy(pcfg, tc, root, seed=0, progress=True)
             log.info("edgeflow round %d: %.3f steps/s (%.1f s)", r, res.steps_per_s, time.perf_counter() - t0)
@@ -114,16 +134,26 @@ def bench_train(policy: str = "act", steps: int = 30, repeats: int = 3, quick: b
             log.info("bare LeRobot round %d: %.3f steps/s", r, bare[-1])
     med_ours, med_bare = statistics.median(ours), statistics.median(bare)
     return {
-        "benchmark": "train", "policy": policy, "profile_sizes": profile, "steps_per_round": steps,
-        "repeats": repeats, "batch_size": pcfg.batch_size, "device": "cpu",
-        "edgeflow_steps_per_s": ours, "bare_lerobot_steps_per_s": bare,
-        "edgeflow_steps_per_s_median": med_ours, "bare_lerobot_steps_per_s_median": med_bare,
-        "ratio_median": med_ours / med_bare, "goal_ratio": 0.95, "meets_goal": med_ours / med_bare >= 0.95,
+        "benchmark": "train",
+        "policy": policy,
+        "profile_sizes": profile,
+        "steps_per_round": steps,
+        "repeats": repeats,
+        "batch_size": pcfg.batch_size,
+        "device": "cpu",
+        "edgeflow_steps_per_s": ours,
+        "bare_lerobot_steps_per_s": bare,
+        "edgeflow_steps_per_s_median": med_ours,
+        "bare_lerobot_steps_per_s_median": med_bare,
+        "ratio_median": med_ours / med_bare,
+        "goal_ratio": 0.95,
+        "meets_goal": med_ours / med_bare >= 0.95,
         # the same rounds with the checkpoint writes (every steps/2: far denser than a real run's) left out
         "edgeflow_steps_per_s_excluding_checkpoints": ours_steps_only,
         "ratio_median_excluding_checkpoints": statistics.median(ours_steps_only) / med_bare,
         "note": "edgeflow's rate includes its checkpoint writes (every steps/2) and logging; interleaved rounds",
-        "host": host_info(), "versions": package_versions(),
+        "host": host_info(),
+        "versions": package_versions(),
     }
 
 
@@ -148,8 +178,12 @@ def bench_eval(episodes: int = 4, quick: bool = False, workers: tuple[int, ...] 
     from edgeflow.evaluation import evaluate_policy
     from edgeflow.sim.config import RenderConfig
 
-    out: dict[str, Any] = {"benchmark": "eval", "episodes": episodes, "policy": "zero-cost hold policy",
-                           "profiles": {}}
+    out: dict[str, Any] = {
+        "benchmark": "eval",
+        "episodes": episodes,
+        "policy": "zero-cost hold policy",
+        "profiles": {},
+    }
     for profile in ("smoke",) if quick else ("smoke", "default"):
         params = yaml.safe_load(compose_params([f"profile={profile}"]))
         task = from_dict(TaskConfig, params["task"], prefix="task")
@@ -157,11 +191,18 @@ def bench_eval(episodes: int = 4, quick: bool = False, workers: tuple[int, ...] 
         rows = {}
         for w in workers:
             res = evaluate_policy(_FreePolicy, task, render, list(range(episodes)), workers=w, progress=True)
-            rows[str(w)] = {"episodes_per_s": res.episodes_per_s, "wall_s": res.wall_s,
-                            "steps_per_episode": task.episode_frames,
-                            "env_steps_per_s": res.episodes_per_s * task.episode_frames}
-        out["profiles"][profile] = {"cameras": task.cameras, "image_hw": [task.image_height_px, task.image_width_px],
-                                    "episode_frames": task.episode_frames, "by_workers": rows}
+            rows[str(w)] = {
+                "episodes_per_s": res.episodes_per_s,
+                "wall_s": res.wall_s,
+                "steps_per_episode": task.episode_frames,
+                "env_steps_per_s": res.episodes_per_s * task.episode_frames,
+            }
+        out["profiles"][profile] = {
+            "cameras": task.cameras,
+            "image_hw": [task.image_height_px, task.image_width_px],
+            "episode_frames": task.episode_frames,
+            "by_workers": rows,
+        }
     out.update(host=host_info(), versions=package_versions())
     return out
 
@@ -170,7 +211,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     from edgeflow.data.bench import bench_subparsers
 
     bsub = bench_subparsers(sub)
-    p = bsub.add_parser("train", help="edgeflow's training step rate vs a bare LeRobot loop (goal ratio >= 0.95)")
+    p = bsub.add_parser(
+        "train", help="edgeflow's training step rate vs a bare LeRobot loop (goal ratio >= 0.95)"
+    )
     p.add_argument("--out", default="artifacts/bench")
     p.add_argument("--policy", choices=["act", "diffusion"], default="act")
     p.add_argument("--steps", type=int, default=30, help="steps per round")

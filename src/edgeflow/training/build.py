@@ -76,8 +76,10 @@ def train_episodes(split_path: str | os.PathLike[str] | None, meta: Any) -> list
         raise DataError(f"{path}: 'train_episodes' must be a non-empty list; rerun 'dvc repro dataset'")
     bad = [e for e in episodes if not isinstance(e, int) or not 0 <= e < meta.total_episodes]
     if bad:
-        raise DataError(f"{path}: episode {bad[0]} is not in the dataset (0..{meta.total_episodes - 1}); "
-                        "rerun 'dvc repro dataset'")
+        raise DataError(
+            f"{path}: episode {bad[0]} is not in the dataset (0..{meta.total_episodes - 1}); "
+            "rerun 'dvc repro dataset'"
+        )
     return sorted(episodes)
 
 
@@ -104,7 +106,9 @@ def make_lerobot_config(policy_cfg: PolicyConfig, meta: Any, device: str) -> Any
     features = dataset_to_policy_features(meta.features)
     image_keys = [k for k in features if k.startswith("observation.images.")]
     if not image_keys:
-        raise DataError("the dataset has no camera features (observation.images.*); both policies need images")
+        raise DataError(
+            "the dataset has no camera features (observation.images.*); both policies need images"
+        )
     if isinstance(policy_cfg, ACTPolicyConfig):
         from lerobot.policies.act.configuration_act import ACTConfig
 
@@ -134,8 +138,10 @@ def load_backbone_weights(policy: Any, path: str | os.PathLike[str]) -> None:
 
     path = Path(path)
     if not path.is_file():
-        raise ConfigError(f"backbone_weights_path: {path} not found; give a local torchvision ResNet "
-                          "state-dict file or null for random init")
+        raise ConfigError(
+            f"backbone_weights_path: {path} not found; give a local torchvision ResNet "
+            "state-dict file or null for random init"
+        )
     if path.suffix == ".safetensors":
         from safetensors.torch import load_file
 
@@ -159,16 +165,23 @@ def load_backbone_weights(policy: Any, path: str | os.PathLike[str]) -> None:
     for module, sd in targets:
         missing, unexpected = module.load_state_dict(sd, strict=False)
         if unexpected or [m for m in missing if "num_batches_tracked" not in m]:
-            raise ConfigError(f"backbone_weights_path: {path} does not match the {module.__class__.__name__} "
-                              f"backbone (missing {missing[:3]}, unexpected {unexpected[:3]}); "
-                              "give weights of the configured vision_backbone")
+            raise ConfigError(
+                f"backbone_weights_path: {path} does not match the {module.__class__.__name__} "
+                f"backbone (missing {missing[:3]}, unexpected {unexpected[:3]}); "
+                "give weights of the configured vision_backbone"
+            )
     log.info("backbone initialised from %s", path)
 
 
-def build_training(policy_cfg: PolicyConfig, dataset_root: str | os.PathLike[str], *,
-                   split_path: str | os.PathLike[str] | None = None,
-                   stats_path: str | os.PathLike[str] | None = None,
-                   device: str = "auto", seed: int = 0) -> TrainingParts:
+def build_training(
+    policy_cfg: PolicyConfig,
+    dataset_root: str | os.PathLike[str],
+    *,
+    split_path: str | os.PathLike[str] | None = None,
+    stats_path: str | os.PathLike[str] | None = None,
+    device: str = "auto",
+    seed: int = 0,
+) -> TrainingParts:
     """Build LeRobot's policy, processors, optimizer/scheduler presets, dataset and sampler.
 
     Args:
@@ -193,8 +206,12 @@ def build_training(policy_cfg: PolicyConfig, dataset_root: str | os.PathLike[str
     episodes = train_episodes(split_path, meta)
     cfg = make_lerobot_config(policy_cfg, meta, device)
     stats = dataset_stats(meta, stats_path)
-    dataset = LeRobotDataset(LOCAL_REPO_ID, root=dataset_root, episodes=episodes,
-                             delta_timestamps=resolve_delta_timestamps(cfg, meta))
+    dataset = LeRobotDataset(
+        LOCAL_REPO_ID,
+        root=dataset_root,
+        episodes=episodes,
+        delta_timestamps=resolve_delta_timestamps(cfg, meta),
+    )
     policy = get_policy_class(cfg.type)(config=cfg, dataset_stats=stats)
     if policy_cfg.backbone_weights_path:
         load_backbone_weights(policy, policy_cfg.backbone_weights_path)
@@ -205,14 +222,26 @@ def build_training(policy_cfg: PolicyConfig, dataset_root: str | os.PathLike[str
     sched_cfg = cfg.get_scheduler_preset()
     scheduler = sched_cfg.build(optimizer, policy_cfg.steps) if sched_cfg is not None else None
     sampler = EpisodeAwareSampler(
-        dataset.meta.episodes["dataset_from_index"], dataset.meta.episodes["dataset_to_index"],
-        episode_indices_to_use=dataset.episodes, drop_n_last_frames=getattr(cfg, "drop_n_last_frames", 0),
-        shuffle=True, seed=seed, absolute_to_relative_idx=dataset.absolute_to_relative_idx,
+        dataset.meta.episodes["dataset_from_index"],
+        dataset.meta.episodes["dataset_to_index"],
+        episode_indices_to_use=dataset.episodes,
+        drop_n_last_frames=getattr(cfg, "drop_n_last_frames", 0),
+        shuffle=True,
+        seed=seed,
+        absolute_to_relative_idx=dataset.absolute_to_relative_idx,
     )
-    return TrainingParts(lerobot_config=cfg, dataset=dataset, policy=policy, preprocessor=preprocessor,
-                         postprocessor=postprocessor, optimizer=optimizer, scheduler=scheduler,
-                         grad_clip_norm=float(optim_cfg.grad_clip_norm), sampler=sampler,
-                         device=torch.device(device))
+    return TrainingParts(
+        lerobot_config=cfg,
+        dataset=dataset,
+        policy=policy,
+        preprocessor=preprocessor,
+        postprocessor=postprocessor,
+        optimizer=optimizer,
+        scheduler=scheduler,
+        grad_clip_norm=float(optim_cfg.grad_clip_norm),
+        sampler=sampler,
+        device=torch.device(device),
+    )
 
 
 def prepare_batch(batch: dict[str, Any], parts: TrainingParts) -> dict[str, Any]:

@@ -77,13 +77,25 @@ class ACTPolicyConfig:
     weight_decay: float = 1e-4
 
     def __post_init__(self) -> None:
-        require_positive(steps=self.steps, batch_size=self.batch_size, chunk_size=self.chunk_size,
-                         n_action_steps=self.n_action_steps, dim_model=self.dim_model, n_heads=self.n_heads,
-                         dim_feedforward=self.dim_feedforward, n_encoder_layers=self.n_encoder_layers,
-                         n_decoder_layers=self.n_decoder_layers, latent_dim=self.latent_dim,
-                         n_vae_encoder_layers=self.n_vae_encoder_layers, lr=self.lr, lr_backbone=self.lr_backbone)
+        require_positive(
+            steps=self.steps,
+            batch_size=self.batch_size,
+            chunk_size=self.chunk_size,
+            n_action_steps=self.n_action_steps,
+            dim_model=self.dim_model,
+            n_heads=self.n_heads,
+            dim_feedforward=self.dim_feedforward,
+            n_encoder_layers=self.n_encoder_layers,
+            n_decoder_layers=self.n_decoder_layers,
+            latent_dim=self.latent_dim,
+            n_vae_encoder_layers=self.n_vae_encoder_layers,
+            lr=self.lr,
+            lr_backbone=self.lr_backbone,
+        )
         if self.n_action_steps > self.chunk_size:
-            raise ValueError(f"n_action_steps ({self.n_action_steps}) must be <= chunk_size ({self.chunk_size})")
+            raise ValueError(
+                f"n_action_steps ({self.n_action_steps}) must be <= chunk_size ({self.chunk_size})"
+            )
         if self.dim_model % self.n_heads:
             raise ValueError(f"n_heads ({self.n_heads}) must divide dim_model ({self.dim_model})")
         _check_backbone(self.vision_backbone, self.backbone_weights_path)
@@ -96,13 +108,22 @@ class ACTPolicyConfig:
     def lerobot_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of LeRobot's ``ACTConfig`` (backbone always built without a download)."""
         return {
-            "chunk_size": self.chunk_size, "n_action_steps": self.n_action_steps,
-            "vision_backbone": self.vision_backbone, "pretrained_backbone_weights": None,
-            "dim_model": self.dim_model, "n_heads": self.n_heads, "dim_feedforward": self.dim_feedforward,
-            "n_encoder_layers": self.n_encoder_layers, "n_decoder_layers": self.n_decoder_layers,
-            "use_vae": self.use_vae, "latent_dim": self.latent_dim,
-            "n_vae_encoder_layers": self.n_vae_encoder_layers, "kl_weight": self.kl_weight,
-            "dropout": self.dropout, "optimizer_lr": self.lr, "optimizer_lr_backbone": self.lr_backbone,
+            "chunk_size": self.chunk_size,
+            "n_action_steps": self.n_action_steps,
+            "vision_backbone": self.vision_backbone,
+            "pretrained_backbone_weights": None,
+            "dim_model": self.dim_model,
+            "n_heads": self.n_heads,
+            "dim_feedforward": self.dim_feedforward,
+            "n_encoder_layers": self.n_encoder_layers,
+            "n_decoder_layers": self.n_decoder_layers,
+            "use_vae": self.use_vae,
+            "latent_dim": self.latent_dim,
+            "n_vae_encoder_layers": self.n_vae_encoder_layers,
+            "kl_weight": self.kl_weight,
+            "dropout": self.dropout,
+            "optimizer_lr": self.lr,
+            "optimizer_lr_backbone": self.lr_backbone,
             "optimizer_weight_decay": self.weight_decay,
         }
 
@@ -155,23 +176,38 @@ class DiffusionPolicyConfig:
     warmup_steps: int = 500
 
     def __post_init__(self) -> None:
-        require_positive(steps=self.steps, batch_size=self.batch_size, n_obs_steps=self.n_obs_steps,
-                         horizon=self.horizon, n_action_steps=self.n_action_steps, kernel_size=self.kernel_size,
-                         n_groups=self.n_groups, num_train_timesteps=self.num_train_timesteps, lr=self.lr,
-                         spatial_softmax_num_keypoints=self.spatial_softmax_num_keypoints,
-                         diffusion_step_embed_dim=self.diffusion_step_embed_dim)
+        require_positive(
+            steps=self.steps,
+            batch_size=self.batch_size,
+            n_obs_steps=self.n_obs_steps,
+            horizon=self.horizon,
+            n_action_steps=self.n_action_steps,
+            kernel_size=self.kernel_size,
+            n_groups=self.n_groups,
+            num_train_timesteps=self.num_train_timesteps,
+            lr=self.lr,
+            spatial_softmax_num_keypoints=self.spatial_softmax_num_keypoints,
+            diffusion_step_embed_dim=self.diffusion_step_embed_dim,
+        )
         if not self.down_dims or any(d <= 0 for d in self.down_dims):
             raise ValueError(f"down_dims must be a non-empty list of positive widths, got {self.down_dims}")
         factor = 2 ** len(self.down_dims)
         if self.horizon % factor:
             raise ValueError(f"horizon ({self.horizon}) must be a multiple of 2**len(down_dims) = {factor}")
         if self.n_action_steps > self.horizon - self.n_obs_steps + 1:
-            raise ValueError(f"n_action_steps ({self.n_action_steps}) must be <= horizon - n_obs_steps + 1 "
-                             f"({self.horizon - self.n_obs_steps + 1})")
+            raise ValueError(
+                f"n_action_steps ({self.n_action_steps}) must be <= horizon - n_obs_steps + 1 "
+                f"({self.horizon - self.n_obs_steps + 1})"
+            )
         if not 0 < self.crop_ratio <= 1:
             raise ValueError(f"crop_ratio must be in (0, 1], got {self.crop_ratio}")
-        if self.num_inference_steps is not None and not 0 < self.num_inference_steps <= self.num_train_timesteps:
-            raise ValueError(f"num_inference_steps must be in 1..num_train_timesteps ({self.num_train_timesteps})")
+        if (
+            self.num_inference_steps is not None
+            and not 0 < self.num_inference_steps <= self.num_train_timesteps
+        ):
+            raise ValueError(
+                f"num_inference_steps must be in 1..num_train_timesteps ({self.num_train_timesteps})"
+            )
         if self.warmup_steps < 0:
             raise ValueError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
         _check_backbone(self.vision_backbone, self.backbone_weights_path)
@@ -191,16 +227,26 @@ class DiffusionPolicyConfig:
         if self.crop_ratio < 1:
             crop = (int(image_hw[0] * self.crop_ratio), int(image_hw[1] * self.crop_ratio))
         return {
-            "n_obs_steps": self.n_obs_steps, "horizon": self.horizon, "n_action_steps": self.n_action_steps,
+            "n_obs_steps": self.n_obs_steps,
+            "horizon": self.horizon,
+            "n_action_steps": self.n_action_steps,
             "drop_n_last_frames": max(0, self.horizon - self.n_action_steps - self.n_obs_steps + 1),
-            "vision_backbone": self.vision_backbone, "pretrained_backbone_weights": None,
-            "crop_shape": crop, "crop_is_random": True, "use_group_norm": self.use_group_norm,
+            "vision_backbone": self.vision_backbone,
+            "pretrained_backbone_weights": None,
+            "crop_shape": crop,
+            "crop_is_random": True,
+            "use_group_norm": self.use_group_norm,
             "spatial_softmax_num_keypoints": self.spatial_softmax_num_keypoints,
-            "down_dims": tuple(self.down_dims), "kernel_size": self.kernel_size, "n_groups": self.n_groups,
+            "down_dims": tuple(self.down_dims),
+            "kernel_size": self.kernel_size,
+            "n_groups": self.n_groups,
             "diffusion_step_embed_dim": self.diffusion_step_embed_dim,
-            "noise_scheduler_type": self.noise_scheduler_type, "num_train_timesteps": self.num_train_timesteps,
-            "num_inference_steps": self.num_inference_steps, "optimizer_lr": self.lr,
-            "optimizer_weight_decay": self.weight_decay, "scheduler_warmup_steps": self.warmup_steps,
+            "noise_scheduler_type": self.noise_scheduler_type,
+            "num_train_timesteps": self.num_train_timesteps,
+            "num_inference_steps": self.num_inference_steps,
+            "optimizer_lr": self.lr,
+            "optimizer_weight_decay": self.weight_decay,
+            "scheduler_warmup_steps": self.warmup_steps,
         }
 
 
@@ -214,7 +260,9 @@ def policy_config(name: str, params: dict[str, Any]) -> PolicyConfig:
         raise ConfigError(f"policy '{name}' is not known; valid: {', '.join(POLICY_NAMES)}")
     section = params.get("policy", {}).get(name)
     if section is None:
-        raise ConfigError(f"policy.{name}: section missing from params.yaml; recompose it with 'edgeflow config compose'")
+        raise ConfigError(
+            f"policy.{name}: section missing from params.yaml; recompose it with 'edgeflow config compose'"
+        )
     return from_dict(_POLICY_CLASSES[name], section, prefix=f"policy.{name}")
 
 
@@ -244,8 +292,11 @@ class TrainConfig:
     max_wall_s: float = 0.0
 
     def __post_init__(self) -> None:
-        require_positive(checkpoint_every_steps=self.checkpoint_every_steps, log_every_steps=self.log_every_steps,
-                         keep_checkpoints=self.keep_checkpoints)
+        require_positive(
+            checkpoint_every_steps=self.checkpoint_every_steps,
+            log_every_steps=self.log_every_steps,
+            keep_checkpoints=self.keep_checkpoints,
+        )
         if self.num_workers < 0 or self.torch_threads < 0:
             raise ValueError("num_workers and torch_threads must be >= 0")
         if self.max_wall_s < 0:

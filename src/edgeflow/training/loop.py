@@ -79,8 +79,13 @@ class TrainResult:
         return done / wall if done and wall > 0 else 0.0
 
 
-def run_key(policy_cfg: PolicyConfig, seed: int, dataset_root: str | os.PathLike[str],
-            split_path: str | os.PathLike[str] | None, stats_path: str | os.PathLike[str] | None) -> str:
+def run_key(
+    policy_cfg: PolicyConfig,
+    seed: int,
+    dataset_root: str | os.PathLike[str],
+    split_path: str | os.PathLike[str] | None,
+    stats_path: str | os.PathLike[str] | None,
+) -> str:
     """A short hash naming one training run: policy config, seed and dataset (metadata + split + stats)."""
     h = hashlib.sha256(json.dumps({"policy": asdict(policy_cfg), "seed": seed}, sort_keys=True).encode())
     meta = Path(dataset_root, "meta")
@@ -97,8 +102,14 @@ def _dir_bytes(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
 
-def save_checkpoint(run_dir: Path, step: int, parts: TrainingParts, history: list[dict[str, float]],
-                    batch_size: int, keep: int) -> Path:
+def save_checkpoint(
+    run_dir: Path,
+    step: int,
+    parts: TrainingParts,
+    history: list[dict[str, float]],
+    batch_size: int,
+    keep: int,
+) -> Path:
     """Write LeRobot's checkpoint layout for ``step`` atomically; update ``last.json``; prune old ones."""
     from lerobot.common.train_utils import save_training_state
 
@@ -162,19 +173,27 @@ def _resume(ckpt: Path, parts: TrainingParts, batch_size: int) -> tuple[int, lis
     step, parts.optimizer, parts.scheduler = load_training_state(ckpt, parts.optimizer, parts.scheduler)
     saved_batch = load_training_batch_size(ckpt) or batch_size
     if saved_batch != batch_size:
-        raise DataError(f"{ckpt}: written with batch_size={saved_batch}, not {batch_size}; "
-                        "delete the run's checkpoints or set train.resume=false")
+        raise DataError(
+            f"{ckpt}: written with batch_size={saved_batch}, not {batch_size}; "
+            "delete the run's checkpoints or set train.resume=false"
+        )
     parts.sampler.load_state_dict(compute_sampler_state(step, len(parts.sampler), batch_size, 1))
     history = read_history(ckpt / HISTORY) if (ckpt / HISTORY).is_file() else []
     return step, history
 
 
-def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root: str | os.PathLike[str], *,
-                 split_path: str | os.PathLike[str] | None = None,
-                 stats_path: str | os.PathLike[str] | None = None, seed: int = 0,
-                 out_dir: str | os.PathLike[str] | None = None,
-                 log_metrics: Callable[[dict[str, float], int], None] | None = None,
-                 progress: bool = True) -> TrainResult:
+def train_policy(
+    policy_cfg: PolicyConfig,
+    train_cfg: TrainConfig,
+    dataset_root: str | os.PathLike[str],
+    *,
+    split_path: str | os.PathLike[str] | None = None,
+    stats_path: str | os.PathLike[str] | None = None,
+    seed: int = 0,
+    out_dir: str | os.PathLike[str] | None = None,
+    log_metrics: Callable[[dict[str, float], int], None] | None = None,
+    progress: bool = True,
+) -> TrainResult:
     """Train ``policy_cfg`` on the train split for ``policy_cfg.steps`` steps, resuming if possible.
 
     Args:
@@ -193,8 +212,14 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
 
     if train_cfg.torch_threads:
         torch.set_num_threads(train_cfg.torch_threads)
-    parts = build_training(policy_cfg, dataset_root, split_path=split_path, stats_path=stats_path,
-                           device=train_cfg.device, seed=seed)
+    parts = build_training(
+        policy_cfg,
+        dataset_root,
+        split_path=split_path,
+        stats_path=stats_path,
+        device=train_cfg.device,
+        seed=seed,
+    )
     key = run_key(policy_cfg, seed, dataset_root, split_path, stats_path)
     run_dir = train_cfg.checkpoint_root(policy_cfg.name) / key
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -208,11 +233,17 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
     resumed_from = step
     total = policy_cfg.steps
     if step > total:
-        raise DataError(f"{ckpt}: checkpoint is at step {step}, past the budget of {total}; "
-                        "delete the run's checkpoints or set train.resume=false")
+        raise DataError(
+            f"{ckpt}: checkpoint is at step {step}, past the budget of {total}; "
+            "delete the run's checkpoints or set train.resume=false"
+        )
     loader = torch.utils.data.DataLoader(
-        parts.dataset, batch_size=policy_cfg.batch_size, sampler=parts.sampler, num_workers=train_cfg.num_workers,
-        pin_memory=parts.device.type == "cuda", drop_last=False,
+        parts.dataset,
+        batch_size=policy_cfg.batch_size,
+        sampler=parts.sampler,
+        num_workers=train_cfg.num_workers,
+        pin_memory=parts.device.type == "cuda",
+        drop_last=False,
         persistent_workers=train_cfg.num_workers > 0,
         # Each iter(loader) draws the workers' base seed from this generator. Without it the draw comes
         # from the global RNG, and a resumed run (RNG restored from the checkpoint, then a fresh iter)
@@ -220,9 +251,17 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
         generator=torch.Generator().manual_seed(seed),
     )
     n_params = sum(p.numel() for p in parts.policy.parameters())
-    log.info("training %s on %s: %d parameters, %d frames of %d episodes, steps %d→%d, batch %d",
-             policy_cfg.name, parts.device, n_params, parts.dataset.num_frames, parts.dataset.num_episodes,
-             step, total, policy_cfg.batch_size)
+    log.info(
+        "training %s on %s: %d parameters, %d frames of %d episodes, steps %d→%d, batch %d",
+        policy_cfg.name,
+        parts.device,
+        n_params,
+        parts.dataset.num_frames,
+        parts.dataset.num_episodes,
+        step,
+        total,
+        policy_cfg.batch_size,
+    )
 
     def batches():
         while True:
@@ -236,15 +275,22 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
     run_t0 = time.perf_counter()
     last_ckpt = ckpt
     ckpt_s = 0.0
-    bar = tqdm(total=total, initial=step, desc=f"train {policy_cfg.name}", unit="step", disable=not progress,
-               dynamic_ncols=True)
+    bar = tqdm(
+        total=total,
+        initial=step,
+        desc=f"train {policy_cfg.name}",
+        unit="step",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
     try:
         while step < total:
             batch = prepare_batch(next(it), parts)
             loss, _ = policy.forward(batch)
             loss.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), parts.grad_clip_norm,
-                                                       error_if_nonfinite=False)
+            grad_norm = torch.nn.utils.clip_grad_norm_(
+                policy.parameters(), parts.grad_clip_norm, error_if_nonfinite=False
+            )
             parts.optimizer.step()
             parts.optimizer.zero_grad()
             if parts.scheduler is not None:
@@ -254,8 +300,10 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
             step += 1
             loss_v = float(loss.item())
             if not math.isfinite(loss_v):
-                raise DataError(f"{policy_cfg.name}: loss became {loss_v} at step {step}; lower policy."
-                                f"{policy_cfg.name}.lr or check the dataset statistics")
+                raise DataError(
+                    f"{policy_cfg.name}: loss became {loss_v} at step {step}; lower policy."
+                    f"{policy_cfg.name}.lr or check the dataset statistics"
+                )
             window_loss += loss_v
             window_grad += float(grad_norm)
             window_n += 1
@@ -263,13 +311,21 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
             bar.set_postfix(loss=f"{loss_v:.4f}", refresh=False)
             out_of_time = train_cfg.max_wall_s > 0 and time.perf_counter() - run_t0 >= train_cfg.max_wall_s
             if out_of_time and step < total:
-                log.warning("%s: train.max_wall_s=%.0f reached at step %d of %d; stopping with a checkpoint",
-                            policy_cfg.name, train_cfg.max_wall_s, step, total)
+                log.warning(
+                    "%s: train.max_wall_s=%.0f reached at step %d of %d; stopping with a checkpoint",
+                    policy_cfg.name,
+                    train_cfg.max_wall_s,
+                    step,
+                    total,
+                )
             if step % train_cfg.log_every_steps == 0 or step == total or out_of_time:
                 dt = time.perf_counter() - window_t0
                 row = {
-                    "step": step, "loss": window_loss / window_n, "lr": float(parts.optimizer.param_groups[0]["lr"]),
-                    "grad_norm": window_grad / window_n, "steps_per_s": window_n / dt,
+                    "step": step,
+                    "loss": window_loss / window_n,
+                    "lr": float(parts.optimizer.param_groups[0]["lr"]),
+                    "grad_norm": window_grad / window_n,
+                    "steps_per_s": window_n / dt,
                     "samples_per_s": window_n * policy_cfg.batch_size / dt,
                     "wall_s": time.perf_counter() - run_t0,
                 }
@@ -280,8 +336,9 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
                 window_t0 = time.perf_counter()
             if step % train_cfg.checkpoint_every_steps == 0 or step == total or out_of_time:
                 t_pause = time.perf_counter()
-                last_ckpt = save_checkpoint(run_dir, step, parts, history, policy_cfg.batch_size,
-                                            train_cfg.keep_checkpoints)
+                last_ckpt = save_checkpoint(
+                    run_dir, step, parts, history, policy_cfg.batch_size, train_cfg.keep_checkpoints
+                )
                 paused = time.perf_counter() - t_pause
                 window_t0 += paused  # checkpoint I/O is not step time
                 run_t0 += paused
@@ -301,12 +358,17 @@ def train_policy(policy_cfg: PolicyConfig, train_cfg: TrainConfig, dataset_root:
             parts.preprocessor.save_pretrained(dest)
             parts.postprocessor.save_pretrained(dest)
     return TrainResult(
-        step=step, resumed_from_step=resumed_from, device=parts.device.type, history=history,
+        step=step,
+        resumed_from_step=resumed_from,
+        device=parts.device.type,
+        history=history,
         steps_per_s=done / wall if done and wall > 0 else 0.0,
         samples_per_s=done * policy_cfg.batch_size / wall if done and wall > 0 else 0.0,
-        train_wall_s=wall, n_parameters=n_params,
+        train_wall_s=wall,
+        n_parameters=n_params,
         checkpoint_bytes=_dir_bytes(last_ckpt) if last_ckpt is not None else 0,
-        checkpoint_dir=str(last_ckpt or ""), checkpoint_s=ckpt_s,
+        checkpoint_dir=str(last_ckpt or ""),
+        checkpoint_s=ckpt_s,
     )
 
 

@@ -57,8 +57,9 @@ class TorchChunkPolicy:
         torch = self._torch
         missing = [k for k in (STATE_KEY, *self.image_keys) if k not in obs]
         if missing:
-            raise DataError(f"observation lacks '{missing[0]}' that the policy was trained with; "
-                            f"it has {sorted(obs)}")
+            raise DataError(
+                f"observation lacks '{missing[0]}' that the policy was trained with; it has {sorted(obs)}"
+            )
         batch: dict[str, Any] = {STATE_KEY: torch.from_numpy(np.asarray(obs[STATE_KEY], dtype=np.float32))}
         for key in self.image_keys:
             img = np.asarray(obs[key])
@@ -104,15 +105,16 @@ def load_torch_policy(pretrained_dir: str | os.PathLike[str], device: str = "cpu
 
     path = Path(pretrained_dir)
     if not (path / "config.json").is_file() or not (path / "model.safetensors").is_file():
-        raise DataError(f"{path}: not a trained policy folder (config.json + model.safetensors); "
-                        "run 'dvc repro train' first")
+        raise DataError(
+            f"{path}: not a trained policy folder (config.json + model.safetensors); "
+            "run 'dvc repro train' first"
+        )
     cfg = PreTrainedConfig.from_pretrained(str(path))
     cfg.device = device
     cfg.pretrained_path = str(path)
     policy = get_policy_class(cfg.type).from_pretrained(str(path), config=cfg)
     policy.to(device)
-    pre, post = make_pre_post_processors(cfg, pretrained_path=str(path),
-                                         preprocessor_overrides={"device_processor": {"device": device}})
+    pre, post = make_pre_post_processors(
+        cfg, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": device}}
+    )
     return TorchChunkPolicy(policy, pre, post, device=device)
-
-

@@ -84,9 +84,14 @@ class SelectConfig:
     render: RenderConfig = field(default_factory=RenderConfig)
 
     def __post_init__(self) -> None:
-        require_positive(eval_episodes=self.eval_episodes, flat_window_fraction=self.flat_window_fraction,
-                         min_window_points=self.min_window_points, max_relative_drop=self.max_relative_drop,
-                         memory_budget_mb=self.memory_budget_mb, workers=self.workers)
+        require_positive(
+            eval_episodes=self.eval_episodes,
+            flat_window_fraction=self.flat_window_fraction,
+            min_window_points=self.min_window_points,
+            max_relative_drop=self.max_relative_drop,
+            memory_budget_mb=self.memory_budget_mb,
+            workers=self.workers,
+        )
         if not self.policies:
             raise ValueError("policies must name at least one trained policy")
         bad = [p for p in self.policies if p not in POLICY_NAMES]
@@ -117,15 +122,22 @@ class SelectStageConfig:
 # -- the criterion (pure functions) ------------------------------------------------------------------
 
 
-def loss_flatness(history: Sequence[dict[str, float]], window_fraction: float, min_points: int,
-                  max_relative_drop: float) -> dict[str, Any]:
+def loss_flatness(
+    history: Sequence[dict[str, float]], window_fraction: float, min_points: int, max_relative_drop: float
+) -> dict[str, Any]:
     """Whether a loss curve flattened over its last ``window_fraction`` (see the module docstring)."""
-    pts = [(float(r["step"]), float(r["loss"])) for r in history if math.isfinite(float(r.get("loss", math.nan)))]
+    pts = [
+        (float(r["step"]), float(r["loss"])) for r in history if math.isfinite(float(r.get("loss", math.nan)))
+    ]
     n = max(min_points, math.ceil(len(pts) * window_fraction))
     out: dict[str, Any] = {"window_points": min(n, len(pts)), "max_relative_drop": max_relative_drop}
     if len(pts) < min_points:
-        return {**out, "flattened": False, "relative_drop": None,
-                "why": f"only {len(pts)} logged loss points (< {min_points}); log more often or train longer"}
+        return {
+            **out,
+            "flattened": False,
+            "relative_drop": None,
+            "why": f"only {len(pts)} logged loss points (< {min_points}); log more often or train longer",
+        }
     win = pts[-n:]
     xs, ys = [p[0] for p in win], [p[1] for p in win]
     mx, my = sum(xs) / len(xs), sum(ys) / len(ys)
@@ -133,14 +145,30 @@ def loss_flatness(history: Sequence[dict[str, float]], window_fraction: float, m
     slope = sum((x - mx) * (y - my) for x, y in zip(xs, ys, strict=True)) / sxx if sxx > 0 else 0.0
     drop = -slope * (xs[-1] - xs[0]) / my if my != 0 else 0.0
     flat = drop < max_relative_drop
-    why = (f"loss fell {100 * drop:.1f} % across its last {len(win)} points (steps {xs[0]:.0f}–{xs[-1]:.0f}), "
-           f"{'under' if flat else 'over'} the {100 * max_relative_drop:.1f} % flatness bound")
-    return {**out, "flattened": flat, "relative_drop": drop, "window_first_step": xs[0], "window_last_step": xs[-1],
-            "window_mean_loss": my, "why": why}
+    why = (
+        f"loss fell {100 * drop:.1f} % across its last {len(win)} points (steps {xs[0]:.0f}–{xs[-1]:.0f}), "
+        f"{'under' if flat else 'over'} the {100 * max_relative_drop:.1f} % flatness bound"
+    )
+    return {
+        **out,
+        "flattened": flat,
+        "relative_drop": drop,
+        "window_first_step": xs[0],
+        "window_last_step": xs[-1],
+        "window_mean_loss": my,
+        "why": why,
+    }
 
 
-def judge(name: str, success_rate: float, successes: int, episodes: int, flatness: dict[str, Any],
-          memory: dict[str, Any], cfg: SelectConfig) -> dict[str, Any]:
+def judge(
+    name: str,
+    success_rate: float,
+    successes: int,
+    episodes: int,
+    flatness: dict[str, Any],
+    memory: dict[str, Any],
+    cfg: SelectConfig,
+) -> dict[str, Any]:
     """One candidate's verdict with every reason (pass or fail)."""
     from edgeflow.evaluation.stats import wilson_interval
 
@@ -157,15 +185,25 @@ def judge(name: str, success_rate: float, successes: int, episodes: int, flatnes
         f"{cfg.memory_budget_mb:.0f} MiB budget",
     ]
     return {
-        "policy": name, "qualifies": converged and fits, "converged": converged, "success_ok": succ_ok,
-        "loss_flattened": bool(flatness["flattened"]), "fits_memory": fits, "success_rate": success_rate,
-        "successes": successes, "episodes": episodes, "success_ci95": [low, high], "flatness": flatness,
-        "memory": memory, "reasons": reasons,
+        "policy": name,
+        "qualifies": converged and fits,
+        "converged": converged,
+        "success_ok": succ_ok,
+        "loss_flattened": bool(flatness["flattened"]),
+        "fits_memory": fits,
+        "success_rate": success_rate,
+        "successes": successes,
+        "episodes": episodes,
+        "success_ci95": [low, high],
+        "flatness": flatness,
+        "memory": memory,
+        "reasons": reasons,
     }
 
 
 def decide(candidates: dict[str, dict[str, Any]], allow_unqualified: bool) -> dict[str, Any]:
     """The selection over judged candidates (highest success first; ties: smaller inference memory)."""
+
     def rank(c: dict[str, Any]) -> tuple[float, float]:
         return (-c["success_rate"], c["memory"]["inference_mb"])
 
@@ -181,16 +219,25 @@ def decide(candidates: dict[str, dict[str, Any]], allow_unqualified: bool) -> di
         return {"policy": best["policy"], "qualified": True, "fallback": False, "message": msg}
     failing = "; ".join(f"{n}: " + ", ".join(_failures(c)) for n, c in candidates.items())
     if not allow_unqualified:
-        return {"policy": None, "qualified": False, "fallback": False,
-                "message": f"no policy qualifies ({failing}); train longer (policy.<name>.steps), or set "
-                           "select.allow_unqualified=true to continue with the best one"}
+        return {
+            "policy": None,
+            "qualified": False,
+            "fallback": False,
+            "message": f"no policy qualifies ({failing}); train longer (policy.<name>.steps), or set "
+            "select.allow_unqualified=true to continue with the best one",
+        }
+
     def fallback_rank(c: dict[str, Any]) -> tuple[bool, float, float]:
         return (not c["fits_memory"], *rank(c))
 
     best = sorted(candidates.values(), key=fallback_rank)[0]
-    return {"policy": best["policy"], "qualified": False, "fallback": True,
-            "message": f"no policy qualifies ({failing}); select.allow_unqualified=true: continuing with "
-                       f"{best['policy']} (best success, fits memory first) — NOT a qualified policy"}
+    return {
+        "policy": best["policy"],
+        "qualified": False,
+        "fallback": True,
+        "message": f"no policy qualifies ({failing}); select.allow_unqualified=true: continuing with "
+        f"{best['policy']} (best success, fits memory first) — NOT a qualified policy",
+    }
 
 
 def _failures(c: dict[str, Any]) -> list[str]:
@@ -276,10 +323,15 @@ def inference_memory(policy: Any, obs: dict[str, Any]) -> dict[str, Any]:
     act = activation_peak_bytes(lambda: policy.predict_chunk(obs))
     policy.reset()
     mib = 1024 * 1024
-    return {"weights_bytes": weights, "activation_peak_bytes": act, "weights_mb": weights / mib,
-            "activation_peak_mb": act / mib, "inference_mb": (weights + act) / mib,
-            "method": "FP32 parameter+buffer bytes of the inference graph (ACT: no VAE encoder) + peak live "
-                      "tensor bytes of one batch-1 CPU inference (TorchDispatchMode)"}
+    return {
+        "weights_bytes": weights,
+        "activation_peak_bytes": act,
+        "weights_mb": weights / mib,
+        "activation_peak_mb": act / mib,
+        "inference_mb": (weights + act) / mib,
+        "method": "FP32 parameter+buffer bytes of the inference graph (ACT: no VAE encoder) + peak live "
+        "tensor bytes of one batch-1 CPU inference (TorchDispatchMode)",
+    }
 
 
 # -- the stage -----------------------------------------------------------------------------------------
@@ -302,8 +354,10 @@ def select_body(cfg: SelectStageConfig, ctx: StageContext) -> None:
         train_dir = cfg.paths.stage_dir("train", name)
         pretrained = train_dir / "pretrained_model"
         if not pretrained.is_dir() or not (train_dir / "loss.csv").is_file():
-            raise DataError(f"{train_dir}: no trained policy; run 'dvc repro train@{name}' "
-                            f"or drop it from select.policies")
+            raise DataError(
+                f"{train_dir}: no trained policy; run 'dvc repro train@{name}' "
+                f"or drop it from select.policies"
+            )
         train_info = read_json(train_dir / "train.json") if (train_dir / "train.json").is_file() else {}
         history = read_history(train_dir / "loss.csv")
         flat = loss_flatness(history, s.flat_window_fraction, s.min_window_points, s.max_relative_drop)
@@ -313,26 +367,56 @@ def select_body(cfg: SelectStageConfig, ctx: StageContext) -> None:
             obs = env.reset(seed=s.first_seed)
         memory = inference_memory(policy, obs)
         del policy
-        result = evaluate_policy(factory, cfg.task, s.render, s.seeds, n_action_steps=s.n_action_steps,
-                                 workers=s.workers, video_dir=ctx.out_dir / "videos" / name, n_videos=s.videos)
+        result = evaluate_policy(
+            factory,
+            cfg.task,
+            s.render,
+            s.seeds,
+            n_action_steps=s.n_action_steps,
+            workers=s.workers,
+            video_dir=ctx.out_dir / "videos" / name,
+            n_videos=s.videos,
+        )
         write_json(ctx.out_dir / f"eval_{name}.json", result.to_dict())
         verdict = judge(name, result.success_rate, result.successes, result.n_episodes, flat, memory, s)
-        verdict["train"] = {k: train_info.get(k) for k in ("steps", "final_loss", "device", "steps_per_s",
-                                                            "n_parameters")}
+        verdict["train"] = {
+            k: train_info.get(k) for k in ("steps", "final_loss", "device", "steps_per_s", "n_parameters")
+        }
         verdict["budget_steps"] = train_info.get("steps")
         verdict["eval"] = result.summary()
         candidates[name] = verdict
-        ctx.tracker.log_metrics({"select": {name: {
-            "success_rate": result.success_rate, "success_ci95_low": verdict["success_ci95"][0],
-            "success_ci95_high": verdict["success_ci95"][1], "inference_mb": memory["inference_mb"],
-            "loss_relative_drop": flat["relative_drop"] if flat["relative_drop"] is not None else math.nan,
-            "qualifies": float(verdict["qualifies"]), "episodes_per_s": result.episodes_per_s}}})
+        ctx.tracker.log_metrics(
+            {
+                "select": {
+                    name: {
+                        "success_rate": result.success_rate,
+                        "success_ci95_low": verdict["success_ci95"][0],
+                        "success_ci95_high": verdict["success_ci95"][1],
+                        "inference_mb": memory["inference_mb"],
+                        "loss_relative_drop": flat["relative_drop"]
+                        if flat["relative_drop"] is not None
+                        else math.nan,
+                        "qualifies": float(verdict["qualifies"]),
+                        "episodes_per_s": result.episodes_per_s,
+                    }
+                }
+            }
+        )
     decision = decide(candidates, s.allow_unqualified)
-    out = {**decision, "selected": decision["policy"], "candidates": candidates,
-           "criterion": {"min_success_rate": s.min_success_rate, "flat_window_fraction": s.flat_window_fraction,
-                         "min_window_points": s.min_window_points, "max_relative_drop": s.max_relative_drop,
-                         "memory_budget_mb": s.memory_budget_mb, "seeds": s.seeds,
-                         "allow_unqualified": s.allow_unqualified}}
+    out = {
+        **decision,
+        "selected": decision["policy"],
+        "candidates": candidates,
+        "criterion": {
+            "min_success_rate": s.min_success_rate,
+            "flat_window_fraction": s.flat_window_fraction,
+            "min_window_points": s.min_window_points,
+            "max_relative_drop": s.max_relative_drop,
+            "memory_budget_mb": s.memory_budget_mb,
+            "seeds": s.seeds,
+            "allow_unqualified": s.allow_unqualified,
+        },
+    }
     write_json(ctx.out_dir / SELECTED, out)
     ctx.tracker.set_tags({"selected": str(decision["policy"]), "qualified": str(decision["qualified"])})
     (log.info if decision["qualified"] else log.warning)("select: %s", decision["message"])
@@ -341,5 +425,11 @@ def select_body(cfg: SelectStageConfig, ctx: StageContext) -> None:
 def select_stage(cfg: SelectStageConfig, args: argparse.Namespace) -> None:
     """Stage entry (``python stages/select.py``)."""
     inputs = {name: str(cfg.paths.stage_dir("train", name)) for name in cfg.select.policies}
-    run_stage("select", cfg, select_body, out_dir=cfg.paths.stage_dir("select"), inputs=inputs,
-              experiment=cfg.base.experiment)
+    run_stage(
+        "select",
+        cfg,
+        select_body,
+        out_dir=cfg.paths.stage_dir("select"),
+        inputs=inputs,
+        experiment=cfg.base.experiment,
+    )
