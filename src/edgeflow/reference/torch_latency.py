@@ -220,9 +220,7 @@ def measure(
         "min_duration_s": min_duration_s,
         # the wrapper holds the policy (its unfolded backbone and VAE encoder are not run) and a folded backbone
         "n_parameters_inference": sum(
-            p.numel()
-            for n, p in module.named_parameters()
-            if not n.startswith(("m.backbone.", "m.vae_encoder"))
+            p.numel() for n, p in module.named_parameters() if not n.startswith(("m.backbone.", "m.vae_encoder"))
         ),
     }
     return {
