@@ -218,10 +218,7 @@ def measure(
         "image_shapes": image_shapes,
         "warmup": warmup,
         "min_duration_s": min_duration_s,
-        # the wrapper holds the policy (its unfolded backbone and VAE encoder are not run) and a folded backbone
-        "n_parameters_inference": sum(
-            p.numel() for n, p in module.named_parameters() if not n.startswith(("m.backbone.", "m.vae_encoder"))
-        ),
+        "n_parameters_inference": sum(p.numel() for p in module.parameters()),
     }
     return {
         "paths": results,
