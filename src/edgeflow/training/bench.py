@@ -24,43 +24,36 @@ from typing import Any
 import numpy as np
 
 from edgeflow.core.artifacts import host_info, package_versions, write_json
+from edgeflow.core.sections import TaskConfig
 
 log = logging.getLogger(__name__)
 
 
-def _smoke_dataset(root: Path, task: dict[str, Any], episodes: int, frames: int) -> Path:
+def _smoke_dataset(root: Path, task: TaskConfig, episodes: int, frames: int) -> Path:
     """A synthetic LeRobotDataset of the task's cameras and size (LeRobot's writer API)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from edgeflow.core.policy import ACTION_KEY, STATE_KEY
+    from edgeflow.data.features import dataset_features
+
     rng = np.random.default_rng(0)
-    sd = task["state_dim"]
-    features = {
-        "observation.state": {"dtype": "float32", "shape": (sd,), "names": None},
-        "action": {"dtype": "float32", "shape": (sd,), "names": None},
-    }
-    h, w = task["image_height_px"], task["image_width_px"]
-    for cam in task["cameras"]:
-        features[f"observation.images.{cam}"] = {
-            "dtype": "image",
-            "shape": (h, w, 3),
-            "names": ["height", "width", "channels"],
-        }
+    h, w = task.image_height_px, task.image_width_px
     ds = LeRobotDataset.create(
         repo_id="edgeflow/bench",
-        fps=task["record_fps"],
-        features=features,
+        fps=task.record_fps,
+        features=dataset_features(task, use_videos=False),
         root=root / "dataset",
         use_videos=False,
     )
     for _ in range(episodes):
         for _t in range(frames):
             frame = {
-                "observation.state": rng.standard_normal(sd).astype(np.float32),
-                "action": rng.standard_normal(sd).astype(np.float32),
+                STATE_KEY: rng.standard_normal(task.state_dim).astype(np.float32),
+                ACTION_KEY: rng.standard_normal(task.action_dim).astype(np.float32),
                 "task": "bench",
             }
-            for cam in task["cameras"]:
-                frame[f"observation.images.{cam}"] = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+            for key in task.image_keys:
+                frame[key] = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
             ds.add_frame(frame)
         ds.save_episode()
     ds.finalize()
@@ -108,6 +101,7 @@ def bench_train(
     import yaml
 
     from edgeflow.core.compose import compose_params
+    from edgeflow.core.config import from_dict
     from edgeflow.training.config import TrainConfig, policy_config
     from edgeflow.training.loop import train_policy
 
@@ -116,7 +110,8 @@ def bench_train(
     pcfg = policy_config(policy, params)
     ours, ours_steps_only, bare = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
-        root = _smoke_dataset(Path(tmp), params["task"], episodes=2, frames=60 if quick else 120)
+        task = from_dict(TaskConfig, params["task"], prefix="task")
+        root = _smoke_dataset(Path(tmp), task, episodes=2, frames=60 if quick else 120)
         for r in range(repeats):
             tc = TrainConfig(
                 checkpoint_every_steps=max(1, steps // 2),
@@ -174,7 +169,6 @@ def bench_eval(episodes: int = 4, quick: bool = False, workers: tuple[int, ...] 
 
     from edgeflow.core.compose import compose_params
     from edgeflow.core.config import from_dict
-    from edgeflow.core.sections import TaskConfig
     from edgeflow.evaluation import evaluate_policy
     from edgeflow.sim.config import RenderConfig
 
