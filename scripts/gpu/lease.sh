@@ -15,6 +15,9 @@
 #   lease.sh watch SECONDS      follow the logs until every training exits or SECONDS pass
 #   lease.sh latency            PyTorch inference paths of the trained ACT (batch 1) -> $OUT/latency.json
 #   lease.sh fetch POLICY A-B   slices A..B of artifacts/train/POLICY (15 MiB each) -> $OUT
+#   lease.sh pack POLICY        the newest inference weights of POLICY (final output, else the newest
+#                               checkpoint; bf16, no VAE encoder, ~45 MiB for the reference ACT), its
+#                               train.json or history and the log's tail -> $OUT (6 files at most)
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 PY=${PY:-python3}
@@ -74,5 +77,18 @@ PY
   fetch)
     lo=${3%-*}; hi=${3#*-}
     $PY -m edgeflow.reference.slices split "artifacts/train/$2" "$OUT_DIR" --part-mib 15 --only "$lo-$hi" ;;
-  *) sed -n 2,20p "$0"; exit 2 ;;
+  pack)
+    pol=$2
+    if [ -f "artifacts/train/$pol/train.json" ]; then
+      src="artifacts/train/$pol/pretrained_model"; cp "artifacts/train/$pol/train.json" "$OUT_DIR/$pol.train.json"
+      cp "artifacts/train/$pol/loss.csv" "$OUT_DIR/$pol.loss.csv"
+    else
+      src=$(ls -td artifacts/train/checkpoints/"$pol"/*/ 2>/dev/null | head -1)
+      [ -n "$src" ] || { echo "pack: no checkpoint of $pol yet" >&2; exit 1; }
+      ck=$($PY -c "import json,sys; print(json.load(open(sys.argv[1]))['dir'])" "$src/last.json") || exit 1
+      cp "$src/$ck/history.csv" "$OUT_DIR/$pol.loss.csv"
+    fi
+    $PY -m edgeflow.reference.pack pack "$src" "$OUT_DIR" --name "$pol" --part-mib 15.9
+    tr '\r' '\n' < "$L/logs/$pol.log" | grep -v "^\s*$" | tail -200 > "$OUT_DIR/$pol.log.txt" ;;
+  *) sed -n 2,24p "$0"; exit 2 ;;
 esac

@@ -7,8 +7,8 @@
 # then, on the device: bash scripts/gpu/lease.sh install .whl/train
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-PKGS="lerobot draccus mergedeep typing-inspect mypy-extensions toml gymnasium farama-notifications einops termcolor
-datasets pandas av dill xxhash multiprocess pytz tzdata python-dateutil diffusers regex importlib-metadata zipp"
+PKGS="lerobot draccus mergedeep toml gymnasium farama-notifications termcolor
+datasets av dill multiprocess diffusers importlib-metadata"
 pins=()
 for p in $PKGS; do
   v=$(grep -i "^${p}==" requirements/host.lock | head -1) || { echo "wheels: $p is not in requirements/host.lock" >&2; exit 1; }

@@ -96,3 +96,72 @@ def test_latency_cli_random_reference_geometry_writes_its_json_and_cleans_up(tmp
     assert res["paths"]["eager_fp32"]["n"] >= 1 and res["paths"]["eager_fp16"] == {"skipped": "needs CUDA"}
     left = [p.name for p in (tmp_path / "tmp").iterdir() if p.name.startswith("edgeflow-latency-")]
     assert not left, f"the random checkpoint was left behind: {left}"
+
+
+def test_pack_round_trip_loads_in_lerobot_and_matches_the_bf16_rounded_policy(tmp_path):
+    """A packed ACT checkpoint unpacks to a policy LeRobot loads, equal to the original with bf16 weights."""
+    import numpy as np
+    import torch
+    from safetensors.numpy import load_file
+
+    from edgeflow.export.checkpoint import load_checkpoint, make_random_checkpoint
+    from edgeflow.reference.pack import bf16_to_f32, pack, round_to_bf16, unpack
+
+    ck_dir = make_random_checkpoint(
+        tmp_path / "ck",
+        cameras=["top"],
+        height_px=48,
+        width_px=64,
+        state_dim=14,
+        action_dim=14,
+        dim_model=64,
+        dim_feedforward=128,
+        n_encoder_layers=1,
+        chunk_size=10,
+        n_action_steps=10,
+    )
+    meta = pack(ck_dir, tmp_path / "parts", "act", part_mib=0.25)
+    assert meta["parts"] > 1 and meta["dropped_training_only"], meta
+    assert all(k.startswith("model.vae_encoder") for k in meta["dropped_training_only"])
+    assert 0 < meta["max_rel_rounding_error"] <= 2**-8
+    dest = unpack(tmp_path / "parts", tmp_path / "pretrained_model", "act")
+
+    original = load_file(str(ck_dir / "model.safetensors"))
+    unpacked = load_file(str(dest / "model.safetensors"))
+    assert not any(k.startswith("model.vae_encoder") for k in unpacked)
+    for key, value in unpacked.items():
+        assert np.array_equal(value, bf16_to_f32(round_to_bf16(original[key])).reshape(value.shape)), key
+
+    # The unpacked policy is the original with its weights rounded to bf16: same actions as that.
+    rounded = load_checkpoint(ck_dir).policy
+    with torch.no_grad():
+        for p in rounded.parameters():
+            p.copy_(p.to(torch.bfloat16).float())
+    restored = load_checkpoint(dest).policy
+    assert restored.config.use_vae is False
+    torch.manual_seed(0)
+    batch = {
+        "observation.state": torch.randn(1, 14),
+        "observation.images.top": torch.rand(1, 3, 48, 64),
+    }
+    with torch.no_grad():
+        a = rounded.predict_action_chunk(batch)
+        b = restored.predict_action_chunk(batch)
+    assert torch.allclose(a, b, atol=1e-6), (a - b).abs().max()
+
+    (tmp_path / "parts" / "act.part000").write_bytes(b"corrupt")
+    with pytest.raises(DataError, match="missing or corrupt"):
+        unpack(tmp_path / "parts", tmp_path / "again", "act")
+
+
+def test_round_to_bf16_is_round_to_nearest_even():
+    import numpy as np
+
+    from edgeflow.reference.pack import bf16_to_f32, round_to_bf16
+
+    x = np.array([1.0, 1.0 + 2**-8, 1.0 + 3 * 2**-8, -2.5, 0.0, 3.0e38], dtype=np.float32)
+    got = bf16_to_f32(round_to_bf16(x))
+    # 1 + 2^-8 is halfway between 1 and 1 + 2^-7: ties go to the even mantissa (1.0).
+    assert got.tolist()[:5] == [1.0, 1.0, 1.0 + 2**-6, -2.5, 0.0]
+    assert np.isfinite(got[5])
+    assert np.isnan(bf16_to_f32(round_to_bf16(np.array([np.nan], np.float32))))[0]
