@@ -14,8 +14,11 @@ from such a policy is those weights, not the unrounded ones (``pack.json`` recor
 
 ``python -m edgeflow.reference.pack pack SRC OUT --name act`` (SRC: a ``pretrained_model/`` folder, a
 checkpoint step folder, or a run folder with ``last.json``) writes ``OUT/act.partNNN`` and
-``OUT/act.slices.json``; ``unpack PARTS_DIR DEST --name act`` rebuilds a loadable ``pretrained_model/``.
-Pure numpy and safetensors: no torch on either side.
+``OUT/act.slices.json``; ``unpack PARTS_DIR DEST --name act`` rebuilds a loadable ``pretrained_model/``;
+``adopt PARTS_DIR --policy act`` publishes it as the ``train@act`` stage's output (with the lease's
+``train.json`` and loss curve, through the stage frame: manifest, MLflow run), after which
+``dvc commit train@act`` records it and ``dvc repro`` goes on from there without retraining.
+Pack and unpack are pure numpy and safetensors: no torch on either side.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edgeflow.core.errors import DataError
+from edgeflow.core.errors import DataError, EdgeflowError
 from edgeflow.reference import slices
 
 WEIGHTS = "model.safetensors"
@@ -163,6 +166,53 @@ def unpack(parts_dir: str | os.PathLike[str], dest: str | os.PathLike[str], name
     return dest
 
 
+def adopt(parts_dir: str | os.PathLike[str], policy: str, params: str | os.PathLike[str] = "params.yaml") -> Path:
+    """Publish a packed policy (``<policy>.part*`` + ``<policy>.train.json`` + ``<policy>.loss.csv``
+    in ``parts_dir``, as ``lease.sh pack`` writes them) as ``artifacts/train/<policy>/``."""
+    from edgeflow.core.artifacts import read_json, write_json
+    from edgeflow.core.config import load_stage_config, read_params
+    from edgeflow.core.stage import StageContext, run_stage
+    from edgeflow.training.config import TrainStageConfig, policy_config
+    from edgeflow.training.stage import TrainRunConfig, dataset_inputs
+
+    parts_dir = Path(parts_dir)
+    train_json, loss_csv = parts_dir / f"{policy}.train.json", parts_dir / f"{policy}.loss.csv"
+    for p in (train_json, loss_csv):
+        if not p.is_file():
+            raise DataError(f"{p}: missing; fetch it with the pack ('lease.sh pack {policy}' writes it)")
+    summary = read_json(train_json)
+    if not isinstance(summary, dict) or summary.get("policy") != policy:
+        raise DataError(f"{train_json}: not the train.json of policy {policy!r}")
+    cfg = load_stage_config(TrainStageConfig, params)
+    run = TrainRunConfig(base=cfg.base, paths=cfg.paths, train=cfg.train, policy=policy_config(policy, read_params(params)))
+
+    def body(_: TrainRunConfig, ctx: StageContext) -> None:
+        unpack(parts_dir, ctx.out_dir / "pretrained_model", policy)
+        meta = read_json(ctx.out_dir / "pretrained_model" / "edgeflow_pack.json")
+        shutil.copy2(loss_csv, ctx.out_dir / "loss.csv")
+        summary.update(
+            {
+                "adopted_from": str(parts_dir),
+                "weights_dtype": meta["dtype"],
+                "weights_note": "inference weights rounded to bfloat16 for transfer; the FP32 reference "
+                "is these rounded weights in FP32",
+                "source_weights_sha256": meta["source_sha256"],
+            }
+        )
+        write_json(ctx.out_dir / "train.json", summary)
+        ctx.tracker.set_tags({"device": summary.get("device", ""), "policy": policy, "adopted": "true"})
+        ctx.tracker.log_metrics({"train": {k: v for k, v in summary.items() if isinstance(v, (int, float))}})
+
+    return run_stage(
+        f"train@{policy}",
+        run,
+        body,
+        out_dir=cfg.paths.stage_dir("train", policy),
+        inputs=dataset_inputs(cfg.paths),
+        experiment=cfg.base.experiment,
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m edgeflow.reference.pack", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -175,14 +225,20 @@ def main(argv: list[str] | None = None) -> int:
     u.add_argument("parts_dir")
     u.add_argument("dest")
     u.add_argument("--name", required=True)
+    d = sub.add_parser("adopt", help="publish the packed policy in PARTS_DIR as the train@POLICY output")
+    d.add_argument("parts_dir")
+    d.add_argument("--policy", required=True, choices=("act", "diffusion"))
+    d.add_argument("--params", default="params.yaml")
     a = p.parse_args(argv)
     try:
         if a.cmd == "pack":
             meta = pack(a.src, a.out, a.name, a.part_mib)
             print(json.dumps({k: meta[k] for k in ("name", "step", "parts", "packed_bytes", "max_rel_rounding_error")}))
-        else:
+        elif a.cmd == "unpack":
             print(unpack(a.parts_dir, a.dest, a.name))
-    except DataError as e:
+        else:
+            print(adopt(a.parts_dir, a.policy, a.params))
+    except EdgeflowError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0
