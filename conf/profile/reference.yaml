@@ -15,6 +15,10 @@ policy:
   act:
     steps: 20000
     batch_size: 8
+    # LeRobot's 1e-5 assumes an ImageNet backbone; with a random-init one (no downloads here) the
+    # 2026-12-15 H100 run at 1e-5 (19,361 steps) had not learnt to see the cube: 0/20 (README)
+    lr: 1.0e-4
+    lr_backbone: 1.0e-4
   diffusion:
     steps: 40000
     batch_size: 8

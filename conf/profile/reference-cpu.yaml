@@ -1,0 +1,34 @@
+# @package _global_
+# The reference run on a 2-core CPU (README "Reference results"): the reference profile's task,
+# dataset and protocol (50 scripted transfer-cube episodes of 400 steps at 50 Hz, 50 paired eval
+# trials per condition), with the top camera at 120x160 and ACT at dim_model 256 so that training
+# fits this CPU. shared/MEASURED.md: 5,298 steps in 55 min gave 18/20 in the simulator. The control
+# loop runs at the task's 50 Hz, so the simulator runs in real time and inference latency matters.
+defaults:
+  - reference
+  - _self_
+base:
+  profile: reference-cpu
+task:
+  image_height_px: 120
+  image_width_px: 160
+policy:
+  act:
+    # about 1 h at 1.6 steps/s (fp32, 2 threads) on a quiet machine
+    steps: 5300
+    dim_model: 256
+    dim_feedforward: 1024
+    # a random-init backbone needs 10x LeRobot's 1e-5 (the GPU run at 1e-5 had not learnt to see the cube)
+    lr: 1.0e-4
+    lr_backbone: 1.0e-4
+  diffusion:
+    # its own budget: one hour of this CPU, like ACT's
+    steps: 40000
+train:
+  device: cpu
+  num_workers: 1
+  max_wall_s: 0
+control:
+  rate_hz: 50.0
+feasibility:
+  control_rate_hz: 50.0
