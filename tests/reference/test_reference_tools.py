@@ -165,3 +165,35 @@ def test_round_to_bf16_is_round_to_nearest_even():
     assert got.tolist()[:5] == [1.0, 1.0, 1.0 + 2**-6, -2.5, 0.0]
     assert np.isfinite(got[5])
     assert np.isnan(bf16_to_f32(round_to_bf16(np.array([np.nan], np.float32))))[0]
+
+
+def test_adopt_publishes_a_packed_policy_as_the_train_stage_output(project, mlflow_uri, monkeypatch):
+    """pack adopt writes artifacts/train/act through the stage frame, loadable, and refuses a foreign train.json."""
+    import json
+
+    from edgeflow.core.artifacts import verify_manifest
+    from edgeflow.export.checkpoint import load_checkpoint, make_random_checkpoint
+    from edgeflow.reference.pack import adopt, pack
+
+    monkeypatch.chdir(project)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_uri)
+    ck = make_random_checkpoint(
+        project / "ck", cameras=["top"], height_px=24, width_px=32, state_dim=14, action_dim=14,
+        dim_model=32, dim_feedforward=64, n_encoder_layers=1, chunk_size=5, n_action_steps=5,
+    )
+    parts = project / "parts"
+    pack(ck, parts, "act")
+    (parts / "act.loss.csv").write_text("step,loss\n1,2.0\n2,1.5\n")
+    (parts / "act.train.json").write_text(json.dumps({"policy": "diffusion", "steps": 2}))
+    with pytest.raises(DataError, match="not the train.json of policy 'act'"):
+        adopt(parts, "act")
+    assert not (project / "artifacts" / "train" / "act").exists()
+
+    (parts / "act.train.json").write_text(json.dumps({"policy": "act", "steps": 2, "device": "cuda"}))
+    out = adopt(parts, "act")
+    assert verify_manifest(out) == []
+    summary = json.loads((out / "train.json").read_text())
+    assert summary["steps"] == 2 and summary["weights_dtype"] == "bfloat16"
+    assert "FP32 reference" in summary["weights_note"]
+    assert (out / "loss.csv").read_text().startswith("step,loss")
+    assert load_checkpoint(out / "pretrained_model").policy.config.use_vae is False
