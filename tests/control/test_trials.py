@@ -66,7 +66,8 @@ def smoke_params(tmp_path):
     write_json(tmp_path / "stats.json", {"action": {"min": [-3.0] * DIM, "max": [3.0] * DIM}})
     params["eval"]["conditions"] = {
         "mlp_a": {"policy": pols["mlp_a"], "trials": 3},
-        "mlp_b": {"policy": pols["mlp_b"], "trials": 2},
+        # its own deploy-time chunking: 5 of its 10 actions per inference
+        "mlp_b": {"policy": pols["mlp_b"], "trials": 2, "n_action_steps": 5},
     }
     params["control"]["safety"]["stats_path"] = str(tmp_path / "stats.json")
     params["paths"]["artifacts"] = str(tmp_path / "artifacts")
@@ -90,7 +91,12 @@ def test_eval_stage_on_the_smoke_profile_writes_the_trial_table_with_intervals(
     assert [t["trial"] for t in trials] == [0, 0, 1, 1, 2]
     for t in trials:
         assert t["steps"] == 20 and t["stop_reason"] == "max_steps" and t["success"] is False
-        assert t["achieved_rate_hz"] > 0 and t["inferences"] == 2  # chunk 10, 20 commands
+        # chunk 10 and 20 commands: 2 inferences; mlp_b executes 5 per chunk: 4
+        assert t["achieved_rate_hz"] > 0 and t["inferences"] == {"mlp_a": 2, "mlp_b": 4}[t["condition"]]
+        assert t["n_action_steps"] == {"mlp_a": 10, "mlp_b": 5}[t["condition"]] and t["ensemble"] is False
+        assert 0 < t["duty_cycle"] < 1
+        # a random MLP never lifts the cube: the privileged state says so
+        assert (t["outcome"], t["max_reward"]) == ("never_grasped", 0.0) and abs(t["final_lift_m"]) < 0.01
     summary = read_json(out / "summary.json")
     a = summary["conditions"]["mlp_a"]
     assert (a["trials"], a["successes"], a["ci95_low"]) == (3, 0, 0.0) and a["ci95_high"] == pytest.approx(
@@ -100,9 +106,11 @@ def test_eval_stage_on_the_smoke_profile_writes_the_trial_table_with_intervals(
     assert (pair["a"], pair["b"], pair["pairs"], pair["p_value"]) == ("mlp_a", "mlp_b", 2, 1.0)
     table = (out / "table.md").read_text()
     assert (
-        "| mlp_a | 3 | 0 | 0.00 | [0.00, 0.56] |" in table
-        and "| mlp_b | 2 | 0 | 0.00 | [0.00, 0.66] |" in table
+        "| mlp_a | 10 | 3 | 0 | 0.00 | [0.00, 0.56] |" in table
+        and "| mlp_b | 5 | 2 | 0 | 0.00 | [0.00, 0.66] |" in table
     )
+    assert a["outcomes"]["never_grasped"] == 3 and sum(a["outcomes"].values()) == 3
+    assert "| mlp_a | 0 | 0 | 0 | 3 | 0 | 0 |" in table  # success … timeout columns
     assert (out / "mlp_a" / "summary.json").is_file() and len(
         (out / "mlp_b" / "trials.jsonl").read_text().splitlines()
     ) == 2

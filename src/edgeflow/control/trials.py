@@ -37,6 +37,7 @@ paired tests), ``table.md``, ``<condition>/{trials.jsonl,summary.json,videos/*.m
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import logging
 import os
@@ -49,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 from edgeflow.control.config import ControlConfig
+from edgeflow.control.failures import FAILURE_MODES, classify_trial, failure_counts
 from edgeflow.control.stats import interleaved_schedule, mcnemar_exact
 from edgeflow.core.config import require_positive
 from edgeflow.core.errors import ConfigError, EdgeflowError
@@ -64,16 +66,36 @@ _NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 
 @dataclass(frozen=True)
 class ConditionConfig:
-    """One policy under test."""
+    """One policy under test, optionally at its own deploy-time chunking (a precision × n_action_steps grid)."""
 
     # Engine folder, LeRobot checkpoint folder (pretrained_model) or .onnx graph.
     policy: str
     # Trials of this condition: it runs the first `trials` initial states of the shared list.
     trials: int
+    # Actions executed per chunk for this condition; null: control.n_action_steps (and its ensembling).
+    n_action_steps: int | None = None
+    # Temporal ensembling coefficient for this condition (needs n_action_steps=1); used only when
+    # n_action_steps is set here.
+    temporal_ensemble_coeff: float | None = None
 
     def __post_init__(self) -> None:
         if self.trials < 0:
             raise ValueError(f"trials must be >= 0, got {self.trials}")
+        if self.n_action_steps is not None:
+            require_positive(n_action_steps=self.n_action_steps)
+        if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
+            raise ValueError(
+                "temporal_ensemble_coeff needs n_action_steps: 1 in the same condition "
+                f"(got n_action_steps={self.n_action_steps})"
+            )
+
+    def control(self, base: ControlConfig) -> ControlConfig:
+        """The control config this condition runs with."""
+        if self.n_action_steps is None:
+            return base
+        return dataclasses.replace(
+            base, n_action_steps=self.n_action_steps, temporal_ensemble_coeff=self.temporal_ensemble_coeff
+        )
 
 
 @dataclass(frozen=True)
@@ -196,7 +218,8 @@ class TrialRunner:
                     f"eval.conditions.{condition}: {path} acts on {policy.action_dim} joints, "
                     f"the task on {self.task.action_dim}"
                 )
-            self.loops[condition] = ControlLoop(policy, self.control, SafetyFilter(self.limits))
+            control = self.cfg.conditions[condition].control(self.control)
+            self.loops[condition] = ControlLoop(policy, control, SafetyFilter(self.limits))
         return self.loops[condition]
 
     def run(self, spec: TrialSpec) -> dict[str, Any]:
@@ -214,6 +237,17 @@ class TrialRunner:
         if spec.video_path is not None and self.robot.frames:
             video = write_video(spec.video_path, self.robot.frames, fps=self.task.record_fps)
         s = res.summary()
+        outcome = classify_trial(
+            success=bool(res.success),
+            stop_reason=s["stop_reason"],
+            steps=s["steps"],
+            held_steps=s["held_steps"],
+            rewards=self.robot.rewards,
+            object_z_m=self.robot.object_z_m,
+        )
+        ensemble = loop.cfg.ensembling
+        executed = 1 if ensemble else loop.n_action_steps
+        inf_p50 = s["inference_ms_p50"]
         return {
             "order": spec.order,
             "condition": spec.condition,
@@ -234,6 +268,14 @@ class TrialRunner:
             "rate_limited_steps": s["rate_limited_steps"],
             "wall_s": time.perf_counter() - started,
             "video": None if video is None else str(Path(video).relative_to(Path(video).parents[2])),
+            "n_action_steps": loop.n_action_steps,
+            "ensemble": ensemble,
+            # Inference time over the time its chunk (or ensemble step) covers: > 1 cannot keep up.
+            "duty_cycle": None if inf_p50 is None else inf_p50 / (executed * s["period_ms"]),
+            "outcome": outcome.mode,
+            "outcome_detail": outcome.detail,
+            "max_reward": outcome.max_reward,
+            "final_lift_m": outcome.final_lift_m,
         }
 
     def close(self) -> None:
@@ -301,6 +343,10 @@ def run_trials(
     return sorted(records, key=lambda r: r["order"])
 
 
+def _median(xs: list[float]) -> float | None:
+    return sorted(xs)[len(xs) // 2] if xs else None
+
+
 def summarize(records: list[dict[str, Any]], cfg: EvalConfig) -> dict[str, Any]:
     """Per condition: success rate with Wilson 95 % interval and loop timing; paired McNemar tests."""
     by_cond: dict[str, list[dict[str, Any]]] = {c: [] for c in cfg.trials}
@@ -328,7 +374,12 @@ def summarize(records: list[dict[str, Any]], cfg: EvalConfig) -> dict[str, Any]:
             "inference_ms_p50": sorted(p50)[len(p50) // 2] if p50 else None,
             "inference_ms_max": max((r["inference_ms_max"] or 0.0) for r in rs),
             "late_chunks": sum(r["late_chunks"] for r in rs),
+            "held_steps": sum(r["held_steps"] for r in rs),
             "steps_mean": sum(r["steps"] for r in rs) / n if n else 0.0,
+            "n_action_steps": rs[0]["n_action_steps"] if rs else None,
+            "ensemble": rs[0]["ensemble"] if rs else None,
+            "duty_cycle_p50": _median([r["duty_cycle"] for r in rs if r["duty_cycle"] is not None]),
+            "outcomes": failure_counts([r["outcome"] for r in rs]),
         }
     paired = []
     for a, b in combinations(list(by_cond), 2):
@@ -359,6 +410,12 @@ _CSV_COLUMNS = (
     "rate_limited_steps",
     "wall_s",
     "video",
+    "n_action_steps",
+    "ensemble",
+    "duty_cycle",
+    "outcome",
+    "max_reward",
+    "final_lift_m",
 )
 
 
@@ -370,18 +427,31 @@ def trial_table_md(summary: Mapping[str, Any], control: ControlConfig) -> str:
         else f"n_action_steps={control.n_action_steps or 'chunk'}"
     )
     lines = [
-        f"Closed-loop trials at {control.rate_hz:g} Hz, {mode}, on_late={control.on_late}.",
+        f"Closed-loop trials at {control.rate_hz:g} Hz, {mode} unless a condition says otherwise, "
+        f"on_late={control.on_late}.",
         "",
-        "| condition | trials | successes | success rate | Wilson 95 % CI | overruns | achieved Hz (min) | inference ms p50 |",
-        "| --- | ---: | ---: | ---: | --- | ---: | ---: | ---: |",
+        "| condition | chunking | trials | successes | success rate | Wilson 95 % CI | duty cycle | overruns | held | achieved Hz (min) | inference ms p50 |",
+        "| --- | --- | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: |",
     ]
     for cond, s in summary["conditions"].items():
         inf = "–" if s["inference_ms_p50"] is None else f"{s['inference_ms_p50']:.1f}"
+        duty = "–" if s.get("duty_cycle_p50") is None else f"{s['duty_cycle_p50']:.2f}"
+        chunking = "ensemble (1)" if s.get("ensemble") else f"{s.get('n_action_steps')}"
         lines.append(
-            f"| {cond} | {s['trials']} | {s['successes']} | {s['success_rate']:.2f} | "
-            f"[{s['ci95_low']:.2f}, {s['ci95_high']:.2f}] | {s['overruns']} | "
+            f"| {cond} | {chunking} | {s['trials']} | {s['successes']} | {s['success_rate']:.2f} | "
+            f"[{s['ci95_low']:.2f}, {s['ci95_high']:.2f}] | {duty} | {s['overruns']} | {s.get('held_steps', 0)} | "
             f"{s['achieved_rate_hz_mean']:.2f} ({s['achieved_rate_hz_min']:.2f}) | {inf} |"
         )
+    lines += [
+        "",
+        "Outcome of every trial, from the simulator's privileged state (edgeflow.control.failures):",
+        "",
+        "| condition | " + " | ".join(FAILURE_MODES) + " |",
+        "| --- | " + " | ".join("---:" for _ in FAILURE_MODES) + " |",
+    ]
+    for cond, s in summary["conditions"].items():
+        counts = s.get("outcomes", {})
+        lines.append(f"| {cond} | " + " | ".join(str(counts.get(m, 0)) for m in FAILURE_MODES) + " |")
     lines += [
         "",
         "Paired exact McNemar tests (same initial states):",
@@ -435,8 +505,11 @@ def _condition_metrics(s: Mapping[str, Any]) -> dict[str, float]:
         "achieved_rate_hz_min",
         "inference_ms_p50",
         "late_chunks",
+        "duty_cycle_p50",
     )
-    return {k: s[k] for k in keys if s[k] is not None}
+    out = {k: s[k] for k in keys if s.get(k) is not None}
+    out.update({f"outcome_{m}": n for m, n in s.get("outcomes", {}).items()})
+    return out
 
 
 def log_condition_runs(
@@ -472,8 +545,11 @@ def log_condition_runs(
             Param("policy", s["policy"]),
             Param("trials", str(s["trials"])),
             Param("rate_hz", str(cfg.control.rate_hz)),
-            Param("n_action_steps", str(cfg.control.n_action_steps)),
-            Param("temporal_ensemble_coeff", str(cfg.control.temporal_ensemble_coeff)),
+            Param("n_action_steps", str(cfg.eval.conditions[cond].control(cfg.control).n_action_steps)),
+            Param(
+                "temporal_ensemble_coeff",
+                str(cfg.eval.conditions[cond].control(cfg.control).temporal_ensemble_coeff),
+            ),
         ]
         client.log_batch(rid, metrics=metrics, params=params)
         client.log_artifact(rid, str(out_dir / cond / "summary.json"))

@@ -44,6 +44,10 @@ class SimRobot:
         self._obs: Observation | None = None
         self._t_frame = 0.0
         self._last_command: np.ndarray | None = None
+        # Privileged state per command, for classifying failures (edgeflow.control.failures):
+        # gym-aloha's reward after each command, and the first object's height (reset height first).
+        self.rewards: list[float] = []
+        self.object_z_m: list[float] = []
 
     @classmethod
     def from_options(cls, task: TaskConfig, options: Mapping[str, Any]) -> SimRobot:
@@ -59,7 +63,13 @@ class SimRobot:
         self._t_frame = now_s()
         self._last_command = None
         self.frames = []
+        self.rewards = []
+        self.object_z_m = [self._object_z()]
         self._keep_frame()
+
+    def _object_z(self) -> float:
+        pose = self.env.object_pose()
+        return float(pose[2]) if pose.size >= 3 else 0.0
 
     def _keep_frame(self) -> None:
         if self.recording and self.record_camera and self._obs is not None:
@@ -75,6 +85,8 @@ class SimRobot:
         self._obs = obs
         self._t_frame = now_s()
         self._last_command = np.asarray(action, dtype=np.float32)
+        self.rewards.append(float(reward))
+        self.object_z_m.append(self._object_z())
         self._keep_frame()
         return ActResult(
             success=bool(info["is_success"]),
