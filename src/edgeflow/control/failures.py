@@ -90,9 +90,7 @@ def classify_trial(
         mode = "stale_inference"
     elif max_reward < lifted_reward:
         mode = "never_grasped"
-    elif lift is not None and lift > LIFT_MARGIN_M:
-        mode = "timeout"
-    elif lift is None and r.size and r[-1] >= lifted_reward:
+    elif lift is not None and lift > LIFT_MARGIN_M or lift is None and r.size and r[-1] >= lifted_reward:
         mode = "timeout"
     else:
         mode = "dropped"
