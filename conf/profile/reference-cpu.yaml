@@ -27,7 +27,11 @@ policy:
 train:
   device: cpu
   num_workers: 1
-  max_wall_s: 0
+  # Diffusion Policy's budget is wall time (ACT's: its steps): 2.5 h of this CPU
+  max_wall_s: 9000
+  # one intra-op thread: with other work on a 2-core machine, two threads spin on each other's
+  # barriers (measured 2026-12-15 under load: 6.3 s/step with 2 threads, 1.4 s/step with 1)
+  torch_threads: 1
 control:
   rate_hz: 50.0
 feasibility:
