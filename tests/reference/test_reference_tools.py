@@ -178,8 +178,17 @@ def test_adopt_publishes_a_packed_policy_as_the_train_stage_output(project, mlfl
     monkeypatch.chdir(project)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_uri)
     ck = make_random_checkpoint(
-        project / "ck", cameras=["top"], height_px=24, width_px=32, state_dim=14, action_dim=14,
-        dim_model=32, dim_feedforward=64, n_encoder_layers=1, chunk_size=5, n_action_steps=5,
+        project / "ck",
+        cameras=["top"],
+        height_px=24,
+        width_px=32,
+        state_dim=14,
+        action_dim=14,
+        dim_model=32,
+        dim_feedforward=64,
+        n_encoder_layers=1,
+        chunk_size=5,
+        n_action_steps=5,
     )
     parts = project / "parts"
     pack(ck, parts, "act")
@@ -197,3 +206,48 @@ def test_adopt_publishes_a_packed_policy_as_the_train_stage_output(project, mlfl
     assert "FP32 reference" in summary["weights_note"]
     assert (out / "loss.csv").read_text().startswith("step,loss")
     assert load_checkpoint(out / "pretrained_model").policy.config.use_vae is False
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_lerobot_client_eval_runs_lerobots_eval_policy_on_gym_alohas_env_with_the_trained_view(tmp_path):
+    """LeRobot's own eval_policy runs an edgeflow checkpoint; the env's top image matches edgeflow's sim."""
+    import numpy as np
+
+    from edgeflow.export.checkpoint import make_random_checkpoint
+    from edgeflow.reference.lerobot_eval import lerobot_evaluate, make_vector_env
+    from edgeflow.sim import make_sim_env
+    from edgeflow.sim.config import RenderConfig
+    from tests.conftest import sim_task_config
+
+    task = sim_task_config(cameras=["top"], image_height_px=48, image_width_px=64, episode_length_s=0.2)
+    render = RenderConfig()
+    _, venv = make_vector_env(task, render)
+    try:
+        obs, _ = venv.reset(seed=[123])
+        theirs = obs["pixels"]["top"][0].astype(np.float32)
+    finally:
+        venv.close()
+    with make_sim_env(task, render) as env:
+        ours = env.reset(seed=123)["observation.images.top"].astype(np.float32)
+    # same physics state, same camera, same size and quality: the same picture (up to GL rounding)
+    assert theirs.shape == ours.shape == (48, 64, 3)
+    assert np.abs(theirs - ours).mean() < 2.0, np.abs(theirs - ours).mean()
+
+    ck = make_random_checkpoint(
+        tmp_path / "ck",
+        cameras=["top"],
+        height_px=48,
+        width_px=64,
+        state_dim=14,
+        action_dim=14,
+        dim_model=32,
+        dim_feedforward=64,
+        n_encoder_layers=1,
+        chunk_size=5,
+        n_action_steps=5,
+    )
+    res = lerobot_evaluate(ck, task, render, episodes=2, first_seed=100000)
+    assert res["evaluator"] == "lerobot.scripts.lerobot_eval.eval_policy"
+    assert res["seeds"] == [100000, 100001] and res["successes"] == 0 and res["episodes"] == 2
+    assert res["ci95_high"] > 0.5 and all(e["max_reward"] == 0.0 for e in res["per_episode"])

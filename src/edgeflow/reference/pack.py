@@ -73,7 +73,9 @@ def resolve_pretrained(src: str | os.PathLike[str]) -> tuple[Path, int | None]:
         return src / "pretrained_model", step
     if (src / WEIGHTS).is_file():
         return src, None
-    raise DataError(f"{src}: no {WEIGHTS} found; pass a pretrained_model folder, a checkpoint or a run folder")
+    raise DataError(
+        f"{src}: no {WEIGHTS} found; pass a pretrained_model folder, a checkpoint or a run folder"
+    )
 
 
 def pack(src: str | os.PathLike[str], out: str | os.PathLike[str], name: str, part_mib: float = 15.0) -> dict:
@@ -91,7 +93,9 @@ def pack(src: str | os.PathLike[str], out: str | os.PathLike[str], name: str, pa
     back = bf16_to_f32(bits)
     finite = np.isfinite(flat)
     if not finite.all():
-        raise DataError(f"{pretrained / WEIGHTS}: {int((~finite).sum())} non-finite weights; not packing a diverged policy")
+        raise DataError(
+            f"{pretrained / WEIGHTS}: {int((~finite).sum())} non-finite weights; not packing a diverged policy"
+        )
     rel_err = np.abs(back - flat) / np.maximum(np.abs(flat), np.finfo(np.float32).tiny)
     meta = {
         "format": FORMAT,
@@ -109,7 +113,9 @@ def pack(src: str | os.PathLike[str], out: str | os.PathLike[str], name: str, pa
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp, name)
         (folder / "files").mkdir(parents=True)
-        planes = bits.view(np.uint8).reshape(-1, 2)  # little-endian: [:, 0] mantissa byte, [:, 1] sign/exponent
+        planes = bits.view(np.uint8).reshape(
+            -1, 2
+        )  # little-endian: [:, 0] mantissa byte, [:, 1] sign/exponent
         (folder / "lo.zlib").write_bytes(zlib.compress(np.ascontiguousarray(planes[:, 0]).tobytes(), 6))
         (folder / "hi.zlib").write_bytes(zlib.compress(np.ascontiguousarray(planes[:, 1]).tobytes(), 6))
         if others:
@@ -133,7 +139,9 @@ def unpack(parts_dir: str | os.PathLike[str], dest: str | os.PathLike[str], name
         folder = slices.join(parts_dir, Path(tmp, name), name=name)
         meta = json.loads((folder / META).read_text())
         if meta.get("format") != FORMAT:
-            raise DataError(f"{folder / META}: pack format {meta.get('format')!r}, this edgeflow reads {FORMAT}")
+            raise DataError(
+                f"{folder / META}: pack format {meta.get('format')!r}, this edgeflow reads {FORMAT}"
+            )
         lo = np.frombuffer(zlib.decompress((folder / "lo.zlib").read_bytes()), np.uint8)
         hi = np.frombuffer(zlib.decompress((folder / "hi.zlib").read_bytes()), np.uint8)
         if lo.size != meta["n_float_values"] or hi.size != lo.size:
@@ -166,7 +174,9 @@ def unpack(parts_dir: str | os.PathLike[str], dest: str | os.PathLike[str], name
     return dest
 
 
-def adopt(parts_dir: str | os.PathLike[str], policy: str, params: str | os.PathLike[str] = "params.yaml") -> Path:
+def adopt(
+    parts_dir: str | os.PathLike[str], policy: str, params: str | os.PathLike[str] = "params.yaml"
+) -> Path:
     """Publish a packed policy (``<policy>.part*`` + ``<policy>.train.json`` + ``<policy>.loss.csv``
     in ``parts_dir``, as ``lease.sh pack`` writes them) as ``artifacts/train/<policy>/``."""
     from edgeflow.core.artifacts import read_json, write_json
@@ -184,7 +194,9 @@ def adopt(parts_dir: str | os.PathLike[str], policy: str, params: str | os.PathL
     if not isinstance(summary, dict) or summary.get("policy") != policy:
         raise DataError(f"{train_json}: not the train.json of policy {policy!r}")
     cfg = load_stage_config(TrainStageConfig, params)
-    run = TrainRunConfig(base=cfg.base, paths=cfg.paths, train=cfg.train, policy=policy_config(policy, read_params(params)))
+    run = TrainRunConfig(
+        base=cfg.base, paths=cfg.paths, train=cfg.train, policy=policy_config(policy, read_params(params))
+    )
 
     def body(_: TrainRunConfig, ctx: StageContext) -> None:
         unpack(parts_dir, ctx.out_dir / "pretrained_model", policy)
@@ -233,7 +245,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if a.cmd == "pack":
             meta = pack(a.src, a.out, a.name, a.part_mib)
-            print(json.dumps({k: meta[k] for k in ("name", "step", "parts", "packed_bytes", "max_rel_rounding_error")}))
+            print(
+                json.dumps(
+                    {k: meta[k] for k in ("name", "step", "parts", "packed_bytes", "max_rel_rounding_error")}
+                )
+            )
         elif a.cmd == "unpack":
             print(unpack(a.parts_dir, a.dest, a.name))
         else:
