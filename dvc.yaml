@@ -230,6 +230,7 @@ stages:
       - src/edgeflow/evaluation
       - src/edgeflow/engines
       - src/edgeflow/training
+      - src/edgeflow/reference
       - ${eval.conditions.act_torch_fp32.policy}
       - ${eval.conditions.engine_fp32.policy}
       - ${eval.conditions.engine_fp16.policy}

@@ -279,3 +279,5 @@ eval:
     shadow_size_px: 1024
   torch_device: cpu
   inference_threads: null
+  lerobot_client_episodes: 0
+  lerobot_client_condition: act_torch_fp32

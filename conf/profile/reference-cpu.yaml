@@ -36,3 +36,21 @@ control:
   rate_hz: 50.0
 feasibility:
   control_rate_hz: 50.0
+eval:
+  # ACT vs Diffusion Policy at their own budgets: 50 paired trials each; the precision x
+  # n_action_steps grid in real time (1 with temporal ensembling, 10, 100): 20 paired trials a cell.
+  conditions:
+    act_torch_fp32: {trials: 50}
+    act_torch_fp32_n10: {policy: "${paths.artifacts}/train/act/pretrained_model", trials: 20, n_action_steps: 10}
+    act_torch_fp32_te: {policy: "${paths.artifacts}/train/act/pretrained_model", trials: 20, n_action_steps: 1, temporal_ensemble_coeff: 0.01}
+    engine_fp32: {trials: 20}
+    engine_fp32_n10: {policy: "${paths.artifacts}/build-engine/fp32", trials: 20, n_action_steps: 10}
+    engine_fp32_te: {policy: "${paths.artifacts}/build-engine/fp32", trials: 20, n_action_steps: 1, temporal_ensemble_coeff: 0.01}
+    engine_fp16: {trials: 20}
+    engine_fp16_n10: {policy: "${paths.artifacts}/build-engine/fp16", trials: 20, n_action_steps: 10}
+    engine_fp16_te: {policy: "${paths.artifacts}/build-engine/fp16", trials: 20, n_action_steps: 1, temporal_ensemble_coeff: 0.01}
+    engine_int8: {trials: 20}
+    engine_int8_n10: {policy: "${paths.artifacts}/build-engine/int8", trials: 20, n_action_steps: 10}
+    engine_int8_te: {policy: "${paths.artifacts}/build-engine/int8", trials: 20, n_action_steps: 1, temporal_ensemble_coeff: 0.01}
+    diffusion_torch_fp32: {trials: 50}
+  lerobot_client_episodes: 50

@@ -36,3 +36,7 @@ eval:
   torch_device: cpu
   # Intra-op threads per engine (null: the runtime's default).
   inference_threads: null
+  # LeRobot as a client: LeRobot's own eval_policy on gym-aloha's env, same seeds, for this many
+  # episodes of this condition's checkpoint (0: off; host only).
+  lerobot_client_episodes: 0
+  lerobot_client_condition: act_torch_fp32

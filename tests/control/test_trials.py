@@ -151,3 +151,23 @@ def test_a_missing_policy_is_one_line_exit_2_and_nothing_written(smoke_params, t
     err = [ln for ln in proc.stderr.splitlines() if "error" in ln]
     assert len(err) == 1 and "eval.conditions.mlp_b" in err[0] and "no such policy" in err[0]
     assert not (tmp_path / "artifacts" / "eval").exists()
+
+
+def test_condition_chunking_and_lerobot_client_settings_are_checked_at_load():
+    from edgeflow.control.config import ControlConfig
+    from edgeflow.control.trials import ConditionConfig, EvalConfig
+
+    with pytest.raises(ValueError, match="temporal_ensemble_coeff needs n_action_steps: 1"):
+        ConditionConfig(policy="p", trials=1, n_action_steps=10, temporal_ensemble_coeff=0.01)
+    with pytest.raises(ValueError, match="n_action_steps must be"):
+        ConditionConfig(policy="p", trials=1, n_action_steps=0)
+    te = ConditionConfig(policy="p", trials=1, n_action_steps=1, temporal_ensemble_coeff=0.01)
+    base = ControlConfig(n_action_steps=None)
+    assert te.control(base).ensembling and te.control(base).n_action_steps == 1
+    assert ConditionConfig(policy="p", trials=1).control(base) is base
+    with pytest.raises(ValueError, match="lerobot_client_condition 'nope' is not a condition; valid: a"):
+        EvalConfig(
+            conditions={"a": ConditionConfig("p", 1)},
+            lerobot_client_episodes=5,
+            lerobot_client_condition="nope",
+        )

@@ -122,8 +122,21 @@ class EvalConfig:
     torch_device: str = "cpu"
     # Intra-op threads of each engine (null: the runtime's default).
     inference_threads: int | None = None
+    # LeRobot as a client: after the trials, this condition's LeRobot checkpoint is also evaluated by
+    # LeRobot's own eval_policy on gym-aloha's env for this many episodes from first_seed (paired
+    # with the trials; edgeflow.reference.lerobot_eval). 0: off. Host only (torch, lerobot).
+    lerobot_client_episodes: int = 0
+    # The condition whose checkpoint LeRobot evaluates (a LeRobot pretrained_model folder).
+    lerobot_client_condition: str = "act_torch_fp32"
 
     def __post_init__(self) -> None:
+        if self.lerobot_client_episodes < 0:
+            raise ValueError(f"lerobot_client_episodes must be >= 0, got {self.lerobot_client_episodes}")
+        if self.lerobot_client_episodes and self.lerobot_client_condition not in self.conditions:
+            raise ValueError(
+                f"lerobot_client_condition '{self.lerobot_client_condition}' is not a condition; "
+                f"valid: {', '.join(self.conditions)}"
+            )
         if not self.conditions:
             raise ValueError("conditions must name at least one policy")
         for name in self.conditions:
@@ -596,6 +609,8 @@ def eval_conditions(cfg: EvalStageConfig, out_dir: Path, tracker: Any = None) ->
         "temporal_ensemble_coeff": cfg.control.temporal_ensemble_coeff,
         "on_late": cfg.control.on_late,
     }
+    if cfg.eval.lerobot_client_episodes:
+        summary["lerobot_client"] = lerobot_client_check(cfg, summary, out_dir)
     write_outputs(out_dir, records, summary, cfg.control)
     if tracker is not None:
         tracker.log_metrics({"eval": {c: _condition_metrics(s) for c, s in summary["conditions"].items()}})
@@ -603,6 +618,40 @@ def eval_conditions(cfg: EvalStageConfig, out_dir: Path, tracker: Any = None) ->
         tracker.log_artifact(out_dir / "table.md")
     log.info("eval:\n%s", trial_table_md(summary, cfg.control))
     return summary
+
+
+def lerobot_client_check(cfg: EvalStageConfig, summary: Mapping[str, Any], out_dir: Path) -> dict[str, Any]:
+    """LeRobot's own eval_policy on the same seeds as one condition's trials; whether its success rate
+    lies inside that condition's Wilson interval (and ours inside its)."""
+    from edgeflow.core.artifacts import write_json
+    from edgeflow.reference.lerobot_eval import lerobot_evaluate
+
+    name = cfg.eval.lerobot_client_condition
+    ours = summary["conditions"].get(name)
+    if ours is None:
+        raise ConfigError(f"eval.lerobot_client_condition: {name} ran no trials; give it trials")
+    res = lerobot_evaluate(
+        cfg.eval.conditions[name].policy,
+        cfg.task,
+        cfg.eval.render,
+        cfg.eval.lerobot_client_episodes,
+        cfg.eval.first_seed,
+    )
+    res["condition"] = name
+    res["ours"] = {k: ours[k] for k in ("trials", "successes", "success_rate", "ci95_low", "ci95_high")}
+    res["inside_our_interval"] = ours["ci95_low"] <= res["success_rate"] <= ours["ci95_high"]
+    res["ours_inside_theirs"] = res["ci95_low"] <= ours["success_rate"] <= res["ci95_high"]
+    write_json(out_dir / "lerobot_client.json", res)
+    log.info(
+        "LeRobot eval_policy on %s: %d/%d (ours %d/%d); inside our interval: %s",
+        name,
+        res["successes"],
+        res["episodes"],
+        ours["successes"],
+        ours["trials"],
+        res["inside_our_interval"],
+    )
+    return {k: v for k, v in res.items() if k != "per_episode"}
 
 
 def eval_stage(cfg: EvalStageConfig, args: Any = None) -> Path:
