@@ -255,6 +255,7 @@ stages:
       - stages/report.py
       - src/edgeflow/core
       - src/edgeflow/report
+      - src/edgeflow/control/failures.py
       - ${paths.artifacts}/collect/metrics.json
       - ${paths.artifacts}/collect/manifest.json
       - ${paths.artifacts}/dataset/metrics.json

@@ -430,8 +430,14 @@ def write_eval(root: Path, outcomes: dict[str, list[bool]] | None = None) -> Pat
     from edgeflow.control.trials import ConditionConfig, EvalConfig, summarize, write_outputs
 
     outcomes = outcomes or trial_outcomes()
+
+    def policy(c: str) -> str:
+        if c.startswith("engine_"):
+            return f"artifacts/build-engine/{c.split('_')[1]}"
+        return f"artifacts/train/{c.split('_')[0]}/pretrained_model"
+
     cfg = EvalConfig(
-        conditions={c: ConditionConfig(policy=f"artifacts/x/{c}", trials=len(v)) for c, v in outcomes.items()}
+        conditions={c: ConditionConfig(policy=policy(c), trials=len(v)) for c, v in outcomes.items()}
     )
 
     def body(out: Path, tracker: Any) -> None:
@@ -460,6 +466,12 @@ def write_eval(root: Path, outcomes: dict[str, list[bool]] | None = None) -> Pat
                             "rate_limited_steps": 0,
                             "wall_s": 8.0,
                             "video": None,
+                            "n_action_steps": 100,
+                            "ensemble": False,
+                            "duty_cycle": 0.01,
+                            "outcome": "success" if v[i] else ("dropped" if i % 2 else "never_grasped"),
+                            "max_reward": 4.0 if v[i] else 2.0 * (i % 2),
+                            "final_lift_m": 0.0,
                         }
                     )
                     order += 1

@@ -47,10 +47,24 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
         "int4",
         "export",
         "build",
+        "chunking",
+        "outcomes",
+        "fidelity_success",
+        "lerobot_client",
     }
     # Stages this smoke tree ran fill their tables; collect/dataset/export are reported missing.
-    for key in keys - {"int4", "export"}:
+    for key in keys - {"int4", "export", "lerobot_client"}:
         assert report.table(key).filled, key
+    assert report.table("lerobot_client").missing == ["eval (eval.lerobot_client_episodes)"]
+    lo8, hi8 = wilson_interval(7, 10)
+    chunking = report.table("chunking")
+    assert chunking.columns == ["policy", "n_action_steps 100"]
+    assert chunking.row("engine int8")[1] == f"7/10 [{100 * lo8:.0f}–{100 * hi8:.0f} %] (duty 0.01, held 0)"
+    outcomes = report.table("outcomes")
+    assert outcomes.row("engine_int8")[1:] == ["7", "0", "0", "2", "1", "0"]  # success … timeout
+    fs = report.table("fidelity_success")
+    fid8 = read_json(smoke_artifacts / "fidelity/int8/fidelity.json")
+    assert fs.row("int8")[1] == f"{fid8['worst_dim_max_pct']:.3g}" and fs.row("int8")[3].startswith("7/10 [")
     assert {"collect", "dataset", "export-onnx", "calibrate"} <= set(report.missing)
     assert "train@act" not in report.missing
 
@@ -231,7 +245,7 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
     }
     rec = {r["setting"]: r for r in read_json(out / "recommendation.json")}
     assert rec["precision"]["choice"] == "int8" and rec["precision"]["rule"]
-    assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 11
+    assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 14
     assert (out / "manifest.json").is_file() and (out / "mlflow_run.json").is_file()
 
     int4 = {r["capability"]: r for r in read_json(out / "int4_audit.json")}

@@ -6,6 +6,12 @@ import datetime as dt
 import logging
 from collections.abc import Callable
 
+from edgeflow.report.closed_loop import (
+    chunking_table,
+    fidelity_success_table,
+    lerobot_client_table,
+    outcomes_table,
+)
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.int4 import int4_audit
 from edgeflow.report.model import Plot, Report, Section
@@ -25,6 +31,7 @@ from edgeflow.report.tables import (
     convergence_table,
     export_table,
     feasibility_table,
+    fidelity_rows,
     fidelity_table,
     inference_table,
     layers_table,
@@ -83,9 +90,15 @@ def build_report(
         Section(
             "trials",
             "Closed-loop trial results",
-            tables=[trials_table(outs, cfg)],
+            tables=[trials_table(outs, cfg), lerobot_client_table(outs)],
             plots=[draw(success_plot)],
         ),
+        Section(
+            "chunking",
+            "Whether quantization is needed depends on n_action_steps: measured as task success",
+            tables=[chunking_table(outs)],
+        ),
+        Section("outcomes", "Why trials failed", tables=[outcomes_table(outs)]),
         Section(
             "inference",
             "Inference performance",
@@ -97,7 +110,7 @@ def build_report(
         Section(
             "fidelity",
             "Action-output deviation vs FP32",
-            tables=[fidelity_table(outs, cfg)],
+            tables=[fidelity_table(outs, cfg), fidelity_success_table(outs, fidelity_rows(outs))],
             plots=[draw(deviation_plot)],
         ),
         Section(
