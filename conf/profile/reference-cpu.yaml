@@ -29,9 +29,10 @@ train:
   num_workers: 1
   # Diffusion Policy's budget is wall time (ACT's: its steps): 2.5 h of this CPU
   max_wall_s: 9000
-  # one intra-op thread: with other work on a 2-core machine, two threads spin on each other's
-  # barriers (measured 2026-12-15 under load: 6.3 s/step with 2 threads, 1.4 s/step with 1)
-  torch_threads: 1
+  # both cores. Sharing the machine: nice the other work, and note that with the kernel's session
+  # autogroups on (/proc/sys/kernel/sched_autogroup_enabled) nice does not work across sessions;
+  # measured 2026-12-15 under load: 6.3 s/step with autogroups on, 0.9 s/step with them off
+  torch_threads: 2
 control:
   rate_hz: 50.0
 feasibility:
