@@ -27,8 +27,8 @@ policy:
 train:
   device: cpu
   num_workers: 1
-  # Diffusion Policy's budget is wall time (ACT's: its steps): 2.5 h of this CPU
-  max_wall_s: 9000
+  # Diffusion Policy's budget is wall time (ACT's: its steps): 1.5 h of this CPU, about what ACT takes
+  max_wall_s: 5400
   # both cores. Sharing the machine: nice the other work, and note that with the kernel's session
   # autogroups on (/proc/sys/kernel/sched_autogroup_enabled) nice does not work across sessions;
   # measured 2026-12-15 under load: 6.3 s/step with autogroups on, 0.9 s/step with them off

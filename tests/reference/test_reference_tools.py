@@ -251,3 +251,29 @@ def test_lerobot_client_eval_runs_lerobots_eval_policy_on_gym_alohas_env_with_th
     assert res["evaluator"] == "lerobot.scripts.lerobot_eval.eval_policy"
     assert res["seeds"] == [100000, 100001] and res["successes"] == 0 and res["episodes"] == 2
     assert res["ci95_high"] > 0.5 and all(e["max_reward"] == 0.0 for e in res["per_episode"])
+
+
+def test_publish_copies_the_small_outputs_with_hashes_and_refuses_a_tree_without_eval(tmp_path, mlflow_uri):
+    import json
+
+    from edgeflow.core.artifacts import sha256_file
+    from edgeflow.reference.publish import publish
+    from tests.report.conftest import write_smoke_pipeline
+
+    with pytest.raises(DataError, match="no eval/summary.json"):
+        publish(tmp_path / "nothing", tmp_path / "out")
+    root = write_smoke_pipeline(tmp_path / "artifacts")
+    (root / "train" / "checkpoints" / "act").mkdir(parents=True)
+    (root / "train" / "checkpoints" / "act" / "train.json").write_text("{}")  # never published
+    index = publish(root, tmp_path / "out")
+    out = tmp_path / "out"
+    assert "eval/summary.json" in index["files"] and (out / "eval" / "table.md").is_file()
+    assert "fidelity/int8/fidelity.json" in index["files"]
+    assert not any("checkpoints" in f for f in index["files"])
+    f = index["files"]["eval/summary.json"]
+    assert (
+        f["sha256"]
+        == sha256_file(out / "eval" / "summary.json")
+        == sha256_file(root / "eval" / "summary.json")
+    )
+    assert json.loads((out / "published.json").read_text())["files"] == index["files"]
