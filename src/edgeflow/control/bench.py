@@ -32,6 +32,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from edgeflow.core.entry import bench_subparsers
 
 log = logging.getLogger(__name__)
@@ -61,6 +63,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(default profile size) or use a small ONNX MLP, and say so in the JSON",
     )
     p.add_argument("--work-dir", help="keep stand-in engines here (default: a temporary folder)")
+    p.add_argument(
+        "--overhead-ticks",
+        type=int,
+        default=2000,
+        help="ticks of the loop-overhead cell (instant policy and robot; 0: skip it; default 2000)",
+    )
 
 
 def _standin_engines(
@@ -90,6 +98,96 @@ def _standin_engines(
         f"standin: random-weight ACT {dataclasses.asdict(size)} built with "
         "edgeflow.bench.acceptance.build_all (real export, MinMax int8, ORT engines)"
     )
+
+
+class _InstantPolicy:
+    """A policy whose inference costs nothing (a precomputed chunk): isolates the loop's own cost."""
+
+    def __init__(self, chunk: np.ndarray) -> None:
+        self.chunk = chunk
+        self.chunk_size, self.action_dim = chunk.shape
+
+    def reset(self) -> None:
+        pass
+
+    def predict_chunk(self, obs: Any) -> np.ndarray:
+        return self.chunk
+
+
+class _InstantRobot:
+    """A robot whose observe/act cost nothing (a fixed observation, a fresh frame time every tick)."""
+
+    name = "instant"
+
+    def __init__(self, state_dim: int, cameras: list[str]) -> None:
+        from edgeflow.core.policy import STATE_KEY
+
+        self.state_dim = self.action_dim = state_dim
+        self.cameras = cameras
+        self._obs = {STATE_KEY: np.zeros(state_dim, dtype=np.float32)}
+
+    def start_episode(self, seed: int | None) -> None:
+        pass
+
+    def observe(self) -> Any:
+        from edgeflow.control.robots.base import RobotObservation, now_s
+
+        t = now_s()
+        return RobotObservation(obs=self._obs, frame_time_s=dict.fromkeys(self.cameras, t))
+
+    def act(self, action: np.ndarray) -> Any:
+        from edgeflow.control.robots.base import ActResult
+
+        return ActResult()
+
+    def hold(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def loop_overhead(control: Any, action_dim: int, cameras: list[str], ticks: int) -> dict[str, Any]:
+    """The loop's own work per tick (observe → safety filter → act, worker hand-off included), with
+    a policy and a robot that cost nothing, at 500 Hz so the run is short: per mode, p50 / p95 /
+    mean / max of each tick's start-to-command-taken time in microseconds."""
+    from edgeflow.control.loop import ControlLoop
+    from edgeflow.control.safety import JointLimits, SafetyFilter
+
+    chunk = np.zeros((50, action_dim), dtype=np.float32)
+    limits = JointLimits(
+        low=np.full(action_dim, -1.0), high=np.full(action_dim, 1.0), max_step=np.full(action_dim, 0.1)
+    )
+    robot = _InstantRobot(action_dim, cameras)
+    out: dict[str, Any] = {"ticks": ticks, "rate_hz": 500.0}
+    for mode in MODES:
+        kw = (
+            dict(n_action_steps=1, temporal_ensemble_coeff=0.01)
+            if mode == "ensemble"
+            else dict(n_action_steps=50, temporal_ensemble_coeff=None)
+        )
+        cfg = dataclasses.replace(control, rate_hz=500.0, **kw)
+        with ControlLoop(_InstantPolicy(chunk), cfg, SafetyFilter(limits)) as loop:
+            res = loop.run_episode(robot, max_steps=ticks, seed=0)
+        work_us = np.array(
+            [((s.t_act_s - s.t_start_s) * 1e3 + s.act_ms) * 1e3 for s in res.steps if s.t_act_s is not None]
+        )
+        out[mode] = {
+            "tick_us_p50": float(np.percentile(work_us, 50)),
+            "tick_us_p95": float(np.percentile(work_us, 95)),
+            "tick_us_mean": float(work_us.mean()),
+            "tick_us_max": float(work_us.max()),
+            "stop_reason": res.stop_reason,
+        }
+        log.info(
+            "loop overhead (%s, %d ticks): p50 %.1f us, p95 %.1f us, mean %.1f us per tick",
+            mode,
+            len(work_us),
+            out[mode]["tick_us_p50"],
+            out[mode]["tick_us_p95"],
+            out[mode]["tick_us_mean"],
+        )
+    return out
 
 
 def run_control_bench(args: argparse.Namespace) -> dict[str, Any]:
@@ -135,8 +233,13 @@ def run_control_bench(args: argparse.Namespace) -> dict[str, Any]:
         limits = limits_from_stats(
             {"action": {"min": [-1e6] * dim, "max": [1e6] * dim}}, SafetyConfig(max_step_change_fraction=None)
         )
-    robot = SimRobot(task, render)
     load_before = list(os.getloadavg())
+    overhead = (
+        loop_overhead(control, task.action_dim, list(task.cameras), args.overhead_ticks)
+        if args.overhead_ticks > 0
+        else None
+    )
+    robot = SimRobot(task, render)
     cells = []
     try:
         for precision, folder in engines.items():
@@ -224,6 +327,8 @@ def run_control_bench(args: argparse.Namespace) -> dict[str, Any]:
         "steps_per_cell": args.steps,
         "targets": TARGETS,
         "cells": cells,
+        # The loop's own cost per tick (instant policy and robot): what a change to the loop costs.
+        "loop_overhead": overhead,
         "created_unix_s": time.time(),
         "host": host_info(),
         "versions": package_versions(),
@@ -257,6 +362,19 @@ def control_table_md(report: dict[str, Any]) -> str:
             f"{c['standalone_inference_ms_median']:.1f} | {c['late_chunks']} | {c['held_steps']} | "
             f"{c['sim_step_ms_mean']:.1f} |"
         )
+    if report.get("loop_overhead"):
+        o = report["loop_overhead"]
+        lines += [
+            "",
+            f"Loop overhead per tick (instant policy and robot, {o['ticks']} ticks at {o['rate_hz']:g} Hz): "
+            + "; ".join(
+                f"{m} p50 {o[m]['tick_us_p50']:.1f} us, p95 {o[m]['tick_us_p95']:.1f} us, "
+                f"mean {o[m]['tick_us_mean']:.1f} us"
+                for m in MODES
+                if m in o
+            )
+            + ".",
+        ]
     return "\n".join(lines) + "\n"
 
 

@@ -8,6 +8,7 @@ no ``dvc.yaml`` out names (and the next run of the stage removes), never a half-
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import json
 import logging
@@ -129,8 +130,36 @@ def _tmp_prefix(out_dir: Path) -> str:
     return f".tmp-{out_dir.name}-"
 
 
+def _old_prefix(out_dir: Path) -> str:
+    return f".old-{out_dir.name}-"
+
+
+def recover_output(out_dir: str | os.PathLike[str]) -> bool:
+    """Finish a swap that was killed half-way (the fallback path of :func:`swap_into_place`).
+
+    The fallback moves the old output aside as ``.old-<name>-<pid>`` before renaming the new one
+    in. Killed between the two renames, ``out_dir`` is missing and the set-aside copy is whole: put
+    it back. Set-aside copies of an output that exists are leftovers of a finished swap and go.
+    Returns True when an old output was restored.
+    """
+    out_dir = Path(out_dir)
+    olds = sorted(out_dir.parent.glob(_old_prefix(out_dir) + "*"), key=lambda p: p.stat().st_mtime)
+    restored = False
+    if olds and not out_dir.exists():
+        newest = olds.pop()
+        os.replace(newest, out_dir)
+        _fsync_dir(out_dir.parent)
+        log.warning("%s: restored the previous output (an earlier write was killed mid-swap)", out_dir)
+        restored = True
+    for p in olds:
+        shutil.rmtree(p, ignore_errors=True)
+    return restored
+
+
 def clean_stale_tmp(out_dir: Path) -> None:
-    """Remove temporary siblings left by a killed earlier run of this output."""
+    """Remove temporary siblings left by a killed earlier run of this output (after restoring an old
+    output a killed swap had set aside, so a kill never costs the previous output)."""
+    recover_output(out_dir)
     for p in out_dir.parent.glob(_tmp_prefix(out_dir) + "*"):
         shutil.rmtree(p, ignore_errors=True)
 
@@ -180,16 +209,72 @@ def stage_output(
 
 
 def swap_into_place(tmp: Path, out_dir: Path, note: str = "") -> None:
-    """Rename a complete folder ``tmp`` to ``out_dir`` (the old one, if any, goes aside first and is
-    removed after): readers see the old output or the new one, never a mix."""
-    old = None
-    if out_dir.exists():
-        old = out_dir.parent / f"{_tmp_prefix(out_dir)}old-{os.getpid()}"
+    """Make the complete folder ``tmp`` the output ``out_dir``; a kill at any instant leaves either
+    the old output or the new one whole at ``out_dir`` (or, on the fallback path, recoverable by the
+    next :func:`clean_stale_tmp`).
+
+    Linux: one ``renameat2(RENAME_EXCHANGE)`` swaps the two folders atomically, then the old one
+    (now at ``tmp``) is removed. Elsewhere, or where the filesystem refuses the exchange: the old
+    output is renamed aside as ``.old-<name>-<pid>`` (a name the stale-tmp cleanup restores rather
+    than deletes), the new one renamed in, the old one removed.
+    """
+    tmp, out_dir = Path(tmp), Path(out_dir)
+    if out_dir.exists() and _exchange(tmp, out_dir):
+        _fsync_dir(out_dir.parent)
+        shutil.rmtree(tmp, ignore_errors=True)  # the old output, swapped to tmp's name
+    elif out_dir.exists():
+        old = out_dir.parent / f"{_old_prefix(out_dir)}{os.getpid()}"
         os.replace(out_dir, old)
-    os.replace(tmp, out_dir)
-    if old is not None:
+        os.replace(tmp, out_dir)
+        _fsync_dir(out_dir.parent)
         shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, out_dir)
+        _fsync_dir(out_dir.parent)
     log.info("wrote %s%s", out_dir, f" ({note})" if note else "")
+
+
+# renameat2's flag (linux/fs.h) and "at the current directory".
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+# Set to False to force the two-rename fallback (tests, filesystems without RENAME_EXCHANGE).
+USE_RENAME_EXCHANGE = sys.platform.startswith("linux")
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Atomically swap two paths (Linux renameat2); False where that is not available."""
+    global USE_RENAME_EXCHANGE
+    if not USE_RENAME_EXCHANGE:
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):  # no glibc >= 2.28
+        USE_RENAME_EXCHANGE = False
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    if fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP, errno.EOPNOTSUPP):
+        return False  # this filesystem cannot exchange: fall back (kept per call: mounts differ)
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename in ``folder`` durable (best effort: not every platform opens folders)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def verify_manifest(out_dir: str | os.PathLike[str]) -> list[str]:

@@ -153,7 +153,7 @@ def build_engine(
     Returns:
         The engine.json written.
     """
-    from edgeflow.core.artifacts import clean_stale_tmp
+    from edgeflow.core.artifacts import clean_stale_tmp, swap_into_place
     from edgeflow.engines.inputs import check_onnx_file
 
     cfg = cfg or BuildEngineConfig()
@@ -201,15 +201,7 @@ def build_engine(
         }
         write_json(tmp / LAYERS_JSON, built["report"])
         write_json(tmp / ENGINE_MANIFEST, manifest)
-        old = None
-        if out_dir.exists():
-            old = out_dir.parent / f".tmp-{out_dir.name}-old-{os.getpid()}"
-            os.replace(out_dir, old)
-        os.replace(tmp, out_dir)
-        if old is not None:
-            import shutil
-
-            shutil.rmtree(old, ignore_errors=True)
+        swap_into_place(tmp, out_dir)
     except BaseException:
         import shutil
 
