@@ -137,3 +137,39 @@ def test_fallback_swap_killed_between_renames_is_restored_not_deleted(tmp_path):
     clean_stale_tmp(out)
     assert whole_version(out) == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["stage"]
+
+
+ATOMIC_CHILD = textwrap.dedent(
+    """
+    import os, signal, sys
+    kill_at, path = int(sys.argv[1]), sys.argv[2]
+    from edgeflow.core.artifacts import write_bytes_atomic
+    count = 0
+    def hook(event, args):
+        global count
+        if event in ("open", "os.rename", "os.remove") and (event != "open" or "w" in str(args[1])):
+            count += 1
+            if count == kill_at:
+                os.kill(os.getpid(), signal.SIGKILL)
+    sys.addaudithook(hook)
+    write_bytes_atomic(path, b"new" * 100000)
+    print(count)
+    """
+)
+
+
+def test_a_cache_written_atomically_is_old_or_new_after_a_kill_at_any_step(tmp_path):
+    """TensorRT's timing and calibration caches go through write_bytes_atomic: shared between runs,
+    a torn cache would poison every later build."""
+    cache = tmp_path / "timing.cache"
+    cache.write_bytes(b"old")
+    done = subprocess.run(
+        [sys.executable, "-c", ATOMIC_CHILD, "0", str(cache)], capture_output=True, text=True
+    )
+    total = int(done.stdout)
+    assert total >= 2 and cache.read_bytes() == b"new" * 100000
+    for n in range(1, total + 1):
+        cache.write_bytes(b"old")
+        proc = subprocess.run([sys.executable, "-c", ATOMIC_CHILD, str(n), str(cache)])
+        assert proc.returncode == -signal.SIGKILL
+        assert cache.read_bytes() in (b"old", b"new" * 100000)

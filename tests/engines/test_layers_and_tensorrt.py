@@ -74,8 +74,10 @@ def test_cache_key_changes_with_each_ingredient():
         cache_key("10.3.0", "int8", "sm72", "ab" * 32, "explicit"),
         cache_key("10.3.0", "int8", "sm87", "cd" * 32, "explicit"),
         cache_key("10.3.0", "int8", "sm87", "ab" * 32, "implicit"),
+        # A new calibration set (re-calibrating) must not reuse the old scales.
+        cache_key("10.3.0", "int8", "sm87", "ab" * 32, "implicit", "ef" * 32),
     }
-    assert base not in others and len(others) == 5
+    assert base not in others and len(others) == 6
 
 
 def test_builder_flags_and_calibration_batches():

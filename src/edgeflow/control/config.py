@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from edgeflow.core.config import require_positive
+from edgeflow.core.config import require_finite, require_positive, require_range
 
 OnLate = Literal["continue", "hold"]
 
@@ -26,10 +26,11 @@ class SafetyConfig:
     max_step_change_fraction: float | None = 0.1
 
     def __post_init__(self) -> None:
-        if not self.joint_margin_fraction >= 0:
-            raise ValueError(f"joint_margin_fraction must be >= 0, got {self.joint_margin_fraction}")
+        # Finite and bounded: a YAML .inf or a huge value would switch a limit off without a word.
+        require_range("joint_margin_fraction", self.joint_margin_fraction, 0.0, 1.0)
         if self.max_step_change_fraction is not None:
             require_positive(max_step_change_fraction=self.max_step_change_fraction)
+            require_range("max_step_change_fraction", self.max_step_change_fraction, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,16 @@ class ControlConfig:
             camera_timeout_s=self.camera_timeout_s,
             inference_drain_timeout_s=self.inference_drain_timeout_s,
         )
+        require_finite(
+            rate_hz=self.rate_hz,
+            camera_timeout_s=self.camera_timeout_s,
+            inference_drain_timeout_s=self.inference_drain_timeout_s,
+            temporal_ensemble_coeff=self.temporal_ensemble_coeff,
+        )
+        require_range("rate_hz", self.rate_hz, 0.1, 1000.0)
+        # A stale-camera stop must come within a few seconds; beyond that it is not a safety check.
+        require_range("camera_timeout_s", self.camera_timeout_s, 0.001, 10.0)
+        require_range("inference_drain_timeout_s", self.inference_drain_timeout_s, 0.001, 3600.0)
         if self.n_action_steps is not None:
             require_positive(n_action_steps=self.n_action_steps)
         if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:

@@ -226,6 +226,16 @@ def _write_jsonl(path: Path, rows: list[dict[str, Any]]) -> None:
     os.replace(tmp, path)
 
 
+def release_robot(robot: Any, hold: bool) -> None:
+    """Close the robot; after a fault (``hold``) a target that can keep its pose does so (torque on)
+    rather than going limp (:meth:`SO101Robot.close_holding`)."""
+    closer = getattr(robot, "close_holding", None) if hold else None
+    if closer is not None:
+        closer()
+    else:
+        robot.close()
+
+
 def _deploy(args: argparse.Namespace) -> int:
     from edgeflow.control.loop import FAULT_REASONS, ControlLoop
     from edgeflow.control.policies import load_policy, policy_kind
@@ -277,6 +287,7 @@ def _deploy(args: argparse.Namespace) -> int:
     status = StatusLine(not args.quiet, control.period_s)
     fault: str | None = None
     interrupted = False
+    clean = False
     try:
         with ControlLoop(policy, control, SafetyFilter(limits)) as loop:
             for ep in range(args.episodes):
@@ -315,9 +326,10 @@ def _deploy(args: argparse.Namespace) -> int:
                 if res.stop_reason in FAULT_REASONS:
                     fault = f"episode {ep + 1} stopped ({res.stop_reason}): {res.detail}; the robot holds. Log: {log_dir}"
                     break
+        clean = fault is None
     finally:
         status.end()
-        robot.close()
+        release_robot(robot, hold=not clean)
     if interrupted:
         raise KeyboardInterrupt
     if fault:

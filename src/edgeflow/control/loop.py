@@ -16,8 +16,10 @@ One tick per control period (``control.rate_hz``), scheduled on absolute times `
 
 Every tick records its schedule and timestamps (:class:`StepRecord`), so overruns, lateness,
 achieved rate and inference time come from the loop's own clock; fault tests assert against them.
-Ctrl-C, a stop event, a stale camera or a non-finite action end the episode with a safe hold and a
-``stop_reason``. With fast inference the actions are exactly those of LeRobot's synchronous
+Ctrl-C, a stop event, a stale camera, a robot I/O error, a non-finite measured state or a
+non-finite action end the episode with a safe hold and a ``stop_reason``; whatever its source
+(policy, ensemble, hold, the measured state), every command that reaches ``robot.act`` is finite
+and inside the joint limits. With fast inference the actions are exactly those of LeRobot's synchronous
 ``select_action`` (queue or ``ACTTemporalEnsembler``).
 
 Device side: numpy and the standard library only.
@@ -41,7 +43,7 @@ import numpy as np
 from edgeflow.control.config import ControlConfig
 from edgeflow.control.ensemble import TemporalEnsembler
 from edgeflow.control.robots.base import CameraStaleError, Robot, RobotObservation, now_s
-from edgeflow.control.safety import SafetyFilter, UnsafeActionError
+from edgeflow.control.safety import SafetyFilter, UnsafeActionError, UnsafeStateError
 from edgeflow.core.errors import ConfigError, EdgeflowError
 from edgeflow.core.policy import STATE_KEY, ChunkPolicy, Observation
 
@@ -57,9 +59,11 @@ STOP_REASONS = (
     "camera_stale",
     "non_finite_action",
     "inference_error",
+    "non_finite_state",
+    "robot_error",
 )
 # Reasons that are faults (the loop stopped the robot), as opposed to an episode's normal end.
-FAULT_REASONS = ("camera_stale", "non_finite_action", "inference_error")
+FAULT_REASONS = ("camera_stale", "non_finite_action", "inference_error", "non_finite_state", "robot_error")
 
 
 class InferenceStalledError(EdgeflowError):
@@ -334,8 +338,19 @@ class ControlLoop:
         self.worker.drain(cfg.inference_drain_timeout_s)
         self.policy.reset()
         robot.start_episode(seed)
-        first = robot.observe()
-        self.safety.reset(first.obs.get(STATE_KEY))
+        # The first reading decides where the rate limit starts: a stale camera, a robot error or a
+        # non-finite state here ends the episode before any command (the robot holds).
+        early: tuple[str, str] | None = None
+        first: RobotObservation | None = None
+        try:
+            first = robot.observe()
+            self.safety.reset(first.obs.get(STATE_KEY))
+        except CameraStaleError as exc:
+            early = ("camera_stale", str(exc))
+        except UnsafeStateError as exc:
+            early = ("non_finite_state", str(exc))
+        except Exception as exc:  # the robot's own I/O errors: a fault, not a traceback
+            early = ("robot_error", f"{type(exc).__name__}: {exc}")
         ens = (
             TemporalEnsembler(cfg.temporal_ensemble_coeff, self.chunk_size, int(self.policy.action_dim))
             if cfg.ensembling
@@ -356,6 +371,9 @@ class ControlLoop:
             return t - t0
 
         tick = 0
+        if early is not None:
+            stop_reason, detail, t_fault = early[0], early[1], 0.0
+            max_steps = 0
         try:
             while tick < max_steps:
                 # ---- wait for the tick's start (absolute schedule; re-anchor after an overrun) ----
@@ -382,7 +400,17 @@ class ControlLoop:
                     stop_reason, detail, t_fault = "camera_stale", str(exc), rel(now_s())
                     steps.append(rec)
                     break
+                except Exception as exc:  # an unplugged device, a bus error: stop and hold
+                    stop_reason, detail, t_fault = "robot_error", f"{type(exc).__name__}: {exc}", rel(now_s())
+                    steps.append(rec)
+                    break
                 obs_cache = None
+                state = ro.obs.get(STATE_KEY)
+                if state is not None and not np.isfinite(state).all():
+                    stop_reason, t_fault = "non_finite_state", rel(now_s())
+                    detail = f"the robot's measured state is not finite (joints {np.flatnonzero(~np.isfinite(state)).tolist()})"
+                    steps.append(rec)
+                    break
                 t_obs = now_s()
                 if ro.frame_time_s:
                     oldest_cam, oldest = min(ro.frame_time_s.items(), key=lambda kv: kv[1])
@@ -463,13 +491,18 @@ class ControlLoop:
                     action = last_cmd if last_cmd is not None else ro.obs[STATE_KEY]
                 # ---- act ----
                 try:
-                    cmd = self.safety.apply(action)
-                except UnsafeActionError as exc:  # defence in depth: chunks are checked above
+                    cmd = self.safety.apply(action, source)
+                except UnsafeActionError as exc:  # defence in depth: chunks and states are checked above
                     stop_reason, detail, t_fault = "non_finite_action", str(exc), rel(now_s())
                     steps.append(rec)
                     break
                 t_act = now_s()
-                out = robot.act(cmd.action)
+                try:
+                    out = robot.act(cmd.action)
+                except Exception as exc:  # the command may not have arrived: stop and hold
+                    stop_reason, detail, t_fault = "robot_error", f"{type(exc).__name__}: {exc}", rel(now_s())
+                    steps.append(rec)
+                    break
                 t_done = now_s()
                 rec.act_ms = (t_done - t_act) * 1e3
                 last_cmd = cmd.action

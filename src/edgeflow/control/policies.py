@@ -48,13 +48,23 @@ def policy_kind(path: str | os.PathLike[str]) -> str:
 
 
 def load_policy(
-    path: str | os.PathLike[str], *, device: str = "cpu", threads: int | None = None
+    path: str | os.PathLike[str],
+    *,
+    device: str = "cpu",
+    threads: int | None = None,
+    allow_unverified: bool = False,
 ) -> ChunkPolicy:
-    """The :class:`~edgeflow.core.policy.ChunkPolicy` at ``path`` (see the module docstring)."""
+    """The :class:`~edgeflow.core.policy.ChunkPolicy` at ``path`` (see the module docstring), checked
+    against its manifest first (:func:`edgeflow.core.integrity.verify_artifact`)."""
     kind = policy_kind(path)
     p = Path(path)
     if kind == "onnx":
-        return OnnxGraphPolicy(p, threads=threads)
+        from edgeflow.core.integrity import verify_artifact
+
+        record = verify_artifact(p, what="ONNX graph", allow_unverified=allow_unverified)
+        policy = OnnxGraphPolicy(p, threads=threads)
+        policy.integrity = record
+        return policy
     if kind == "engine":
         try:
             from edgeflow.engines import load_engine_policy
@@ -63,7 +73,7 @@ def load_policy(
                 f"{p}: engine folders need edgeflow.engines.load_engine_policy, which this "
                 f"install lacks ({exc})"
             ) from exc
-        return load_engine_policy(p, threads=threads)
+        return load_engine_policy(p, threads=threads, allow_unverified=allow_unverified)
     if (p / "pretrained_model" / "config.json").is_file():
         p = p / "pretrained_model"
     try:
@@ -73,7 +83,7 @@ def load_policy(
             f"{p}: PyTorch checkpoints need edgeflow.training (host side: pip install "
             f"'edgeflow[host]'); on the device deploy an engine folder instead ({exc})"
         ) from exc
-    return load_torch_policy(p, device=device)
+    return load_torch_policy(p, device=device, allow_unverified=allow_unverified)
 
 
 class OnnxGraphPolicy:
@@ -86,9 +96,16 @@ class OnnxGraphPolicy:
             opts.intra_op_num_threads = int(threads)
             opts.inter_op_num_threads = 1
         self.path = Path(path)
-        self.session = ort.InferenceSession(
-            str(self.path), sess_options=opts, providers=["CPUExecutionProvider"]
-        )
+        try:
+            self.session = ort.InferenceSession(
+                str(self.path), sess_options=opts, providers=["CPUExecutionProvider"]
+            )
+        except Exception as exc:  # ORT raises its own exception types for a damaged graph
+            first = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+            raise DataError(
+                f"{self.path}: not a loadable ONNX graph ({first}); the file is truncated or damaged — "
+                "export or copy it again"
+            ) from None
         self.inputs = {i.name: i for i in self.session.get_inputs()}
         out = self.session.get_outputs()[0]
         self.output_name = out.name

@@ -29,6 +29,11 @@ class UnsafeActionError(EdgeflowError):
     """A policy produced an action the loop refuses to send (NaN or Inf)."""
 
 
+class UnsafeStateError(UnsafeActionError):
+    """The robot's measured state is not finite (a bad encoder read, a bus error turned into NaN):
+    nothing derived from it may be sent."""
+
+
 @dataclass(frozen=True)
 class JointLimits:
     """Per-joint command bounds in robot units."""
@@ -90,8 +95,16 @@ class SafetyFilter:
         self._last: np.ndarray | None = None
 
     def reset(self, measured_state: np.ndarray | None) -> None:
-        """Start an episode; the first command is limited relative to ``measured_state``."""
-        self._last = None if measured_state is None else self._check_dim(measured_state).astype(np.float64)
+        """Start an episode; the first command is limited relative to ``measured_state``.
+
+        Raises UnsafeStateError if the state has a NaN or Inf (a rate limit around NaN would pass NaN
+        to every command of the episode).
+        """
+        self._last = None
+        if measured_state is not None:
+            state = self._check_dim(measured_state)
+            check_finite_state(state)
+            self._last = state.astype(np.float64)
 
     @property
     def last_command(self) -> np.ndarray | None:
@@ -106,12 +119,16 @@ class SafetyFilter:
             )
         return a
 
-    def apply(self, action: np.ndarray) -> SafeCommand:
-        """The command to send for ``action``; raises UnsafeActionError on NaN/Inf (nothing is sent)."""
+    def apply(self, action: np.ndarray, source: str = "policy") -> SafeCommand:
+        """The command to send for ``action``; raises UnsafeActionError on NaN/Inf (nothing is sent).
+
+        ``source`` names where the action came from (policy, ensemble, hold, state) for the message.
+        Whatever the source, the command returned is finite and inside the joint limits.
+        """
         a = self._check_dim(action)
         if not np.all(np.isfinite(a)):
             raise UnsafeActionError(
-                f"policy produced a non-finite action (joints {np.flatnonzero(~np.isfinite(a)).tolist()})"
+                f"{source} produced a non-finite action (joints {np.flatnonzero(~np.isfinite(a)).tolist()})"
             )
         clipped = np.clip(a, self.limits.low, self.limits.high)
         n_clamped = int(np.count_nonzero(clipped != a))
@@ -122,7 +139,16 @@ class SafetyFilter:
             n_rate = int(np.count_nonzero(limited != clipped))
             # Joint limits win over the rate limit (only matters if the robot starts outside them).
             clipped = np.clip(limited, self.limits.low, self.limits.high)
+        if not np.all(np.isfinite(clipped)):  # cannot happen with finite inputs; never send it if it does
+            raise UnsafeActionError(f"the safety filter computed a non-finite command from the {source}")
         self._last = clipped
         return SafeCommand(
             action=clipped.astype(np.float32), clamped_joints=n_clamped, rate_limited_joints=n_rate
         )
+
+
+def check_finite_state(state: np.ndarray) -> None:
+    """Raise UnsafeStateError naming the joints whose measured state is NaN or Inf."""
+    if not np.all(np.isfinite(state)):
+        bad = np.flatnonzero(~np.isfinite(np.asarray(state, dtype=np.float64))).tolist()
+        raise UnsafeStateError(f"the robot's measured state is not finite (joints {bad}); check the bus")

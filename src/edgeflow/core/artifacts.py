@@ -112,6 +112,24 @@ def write_json(path: str | os.PathLike[str], data: Any) -> None:
     os.replace(tmp, path)
 
 
+def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write a file atomically (temp file in the same folder, fsync, rename): a reader or a kill
+    mid-write sees the previous content or the new one, never a torn file (caches shared between runs)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
 def _json_default(obj: Any) -> Any:
     if isinstance(obj, Path):
         return str(obj)
@@ -182,12 +200,18 @@ def stage_output(
 
     On an exception the temporary folder is removed and ``out_dir`` is left as it was.
     """
+    from edgeflow.core import integrity
+
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     clean_stale_tmp(out_dir)
     tmp = out_dir.parent / f"{_tmp_prefix(out_dir)}{os.getpid()}"
-    tmp.mkdir()
+    try:
+        tmp.mkdir()
+    except OSError as exc:
+        raise _disk_error(exc, tmp) from None
     started = time.time()
+    loaded_before = len(integrity.loaded_records())
     try:
         yield tmp
         input_hashes = {name: sha256_tree(p) for name, p in (inputs or {}).items() if Path(p).exists()}
@@ -200,12 +224,28 @@ def stage_output(
             "params": params or {},
             "versions": package_versions(),
             "host": host_info(),
+            # Engines and checkpoints this stage loaded, as verified at load (what actually ran).
+            "loaded": integrity.loaded_records()[loaded_before:],
         }
         write_json(tmp / MANIFEST, manifest)
         swap_into_place(tmp, out_dir)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise _disk_error(exc, tmp) from None
+        raise
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _disk_error(exc: OSError, where: Path) -> Exception:
+    """ENOSPC / EDQUOT as the one-line DiskFullError (naming the file being written); else ``exc``."""
+    from edgeflow.core.errors import disk_full_error
+
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return disk_full_error(exc.filename or where, exc)
+    return exc
 
 
 def swap_into_place(tmp: Path, out_dir: Path, note: str = "") -> None:

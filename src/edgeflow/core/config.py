@@ -203,3 +203,21 @@ def require_positive(**values: float) -> None:
     for name, value in values.items():
         if not value > 0:
             raise ValueError(f"{name} must be > 0, got {value}")
+
+
+def require_finite(**values: float | None) -> None:
+    """Raise ValueError for the first value that is NaN or ±inf (None passes), for __post_init__:
+    a YAML ``.inf`` must never switch a limit or a timeout off."""
+    import math
+
+    for name, value in values.items():
+        if value is not None and not math.isfinite(value):
+            raise ValueError(f"{name} must be a finite number, got {value}")
+
+
+def require_range(name: str, value: float, low: float, high: float) -> None:
+    """Raise ValueError unless ``low <= value <= high`` (finite), naming the valid range."""
+    import math
+
+    if not (math.isfinite(value) and low <= value <= high):
+        raise ValueError(f"{name} must be in [{low:g}, {high:g}], got {value}")

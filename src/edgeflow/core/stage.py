@@ -57,16 +57,18 @@ def run_stage(
 
     params = to_dict(cfg)
     out_dir = Path(out_dir)
+    # The MLflow run encloses the output's publication: a failure anywhere up to and including the
+    # rename into place (a full disk while writing the manifest) marks the run FAILED, never FINISHED
+    # without an output.
     with (
+        stage_run(stage, experiment=experiment, params=params, inputs=inputs) as tracker,
         stage_output(out_dir, stage=stage, inputs=dict(inputs or {}), params=params) as tmp,
-        stage_run(
-            stage, experiment=experiment, params=params, inputs=inputs, metrics_path=tmp / "metrics.json"
-        ) as tracker,
     ):
         body(cfg, StageContext(stage=stage, out_dir=tmp, tracker=tracker, final_dir=out_dir))
         tracker.set_tags({"mlflow_run_id_file": "mlflow_run.json"})
         if tracker.run_id:
             (tmp / "mlflow_run.json").write_text(f'{{"run_id": "{tracker.run_id}"}}\n', encoding="utf-8")
+        tracker.write_metrics(tmp / "metrics.json")
     return out_dir
 
 

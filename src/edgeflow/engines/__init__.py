@@ -60,17 +60,25 @@ RUNTIMES.add("onnxruntime", _ort_runner)
 RUNTIMES.add("tensorrt", _trt_runner)
 
 
-def load_engine_policy(folder: str | os.PathLike[str], threads: int | None = None) -> EnginePolicy:
-    """Open an engine folder as a ChunkPolicy.
+def load_engine_policy(
+    folder: str | os.PathLike[str], threads: int | None = None, allow_unverified: bool = False
+) -> EnginePolicy:
+    """Open an engine folder as a ChunkPolicy, after checking its files against its manifest.
 
     Args:
         folder: an engine folder (holds ``engine.json`` and the model file).
         threads: intra-op threads for ONNX Runtime (None: ``EDGEFLOW_ORT_THREADS`` or ORT's default).
+        allow_unverified: open it even if a file differs from its manifest (logged and recorded).
     """
+    from edgeflow.core.integrity import verify_artifact
+
     folder = Path(folder)
     manifest = read_engine_manifest(folder)
+    record = verify_artifact(folder, what="engine", allow_unverified=allow_unverified)
     runner = RUNTIMES.get(manifest["backend"])(folder, manifest, threads)
-    return EnginePolicy(manifest, runner)
+    policy = EnginePolicy(manifest, runner)
+    policy.integrity = record
+    return policy
 
 
 __all__ = ["ENGINE_MANIFEST", "RUNTIMES", "EnginePolicy", "load_engine_policy", "read_engine_manifest"]

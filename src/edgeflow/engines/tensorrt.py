@@ -12,8 +12,9 @@ parsed from the engine inspector's JSON. The calls into TensorRT are kept in a f
   parsed with ``BuilderFlag.INT8`` + ``FP16``: precision comes from the Q/DQ placement (TensorRT's
   modern path, and how the transformer layers can get INT8).
 - Timing and calibration caches live in ``build_engine.tensorrt.cache_dir`` under a key of TensorRT
-  version, precision, GPU architecture (SM) and ONNX hash, so a changed model or JetPack never reuses
-  a stale cache.
+  version, precision, GPU architecture (SM), ONNX hash and (implicit INT8) calibration-set hash, so a
+  changed model, JetPack or calibration never reuses a stale cache; both are written atomically (a
+  kill mid-write leaves the previous cache, never a torn one).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from edgeflow.core.artifacts import sha256_file
+from edgeflow.core.artifacts import sha256_file, sha256_tree, write_bytes_atomic
 from edgeflow.core.errors import DataError
 from edgeflow.core.optional import require
 
@@ -37,10 +38,18 @@ PLAN_FILE = "model.engine"
 INSPECTOR_FILE = "inspector.json"
 
 
-def cache_key(trt_version: str, precision: str, gpu_arch: str, onnx_sha256: str, int8_mode: str = "") -> str:
-    """Key of the timing / calibration cache: changes when TensorRT, precision, GPU or model change."""
+def cache_key(
+    trt_version: str,
+    precision: str,
+    gpu_arch: str,
+    onnx_sha256: str,
+    int8_mode: str = "",
+    calib_sha256: str = "",
+) -> str:
+    """Key of the timing / calibration cache: changes when TensorRT, precision, GPU, model or (implicit
+    INT8) the calibration set change, so re-calibrating never silently reuses the old scales."""
     h = hashlib.sha256(
-        f"{trt_version}|{precision}|{int8_mode}|{gpu_arch}|{onnx_sha256}".encode()
+        f"{trt_version}|{precision}|{int8_mode}|{gpu_arch}|{onnx_sha256}|{calib_sha256}".encode()
     ).hexdigest()[:16]
     return f"trt{trt_version}-{precision}{('-' + int8_mode) if int8_mode else ''}-{gpu_arch}-{h}"
 
@@ -113,8 +122,7 @@ def make_entropy_calibrator(arrays: Mapping[str, np.ndarray], names: list[str], 
             return cache_file.read_bytes() if cache_file.is_file() else None
 
         def write_calibration_cache(self, cache: bytes) -> None:
-            cache_file.parent.mkdir(parents=True, exist_ok=True)
-            cache_file.write_bytes(bytes(cache))
+            write_bytes_atomic(cache_file, bytes(cache))
 
     return _Calibrator()
 
@@ -152,7 +160,8 @@ def build_trt_engine(
             activation_type="QInt8",
             symmetric_activations=True,
         )
-    key = cache_key(trt.__version__, precision, arch, sha256_file(src), int8_mode)
+    calib_sha = sha256_tree(calib_dir) if int8_mode == "implicit" and calib_dir else ""
+    key = cache_key(trt.__version__, precision, arch, sha256_file(src), int8_mode, calib_sha)
     cache_dir = Path(os.path.expanduser(cfg.tensorrt.cache_dir)) / key
     cache_dir.mkdir(parents=True, exist_ok=True)
     tlogger = trt.Logger(trt.Logger.WARNING)
@@ -180,7 +189,7 @@ def build_trt_engine(
     if plan is None:
         raise DataError(f"TensorRT failed to build the {precision} engine (see its log above)")
     (out / PLAN_FILE).write_bytes(bytes(plan))
-    timing_file.write_bytes(bytes(config.get_timing_cache().serialize()))
+    write_bytes_atomic(timing_file, bytes(config.get_timing_cache().serialize()))
     runtime = trt.Runtime(tlogger)
     engine = runtime.deserialize_cuda_engine(bytes(plan))
     inspector = engine.create_engine_inspector()

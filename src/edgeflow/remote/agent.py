@@ -14,7 +14,8 @@ already holds, and partial ones' sizes), ``put`` (receive blobs, resuming partia
 sha256-checked before it is renamed into the store), ``run`` (materialise a run folder from the store
 and start the stage under a detached supervisor, or re-attach to it after a dropped connection, and
 follow its log), ``ls`` / ``get`` (list and send a finished run's outputs, resuming at an offset),
-``install`` (create the device venv and pip-install wheels from the store).
+``install`` (create the device venv and pip-install wheels from the store), ``gc`` (free the store
+of blobs no kept run uses, and optionally of old runs).
 
 Runs on Python 3.10 with nothing but the standard library; it never imports edgeflow, torch or mlflow.
 """
@@ -338,7 +339,11 @@ def run(req):
     run_dir = os.path.join(runs, req["run"])
     if not os.path.isdir(run_dir):
         _materialise(store, req["tree"], run_dir)
-        _write_json(os.path.join(run_dir, "spec.json"), {"argv": req["argv"], "env": req.get("env", {})})
+        _write_json(
+            os.path.join(run_dir, "spec.json"),
+            {"argv": req["argv"], "env": req.get("env", {}), "timeout_s": req.get("timeout_s")},
+        )
+        _write_json(os.path.join(run_dir, "tree.json"), req["tree"])  # what `gc` keeps for this run
         _prune_runs(runs, req["stage_prefix"], req.get("keep_runs", 3), req["run"])
     while True:
         state = _supervisor_state(run_dir)
@@ -415,24 +420,47 @@ def _supervise(run_dir):
     env.update(spec.get("env", {}))
     env["PYTHONPATH"] = os.path.join(run_dir, "src")
     rc = 127
+    timed_out = False
+    timeout = spec.get("timeout_s")
     with open(os.path.join(run_dir, "stage.log"), "ab", buffering=0) as log:
         try:
-            rc = subprocess.call(
+            proc = subprocess.Popen(
                 spec["argv"],
                 cwd=run_dir,
                 env=env,
                 stdin=subprocess.DEVNULL,
                 stdout=log,
                 stderr=subprocess.STDOUT,
+                start_new_session=True,  # its own process group: a timeout stops all of it
             )
         except OSError as exc:
             log.write(f"edgeflow device agent: cannot start {spec['argv'][0]}: {exc}\n".encode())
-        if rc < 0:
+        else:
+            try:
+                rc = proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                timed_out = True
+                log.write(
+                    f"edgeflow device agent: the stage ran past device.stage_timeout_s={timeout:g} s; "
+                    "stopping it\n".encode()
+                )
+                for sig, grace in ((signal.SIGTERM, 10), (signal.SIGKILL, 30)):
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(proc.pid, sig)
+                    try:
+                        rc = proc.wait(timeout=grace)
+                        break
+                    except subprocess.TimeoutExpired:
+                        continue
+        if rc < 0 and not timed_out:
             with contextlib.suppress(ValueError):
                 log.write(
                     f"edgeflow device agent: the stage was killed by {signal.Signals(-rc).name}\n".encode()
                 )
-    _write_json(os.path.join(run_dir, "exit.json"), {"returncode": rc, "finished_unix_s": time.time()})
+    _write_json(
+        os.path.join(run_dir, "exit.json"),
+        {"returncode": rc, "finished_unix_s": time.time(), "timed_out": timed_out},
+    )
 
 
 def _follow(run_dir, offset):
@@ -565,7 +593,85 @@ def install(req):
     return {"venv": venv, "python": py}
 
 
-COMMANDS = {"probe": probe, "have": have, "put": put, "run": run, "ls": ls, "get": get, "install": install}
+# ------------------------------------------------------------------------------------------------ gc
+
+# A partial blob untouched this long is an abandoned transfer.
+_PART_MAX_AGE_S = 3600.0
+
+
+def gc(req):
+    """Free the device store: blobs no kept run (``runs/*/tree.json``) nor the venv's wheels refer to,
+    abandoned partial blobs, and with ``keep_runs`` the finished runs beyond the newest N per stage."""
+    workdir = _path(req["workdir"])
+    store = _store(workdir)
+    runs = os.path.join(workdir, "runs")
+    dry = bool(req.get("dry_run"))
+    removed_runs = []
+    keep = req.get("keep_runs")
+    if keep is not None and os.path.isdir(runs):
+        by_stage = {}
+        for name in os.listdir(runs):
+            d = os.path.join(runs, name)
+            if ".tmp-" in name or not os.path.exists(os.path.join(d, "exit.json")):
+                continue  # running, or being materialised: never touched
+            by_stage.setdefault(name.rsplit("-", 2)[0], []).append(name)
+        for names in by_stage.values():
+            names.sort(key=lambda n: os.path.getmtime(os.path.join(runs, n)))
+            for name in names[: max(0, len(names) - int(keep))]:
+                removed_runs.append(name)
+                if not dry:
+                    shutil.rmtree(os.path.join(runs, name), ignore_errors=True)
+    referenced = set()
+    if os.path.isdir(runs):
+        for name in os.listdir(runs):
+            if name in removed_runs and not dry:
+                continue
+            # An older run without tree.json keeps what it hard-links (the nlink check below).
+            tree = os.path.join(runs, name, "tree.json")
+            if os.path.isfile(tree):
+                with contextlib.suppress(OSError, ValueError), open(tree, encoding="utf-8") as f:
+                    referenced.update(v for v in json.load(f).values() if isinstance(v, str))
+    removed, freed, kept = 0, 0, 0
+    now = time.time()
+    for name in sorted(os.listdir(store)):
+        p = os.path.join(store, name)
+        try:
+            st = os.stat(p)
+        except OSError:
+            continue
+        if name.startswith(".part-"):
+            stale = now - st.st_mtime > _PART_MAX_AGE_S
+        else:
+            # A blob hard-linked into a run or the wheels folder (nlink > 1) is in use.
+            stale = name not in referenced and st.st_nlink <= 1
+        if stale:
+            removed += 1
+            freed += st.st_size
+            if not dry:
+                with contextlib.suppress(OSError):
+                    os.unlink(p)
+        else:
+            kept += 1
+    return {
+        "removed_blobs": removed,
+        "freed_bytes": freed,
+        "kept_blobs": kept,
+        "removed_runs": removed_runs,
+        "dry_run": dry,
+        "free_bytes": shutil.disk_usage(store).free,
+    }
+
+
+COMMANDS = {
+    "probe": probe,
+    "have": have,
+    "put": put,
+    "run": run,
+    "ls": ls,
+    "get": get,
+    "install": install,
+    "gc": gc,
+}
 
 
 def main(argv):

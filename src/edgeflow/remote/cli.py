@@ -5,6 +5,8 @@
     edgeflow device setup [--wheelhouse DIR | --online]
                                                    build edgeflow's wheel, copy it, make the device venv
                                                    with only the `device` extra (no torch, no lerobot)
+    edgeflow device gc [--keep-runs N] [--dry-run] free the device's content store: inputs no kept run
+                                                   uses, abandoned partial transfers, old runs
 
 Both read the ``device`` section of params.yaml (``--params``); ``--host`` and ``--ssh-config``
 override it, e.g. ``edgeflow device check --host jetson`` before switching the pipeline to
@@ -24,6 +26,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     for name, helptext in (
         ("check", "report what the device has"),
         ("setup", "install the device runtime (venv with edgeflow[device]) on the device"),
+        ("gc", "free the device's content store (blobs no kept run uses; old runs with --keep-runs)"),
     ):
         c = dsub.add_parser(name, help=helptext)
         c.add_argument("--params", default="params.yaml", help="params file with the device section")
@@ -32,6 +35,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         if name == "check":
             c.add_argument("--json", action="store_true", help="print the full report as JSON")
             c.set_defaults(func=_check)
+        elif name == "gc":
+            c.add_argument(
+                "--keep-runs", type=int, help="also delete finished runs beyond the newest N per stage"
+            )
+            c.add_argument("--dry-run", action="store_true", help="say what would go, delete nothing")
+            c.set_defaults(func=_gc)
         else:
             c.add_argument(
                 "--wheelhouse", help="folder of device wheels to install offline (make device-env)"
@@ -109,4 +118,12 @@ def _setup(args: argparse.Namespace) -> int:
             indent=2,
         )
     )
+    return 0
+
+
+def _gc(args: argparse.Namespace) -> int:
+    from edgeflow.remote.provision import gc_device
+
+    result = gc_device(_device(args), keep_runs=args.keep_runs, dry_run=args.dry_run)
+    print(json.dumps(result, indent=2, sort_keys=True))
     return 0

@@ -9,23 +9,59 @@ import re
 from dataclasses import dataclass, field
 from typing import Literal
 
-from edgeflow.core.config import require_positive, validate_choice
+from edgeflow.core.config import require_finite, require_positive, validate_choice
 
 DeviceKind = Literal["local", "ssh"]
 
 # An SSH destination as ~/.ssh/config names it: an alias, or user@host. No leading '-' (it would be
 # read as an ssh option) and nothing a shell or ssh_config token expansion would interpret.
 _HOST_RE = re.compile(r"^[A-Za-z0-9_.][A-Za-z0-9_.@:\[\]+-]*$")
-# `ssh -o` options that would weaken host-key checking: refused, whatever the value given.
-_UNSAFE_VALUES = {
-    "stricthostkeychecking": {"no", "off", "false"},
-    "userknownhostsfile": {"/dev/null", "none"},
-    "globalknownhostsfile": {"/dev/null", "none"},
-    "passwordauthentication": {"yes"},
-    "kbdinteractiveauthentication": {"yes"},
-    "batchmode": {"no"},
+# The `ssh -o` options edgeflow lets params.yaml set (an allow-list: anything else, e.g.
+# UserKnownHostsFile, KnownHostsCommand, ProxyCommand, is refused by name). Identity, user, port and
+# proxies belong in ~/.ssh/config, which is the user's own and is not checked.
+SSH_OPTIONS_ALLOWED = (
+    "AddressFamily",
+    "Compression",
+    "ConnectionAttempts",
+    "ConnectTimeout",
+    "ControlPersist",
+    "IPQoS",
+    "IdentitiesOnly",
+    "IdentityFile",
+    "LogLevel",
+    "Port",
+    "RekeyLimit",
+    "ServerAliveCountMax",
+    "ServerAliveInterval",
+    "TCPKeepAlive",
+    "User",
+)
+# What a `-F` file given as device.ssh_config may hold besides those: host selection, known_hosts
+# files (never /dev/null), and settings that keep host keys checked and auth by key.
+SSH_CONFIG_FILE_ALLOWED = (
+    *SSH_OPTIONS_ALLOWED,
+    "CheckHostIP",
+    "ControlMaster",
+    "GlobalKnownHostsFile",
+    "HashKnownHosts",
+    "Host",
+    "HostName",
+    "Match",
+    "ProxyJump",
+    "UserKnownHostsFile",
+)
+# Settings allowed in a -F file with these values only (the safe ones).
+_SAFE_VALUES = {
+    "stricthostkeychecking": {"yes", "accept-new", "ask"},
+    "batchmode": {"yes"},
+    "passwordauthentication": {"no"},
+    "kbdinteractiveauthentication": {"no"},
+    "pubkeyauthentication": {"yes"},
+    "preferredauthentications": {"publickey"},
 }
 _SAFE_KEY_RE = re.compile(r"^[A-Za-z][A-Za-z0-9]*$")
+# `Match` criteria that only select; `exec` runs a command and is refused.
+_MATCH_CRITERIA = {"all", "canonical", "final", "host", "originalhost", "user", "localuser", "localnetwork"}
 
 
 @dataclass(frozen=True)
@@ -62,6 +98,9 @@ class DeviceConfig:
     backoff_max_s: float = 30.0
     # Finished remote runs kept per stage on the device (for debugging); older ones are deleted.
     keep_runs: int = 3
+    # Longest a stage may run on the device, in seconds; past it the device stops the stage and the
+    # host fails with a one-line error (a hung engine build or eval never blocks `dvc repro` forever).
+    stage_timeout_s: float = 14400.0
 
     def __post_init__(self) -> None:
         validate_choice("kind", self.kind, ("local", "ssh"))
@@ -72,9 +111,13 @@ class DeviceConfig:
             backoff_s=self.backoff_s,
             backoff_max_s=self.backoff_max_s,
             keep_runs=self.keep_runs,
+            stage_timeout_s=self.stage_timeout_s,
         )
-        if self.retries < 0:
-            raise ValueError(f"retries must be >= 0, got {self.retries}")
+        require_finite(
+            backoff_s=self.backoff_s, backoff_max_s=self.backoff_max_s, stage_timeout_s=self.stage_timeout_s
+        )
+        if self.retries < 0 or self.retries > 100:
+            raise ValueError(f"retries must be in 0..100, got {self.retries}")
         if self.kind == "ssh":
             if not self.host:
                 raise ValueError(
@@ -116,15 +159,81 @@ class DeviceConfig:
 
 
 def check_ssh_option(opt: str) -> None:
-    """Raise ValueError unless ``opt`` is a ``Key=Value`` ssh option that keeps host keys checked."""
+    """Raise ValueError unless ``opt`` is a ``Key=Value`` ssh option on edgeflow's allow-list."""
     if "=" not in opt:
         raise ValueError(f"ssh_options: {opt!r} must be Key=Value (e.g. ServerAliveCountMax=5)")
     key, value = (s.strip() for s in opt.split("=", 1))
     if not _SAFE_KEY_RE.match(key) or any(c in value for c in "\0\n\r"):
         raise ValueError(f"ssh_options: {opt!r} is not a valid ssh option")
-    bad = _UNSAFE_VALUES.get(key.lower(), set())
-    if value.lower() in bad:
+    allowed = {k.lower(): k for k in SSH_OPTIONS_ALLOWED}
+    if key.lower() not in allowed:
         raise ValueError(
-            f"ssh_options: {opt!r} would weaken host-key checking or key authentication; "
-            "add the device's key to known_hosts instead (ssh-keyscan, then check the fingerprint)"
+            f"ssh_options: {key} is refused (edgeflow allows only {', '.join(SSH_OPTIONS_ALLOWED)}); "
+            "put other settings in your own ~/.ssh/config"
         )
+
+
+def _config_words(line: str) -> list[str]:
+    """ssh_config's tokenizing, enough to check it: ``Key value…`` or ``Key=value``, quotes kept whole."""
+    import shlex
+
+    line = line.strip()
+    m = re.match(r"^([A-Za-z][A-Za-z0-9]*)\s*(?:=\s*|\s+)(.*)$", line)
+    if not m:
+        return [line]
+    try:
+        rest = shlex.split(m.group(2), comments=True)
+    except ValueError:
+        rest = [m.group(2)]
+    return [m.group(1), *rest]
+
+
+def _null_file(value: str) -> bool:
+    import os
+
+    v = value.strip().strip('"')
+    return v.lower() == "none" or os.path.realpath(os.path.expanduser(v)) == os.devnull
+
+
+def check_ssh_config_file(path: str) -> None:
+    """Raise ValueError naming the first setting of the ``-F`` file ``path`` edgeflow does not allow
+    (commands it would run, known_hosts switched off, host-key checking or key auth weakened)."""
+    import os
+
+    p = os.path.expanduser(path)
+    try:
+        with open(p, encoding="utf-8") as f:
+            lines = f.read().splitlines()
+    except OSError as exc:
+        raise ValueError(
+            f"ssh_config: cannot read {path} ({exc.strerror}); fix the path or leave it empty"
+        ) from None
+    allowed = {k.lower() for k in SSH_CONFIG_FILE_ALLOWED} | set(_SAFE_VALUES)
+    for n, raw in enumerate(lines, 1):
+        if not raw.strip() or raw.strip().startswith("#"):
+            continue
+        words = _config_words(raw)
+        key = words[0].lower()
+        where = f"ssh_config: {path} line {n}"
+        if key not in allowed:
+            raise ValueError(
+                f"{where}: {words[0]} is refused (it could run commands or weaken host-key checking); "
+                "put it in your own ~/.ssh/config and leave device.ssh_config empty"
+            )
+        values = [w.lower() for w in words[1:]]
+        if key in _SAFE_VALUES and not (values and values[0] in _SAFE_VALUES[key]):
+            raise ValueError(
+                f"{where}: {words[0]} {' '.join(words[1:])} weakens host-key checking or key "
+                f"authentication; valid: {', '.join(sorted(_SAFE_VALUES[key]))}"
+            )
+        if key in ("userknownhostsfile", "globalknownhostsfile") and any(_null_file(v) for v in words[1:]):
+            raise ValueError(
+                f"{where}: {words[0]} {' '.join(words[1:])} switches host-key checking off; name a real "
+                "known_hosts file (ssh-keyscan the device, then check the fingerprint)"
+            )
+        if key == "match":
+            bad = [w for w in values if not w.startswith("!") and w in ("exec",)]
+            if bad or not values or values[0].lstrip("!") not in _MATCH_CRITERIA:
+                raise ValueError(
+                    f"{where}: Match {' '.join(words[1:])} is refused (Match exec runs a command)"
+                )

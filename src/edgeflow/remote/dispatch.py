@@ -43,10 +43,11 @@ from edgeflow.core.artifacts import (
     verify_manifest,
 )
 from edgeflow.core.config import from_dict, read_params, to_dict
-from edgeflow.core.errors import ConfigError, DataError
+from edgeflow.core.errors import ConfigError, DataError, disk_full_error
 from edgeflow.remote.config import DeviceConfig
 from edgeflow.remote.session import DeviceSession, LogTail, blob_index
 from edgeflow.remote.ssh import RemoteStageError
+from edgeflow.remote.untrusted import check_listing, check_remote_manifest, safe_member
 
 log = logging.getLogger("edgeflow.remote")
 
@@ -217,10 +218,19 @@ def run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: Pa
                     "env": env,
                     "keep_runs": device.keep_runs,
                     "outs": list(spec.outs),
+                    "timeout_s": device.stage_timeout_s,
                 },
                 tail,
             )
             ran = time.time()
+            if status.get("timed_out"):
+                for line in list(tail.lines)[-6:]:
+                    log.error("[device] %s", line)
+                raise RemoteStageError(
+                    f"{spec.address} ran past device.stage_timeout_s={device.stage_timeout_s:g} s on device "
+                    f"'{device.host}' and was stopped; raise device.stage_timeout_s if it is only slow "
+                    f"(remote run folder: {run_dir})"
+                )
             if status.get("returncode") != 0:
                 for line in list(tail.lines)[-12:]:
                     log.error("[device] %s", line)
@@ -291,35 +301,41 @@ def _item_args(argv: list[str]) -> list[str]:
 
 
 def _fetch_verified(
-    session: DeviceSession, run_dir: str, spec: StageSpec, listing: dict[str, Any], staging: dict[Path, Path]
+    session: DeviceSession, run_dir: str, spec: StageSpec, listing: Any, staging: dict[Path, Path]
 ) -> None:
-    """Fetch every out into its staging folder and check it against the remote manifest."""
+    """Fetch every out into its staging folder and check it against the remote manifest.
+
+    The listing and the manifest come from the device, an untrusted peer: names, sizes and the
+    manifest's file list are checked (:mod:`edgeflow.remote.untrusted`) before anything is written,
+    every destination resolves inside its staging folder, and the frames must be exactly the files
+    asked for (:func:`edgeflow.remote.session.receive_files`).
+    """
+    host = session.device.host
+    checked = check_listing(listing, spec.outs, host)
+    need = sum(sum(e["files"].values()) for e in checked.values())
+    first = next(iter(staging.values()))
+    first.parent.mkdir(parents=True, exist_ok=True)
+    if need + (16 << 20) > shutil.disk_usage(first.parent).free:
+        raise disk_full_error(first, need_bytes=need + (16 << 20))
     for out_rel in spec.outs:
-        entry = listing.get(out_rel, {})
-        if not entry.get("exists"):
-            raise RemoteStageError(
-                f"{spec.address} ran on device '{session.device.host}' but wrote no {out_rel}"
-            )
-        if "manifest_sha256" not in entry:
-            raise DataError(
-                f"{out_rel} on the device has no {MANIFEST}: is {spec.address} written with the stage frame?"
-            )
-    for out_rel in spec.outs:
-        entry = listing[out_rel]
+        entry = checked[out_rel]
         dest = staging[Path(out_rel)]
-        files = {f"{out_rel}/{rel}": (size, dest / rel) for rel, size in entry["files"].items()}
+        files = {
+            f"{out_rel}/{rel}": (size, safe_member(dest, rel, host)) for rel, size in entry["files"].items()
+        }
+        manifest_key = f"{out_rel}/{MANIFEST}"
         for attempt in range(2):
-            session.pull(run_dir, files)
+            # The manifest first: it must be the one listed before its file list is believed.
+            session.pull(run_dir, {manifest_key: files[manifest_key]})
             if sha256_file(dest / MANIFEST) != entry["manifest_sha256"]:
                 bad = [MANIFEST]
             else:
-                manifest = read_json(dest / MANIFEST)
-                extra = sorted(set(entry["files"]) - set(manifest["files"]) - {MANIFEST})
-                if extra:
-                    raise DataError(
-                        f"{out_rel} on the device holds files its manifest does not list ({extra[0]} …); "
-                        "nothing was written to artifacts/"
-                    )
+                try:
+                    manifest = read_json(dest / MANIFEST)
+                except (ValueError, UnicodeDecodeError):
+                    manifest = None
+                check_remote_manifest(manifest, entry["files"], out_rel, host)
+                session.pull(run_dir, files)
                 bad = verify_manifest(dest)
             if not bad:
                 break
@@ -334,7 +350,7 @@ def _fetch_verified(
                     (dest / rel).unlink(missing_ok=True)
                 continue
             raise DataError(
-                f"{out_rel}/{bad[0]} from device '{session.device.host}' does not match the sha256 in its "
+                f"{out_rel}/{bad[0]} from device '{host}' does not match the sha256 in its "
                 f"remote manifest ({len(bad)} file(s)); the device copy is corrupt — nothing was written to "
                 "artifacts/; rerun the stage"
             )

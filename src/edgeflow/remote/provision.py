@@ -186,3 +186,25 @@ def setup_device(
         ", ".join(after.get("onnxruntime_providers") or []),
     )
     return after
+
+
+def gc_device(device: DeviceConfig, keep_runs: int | None = None, dry_run: bool = False) -> dict[str, Any]:
+    """``edgeflow device gc``: free the device's content store (see the agent's ``gc``)."""
+    if keep_runs is not None and keep_runs < 0:
+        from edgeflow.core.errors import ConfigError
+
+        raise ConfigError(f"--keep-runs must be >= 0, got {keep_runs}")
+    session = DeviceSession(device, python=device.python)
+    req = {"workdir": device.workdir, "keep_runs": keep_runs, "dry_run": dry_run}
+    result = session.client.retrying("cleaning the device store", lambda _: session.call("gc", req))
+    log.info(
+        "device %s: %s %d blob(s), %.1f MB%s; %d kept; %.1f MB free",
+        device.host,
+        "would remove" if dry_run else "removed",
+        result.get("removed_blobs", 0),
+        result.get("freed_bytes", 0) / 1e6,
+        f" and {len(result.get('removed_runs') or [])} old run(s)" if keep_runs is not None else "",
+        result.get("kept_blobs", 0),
+        result.get("free_bytes", 0) / 1e6,
+    )
+    return result

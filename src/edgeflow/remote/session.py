@@ -6,6 +6,7 @@ retry after a dropped connection continues where the last attempt stopped.
 from __future__ import annotations
 
 import contextlib
+import errno
 import hashlib
 import io
 import json
@@ -18,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from edgeflow.core.artifacts import sha256_file
+from edgeflow.core.errors import disk_full_error
 from edgeflow.remote.config import DeviceConfig
 from edgeflow.remote.ssh import DeviceError, SshClient, TransientSshError, classify_ssh_failure
 
@@ -34,6 +36,36 @@ class AgentError(DeviceError):
     def __init__(self, kind: str, message: str) -> None:
         super().__init__(message)
         self.kind = kind
+
+
+class ProtocolError(DeviceError):
+    """The device's reply breaks the agent protocol: malformed, or not what the host asked for.
+
+    The device is an untrusted peer (like the sender of a tar file): anything it says is checked
+    before the host acts on it, and a reply that fails a check ends the step with this one line.
+    """
+
+
+def decode_reply(body: bytes, what: str, host: str) -> dict[str, Any]:
+    """A JSON object from the device agent, or a one-line ProtocolError naming ``what`` it was."""
+    try:
+        obj = json.loads(body)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ProtocolError(
+            f"device '{host}' sent a malformed {what} ({type(exc).__name__}: {str(exc)[:80]}); "
+            "nothing was written — rerun `edgeflow device setup` so the device runs this edgeflow"
+        ) from None
+    if not isinstance(obj, dict):
+        raise ProtocolError(
+            f"device '{host}' sent a {what} that is not a JSON object ({type(obj).__name__}); "
+            "nothing was written — rerun `edgeflow device setup` so the device runs this edgeflow"
+        )
+    return obj
+
+
+def _agent_error(err: dict[str, Any]) -> AgentError:
+    kind, message = err.get("kind", "error"), err.get("message", "device agent error")
+    return AgentError(str(kind)[:40], str(message).replace("\n", " ")[:500])
 
 
 class AgentStream:
@@ -74,6 +106,10 @@ class AgentStream:
             self.fail()
         return data
 
+    def read1(self, n: int) -> bytes:
+        """Up to ``n`` bytes (b"" at the end of the stream)."""
+        return self.proc.stdout.read(n)
+
     def fail(self) -> None:
         """The stream broke: find out why (ssh's exit status and stderr) and raise accordingly."""
         self.close_input()
@@ -98,22 +134,29 @@ class AgentStream:
 
     def result(self, on_line: Callable[[bytes], None] | None = None) -> dict[str, Any]:
         """Read lines until ``R`` (returned) or ``X`` (raised); ``L`` lines go to ``on_line``."""
+        host = self.client.device.host
         while True:
             line = self.readline()
             tag, body = line[:1], line[1:]
             if tag == b"R":
                 self.close_input()
                 self.proc.wait()
-                return json.loads(body)
+                return decode_reply(body, "result", host)
             if tag == b"X":
-                err = json.loads(body)
+                err = decode_reply(body, "error report", host)
                 self.close_input()
                 self.proc.wait()
-                raise AgentError(err.get("kind", "error"), err.get("message", "device agent error"))
-            if tag == b"L" and on_line is not None:
-                on_line(body)
-            elif tag not in (b"L",):
-                self.fail()
+                raise _agent_error(err)
+            if tag == b"L":
+                if on_line is not None:
+                    on_line(body)
+            else:
+                self.close_input()
+                self.proc.kill()
+                raise ProtocolError(
+                    f"device '{host}' sent an unknown reply line (tag {tag!r}); nothing was written — "
+                    "rerun `edgeflow device setup` so the device runs this edgeflow"
+                )
 
 
 class DeviceSession:
@@ -144,6 +187,7 @@ class DeviceSession:
 
         def attempt(_: int) -> None:
             state = self.call("have", {"workdir": self.workdir, "shas": sorted(blobs)})
+            check_have_reply(state, self.device.host)
             complete = set(state["complete"])
             missing = {sha: p for sha, p in blobs.items() if sha not in complete}
             if not missing:
@@ -200,6 +244,11 @@ class DeviceSession:
         def on_line(body: bytes) -> None:
             nonlocal offset
             head, _, text = body.rstrip(b"\n").partition(b"\t")
+            if not head.isdigit():
+                raise ProtocolError(
+                    f"device '{self.device.host}' sent a malformed log line ({body[:40]!r}); "
+                    "rerun `edgeflow device setup` so the device runs this edgeflow"
+                )
             offset = int(head)
             on_log(text.decode(errors="replace"))
 
@@ -218,55 +267,111 @@ class DeviceSession:
 
     # ------------------------------------------------------------------------------ fetch outputs
 
-    def list_outputs(self, run_dir: str, outs: list[str]) -> dict[str, Any]:
+    def list_outputs(self, run_dir: str, outs: list[str]) -> Any:
         return self.client.retrying(
             "listing outputs", lambda _: self.call("ls", {"run_dir": run_dir, "outs": outs})
-        )["outs"]
+        ).get("outs")
 
     def pull(self, run_dir: str, files: Mapping[str, tuple[int, Path]]) -> None:
-        """Fetch run-relative files (→ (size, local path)), appending to partial local copies."""
+        """Fetch run-relative files (→ (size, local path)), appending to partial local copies.
+
+        ``files`` is the host's list: names, sizes and local paths it chose and checked. The device's
+        frames must match it exactly (:func:`receive_files`).
+        """
 
         def attempt(_: int) -> None:
-            want = []
-            for rel, (size, dest) in sorted(files.items()):
-                have = dest.stat().st_size if dest.exists() else 0
-                if have > size:
-                    dest.unlink()
-                    have = 0
-                if have < size or not dest.exists():
-                    want.append([rel, have])
+            want = wanted(files)
             if not want:
                 return
             s = AgentStream(self.client, self.python, "get")
             s.send(json.dumps({"run_dir": run_dir, "files": want}).encode() + b"\n")
             s.close_input()
-            for _rel in want:
-                line = s.readline()
-                if line[:1] == b"X":
-                    err = json.loads(line[1:])
-                    raise AgentError(err.get("kind", "error"), err.get("message", ""))
-                if line[:1] != b"F":
-                    s.fail()
-                head = json.loads(line[1:])
-                dest = files[head["path"]][1]
-                dest.parent.mkdir(parents=True, exist_ok=True)
-                with open(dest, "r+b" if dest.exists() else "wb") as f:
-                    f.truncate(head["offset"])
-                    f.seek(head["offset"])
-                    left = head["size"] - head["offset"]
-                    while left > 0:
-                        block = s.proc.stdout.read(min(_CHUNK, left))
-                        if not block:
-                            f.flush()
-                            s.fail()
-                        f.write(block)
-                        left -= len(block)
-                        self.bytes_fetched += len(block)
-                    f.flush()
-                    os.fsync(f.fileno())
+            self.bytes_fetched += receive_files(s, want, files, self.device.host)
             s.result()
 
         self.client.retrying("fetching outputs", attempt)
+
+
+def check_have_reply(state: dict[str, Any], host: str) -> None:
+    """The ``have`` answer's shape: complete sha list, partial sha → bytes, free bytes."""
+    ok = (
+        isinstance(state.get("complete"), list)
+        and all(isinstance(x, str) for x in state["complete"])
+        and isinstance(state.get("partial"), dict)
+        and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in state["partial"].values())
+        and isinstance(state.get("free_bytes"), int)
+    )
+    if not ok:
+        raise ProtocolError(
+            f"device '{host}' answered the store query with a malformed reply; "
+            "rerun `edgeflow device setup` so the device runs this edgeflow"
+        )
+
+
+def wanted(files: Mapping[str, tuple[int, Path]]) -> list[list[Any]]:
+    """``[[name, offset], …]`` of the files still (partly) missing locally, in name order."""
+    want = []
+    for rel, (size, dest) in sorted(files.items()):
+        have = dest.stat().st_size if dest.exists() else 0
+        if have > size:
+            dest.unlink()
+            have = 0
+        if have < size or not dest.exists():
+            want.append([rel, have])
+    return want
+
+
+def receive_files(
+    stream: Any, want: list[list[Any]], files: Mapping[str, tuple[int, Path]], host: str
+) -> int:
+    """Read one ``F`` frame per wanted file from ``stream`` and append its bytes; returns bytes read.
+
+    Every frame must be the next file asked for, at the offset asked, with the size the host expects:
+    the device never chooses a path, an offset or a length (a ProtocolError otherwise). A stream that
+    ends early goes to ``stream.fail()`` (a dropped connection: retried and resumed). A full host disk
+    is a one-line error naming the file.
+    """
+    got = 0
+    for rel, have in want:
+        size, dest = files[rel]
+        line = stream.readline()
+        if line[:1] == b"X":
+            raise _agent_error(decode_reply(line[1:], "error report", host))
+        if line[:1] != b"F":
+            raise ProtocolError(
+                f"device '{host}' sent {line[:20]!r} where the frame of {rel} was due; nothing was "
+                "written to artifacts/ — rerun `edgeflow device setup` so the device runs this edgeflow"
+            )
+        head = decode_reply(line[1:], "file frame header", host)
+        if head.get("path") != rel or head.get("offset") != have or head.get("size") != size:
+            raise ProtocolError(
+                f"device '{host}' sent {str(head.get('path'))[:80]!r} (offset {head.get('offset')!r}, "
+                f"size {head.get('size')!r}) where {rel} from byte {have} of {size} was asked for; "
+                "nothing was written to artifacts/"
+            )
+        try:
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            with open(dest, "r+b" if dest.exists() else "wb") as f:
+                f.truncate(have)
+                f.seek(have)
+                left = size - have
+                while left > 0:
+                    block = stream.read1(min(_CHUNK, left))
+                    if not block:
+                        f.flush()
+                        stream.fail()
+                    f.write(block)
+                    left -= len(block)
+                    got += len(block)
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as exc:
+            if exc.errno == errno.ENOSPC:
+                with contextlib.suppress(OSError):
+                    dest.unlink()
+                raise disk_full_error(dest, exc, need_bytes=size - have) from None
+            raise
+    return got
 
 
 def blob_index(tree: Mapping[str, Path | bytes]) -> tuple[dict[str, str], dict[str, Path | bytes]]:

@@ -9,10 +9,12 @@ Everything else (user, port, key, ProxyJump) comes from the user's ssh config fo
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import shlex
 import shutil
+import stat
 import subprocess
 import tempfile
 import time
@@ -112,8 +114,16 @@ class SshClient:
         self.ssh = shutil.which("ssh")
         if not self.ssh:
             raise DeviceError("the OpenSSH client (`ssh`) is not installed: apt-get install openssh-client")
+        if device.ssh_config:
+            from edgeflow.remote.config import check_ssh_config_file
+
+            try:
+                check_ssh_config_file(device.ssh_config)
+            except ValueError as exc:
+                raise DeviceError(f"device.{exc}") from None
         self.retries_used = 0
         self._master_checked = False
+        self._control_path: str | None = None
 
     def base_argv(self) -> list[str]:
         """``ssh`` and its options, up to and including the destination."""
@@ -149,12 +159,15 @@ class SshClient:
 
     @property
     def control_path(self) -> str | None:
-        """The master connection's socket (``device.multiplex``), in a private per-user folder."""
+        """The master connection's socket (``device.multiplex``), in a private per-user folder:
+        ``$XDG_RUNTIME_DIR/edgeflow-ssh`` when the user has one, else ``<tmp>/edgeflow-ssh-<uid>``.
+        A folder there that is not a real folder of this user with mode 0700 is refused (another
+        user could otherwise plant or read the socket)."""
         if not self.device.multiplex:
             return None
-        folder = Path(tempfile.gettempdir()) / f"edgeflow-ssh-{os.getuid()}"
-        folder.mkdir(mode=0o700, exist_ok=True)
-        return str(folder / "%C")
+        if self._control_path is None:
+            self._control_path = str(private_socket_dir() / "%C")
+        return self._control_path
 
     def ensure_master(self) -> None:
         """Start the shared master connection if it is not running (``device.multiplex``).
@@ -194,8 +207,9 @@ class SshClient:
         self._master_checked = True
 
     def command(self, remote_argv: list[str]) -> list[str]:
-        """The full local argv running ``remote_argv`` on the device, each word shell-quoted."""
-        return [*self.base_argv(), " ".join(shlex.quote(str(a)) for a in remote_argv)]
+        """The full local argv running ``remote_argv`` on the device, each word shell-quoted (a
+        leading ``~/`` stays unquoted so the remote shell expands it to the login's home)."""
+        return [*self.base_argv(), " ".join(remote_word(str(a)) for a in remote_argv)]
 
     def agent_argv(self, python: str, command: str) -> list[str]:
         """Remote argv running the device agent (``edgeflow.remote.agent``) with ``python``."""
@@ -251,6 +265,43 @@ class SshClient:
                 )
                 time.sleep(delay)
         raise AssertionError("unreachable")
+
+
+def remote_word(word: str) -> str:
+    """One shell-quoted word for the remote command line; ``~/rest`` becomes ``~/'rest'``."""
+    if word.startswith("~/"):
+        return "~/" + shlex.quote(word[2:]) if word[2:] else "~/"
+    return shlex.quote(word)
+
+
+def private_socket_dir() -> Path:
+    """A folder only this user can reach, for the SSH master's socket; DeviceError when the one at
+    the expected place belongs to someone else or is open to others."""
+    uid = os.getuid()
+    runtime = os.environ.get("XDG_RUNTIME_DIR")
+    base = None
+    if runtime:
+        with contextlib.suppress(OSError):
+            st = os.lstat(runtime)
+            if stat.S_ISDIR(st.st_mode) and st.st_uid == uid and not st.st_mode & 0o077:
+                base = Path(runtime) / "edgeflow-ssh"
+    folder = base or Path(tempfile.gettempdir()) / f"edgeflow-ssh-{uid}"
+    with contextlib.suppress(FileExistsError):
+        folder.mkdir(mode=0o700)
+    st = os.lstat(folder)
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != uid or st.st_mode & 0o077:
+        what = (
+            "is not a folder"
+            if not stat.S_ISDIR(st.st_mode)
+            else f"belongs to uid {st.st_uid}"
+            if st.st_uid != uid
+            else f"has mode {stat.S_IMODE(st.st_mode):o}"
+        )
+        raise DeviceError(
+            f"{folder} (the SSH connection-sharing folder) {what}, not a private folder of uid {uid}: "
+            f"remove it (rm -r {folder}) or set device.multiplex=false"
+        )
+    return folder
 
 
 def finish(proc: subprocess.Popen, host: str, stderr_sink: IO[bytes] | None = None) -> int:

@@ -112,6 +112,11 @@ class StageRun:
         if self._client is not None:
             self._client.set_tags(dict(tags))
 
+    def write_metrics(self, path: str | os.PathLike[str]) -> None:
+        """Write the final metrics as ``metrics.json`` now (the stage frame does, before it publishes
+        its output, so the MLflow run can end only after the output is in place)."""
+        write_json(path, _nest(self.metrics))
+
 
 def _tracking_enabled() -> bool:
     return os.environ.get("EDGEFLOW_TRACKING", "1") not in ("0", "false", "off")

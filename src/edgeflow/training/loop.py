@@ -110,9 +110,25 @@ def save_checkpoint(
     batch_size: int,
     keep: int,
 ) -> Path:
-    """Write LeRobot's checkpoint layout for ``step`` atomically; update ``last.json``; prune old ones."""
+    """Write LeRobot's checkpoint layout for ``step`` atomically; update ``last.json``; prune old ones.
+
+    Pruning keeps the ``keep`` most recently *written* checkpoints: a fresh run (``train.resume=false``)
+    next to higher-step leftovers of an earlier one must not delete its own new checkpoints. A policy
+    with a non-finite weight is never written.
+    """
+    import torch
     from lerobot.common.train_utils import save_training_state
 
+    bad = [
+        n
+        for n, t in parts.policy.state_dict().items()
+        if t.is_floating_point() and not torch.isfinite(t).all()
+    ]
+    if bad:
+        raise DataError(
+            f"the policy has non-finite weights at step {step} ({bad[0]} …); no checkpoint was written — "
+            "lower the learning rate or check the dataset statistics"
+        )
     name = f"{step:09d}"
     final = run_dir / name
     tmp = run_dir / f".tmp-{name}-{os.getpid()}"
@@ -129,9 +145,13 @@ def save_checkpoint(
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
+    os.utime(final)  # its time is when it was published: the pruning order below
     write_json(run_dir / LAST, {"step": step, "dir": name})
-    done = sorted(p for p in run_dir.iterdir() if p.is_dir() and p.name.isdigit())
-    for old in done[:-keep]:
+    done = sorted(
+        (p for p in run_dir.iterdir() if p.is_dir() and p.name.isdigit() and p != final),
+        key=lambda p: p.stat().st_mtime_ns,
+    )
+    for old in done[: max(0, len(done) - (keep - 1))]:
         shutil.rmtree(old, ignore_errors=True)
     return final
 
@@ -142,9 +162,25 @@ def last_checkpoint(run_dir: Path) -> Path | None:
     if not last.is_file():
         return None
     try:
-        ckpt = run_dir / read_json(last)["dir"]
-    except (ValueError, KeyError):
-        return None
+        data = read_json(last)
+    except (ValueError, UnicodeDecodeError):
+        data = None
+    name = data.get("dir") if isinstance(data, dict) else None
+    # Only a checkpoint folder of this run (digits): never a path that leaves it.
+    if not isinstance(name, str) or not name.isdigit():
+        complete = sorted(
+            p for p in run_dir.iterdir() if p.name.isdigit() and (p / "training_state").is_dir()
+        )
+        log.warning(
+            "%s is not a valid checkpoint record (%s); %s",
+            last,
+            type(data).__name__ if not isinstance(data, dict) else "no checkpoint folder named",
+            f"resuming from the newest complete checkpoint, {complete[-1].name}"
+            if complete
+            else "starting fresh",
+        )
+        return complete[-1] if complete else None
+    ckpt = run_dir / name
     return ckpt if (ckpt / "training_state").is_dir() else None
 
 
@@ -291,6 +327,15 @@ def train_policy(
             grad_norm = torch.nn.utils.clip_grad_norm_(
                 policy.parameters(), parts.grad_clip_norm, error_if_nonfinite=False
             )
+            grad_v = float(grad_norm)
+            if not math.isfinite(grad_v):
+                # Clipping a NaN/Inf norm scales every gradient by NaN: stepping would make every weight
+                # NaN, and the next checkpoint (and export) would carry them. Stop before the step.
+                raise DataError(
+                    f"{policy_cfg.name}: gradient norm became {grad_v} at step {step + 1} (loss "
+                    f"{float(loss.item()):.4g}); the weights were not updated and the last checkpoint is "
+                    f"intact; lower policy.{policy_cfg.name}.lr or check the dataset statistics"
+                )
             parts.optimizer.step()
             parts.optimizer.zero_grad()
             if parts.scheduler is not None:
@@ -305,7 +350,7 @@ def train_policy(
                     f"{policy_cfg.name}.lr or check the dataset statistics"
                 )
             window_loss += loss_v
-            window_grad += float(grad_norm)
+            window_grad += grad_v
             window_n += 1
             bar.update(1)
             bar.set_postfix(loss=f"{loss_v:.4f}", refresh=False)

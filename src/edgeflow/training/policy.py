@@ -91,14 +91,19 @@ class TorchChunkPolicy:
         return out[: self.chunk_size]
 
 
-def load_torch_policy(pretrained_dir: str | os.PathLike[str], device: str = "cpu") -> TorchChunkPolicy:
+def load_torch_policy(
+    pretrained_dir: str | os.PathLike[str], device: str = "cpu", allow_unverified: bool = False
+) -> TorchChunkPolicy:
     """Load ``artifacts/train/<policy>/pretrained_model`` (LeRobot layout) as a ChunkPolicy.
 
     Args:
         pretrained_dir: a ``save_pretrained`` folder with ``config.json``, ``model.safetensors`` and
             ``policy_preprocessor.json`` / ``policy_postprocessor.json``.
         device: torch device to run on.
+        allow_unverified: load even if its files differ from the train stage's manifest (logged).
     """
+    from edgeflow.core.integrity import verify_artifact
+
     require("lerobot", "running a PyTorch policy")
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
@@ -109,6 +114,7 @@ def load_torch_policy(pretrained_dir: str | os.PathLike[str], device: str = "cpu
             f"{path}: not a trained policy folder (config.json + model.safetensors); "
             "run 'dvc repro train' first"
         )
+    record = verify_artifact(path, what="checkpoint", allow_unverified=allow_unverified)
     cfg = PreTrainedConfig.from_pretrained(str(path))
     cfg.device = device
     cfg.pretrained_path = str(path)
@@ -117,4 +123,6 @@ def load_torch_policy(pretrained_dir: str | os.PathLike[str], device: str = "cpu
     pre, post = make_pre_post_processors(
         cfg, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": device}}
     )
-    return TorchChunkPolicy(policy, pre, post, device=device)
+    out = TorchChunkPolicy(policy, pre, post, device=device)
+    out.integrity = record
+    return out

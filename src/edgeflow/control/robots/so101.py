@@ -13,12 +13,21 @@ On the robot (the ports and cameras come from the task, ``conf/task/so101_beanba
     edgeflow deploy --engine artifacts/build-engine/int8 --robot so101 -S task=so101_beanbag
 
 Calibrate first: ``connect`` never starts LeRobot's interactive calibration; it refuses an
-uncalibrated arm. A safe stop holds the present position with torque on; torque is released on
-close only when ``disable_torque_on_disconnect`` is set (LeRobot's default: the arms go limp).
+uncalibrated arm. A safe stop holds the present position with torque on. After a normal end torque
+is released on close when ``disable_torque_on_disconnect`` is set (LeRobot's default: the arms go
+limp); after a fault (stale camera, robot error, NaN) the arms keep holding their pose with torque
+on (:meth:`SO101Robot.close_holding`) unless ``release_torque_on_fault=true`` is given.
+
+Cameras are read here, not through LeRobot's ``get_observation``: each frame keeps the capture time
+LeRobot's reader thread stamped it with (on the loop's clock, ``time.perf_counter``), so the loop's
+``control.camera_timeout_s`` check sees a camera that stopped; a camera whose reader thread ended
+(unplugged) is a stale camera, never a traceback.
 """
 
 from __future__ import annotations
 
+import contextlib
+import logging
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -31,6 +40,8 @@ from edgeflow.core.optional import require
 from edgeflow.core.policy import IMAGE_PREFIX, STATE_KEY
 from edgeflow.core.sections import TaskConfig
 
+log = logging.getLogger(__name__)
+
 # LeRobot's SO follower motors, in the order its bus (and so its datasets) lists them.
 SO_MOTORS = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper")
 ARMS = ("left", "right")
@@ -42,7 +53,9 @@ _OPTIONS = (
     "disable_torque_on_disconnect",
     "camera_fps",
     "camera_timeout_s",
+    "release_torque_on_fault",
 )
+_TRUE = ("1", "true", "yes")
 
 
 def joint_keys() -> list[str]:
@@ -135,11 +148,23 @@ class SO101Robot:
         self.state_dim = self.action_dim = 12
         self.cameras = list(task.cameras)
         self.camera_timeout_s = float(options.get("camera_timeout_s", 0.5))
+        self.release_torque_on_fault = str(options.get("release_torque_on_fault", "false")).lower() in _TRUE
         self.config = build_lerobot_config(task, options)
         from lerobot.robots.bi_so_follower import BiSOFollower
 
         self.robot = BiSOFollower(self.config)
         self._connected = False
+        # edgeflow camera name → (arm, the arm's camera key): top-level cameras live on the left arm.
+        self._camera_of = {
+            c: (
+                ("right", "wrist")
+                if c == "right_wrist"
+                else ("left", "wrist")
+                if c == "left_wrist"
+                else ("left", c)
+            )
+            for c in self.cameras
+        }
 
     @classmethod
     def from_options(cls, task: TaskConfig, options: Mapping[str, Any]) -> SO101Robot:
@@ -169,19 +194,48 @@ class SO101Robot:
         # The real scene is reset by the operator; the seed only labels the trial.
         self.connect()
 
+    def _arm(self, side: str) -> Any:
+        return self.robot.left_arm if side == "left" else self.robot.right_arm
+
+    def _read_camera(self, name: str) -> tuple[np.ndarray, float]:
+        """The camera's newest frame and its capture time (LeRobot's reader thread's stamp)."""
+        side, key = self._camera_of[name]
+        cam = self._arm(side).cameras[key]
+        thread = getattr(cam, "thread", None)
+        if hasattr(cam, "latest_timestamp") and hasattr(cam, "frame_lock"):
+            if thread is None or not thread.is_alive():
+                raise CameraStaleError(
+                    f"camera '{name}' stopped delivering (its capture thread is not running: unplugged?)"
+                )
+            with cam.frame_lock:
+                frame, stamp = cam.latest_frame, cam.latest_timestamp
+            if frame is None or stamp is None:
+                raise CameraStaleError(f"camera '{name}' has delivered no frame yet")
+            return frame, float(stamp)
+        try:  # another camera class: LeRobot's own age check, with edgeflow's timeout
+            return cam.read_latest(max_age_ms=int(self.camera_timeout_s * 1000)), now_s()
+        except TimeoutError as exc:
+            raise CameraStaleError(f"camera '{name}' stopped delivering: {exc}") from exc
+        except Exception as exc:
+            raise CameraStaleError(f"camera '{name}' cannot be read ({type(exc).__name__}: {exc})") from exc
+
     def observe(self) -> RobotObservation:
+        state: dict[str, Any] = {}
         try:
-            raw = self.robot.get_observation()
-        except TimeoutError as exc:  # LeRobot's camera read_latest: the newest frame is too old
-            raise CameraStaleError(f"a camera stopped delivering: {exc}") from exc
-        t = now_s()
-        obs = {STATE_KEY: observation_to_vector(raw)}
+            for side in ARMS:
+                arm = self._arm(side)
+                pos = arm.bus.sync_read("Present_Position", num_retry=arm.config.num_read_retries)
+                state.update({f"{side}_{motor}.pos": v for motor, v in pos.items()})
+        except Exception as exc:  # serial errors of many types
+            raise RobotError(
+                f"reading the SO-101 joints failed ({type(exc).__name__}: {exc}); check cables and power"
+            ) from exc
+        obs = {STATE_KEY: observation_to_vector(state)}
+        stamps = {}
         for c in self.cameras:
-            if c not in raw:
-                raise RobotError(f"SO-101 observation lacks camera '{c}'; LeRobot returned {sorted(raw)}")
-            obs[IMAGE_PREFIX + c] = np.asarray(raw[c])
-        # LeRobot's read_latest refuses frames older than its max age, so what it returns is fresh.
-        return RobotObservation(obs=obs, frame_time_s=dict.fromkeys(self.cameras, t))
+            frame, stamps[c] = self._read_camera(c)
+            obs[IMAGE_PREFIX + c] = np.asarray(frame)
+        return RobotObservation(obs=obs, frame_time_s=stamps)
 
     def act(self, action: np.ndarray) -> Any:
         from edgeflow.control.robots.base import ActResult
@@ -202,3 +256,26 @@ class SO101Robot:
         if self._connected:
             self.robot.disconnect()
             self._connected = False
+
+    def close_holding(self) -> None:
+        """Close after a fault: the buses disconnect with torque ON, so the arms keep the pose the
+        loop's hold commanded instead of dropping (unless ``release_torque_on_fault`` was given)."""
+        if not self._connected:
+            return
+        if self.release_torque_on_fault:
+            self.close()
+            return
+        for side in ARMS:
+            arm = self._arm(side)
+            try:
+                arm.bus.disconnect(disable_torque=False)
+            except Exception as exc:  # keep closing the rest; say what could not be closed
+                log.error("disconnecting the %s arm's bus failed: %s", side, exc)
+            for cam in arm.cameras.values():
+                with contextlib.suppress(Exception):
+                    cam.disconnect()
+        self._connected = False
+        log.warning(
+            "the SO-101 arms keep holding their pose with torque on after the fault; support them "
+            "before powering down (--robot-option release_torque_on_fault=true releases torque instead)"
+        )

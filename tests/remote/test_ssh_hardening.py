@@ -1,0 +1,98 @@
+"""The SSH side of hardening: an allow-list for `-o` options and for what a `-F` file may hold, a
+private connection-sharing folder, and `~/` paths expanded by the remote shell (no sshd needed;
+the loopback-sshd tests of these are in test_hostile_device.py)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+
+import pytest
+
+from edgeflow.remote.config import DeviceConfig
+from edgeflow.remote.ssh import DeviceError, SshClient, private_socket_dir, remote_word
+
+
+@pytest.mark.parametrize(
+    "line, refused",
+    [
+        ("ProxyCommand nc %h %p", "ProxyCommand is refused"),
+        ("KnownHostsCommand /bin/echo", "KnownHostsCommand is refused"),
+        ("LocalCommand touch /tmp/x", "LocalCommand is refused"),
+        ("Include /etc/ssh/other", "Include is refused"),
+        ("UserKnownHostsFile /dev//null", "switches host-key checking off"),
+        ("UserKnownHostsFile=none", "switches host-key checking off"),
+        ("GlobalKnownHostsFile /dev/../dev/null", "switches host-key checking off"),
+        ("StrictHostKeyChecking no", "weakens host-key checking"),
+        ("PasswordAuthentication yes", "weakens host-key checking or key authentication"),
+        ('Match exec "true"', "Match exec"),
+    ],
+)
+def test_ssh_config_file_settings_that_weaken_checks_are_refused_by_name(tmp_path, line, refused):
+    cfg = tmp_path / "ssh_config"
+    cfg.write_text(f"Host jetson\n  HostName 127.0.0.1\n  {line}\n")
+    with pytest.raises(DeviceError, match=refused) as info:
+        SshClient(DeviceConfig(kind="ssh", host="jetson", ssh_config=str(cfg)))
+    assert "line 3" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_plain_ssh_config_file_is_accepted(tmp_path):
+    cfg = tmp_path / "ssh_config"
+    cfg.write_text(
+        "# the loopback device\nHost jetson\n  HostName 127.0.0.1\n  Port 2222\n  User me\n"
+        f"  IdentityFile {tmp_path}/id\n  IdentitiesOnly yes\n  UserKnownHostsFile {tmp_path}/kh\n"
+        "  StrictHostKeyChecking yes\n  ProxyJump bastion\n  ControlMaster no\n  LogLevel ERROR\n"
+    )
+    SshClient(DeviceConfig(kind="ssh", host="jetson", ssh_config=str(cfg)))
+
+
+def test_allowed_ssh_options_pass():
+    dev = DeviceConfig(kind="ssh", host="j", ssh_options=["ServerAliveCountMax=5", "Port=2222"])
+    argv = SshClient(dev).base_argv()
+    assert "ServerAliveCountMax=5" in argv and "Port=2222" in argv
+
+
+def test_connection_sharing_folder_of_another_mode_or_owner_is_refused(tmp_path, monkeypatch):
+    monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
+    folder = tmp_path / f"edgeflow-ssh-{os.getuid()}"
+    folder.mkdir(mode=0o777)
+    os.chmod(folder, 0o777)  # what another user (or a umask of 0) would have left
+    with pytest.raises(DeviceError, match="has mode 777.*remove it") as info:
+        private_socket_dir()
+    assert "device.multiplex=false" in str(info.value)
+    folder.rmdir()
+    folder.symlink_to(tmp_path)  # a planted link
+    with pytest.raises(DeviceError, match="is not a folder"):
+        private_socket_dir()
+    folder.unlink()
+    assert private_socket_dir() == folder and (folder.stat().st_mode & 0o777) == 0o700
+    if os.getuid() == 0:  # root can make a folder that belongs to someone else
+        os.rmdir(folder)
+        folder.mkdir(mode=0o700)
+        os.chown(folder, 12345, 12345)
+        with pytest.raises(DeviceError, match="belongs to uid 12345"):
+            private_socket_dir()
+
+
+def test_connection_sharing_folder_prefers_the_users_runtime_dir(tmp_path, monkeypatch):
+    run = tmp_path / "run-user"
+    run.mkdir(mode=0o700)
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(run))
+    assert private_socket_dir() == run / "edgeflow-ssh"
+    client = SshClient(DeviceConfig(kind="ssh", host="j"))
+    assert client.control_path == str(run / "edgeflow-ssh" / "%C")
+
+
+def test_tilde_paths_reach_the_remote_shell_unquoted_so_they_expand(tmp_path):
+    assert remote_word("~/edgeflow/venv/bin/python") == "~/edgeflow/venv/bin/python"
+    assert remote_word("~/dir with space/$(x)") == "~/'dir with space/$(x)'"
+    assert remote_word("~user/x") == "'~user/x'"  # only the login's own home
+    words = " ".join(remote_word(w) for w in ["~/a b", "~/", "/abs"])
+    out = subprocess.run(
+        ["sh", "-c", f"for w in {words}; do printf '%s\\0' \"$w\"; done"],
+        env={**os.environ, "HOME": str(tmp_path)},
+        capture_output=True,
+        check=True,
+    ).stdout.split(b"\0")[:-1]
+    assert [w.decode() for w in out] == [f"{tmp_path}/a b", f"{tmp_path}/", "/abs"]
