@@ -270,3 +270,57 @@ def test_so101_after_a_fault_the_arms_keep_torque_on_unless_asked(so101):
     robot.robot.disconnect = lambda: setattr(robot, "limp", True)
     release_robot(robot, hold=True)
     assert getattr(robot, "limp", False)
+
+
+# ------------------------------------------------------------------------------ deploy integrity
+
+
+@pytest.fixture
+def deploy_dir(tmp_path, onnx_policy_path):
+    import yaml
+
+    from edgeflow.core.artifacts import stage_output, write_json
+    from edgeflow.core.compose import compose_params
+
+    from .test_deploy import REPO
+
+    params = yaml.safe_load(compose_params(["profile=smoke"], conf_dir=REPO / "conf"))
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    write_json(
+        tmp_path / "artifacts" / "dataset" / "stats.json",
+        {"action": {"min": [-3.0] * DIM, "max": [3.0] * DIM}},
+    )
+    # The policy as a stage would have written it: inside an output folder with a manifest.
+    with stage_output(tmp_path / "artifacts" / "export-onnx", stage="export-onnx") as tmp:
+        (tmp / "policy.onnx").write_bytes(onnx_policy_path.read_bytes())
+    return tmp_path
+
+
+@pytest.mark.sim
+def test_deploy_refuses_a_changed_policy_and_records_what_ran(deploy_dir):
+    import json
+
+    from edgeflow.core.artifacts import sha256_file
+
+    from .test_deploy import _deploy
+    from tests.core.test_integrity import flip_a_weight_byte
+
+    policy = deploy_dir / "artifacts" / "export-onnx" / "policy.onnx"
+    args = ["--engine", str(policy), "--max-steps", "3", "--quiet"]
+    ok = _deploy([*args, "--log-dir", "ok"], deploy_dir)
+    assert ok.returncode == 0, ok.stderr
+    meta = json.loads((deploy_dir / "ok" / "deploy.json").read_text())
+    assert meta["policy_integrity"]["verified"] is True
+    assert meta["policy_integrity"]["sha256"] == {"policy.onnx": sha256_file(policy)}
+    flip_a_weight_byte(policy)
+    bad = _deploy([*args, "--log-dir", "bad"], deploy_dir)
+    assert bad.returncode == 2
+    lines = [ln for ln in bad.stderr.splitlines() if ln.startswith("edgeflow: error:")]
+    assert len(lines) == 1 and "policy.onnx: does not match the sha256" in lines[0], bad.stderr
+    assert not (deploy_dir / "bad").exists()
+    forced = _deploy([*args, "--log-dir", "forced", "--allow-unverified"], deploy_dir)
+    assert forced.returncode == 0, forced.stderr
+    meta = json.loads((deploy_dir / "forced" / "deploy.json").read_text())
+    assert meta["allow_unverified"] is True and meta["policy_integrity"]["verified"] is False
+    assert meta["policy_integrity"]["sha256"] == {"policy.onnx": sha256_file(policy)}
+    assert "loading it anyway (--allow-unverified)" in forced.stderr

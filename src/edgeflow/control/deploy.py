@@ -14,6 +14,10 @@ rate, overruns and inference time; each episode's summary goes to ``<log-dir>/ep
 its per-step record (schedule, timestamps, lateness, action source, clamping) to
 ``<log-dir>/episode_<n>.steps.jsonl``.
 
+Integrity: the policy's files are checked against their manifest before it runs (a changed engine
+is refused with one line naming the file; ``--allow-unverified`` runs it anyway, logged), and
+``deploy.json`` records the sha256 of what ran.
+
 Safety: every command is clamped to the joint range of the demonstrations (``--stats``, the
 dataset's ``stats.json``) plus a margin, and its change per step is limited. The loop stops and
 holds position on Ctrl-C (exit 130), on a camera that stops delivering, or on a NaN/Inf action
@@ -125,6 +129,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--video", action="store_true", help="sim: save each episode's first camera as an mp4 in the log dir"
     )
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument(
+        "--allow-unverified",
+        action="store_true",
+        help="run the policy even if its files differ from its manifest (logged and recorded in deploy.json)",
+    )
     p.set_defaults(func=_deploy)
 
 
@@ -259,7 +268,7 @@ def _deploy(args: argparse.Namespace) -> int:
             options.setdefault("record_camera", task.cameras[0])
     elif args.robot == "so101":
         options.setdefault("camera_timeout_s", str(control.camera_timeout_s))
-    policy = load_policy(args.engine, threads=args.threads)
+    policy = load_policy(args.engine, threads=args.threads, allow_unverified=args.allow_unverified)
     robot = make_robot(args.robot, task, options)
     max_steps = args.max_steps or task.episode_frames
     log_dir = Path(args.log_dir or Path("deploy-logs") / time.strftime("%Y%m%d-%H%M%S"))
@@ -272,6 +281,9 @@ def _deploy(args: argparse.Namespace) -> int:
         "control": to_dict(control),
         "max_steps": max_steps,
         "episodes": args.episodes,
+        # What actually runs: each file's sha256 as read at load, and whether it matched its manifest.
+        "policy_integrity": getattr(policy, "integrity", None),
+        "allow_unverified": bool(args.allow_unverified),
     }
     (log_dir / "deploy.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n", encoding="utf-8")
     log.info(

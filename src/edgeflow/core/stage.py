@@ -93,7 +93,16 @@ def stage_main(
         p.add_argument("--params", default=PARAMS_FILE, help="params file (default: params.yaml)")
         if item_arg:
             p.add_argument(item_arg, help=f"matrix item of {stage}")
+        p.add_argument(
+            "--allow-unverified",
+            action="store_true",
+            help="load engines/checkpoints even if they differ from their manifest (logged and recorded)",
+        )
         args = p.parse_args()
+        if args.allow_unverified:
+            from edgeflow.core.integrity import allow_unverified_everywhere
+
+            allow_unverified_everywhere()
         cfg = load_stage_config(cfg_cls, args.params)
         if device_bound if device_bound is not None else _is_device_stage(stage):
             from edgeflow.remote.dispatch import maybe_run_on_device

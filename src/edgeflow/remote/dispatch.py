@@ -108,7 +108,8 @@ def find_stage(stage: str, argv: list[str], root: Path) -> StageSpec:
     if not found:
         raise ConfigError(f"stage {stage!r} is not in dvc.yaml; stages: add it before running it on a device")
     if len(found) > 1:
-        mine = [s for s in found if shlex.split(s.cmd or "")[2:] == argv[1:]]
+        asked = [a for a in argv[1:] if a != "--allow-unverified"]
+        mine = [s for s in found if shlex.split(s.cmd or "")[2:] == asked]
         if len(mine) != 1:
             raise ConfigError(
                 f"cannot tell which of {', '.join(s.addressing for s in found)} this is "
