@@ -301,9 +301,9 @@ def test_deploy_refuses_a_changed_policy_and_records_what_ran(deploy_dir):
     import json
 
     from edgeflow.core.artifacts import sha256_file
+    from tests.core.test_integrity import flip_a_weight_byte
 
     from .test_deploy import _deploy
-    from tests.core.test_integrity import flip_a_weight_byte
 
     policy = deploy_dir / "artifacts" / "export-onnx" / "policy.onnx"
     args = ["--engine", str(policy), "--max-steps", "3", "--quiet"]
