@@ -21,6 +21,7 @@ params: setup ## recompose params.yaml from conf/ (OVERRIDES="profile=smoke ..."
 
 run: setup ## run the whole pipeline on the default profile (dvc repro) and print the report's path
 	@$(BIN)/edgeflow config compose --check || $(BIN)/edgeflow config compose
+	@$(BIN)/edgeflow config check  # before DVC deletes any output: a bad value costs nothing
 	@PATH=$(abspath $(BIN)):$$PATH $(BIN)/dvc repro
 	@test -f artifacts/report/report.html && echo "report: $(abspath artifacts/report/report.html)" || true
 

@@ -88,6 +88,7 @@ device:
   backoff_s: 1.0
   backoff_max_s: 30.0
   keep_runs: 3
+  stage_timeout_s: 14400.0
 camera:
   backend: gstreamer
   source: http_mjpeg

@@ -8,7 +8,8 @@ host: jetson
 memory_budget_mb: 8192
 # ssh client config file (ssh -F); empty: your ~/.ssh/config.
 ssh_config: ""
-# Extra `ssh -o Key=Value` options; ones that weaken host-key checking are refused.
+# Extra `ssh -o Key=Value` options, from an allow-list (Port, User, IdentityFile, ServerAlive*, …);
+# anything else (UserKnownHostsFile, ProxyCommand, …) is refused by name: put it in ~/.ssh/config.
 ssh_options: []
 # yes: the device's host key must be in known_hosts; accept-new: trusted on first connection.
 host_key_checking: "yes"
@@ -30,3 +31,5 @@ backoff_s: 1.0
 backoff_max_s: 30.0
 # Finished runs kept on the device per stage (for debugging).
 keep_runs: 3
+# Longest a stage may run on the device (s); past it the device stops it and the run fails in one line.
+stage_timeout_s: 14400.0

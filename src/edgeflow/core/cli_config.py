@@ -15,6 +15,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("-o", "--output", default="params.yaml", help="file to write (default: params.yaml)")
     c.add_argument("--check", action="store_true", help="exit 1 if the file differs from the composition")
     c.set_defaults(func=_compose)
+    k = csub.add_parser(
+        "check",
+        help="validate params.yaml as every stage would at its start (make run does this before dvc repro)",
+    )
+    k.add_argument("--params", default="params.yaml")
+    k.set_defaults(func=_check)
     s = csub.add_parser("show", help="print one section of params.yaml")
     s.add_argument("section", help="top-level section, e.g. collect")
     s.add_argument("--params", default="params.yaml")
@@ -33,6 +39,15 @@ def _compose(args: argparse.Namespace) -> int:
             return 1
         return 0
     print(write_params(args.output, args.overrides))
+    return 0
+
+
+def _check(args: argparse.Namespace) -> int:
+    from edgeflow.core.compose import validate_params
+    from edgeflow.core.config import read_params
+
+    validate_params(read_params(args.params))
+    print(f"{args.params}: valid for every stage")
     return 0
 
 

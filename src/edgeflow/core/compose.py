@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 from edgeflow.core.errors import ConfigError
 from edgeflow.core.optional import require
@@ -56,9 +57,61 @@ def _one_line(msg: str) -> str:
     return head + (f": {lines[1]}" if len(lines) > 1 else "")
 
 
-def write_params(path: str | os.PathLike[str] = "params.yaml", overrides: list[str] | None = None) -> Path:
-    """Compose and write ``params.yaml`` atomically; returns its path."""
+def validate_params(params: dict[str, Any], dvc_yaml: str | os.PathLike[str] | None = "dvc.yaml") -> None:
+    """Load every stage's typed config from ``params`` (what each stage would do at its start) and
+    check settings the pipeline cannot follow; the first problem is a one-line ConfigError.
+
+    DVC deletes a stage's outputs before it runs the stage, so a value only the stage itself would
+    refuse costs the previous output; checking here first makes a typo cost nothing.
+
+    Args:
+        params: the composed params (``yaml.safe_load`` of params.yaml).
+        dvc_yaml: the pipeline whose outputs ``paths.artifacts`` must match (None: skip that check).
+    """
+    from edgeflow.core.config import load_stage_config
+    from edgeflow.pipeline import STAGE_CONFIGS, stage_config_class
+
+    for stage in STAGE_CONFIGS:
+        try:
+            load_stage_config(stage_config_class(stage), params)
+        except ConfigError as exc:
+            raise ConfigError(f"{exc} (read by stage {stage})") from None
+    if dvc_yaml is not None and Path(dvc_yaml).is_file():
+        check_artifacts_root(params, Path(dvc_yaml))
+
+
+def check_artifacts_root(params: dict[str, Any], dvc_yaml: Path) -> None:
+    """``paths.artifacts`` must be where dvc.yaml's outputs are: a stage writing elsewhere leaves
+    DVC (which already deleted the real output) with "output does not exist"."""
+    import yaml
+
+    art = str((params.get("paths") or {}).get("artifacts", "artifacts")).rstrip("/")
+    stages = (yaml.safe_load(dvc_yaml.read_text(encoding="utf-8")) or {}).get("stages") or {}
+    fixed = set()
+    for stage in stages.values():
+        for out in stage.get("outs") or [] if isinstance(stage, dict) else []:
+            name = next(iter(out)) if isinstance(out, dict) else str(out)
+            if not name.startswith("${"):
+                fixed.add(name.split("/")[0])
+    wrong = sorted(fixed - {art})
+    if wrong:
+        raise ConfigError(
+            f"paths.artifacts={art!r}: dvc.yaml's outputs live under {wrong[0]}/, so the stages would "
+            f"write where DVC does not look (and DVC would lose the real outputs); valid: {wrong[0]}"
+        )
+
+
+def write_params(
+    path: str | os.PathLike[str] = "params.yaml",
+    overrides: list[str] | None = None,
+    dvc_yaml: str | os.PathLike[str] | None = "dvc.yaml",
+) -> Path:
+    """Compose, validate (:func:`validate_params`) and write ``params.yaml`` atomically; returns its
+    path. An invalid composition writes nothing: the previous params.yaml stays."""
+    import yaml
+
     text = compose_params(overrides)
+    validate_params(yaml.safe_load(text), dvc_yaml)
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     tmp.write_text(text, encoding="utf-8")

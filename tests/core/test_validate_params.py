@@ -1,0 +1,76 @@
+"""A bad value costs nothing: `edgeflow config compose` refuses to write an invalid params.yaml,
+`edgeflow config check` (the first step of `make run`) refuses an invalid one before DVC deletes any
+output, and a `paths.artifacts` that dvc.yaml does not follow is refused."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import pytest
+import yaml
+
+from edgeflow.core.compose import check_artifacts_root, compose_params, validate_params
+from edgeflow.core.errors import ConfigError
+from tests.conftest import REPO, VENV_BIN
+
+
+def edgeflow(args, cwd):
+    return subprocess.run(
+        [str(VENV_BIN / "edgeflow"), *args], cwd=cwd, capture_output=True, text=True, timeout=120
+    )
+
+
+@pytest.fixture
+def repo_copy(tmp_path):
+    for name in ("conf", "dvc.yaml", "params.yaml"):
+        src = REPO / name
+        (shutil.copytree if src.is_dir() else shutil.copy2)(src, tmp_path / name)
+    return tmp_path
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("control.safety.joint_margin_fraction=inf", "joint_margin_fraction must be in [0, 1], got inf"),
+        ("control.camera_timeout_s=inf", "camera_timeout_s must be a finite number"),
+        ("device.stage_timeout_s=inf", "stage_timeout_s must be a finite number"),
+        ("collect.episodes=-1", "episodes must be > 0"),
+        ("paths.artifacts=elsewhere", "dvc.yaml's outputs live under artifacts/"),
+    ],
+)
+def test_compose_refuses_to_write_an_invalid_params_yaml(repo_copy, override, message):
+    before = (repo_copy / "params.yaml").read_bytes()
+    proc = edgeflow(["config", "compose", override], repo_copy)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], proc.stderr
+    assert "(read by stage" in lines[0] or "paths.artifacts" in lines[0]
+    assert (repo_copy / "params.yaml").read_bytes() == before
+    assert not list(repo_copy.glob(".params.yaml.tmp-*"))
+
+
+def test_config_check_validates_a_hand_edited_params_yaml(repo_copy):
+    assert edgeflow(["config", "check"], repo_copy).returncode == 0
+    params = yaml.safe_load((repo_copy / "params.yaml").read_text())
+    params["control"]["safety"]["max_step_change_fraction"] = float("inf")
+    (repo_copy / "params.yaml").write_text(yaml.safe_dump(params))
+    proc = edgeflow(["config", "check"], repo_copy)
+    assert proc.returncode == 2 and "max_step_change_fraction must be in" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_make_run_checks_the_config_before_dvc_repro():
+    lines = (REPO / "Makefile").read_text().split("\nrun:")[1].split("\n\n")[0].splitlines()
+    check = next(i for i, ln in enumerate(lines) if "edgeflow config check" in ln)
+    repro = next(i for i, ln in enumerate(lines) if "$(BIN)/dvc repro" in ln)
+    assert check < repro
+
+
+def test_paths_artifacts_must_be_where_dvc_yaml_puts_outputs():
+    params = yaml.safe_load(compose_params(["profile=smoke"], conf_dir=REPO / "conf"))
+    check_artifacts_root(params, REPO / "dvc.yaml")  # the default is fine
+    params["paths"]["artifacts"] = "/somewhere/else"
+    with pytest.raises(ConfigError, match="valid: artifacts"):
+        check_artifacts_root(params, REPO / "dvc.yaml")
+    validate_params(params, dvc_yaml=None)  # the library (tests, tools) may still point elsewhere
