@@ -38,6 +38,50 @@ def default_tracking_uri(root: str | os.PathLike[str] | None = None) -> str:
     return f"sqlite:///{repo_root(root) / 'mlflow.db'}"
 
 
+def relocate_store(db: str | os.PathLike[str], root: str | os.PathLike[str]) -> int:
+    """Point a clone's own MLflow store at its own ``mlartifacts/`` after the clone moved or was copied.
+
+    MLflow stores each experiment's artifact location (and each run's artifact URI) as an absolute
+    path; a clone copied with ``cp -a`` or moved would otherwise write its runs' artifacts into the
+    original clone. Every location of the form ``file://<elsewhere>/mlartifacts[/…]`` in the store at
+    ``db`` is rewritten to ``<root>/mlartifacts[/…]``. Returns the number of rows changed.
+    """
+    import sqlite3
+
+    db = Path(db)
+    if not db.is_file():
+        return 0
+    new = (Path(root).resolve() / "mlartifacts").as_uri()
+    changed = 0
+    con = sqlite3.connect(str(db), timeout=30)
+    try:
+        tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        if "experiments" not in tables:
+            return 0
+        olds = set()
+        for (loc,) in con.execute("SELECT artifact_location FROM experiments"):
+            if isinstance(loc, str) and loc.startswith("file://") and "/mlartifacts" in loc:
+                base = loc[: loc.index("/mlartifacts") + len("/mlartifacts")]
+                if base != new:
+                    olds.add(base)
+        columns = [("experiments", "artifact_location"), ("runs", "artifact_uri"), ("logged_models", "artifact_location")]
+        with con:
+            for old in sorted(olds):
+                for table, col in columns:
+                    if table not in tables:
+                        continue
+                    cur = con.execute(
+                        f"UPDATE {table} SET {col} = ? || substr({col}, ?) WHERE {col} = ? OR substr({col}, 1, ?) = ?",
+                        (new, len(old) + 1, old, len(old) + 1, old + "/"),
+                    )
+                    changed += cur.rowcount
+        if changed:
+            log.info("MLflow store %s: artifact locations moved to %s (%d rows; the clone moved)", db, new, changed)
+    finally:
+        con.close()
+    return changed
+
+
 def git_commit(root: str | os.PathLike[str] | None = None) -> str:
     """HEAD's commit hash, ``+dirty`` when the tree has changes; ``unknown`` outside git."""
     cwd = str(repo_root(root))
@@ -160,6 +204,8 @@ def stage_run(
     if _tracking_enabled():
         import mlflow  # lazy: host side only
 
+        if not os.environ.get("MLFLOW_TRACKING_URI"):  # the clone's own store: keep it the clone's
+            relocate_store(repo_root() / "mlflow.db", repo_root())
         mlflow.set_tracking_uri(default_tracking_uri())
         if mlflow.get_experiment_by_name(experiment) is None:
             artifacts = repo_root() / "mlartifacts"
