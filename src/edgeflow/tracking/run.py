@@ -64,7 +64,11 @@ def relocate_store(db: str | os.PathLike[str], root: str | os.PathLike[str]) -> 
                 base = loc[: loc.index("/mlartifacts") + len("/mlartifacts")]
                 if base != new:
                     olds.add(base)
-        columns = [("experiments", "artifact_location"), ("runs", "artifact_uri"), ("logged_models", "artifact_location")]
+        columns = [
+            ("experiments", "artifact_location"),
+            ("runs", "artifact_uri"),
+            ("logged_models", "artifact_location"),
+        ]
         with con:
             for old in sorted(olds):
                 for table, col in columns:
@@ -76,7 +80,9 @@ def relocate_store(db: str | os.PathLike[str], root: str | os.PathLike[str]) -> 
                     )
                     changed += cur.rowcount
         if changed:
-            log.info("MLflow store %s: artifact locations moved to %s (%d rows; the clone moved)", db, new, changed)
+            log.info(
+                "MLflow store %s: artifact locations moved to %s (%d rows; the clone moved)", db, new, changed
+            )
     finally:
         con.close()
     return changed
