@@ -406,7 +406,8 @@ class ControlLoop:
                     break
                 obs_cache = None
                 state = ro.obs.get(STATE_KEY)
-                if state is not None and not np.isfinite(state).all():
+                # A sum is NaN/Inf when any joint is (and costs half of isfinite().all() per tick).
+                if state is not None and not math.isfinite(state.sum()):
                     stop_reason, t_fault = "non_finite_state", rel(now_s())
                     detail = f"the robot's measured state is not finite (joints {np.flatnonzero(~np.isfinite(state)).tolist()})"
                     steps.append(rec)

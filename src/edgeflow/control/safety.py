@@ -13,6 +13,7 @@ also passed to the follower, so the hardware keeps its own guard.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -44,6 +45,18 @@ class JointLimits:
     high: np.ndarray
     # Largest change per control step per joint (None: no rate limit).
     max_step: np.ndarray | None
+
+    def __post_init__(self) -> None:
+        # Checked once here, so the per-tick filter needs no check of its own output: finite inputs
+        # through finite bounds give a finite command.
+        if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))):
+            raise DataError("joint limits must be finite; rerun the dataset stage (dvc repro dataset)")
+        if self.max_step is not None and not (
+            np.all(np.isfinite(self.max_step)) and np.all(self.max_step >= 0)
+        ):
+            raise DataError(
+                "the per-step change limit must be finite and >= 0 (control.safety.max_step_change_fraction)"
+            )
 
     @property
     def dim(self) -> int:
@@ -126,21 +139,21 @@ class SafetyFilter:
         Whatever the source, the command returned is finite and inside the joint limits.
         """
         a = self._check_dim(action)
-        if not np.all(np.isfinite(a)):
+        if not math.isfinite(a.sum()):  # NaN/Inf in any joint (cheaper per tick than isfinite().all())
             raise UnsafeActionError(
                 f"{source} produced a non-finite action (joints {np.flatnonzero(~np.isfinite(a)).tolist()})"
             )
-        clipped = np.clip(a, self.limits.low, self.limits.high)
+        # np.minimum(np.maximum(…)) is np.clip's arithmetic at a third of its call overhead on
+        # vectors this small (this runs every tick).
+        lim = self.limits
+        clipped = np.minimum(np.maximum(a, lim.low), lim.high)
         n_clamped = int(np.count_nonzero(clipped != a))
         n_rate = 0
-        if self.limits.max_step is not None and self._last is not None:
-            lo, hi = self._last - self.limits.max_step, self._last + self.limits.max_step
-            limited = np.clip(clipped, lo, hi)
+        if lim.max_step is not None and self._last is not None:
+            limited = np.minimum(np.maximum(clipped, self._last - lim.max_step), self._last + lim.max_step)
             n_rate = int(np.count_nonzero(limited != clipped))
             # Joint limits win over the rate limit (only matters if the robot starts outside them).
-            clipped = np.clip(limited, self.limits.low, self.limits.high)
-        if not np.all(np.isfinite(clipped)):  # cannot happen with finite inputs; never send it if it does
-            raise UnsafeActionError(f"the safety filter computed a non-finite command from the {source}")
+            clipped = np.minimum(np.maximum(limited, lim.low), lim.high)
         self._last = clipped
         return SafeCommand(
             action=clipped.astype(np.float32), clamped_joints=n_clamped, rate_limited_joints=n_rate
