@@ -270,6 +270,16 @@ def run_trials(
     """Run ``specs`` (in schedule order) on ``eval.workers`` processes; records in schedule order."""
     from tqdm import tqdm
 
+    from edgeflow.core.integrity import verify_artifact
+
+    # Verified here, in the stage's own process, before any worker starts: a changed engine stops the
+    # stage at once, and the stage's manifest records what the workers load (they verify it again).
+    for name in sorted({s.condition for s in specs}):
+        path = Path(cfg.conditions[name].policy)
+        if (path / "pretrained_model" / "config.json").is_file():
+            path = path / "pretrained_model"
+        if path.exists():  # a missing one is reported by load_policy, naming what to give
+            verify_artifact(path, what=f"policy of eval condition {name}")
     workers = min(resolve_workers(cfg.workers), len(specs))
     bar = tqdm(total=len(specs), desc="eval trials", unit="trial", disable=None)
     records: list[dict[str, Any]] = []

@@ -33,8 +33,9 @@ log = logging.getLogger(__name__)
 _MAX_LEVELS = 3
 _records: list[dict[str, Any]] = []
 _lock = threading.Lock()
-# Set by an entry point's --allow-unverified for the whole process.
-_ALLOW_ALL = {"value": False}
+# Set by an entry point's --allow-unverified, for this process and the workers it starts (spawned
+# processes inherit the environment, not module state).
+ALLOW_ENV = "EDGEFLOW_ALLOW_UNVERIFIED"
 
 
 class IntegrityError(DataError):
@@ -42,8 +43,12 @@ class IntegrityError(DataError):
 
 
 def allow_unverified_everywhere(allow: bool = True) -> None:
-    """An entry point's ``--allow-unverified``: every load of this process may skip a mismatch."""
-    _ALLOW_ALL["value"] = bool(allow)
+    """An entry point's ``--allow-unverified``: every load of this process (and of the worker
+    processes it starts) may skip a mismatch."""
+    if allow:
+        os.environ[ALLOW_ENV] = "1"
+    else:
+        os.environ.pop(ALLOW_ENV, None)
 
 
 def loaded_records() -> list[dict[str, Any]]:
@@ -96,7 +101,7 @@ def verify_artifact(
         IntegrityError: a file differs from (or is missing against) its manifest.
     """
     p = Path(path)
-    allow = allow_unverified or _ALLOW_ALL["value"]
+    allow = allow_unverified or os.environ.get(ALLOW_ENV) == "1"
     record: dict[str, Any] = {"path": str(p), "what": what, "verified": False, "sha256": {}, "manifest": None}
     bad: list[str] = []
     found = find_manifest(p)
