@@ -57,16 +57,18 @@ def run_stage(
 
     params = to_dict(cfg)
     out_dir = Path(out_dir)
+    # The MLflow run encloses the output's publication: a failure anywhere up to and including the
+    # rename into place (a full disk while writing the manifest) marks the run FAILED, never FINISHED
+    # without an output.
     with (
+        stage_run(stage, experiment=experiment, params=params, inputs=inputs) as tracker,
         stage_output(out_dir, stage=stage, inputs=dict(inputs or {}), params=params) as tmp,
-        stage_run(
-            stage, experiment=experiment, params=params, inputs=inputs, metrics_path=tmp / "metrics.json"
-        ) as tracker,
     ):
         body(cfg, StageContext(stage=stage, out_dir=tmp, tracker=tracker, final_dir=out_dir))
         tracker.set_tags({"mlflow_run_id_file": "mlflow_run.json"})
         if tracker.run_id:
             (tmp / "mlflow_run.json").write_text(f'{{"run_id": "{tracker.run_id}"}}\n', encoding="utf-8")
+        tracker.write_metrics(tmp / "metrics.json")
     return out_dir
 
 
@@ -91,7 +93,16 @@ def stage_main(
         p.add_argument("--params", default=PARAMS_FILE, help="params file (default: params.yaml)")
         if item_arg:
             p.add_argument(item_arg, help=f"matrix item of {stage}")
+        p.add_argument(
+            "--allow-unverified",
+            action="store_true",
+            help="load engines/checkpoints even if they differ from their manifest (logged and recorded)",
+        )
         args = p.parse_args()
+        if args.allow_unverified:
+            from edgeflow.core.integrity import allow_unverified_everywhere
+
+            allow_unverified_everywhere()
         cfg = load_stage_config(cfg_cls, args.params)
         if device_bound if device_bound is not None else _is_device_stage(stage):
             from edgeflow.remote.dispatch import maybe_run_on_device
