@@ -22,6 +22,8 @@ _PROVIDERS: dict[str, str] = {
     "onnx": "pip install 'edgeflow[device]'",
     "onnxruntime": "pip install 'edgeflow[device]'",
     "onnxconverter_common": "pip install 'edgeflow[host]'",
+    "openvino": "pip install 'edgeflow[device]' (or 'edgeflow[openvino]')",
+    "nncf": "pip install 'edgeflow[openvino]'",
     "cv2": "pip install 'edgeflow[device]'",
     "gym_aloha": "pip install 'edgeflow[sim]'",
     "mujoco": "pip install 'edgeflow[sim]'",

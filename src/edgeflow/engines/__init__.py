@@ -2,13 +2,15 @@
 
 An engine folder (``artifacts/build-engine/<precision>/`` or ``…/<backend>-<precision>/``) holds:
 
-- the model file: ``model.onnx`` (ONNX Runtime) or ``model.engine`` (TensorRT, serialized plan);
+- the model file: ``model.onnx`` (ONNX Runtime), ``model.xml`` + ``model.bin`` (OpenVINO IR; the
+  compile configuration is ``engine.json``'s ``runtime_config``) or ``model.engine`` (TensorRT plan);
 - ``engine.json``, the contract read by :func:`load_engine_policy` (schema 1)::
 
     {
       "schema": 1,
-      "backend": "onnxruntime" | "tensorrt",
-      "precision": "fp32" | "fp16" | "int8",
+      "backend": "onnxruntime" | "openvino" | "tensorrt",
+      "backend_selection": {"requested": "auto", "backend": ..., "reason": ..., "cpu": {...}},
+      "precision": "fp32" | "fp16" | "bf16" | "int8",
       "model_file": "model.onnx",
       "policy": {"type": "act", "chunk_size": 100, "action_dim": 14, "n_action_steps": 100},
       "inputs":  [{"name": "observation.state", "shape": [1, 14], "dtype": "float32", "kind": "state"},
@@ -28,7 +30,8 @@ An engine folder (``artifacts/build-engine/<precision>/`` or ``…/<backend>-<pr
 - ``layers.json``: the per-layer precision report (:mod:`edgeflow.engines.layers`).
 
 Device-safe: this package imports neither torch, lerobot nor mlflow at module load, runs on
-Python 3.10, and imports onnxruntime / tensorrt only when an engine of that backend is opened.
+Python 3.10, and imports onnxruntime / openvino / tensorrt only when an engine of that backend is
+opened.
 """
 
 from __future__ import annotations
@@ -50,6 +53,12 @@ def _ort_runner(folder, manifest, threads):
     return make_runner(folder, manifest, threads)
 
 
+def _ov_runner(folder, manifest, threads):
+    from edgeflow.engines.openvino import make_runner
+
+    return make_runner(folder, manifest, threads)
+
+
 def _trt_runner(folder, manifest, threads):
     from edgeflow.engines.tensorrt import make_runner
 
@@ -57,6 +66,7 @@ def _trt_runner(folder, manifest, threads):
 
 
 RUNTIMES.add("onnxruntime", _ort_runner)
+RUNTIMES.add("openvino", _ov_runner)
 RUNTIMES.add("tensorrt", _trt_runner)
 
 
@@ -65,7 +75,8 @@ def load_engine_policy(folder: str | os.PathLike[str], threads: int | None = Non
 
     Args:
         folder: an engine folder (holds ``engine.json`` and the model file).
-        threads: intra-op threads for ONNX Runtime (None: ``EDGEFLOW_ORT_THREADS`` or ORT's default).
+        threads: intra-op threads (None: ``EDGEFLOW_ORT_THREADS`` / ``EDGEFLOW_OV_THREADS`` or the
+            runtime's default).
     """
     folder = Path(folder)
     manifest = read_engine_manifest(folder)

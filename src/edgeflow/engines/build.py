@@ -21,6 +21,7 @@ from edgeflow.core.artifacts import package_versions, read_json, sha256_file, wr
 from edgeflow.core.errors import ConfigError, DataError
 from edgeflow.core.registry import Registry
 from edgeflow.core.sections import BaseConfig, PathsConfig
+from edgeflow.engines.build_openvino import OpenVINOConfig
 from edgeflow.engines.manifest import ENGINE_MANIFEST, SCHEMA_VERSION
 from edgeflow.engines.memory import MemorySampler
 from edgeflow.remote.config import DeviceConfig
@@ -28,10 +29,21 @@ from edgeflow.remote.config import DeviceConfig
 log = logging.getLogger(__name__)
 
 LAYERS_JSON = "layers.json"
+# Precisions by name → what each means. bf16 is the CPU's half type (AMX-BF16 / AVX512-BF16);
+# fp16 is IEEE half (TensorRT on the Jetson; on a CPU, OpenVINO with AVX512-FP16 / AMX-FP16).
 PRECISIONS: Registry = Registry("precision")
-for _p in ("fp32", "fp16", "int8"):
-    PRECISIONS.add(_p, _p)
+PRECISIONS.add("fp32", "float32 throughout")
+PRECISIONS.add("fp16", "IEEE float16 compute, float32 I/O")
+PRECISIONS.add("bf16", "bfloat16 compute, float32 I/O (CPU matrix units: AMX-BF16, AVX512-BF16)")
+PRECISIONS.add("int8", "int8 matrix layers from calibration, the rest in float")
 BACKENDS: Registry = Registry("engine backend")
+# Which precisions each backend builds (a build asking for another fails, naming these).
+BACKEND_PRECISIONS: dict[str, tuple[str, ...]] = {
+    "onnxruntime": ("fp32", "fp16", "int8"),
+    "openvino": ("fp32", "bf16", "fp16", "int8"),
+    "tensorrt": ("fp32", "fp16", "int8"),
+}
+BACKEND_CHOICES = ("auto", "onnxruntime", "openvino", "tensorrt")
 
 
 @dataclass(frozen=True)
@@ -80,8 +92,9 @@ class TensorRTConfig:
 
 @dataclass(frozen=True)
 class BuildEngineConfig:
-    # Backend that builds and runs the engines: onnxruntime (here) or tensorrt (Jetson).
-    backend: Literal["onnxruntime", "tensorrt"] = "onnxruntime"
+    # Backend that builds and runs the engines: auto (by this machine's CPU: openvino where it has
+    # AMX or VNNI, onnxruntime otherwise; edgeflow.engines.cpu), onnxruntime, openvino or tensorrt.
+    backend: Literal["auto", "onnxruntime", "openvino", "tensorrt"] = "auto"
     # ONNX Runtime intra-op threads while building and for the report's session (0: ORT's default).
     threads: int = 0
     # FP16 conversion settings.
@@ -90,8 +103,12 @@ class BuildEngineConfig:
     int8: Int8Config = field(default_factory=Int8Config)
     # TensorRT builder settings (ignored by onnxruntime).
     tensorrt: TensorRTConfig = field(default_factory=TensorRTConfig)
+    # OpenVINO settings (NNCF INT8 with accuracy control); ignored by the other backends.
+    openvino: OpenVINOConfig = field(default_factory=OpenVINOConfig)
 
     def __post_init__(self) -> None:
+        if self.backend not in BACKEND_CHOICES:
+            raise ValueError(f"backend={self.backend!r} is not valid; valid: {', '.join(BACKEND_CHOICES)}")
         if self.threads < 0:
             raise ValueError(f"threads must be >= 0, got {self.threads}")
 
@@ -108,11 +125,18 @@ class BuildEngineStageConfig:
     device: DeviceConfig
 
 
-def _calibration(calib_dir: Path | None, export: dict[str, Any], int8: Int8Config) -> dict[str, Any]:
-    """Check the calibrate stage's output for an int8 build; returns its calibration.json."""
-    from edgeflow.engines.inputs import CALIB_JSON, CALIB_TABLE, load_calibration_set
+def _calibration(
+    calib_dir: Path | None, export: dict[str, Any], int8: Int8Config, backend: str = "onnxruntime"
+) -> dict[str, Any]:
+    """Check the calibrate stage's output for an int8 build; returns its calibration.json.
 
-    if calib_dir is None or not (Path(calib_dir) / CALIB_TABLE).is_file():
+    OpenVINO (NNCF) calibrates on the observations themselves; ONNX Runtime and TensorRT also need
+    the stage's range table.
+    """
+    from edgeflow.engines.inputs import CALIB_JSON, CALIB_SET, CALIB_TABLE, load_calibration_set
+
+    needed = CALIB_SET if backend == "openvino" else CALIB_TABLE
+    if calib_dir is None or not (Path(calib_dir) / needed).is_file():
         raise DataError(
             f"{calib_dir}: no calibration set/table; int8 needs the calibrate stage's output "
             "(dvc repro calibrate)"
@@ -123,7 +147,7 @@ def _calibration(calib_dir: Path | None, export: dict[str, Any], int8: Int8Confi
     if info.get("source_onnx_sha256") != export["onnx_sha256"]:
         raise DataError(f"{calib_dir}: calibrated a different ONNX export; re-run calibrate")
     missing = sorted(set(int8.op_types) - set(info.get("op_types", [])))
-    if missing:
+    if missing and backend != "openvino":
         raise ConfigError(
             f"build_engine.int8.op_types has {', '.join(missing)} but calibrate.op_types calibrated "
             f"only {', '.join(info.get('op_types', []))}; add them to calibrate.op_types"
@@ -156,13 +180,23 @@ def build_engine(
     from edgeflow.core.artifacts import clean_stale_tmp
     from edgeflow.engines.inputs import check_onnx_file
 
+    from edgeflow.engines.cpu import resolve_backend
+
     cfg = cfg or BuildEngineConfig()
     PRECISIONS.get(precision)
-    builder = BACKENDS.get(cfg.backend)
+    selection = resolve_backend(cfg.backend)
+    backend = selection["backend"]
+    builder = BACKENDS.get(backend)
+    if precision not in BACKEND_PRECISIONS[backend]:
+        raise ConfigError(
+            f"backend {backend} ({selection['reason']}) builds no {precision} engine; it builds "
+            f"{', '.join(BACKEND_PRECISIONS[backend])} (bf16 needs build_engine.backend=openvino on a CPU with "
+            "AMX-BF16 or AVX512-BF16)"
+        )
     onnx_path = Path(onnx_path)
     check_onnx_file(onnx_path)
     calib = (
-        _calibration(Path(calib_dir) if calib_dir else None, export, cfg.int8)
+        _calibration(Path(calib_dir) if calib_dir else None, export, cfg.int8, backend)
         if precision == "int8"
         else None
     )
@@ -176,21 +210,33 @@ def build_engine(
             built = builder(onnx_path, precision, tmp, cfg=cfg, calib_dir=calib_dir, export=export)
         build_s = time.perf_counter() - t0
         model_file = tmp / built["model_file"]
+        weights = tmp / built["weights_file"] if built.get("weights_file") else None
         manifest = {
             "schema": SCHEMA_VERSION,
-            "backend": cfg.backend,
+            "backend": backend,
+            "backend_selection": selection,
             "precision": precision,
             "model_file": built["model_file"],
-            "model_bytes": model_file.stat().st_size,
+            "model_bytes": model_file.stat().st_size + (weights.stat().st_size if weights else 0),
             "model_sha256": sha256_file(model_file),
+            **(
+                {"weights_file": weights.name, "weights_sha256": sha256_file(weights)}
+                if weights
+                else {}
+            ),
+            **({"runtime_config": built["runtime_config"]} if "runtime_config" in built else {}),
             "policy": export["policy"],
             "inputs": export["inputs"],
             "outputs": export["outputs"],
             "normalization": export["normalization"],
             "source_onnx_sha256": export["onnx_sha256"],
             "calibration_sha256": calib["calib_set_sha256"] if calib else None,
-            "calibration_table_sha256": calib["table_sha256"] if calib else None,
-            "calibration_method": calib["method"] if calib else None,
+            "calibration_table_sha256": calib.get("table_sha256") if calib else None,
+            "calibration_method": (
+                "nncf" if backend == "openvino" else calib["method"]
+            )
+            if calib
+            else None,
             "build": {
                 **built.get("settings", {}),
                 "build_s": round(build_s, 3),
@@ -217,7 +263,7 @@ def build_engine(
         raise
     log.info(
         "built %s %s engine in %.1f s (peak RSS %.0f MB): %s",
-        cfg.backend,
+        backend,
         precision,
         build_s,
         mem.result.peak_rss_mb,
@@ -288,15 +334,39 @@ def _build_tensorrt(
     return build_trt_engine(onnx_path, precision, tmp, cfg=cfg, calib_dir=calib_dir, export=export)
 
 
+def _build_openvino(
+    onnx_path: Path,
+    precision: str,
+    tmp: Path,
+    *,
+    cfg: BuildEngineConfig,
+    calib_dir: Any,
+    export: dict[str, Any],
+) -> dict[str, Any]:
+    from edgeflow.engines.build_openvino import build_openvino
+    from edgeflow.engines.inputs import load_calibration_set
+
+    arrays = load_calibration_set(calib_dir, export["inputs"]) if precision == "int8" else None
+    return build_openvino(
+        onnx_path,
+        precision,
+        tmp,
+        cfg=cfg.openvino,
+        export=export,
+        calib_arrays=arrays,
+        threads=cfg.threads or None,
+    )
+
+
 BACKENDS.add("onnxruntime", _build_onnxruntime)
+BACKENDS.add("openvino", _build_openvino)
 BACKENDS.add("tensorrt", _build_tensorrt)
 
 
-def engine_dir(paths: PathsConfig, precision: str, backend: str = "onnxruntime") -> Path:
-    """``artifacts/build-engine/<precision>`` (``<backend>-<precision>`` for a non-default backend)."""
-    return paths.stage_dir(
-        "build-engine", precision if backend == "onnxruntime" else f"{backend}-{precision}"
-    )
+def engine_dir(paths: PathsConfig, precision: str) -> Path:
+    """``artifacts/build-engine/<precision>``, whatever the backend (engine.json names it): the
+    folder dvc.yaml tracks and fidelity, benchmark and eval read."""
+    return paths.stage_dir("build-engine", precision)
 
 
 def build_engine_stage(cfg: BuildEngineStageConfig, args: argparse.Namespace) -> Path:
@@ -306,7 +376,6 @@ def build_engine_stage(cfg: BuildEngineStageConfig, args: argparse.Namespace) ->
     precision = args.precision
     PRECISIONS.get(precision)
     bc = cfg.build_engine
-    BACKENDS.get(bc.backend)
     paths = cfg.paths
     export_dir, calib_dir = paths.stage_dir("export-onnx"), paths.stage_dir("calibrate")
     from edgeflow.engines.inputs import read_export_json
@@ -317,7 +386,7 @@ def build_engine_stage(cfg: BuildEngineStageConfig, args: argparse.Namespace) ->
         inputs.update(
             {"calib_set": calib_dir / "calib_set.npz", "calib_table": calib_dir / "calibration_table.json"}
         )
-    out = engine_dir(paths, precision, bc.backend)
+    out = engine_dir(paths, precision)
 
     def body(c: BuildEngineStageConfig, ctx: StageContext) -> None:
         m = build_engine(
@@ -347,10 +416,23 @@ def build_engine_stage(cfg: BuildEngineStageConfig, args: argparse.Namespace) ->
                     "transformer_int8_layers": summ["transformer_int8_layers"],
                     "backbone_layers": summ["backbone_layers"],
                     "backbone_int8_layers": summ["backbone_int8_layers"],
+                    "bf16_layers": summ.get("bf16_layers", 0),
+                    "backend_openvino": int(m["backend"] == "openvino"),
+                    **(
+                        {"int8_reverted_layers": len(g["int8_reverted"]["reverted_layers"])}
+                        if "int8_reverted" in g
+                        else {}
+                    ),
                 }
             }
         )
-        ctx.tracker.set_tags({"precision": precision, "backend": bc.backend})
+        ctx.tracker.set_tags(
+            {
+                "precision": precision,
+                "backend": m["backend"],
+                "backend_selection": m["backend_selection"]["reason"],
+            }
+        )
 
     return run_stage(
         f"build-engine@{precision}", cfg, body, out_dir=out, inputs=inputs, experiment=cfg.base.experiment

@@ -7,6 +7,8 @@ of its transformer layers; this module computes that table for every engine.
   DequantizeLinear; FP16 when it computes in float16) *and* from the graph ORT actually runs after
   its optimizations (``optimized.onnx`` written by a session: fused QLinear*/MatMulInteger kernels
   are INT8, leftover Q/DQ pairs are overhead).
+- OpenVINO: from the compiled (runtime) graph the CPU plugin executes, node by node
+  (:func:`edgeflow.engines.openvino.runtime_layers`): its ``runtimePrecision`` and kernel.
 - TensorRT: from the engine inspector's layer information JSON
   (``IEngineInspector.get_engine_information(LayerInformationFormat.JSON)`` with detailed profiling
   verbosity): each layer's ``Outputs[0]["Format/Datatype"]`` names its precision.
@@ -27,6 +29,8 @@ from edgeflow.core.errors import DataError
 
 COMPONENTS = ("vision_backbone", "transformer_encoder", "transformer_decoder", "heads", "denoiser", "other")
 TRANSFORMER = ("transformer_encoder", "transformer_decoder")
+# Precisions a layer is counted in (anything else is "other").
+LAYER_PRECISIONS = ("int8", "bf16", "fp16", "fp32")
 
 # Scope patterns (searched in a node name) → component, first match wins.
 _SCOPES: tuple[tuple[str, str], ...] = (
@@ -103,30 +107,40 @@ def component_of(name: str) -> str:
 
 
 def summarize(layers: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
-    """Counts per component and precision, plus the headline "transformer layers running INT8: X of Y"."""
+    """Counts per component and precision, plus the headline "transformer layers running INT8: X of Y".
+
+    Precisions are int8, bf16, fp16 and fp32 (anything else counts as ``other``); the headline names
+    BF16 only when some layer runs in it (OpenVINO on a CPU with AMX/AVX512-BF16).
+    """
     layers = list(layers)
     by: dict[str, dict[str, int]] = {}
     for layer in layers:
-        comp = by.setdefault(layer["component"], {"layers": 0, "int8": 0, "fp16": 0, "fp32": 0, "other": 0})
+        comp = by.setdefault(
+            layer["component"], {"layers": 0, "int8": 0, "bf16": 0, "fp16": 0, "fp32": 0, "other": 0}
+        )
         comp["layers"] += 1
-        prec = layer["precision"] if layer["precision"] in ("int8", "fp16", "fp32") else "other"
+        prec = layer["precision"] if layer["precision"] in LAYER_PRECISIONS else "other"
         comp[prec] += 1
-    tf_total = sum(by.get(c, {}).get("layers", 0) for c in TRANSFORMER)
-    tf_int8 = sum(by.get(c, {}).get("int8", 0) for c in TRANSFORMER)
-    tf_fp16 = sum(by.get(c, {}).get("fp16", 0) for c in TRANSFORMER)
-    bb = by.get("vision_backbone", {"layers": 0, "int8": 0})
+    tf = {p: sum(by.get(c, {}).get(p, 0) for c in TRANSFORMER) for p in ("layers", *LAYER_PRECISIONS)}
+    bb = by.get("vision_backbone", {"layers": 0, "int8": 0, "bf16": 0, "fp16": 0})
+    bf16_any = any(v["bf16"] for v in by.values())
+    tf_bf16 = f", BF16: {tf['bf16']}" if bf16_any else ""
+    bb_bf16 = f", BF16: {bb.get('bf16', 0)}" if bf16_any else ""
     return {
         "components": {c: by[c] for c in COMPONENTS if c in by},
         "layers_total": len(layers),
         "int8_layers": sum(v["int8"] for v in by.values()),
+        "bf16_layers": sum(v["bf16"] for v in by.values()),
         "fp16_layers": sum(v["fp16"] for v in by.values()),
-        "transformer_layers": tf_total,
-        "transformer_int8_layers": tf_int8,
-        "transformer_fp16_layers": tf_fp16,
+        "transformer_layers": tf["layers"],
+        "transformer_int8_layers": tf["int8"],
+        "transformer_bf16_layers": tf["bf16"],
+        "transformer_fp16_layers": tf["fp16"],
         "backbone_layers": bb["layers"],
         "backbone_int8_layers": bb["int8"],
-        "headline": f"transformer layers running INT8: {tf_int8} of {tf_total} (FP16: {tf_fp16}); "
-        f"backbone layers running INT8: {bb['int8']} of {bb['layers']} (FP16: {bb.get('fp16', 0)})",
+        "backbone_bf16_layers": bb.get("bf16", 0),
+        "headline": f"transformer layers running INT8: {tf['int8']} of {tf['layers']} (FP16: {tf['fp16']}{tf_bf16}); "
+        f"backbone layers running INT8: {bb['int8']} of {bb['layers']} (FP16: {bb.get('fp16', 0)}{bb_bf16})",
     }
 
 
@@ -219,11 +233,13 @@ def ort_report(
 
 def trt_precision(datatype: str) -> str:
     """TensorRT's ``Format/Datatype`` string (``"Int8 NC/32HW32"``, ``"Row major linear FP32"``,
-    ``"Channel major FP16 format where channel % 8 == 0"``) → int8 | fp16 | fp32 | other."""
+    ``"Channel major FP16 format where channel % 8 == 0"``) → int8 | bf16 | fp16 | fp32 | other."""
     d = datatype.lower()
     if "int8" in d or "fp8" in d:
         return "int8"
-    if "fp16" in d or "half" in d or "bf16" in d:
+    if "bf16" in d:
+        return "bf16"
+    if "fp16" in d or "half" in d:
         return "fp16"
     if "fp32" in d or "float" in d:
         return "fp32"

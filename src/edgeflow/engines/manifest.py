@@ -11,8 +11,8 @@ from edgeflow.core.errors import DataError
 
 ENGINE_MANIFEST = "engine.json"
 SCHEMA_VERSION = 1
-BACKEND_NAMES = ("onnxruntime", "tensorrt")
-PRECISION_NAMES = ("fp32", "fp16", "int8")
+BACKEND_NAMES = ("onnxruntime", "openvino", "tensorrt")
+PRECISION_NAMES = ("fp32", "fp16", "bf16", "int8")
 _REQUIRED = ("schema", "backend", "precision", "model_file", "policy", "inputs", "outputs", "normalization")
 
 

@@ -1,0 +1,382 @@
+"""Build OpenVINO engines from the FP32 ONNX export: fp32, bf16, fp16 and int8 (NNCF).
+
+- ``fp32`` / ``bf16`` / ``fp16``: the ONNX graph converted to OpenVINO IR (FP32 weights; fp16 keeps
+  its weights in float16), compiled with ``INFERENCE_PRECISION_HINT`` f32 / bf16 / f16. bf16 is this
+  kind of CPU's half type (AMX-BF16 tiles); fp16 executes natively only with AVX512-FP16 or AMX-FP16
+  (:mod:`edgeflow.engines.cpu`) and is refused elsewhere, where OpenVINO would compute FP32 quietly.
+- ``int8``: NNCF post-training quantization of the FP32 IR on the calibrate stage's real
+  observations (``subset_size`` of them), then — unless switched off — NNCF's accuracy control
+  (``nncf.quantize_with_accuracy_control``): with the project's fidelity metric as its validation
+  function (the worst action dimension's deviation from the FP32 model, % of the dataset's range, on
+  ``validation_samples`` other calibration observations), it ranks groups of quantizers by their
+  harm and reverts them to float, worst first, until the bound holds. The layers it reverted are in
+  the layer report (``int8_reverted``), by component. Layers left in float run in
+  ``int8.float_precision`` (bf16 by default, fp32 on request).
+
+Every build compiles the engine it wrote with the engine's own runtime configuration and reads the
+runtime graph back, so the report says what executes; a build whose compiled graph does not run in
+the precision asked for (e.g. no bf16 node) fails instead of writing a mislabelled engine.
+Device-bound (the build runs where the engine runs): openvino, plus nncf for int8; no torch.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from edgeflow.core.config import require_positive
+from edgeflow.core.errors import ConfigError, DataError
+from edgeflow.core.optional import require
+from edgeflow.engines.cpu import CpuInfo, cpu_info
+from edgeflow.engines.openvino import compile_model, kernel_summary, runtime_config, runtime_layers
+
+log = logging.getLogger(__name__)
+
+MODEL_XML = "model.xml"
+MODEL_BIN = "model.bin"
+OPENVINO_PRECISIONS = ("fp32", "bf16", "fp16", "int8")
+# Op types of the IR whose inputs NNCF quantizes (what "reverted" is counted on).
+QUANTIZABLE_OPS = ("Convolution", "GroupConvolution", "MatMul", "ConvolutionBackpropData")
+RANGE_ESTIMATORS = ("default", "minmax", "mean_minmax", "mean_quantile")
+
+
+@dataclass(frozen=True)
+class OpenVINOInt8Config:
+    """NNCF INT8 of the OpenVINO backend (``build_engine.openvino.int8``)."""
+
+    # Calibration observations NNCF collects activation statistics on: the first N of the
+    # calibrate stage's set (NNCF's subset_size).
+    subset_size: int = 64
+    # Activation range estimator: default (NNCF's per preset), minmax, mean_minmax, mean_quantile.
+    method: Literal["default", "minmax", "mean_minmax", "mean_quantile"] = "default"
+    # NNCF preset: performance (symmetric activations) or mixed (asymmetric activations).
+    preset: Literal["performance", "mixed"] = "performance"
+    # NNCF model type: transformer (keeps LayerNorm/Softmax-adjacent ops float, SmoothQuant) or none.
+    model_type: Literal["transformer", "none"] = "transformer"
+    # Precision of the layers left in float (not quantized or reverted): bf16 (AMX) or fp32.
+    float_precision: Literal["bf16", "fp32"] = "bf16"
+    # Regexes on ONNX node names NNCF never quantizes (e.g. "/decoder/"); empty: NNCF decides.
+    ignored_scopes: list[str] = field(default_factory=list)
+    # Revert quantized layers until the fidelity bound holds (nncf.quantize_with_accuracy_control).
+    # Off: NNCF's plain post-training quantization, whatever its fidelity.
+    accuracy_control: bool = True
+    # Fidelity bound of the accuracy control: worst action dimension's deviation from the FP32
+    # model, % of the dataset's per-dimension range, on the validation observations. Below the
+    # fidelity stage's 5 % to leave room for held-out frames and the bf16 float part.
+    max_dim_deviation_pct: float = 4.0
+    # Validation observations of the accuracy control: the last N of the calibrate stage's set
+    # (disjoint from the subset when the set holds both; the overlap is recorded).
+    validation_samples: int = 32
+    # Observations NNCF ranks each quantizer group on (ranking costs groups × this many inferences).
+    ranking_subset_size: int = 8
+    # Most quantizer groups the accuracy control may revert (null: as many as it needs).
+    max_reverted_groups: int | None = None
+
+    def __post_init__(self) -> None:
+        require_positive(
+            subset_size=self.subset_size,
+            max_dim_deviation_pct=self.max_dim_deviation_pct,
+            validation_samples=self.validation_samples,
+            ranking_subset_size=self.ranking_subset_size,
+        )
+        if self.max_reverted_groups is not None:
+            require_positive(max_reverted_groups=self.max_reverted_groups)
+        if self.method not in RANGE_ESTIMATORS:
+            raise ValueError(f"method={self.method!r} is not valid; valid: {', '.join(RANGE_ESTIMATORS)}")
+        for p in self.ignored_scopes:
+            try:
+                re.compile(p)
+            except re.error as exc:
+                raise ValueError(f"ignored_scopes: {p!r} is not a regex ({exc})") from None
+
+
+@dataclass(frozen=True)
+class OpenVINOConfig:
+    """The OpenVINO backend (``build_engine.openvino``)."""
+
+    # NNCF INT8 settings.
+    int8: OpenVINOInt8Config = field(default_factory=OpenVINOInt8Config)
+
+
+def check_native(precision: str, cpu: CpuInfo | None = None) -> None:
+    """Refuse a precision this CPU has no native instructions for (OpenVINO would fall back quietly)."""
+    from edgeflow.engines.cpu import NATIVE_PRECISION_FLAGS
+
+    cpu = cpu or cpu_info()
+    if not cpu.native(precision):
+        raise ConfigError(
+            f"build_engine.backend=openvino precision {precision}: this CPU ({cpu.machine}, flags "
+            f"{', '.join(cpu.flags) or 'none'}) has none of {', '.join(NATIVE_PRECISION_FLAGS[precision])}; "
+            "OpenVINO would compute it in FP32. Build fp32 or int8 here, or another backend"
+        )
+
+
+def _read_onnx(src: Path) -> Any:
+    ov = require("openvino", "building an OpenVINO engine")
+    try:
+        return ov.Core().read_model(str(src))
+    except RuntimeError as exc:
+        raise DataError(f"{src}: OpenVINO cannot read the ONNX model ({str(exc)[:200]}); re-export it") from exc
+
+
+def _action_postprocess(export: Mapping[str, Any]) -> tuple[Callable[[np.ndarray], np.ndarray], np.ndarray]:
+    """(normalized chunk → robot units, per-dimension dataset range) from the export's normalization."""
+    from edgeflow.core.policy import ACTION_KEY
+    from edgeflow.engines.normalization import unnormalize
+
+    spec = export["normalization"].get(ACTION_KEY)
+    if not spec or "min" not in spec or "max" not in spec:
+        raise DataError(
+            "export.json's action normalization has no min/max (the dataset range the fidelity "
+            "metric divides by); re-run export-onnx"
+        )
+    rng = np.asarray(spec["max"], np.float64) - np.asarray(spec["min"], np.float64)
+    rng = np.where(rng < 1e-6, 1.0, rng)
+    return (lambda y: unnormalize(y, ACTION_KEY, spec)), rng
+
+
+def worst_dim_pct(reference: np.ndarray, candidate: np.ndarray, action_range: np.ndarray) -> float:
+    """The project's fidelity metric: max over chunk steps and dimensions of |Δ| / range, in %."""
+    d = np.abs(np.asarray(candidate, np.float64) - np.asarray(reference, np.float64))
+    return float((100.0 * d.reshape(-1, d.shape[-1]) / action_range).max())
+
+
+def _quantized_ops(model: Any) -> set[str]:
+    """Friendly names of the matrix ops of an NNCF-quantized IR whose activations pass a FakeQuantize."""
+    out = set()
+    for op in model.get_ordered_ops():
+        if op.get_type_name() not in QUANTIZABLE_OPS:
+            continue
+        src = op.input_value(0).get_node()
+        if src.get_type_name() == "FakeQuantize":
+            out.add(op.get_friendly_name())
+    return out
+
+
+def _samples(arrays: Mapping[str, np.ndarray], idx: Sequence[int]) -> list[dict[str, np.ndarray]]:
+    return [{k: np.ascontiguousarray(v[i : i + 1]) for k, v in arrays.items()} for i in idx]
+
+
+def quantize_int8(
+    model: Any,
+    arrays: Mapping[str, np.ndarray],
+    export: Mapping[str, Any],
+    cfg: OpenVINOInt8Config,
+    work_dir: Path,
+) -> tuple[Any, dict[str, Any]]:
+    """NNCF INT8 of ``model`` on the calibration ``arrays``; with accuracy control unless switched off.
+
+    Returns the quantized ov.Model and what was done (sample indices, metric before/after, the
+    reverted layers).
+    """
+    nncf = require("nncf", "OpenVINO INT8 (NNCF)")
+    from nncf.quantization.advanced_parameters import (
+        AdvancedAccuracyRestorerParameters,
+        AdvancedQuantizationParameters,
+        RangeEstimatorParametersSet,
+    )
+
+    n = len(next(iter(arrays.values())))
+    calib_idx = list(range(min(cfg.subset_size, n)))
+    val_idx = list(range(max(0, n - cfg.validation_samples), n))
+    overlap = len(set(calib_idx) & set(val_idx))
+    if overlap:
+        log.warning(
+            "int8: %d of %d validation observations are also calibration observations (the calibrate "
+            "set holds %d; subset_size + validation_samples = %d)",
+            overlap,
+            len(val_idx),
+            n,
+            cfg.subset_size + cfg.validation_samples,
+        )
+    calib_items = _samples(arrays, calib_idx)
+    adv = AdvancedQuantizationParameters()
+    if cfg.method != "default":
+        adv.activations_range_estimator_params = {
+            "minmax": RangeEstimatorParametersSet.MINMAX,
+            "mean_minmax": RangeEstimatorParametersSet.MEAN_MINMAX,
+            "mean_quantile": RangeEstimatorParametersSet.MEAN_QUANTILE,
+        }[cfg.method]
+    common = {
+        "subset_size": len(calib_items),
+        "preset": nncf.QuantizationPreset.PERFORMANCE
+        if cfg.preset == "performance"
+        else nncf.QuantizationPreset.MIXED,
+        "model_type": nncf.ModelType.TRANSFORMER if cfg.model_type == "transformer" else None,
+        "ignored_scope": nncf.IgnoredScope(patterns=list(cfg.ignored_scopes), validate=False)
+        if cfg.ignored_scopes
+        else None,
+        "advanced_quantization_parameters": adv,
+    }
+    info: dict[str, Any] = {
+        "calibration_samples": calib_idx,
+        "nncf": nncf.__version__,
+        "accuracy_control": cfg.accuracy_control,
+    }
+    t0 = time.perf_counter()
+    if not cfg.accuracy_control:
+        plain = {k: v for k, v in common.items() if k != "advanced_quantization_parameters"}
+        q = nncf.quantize(model, nncf.Dataset(calib_items), advanced_parameters=adv, **plain)
+        info["quantize_s"] = time.perf_counter() - t0
+        info["quantized_layers"] = sorted(_quantized_ops(q))
+        info["reverted_layers"] = []
+        return q, info
+
+    post, act_range = _action_postprocess(export)
+    val_items = _samples(arrays, val_idx)
+    fp32 = compile_model(model, runtime_config("fp32"))
+    out_port = fp32.output(0)
+    reference = [post(fp32(f)[out_port][0]) for f in val_items]
+    del fp32
+
+    def validate(compiled: Any, data: Any) -> tuple[float, list[float]]:
+        # Higher is better for NNCF: the negated worst-dimension deviation, per item and overall.
+        port = compiled.output(0)
+        per_item = [-worst_dim_pct(reference[i], post(compiled(f)[port][0]), act_range) for i, f in data]
+        return min(per_item), per_item
+
+    restorer = AdvancedAccuracyRestorerParameters(
+        ranking_subset_size=min(cfg.ranking_subset_size, len(val_items)),
+        intermediate_model_dir=str(work_dir),
+        **({"max_num_iterations": cfg.max_reverted_groups} if cfg.max_reverted_groups else {}),
+    )
+    q = nncf.quantize_with_accuracy_control(
+        model,
+        nncf.Dataset(calib_items),
+        nncf.Dataset(list(enumerate(val_items)), lambda item: item[1]),
+        validate,
+        max_drop=cfg.max_dim_deviation_pct,
+        drop_type=nncf.DropType.ABSOLUTE,
+        advanced_accuracy_restorer_parameters=restorer,
+        **{k: v for k, v in common.items() if k != "advanced_quantization_parameters"},
+        advanced_quantization_parameters=adv,
+    )
+    info["quantize_s"] = time.perf_counter() - t0
+    ov = require("openvino", "building an OpenVINO engine")
+    full = ov.Core().read_model(str(work_dir / "intermediate_model.xml"))
+    before, after = _quantized_ops(full), _quantized_ops(q)
+    info["quantized_layers"] = sorted(after)
+    info["reverted_layers"] = sorted(before - after)
+    final = compile_model(q, runtime_config("int8", "fp32"))
+    fport = final.output(0)
+    worst = max(worst_dim_pct(r, post(final(f)[fport][0]), act_range) for r, f in zip(reference, val_items, strict=True))
+    info.update(
+        {
+            "validation_samples": val_idx,
+            "validation_overlap": overlap,
+            "max_dim_deviation_pct": cfg.max_dim_deviation_pct,
+            "validation_worst_dim_pct_fp32_float_part": worst,
+            "met_bound": bool(worst <= cfg.max_dim_deviation_pct),
+        }
+    )
+    if not info["met_bound"]:
+        log.warning(
+            "int8 accuracy control stopped at %.2f %% worst-dimension deviation (bound %.2f %%)",
+            worst,
+            cfg.max_dim_deviation_pct,
+        )
+    return q, info
+
+
+def _check_runtime(layers: list[dict[str, Any]], precision: str, float_precision: str) -> None:
+    """Fail when the compiled graph does not execute the asked precision anywhere."""
+    matrix = [x for x in layers if x["matrix"]]
+    want = {"fp32": "fp32", "bf16": "bf16", "fp16": "fp16"}.get(precision, float_precision)
+    got = {x["precision"] for x in matrix}
+    if want not in got and not (precision == "int8" and "int8" in got):
+        raise DataError(
+            f"OpenVINO compiled the {precision} engine with no {want} matrix layer (ran: "
+            f"{', '.join(sorted(got)) or 'none'}); this CPU or OpenVINO build cannot run it"
+        )
+    if precision == "int8" and "int8" not in got:
+        raise DataError("OpenVINO compiled the int8 engine with no int8 matrix layer; nothing was quantized")
+
+
+def build_openvino(
+    src: Path,
+    precision: str,
+    tmp: Path,
+    *,
+    cfg: OpenVINOConfig,
+    export: Mapping[str, Any],
+    calib_arrays: Mapping[str, np.ndarray] | None = None,
+    threads: int | None = None,
+) -> dict[str, Any]:
+    """Write ``model.xml`` + ``model.bin`` into ``tmp``; returns what build.build_engine records."""
+    from edgeflow.engines.layers import summarize
+
+    ov = require("openvino", "building an OpenVINO engine")
+    if precision not in OPENVINO_PRECISIONS:
+        raise ConfigError(f"openvino has no precision '{precision}'; known: {', '.join(OPENVINO_PRECISIONS)}")
+    float_precision = cfg.int8.float_precision if precision == "int8" else precision
+    check_native(float_precision)
+    if precision == "int8":
+        check_native("int8")
+    model = _read_onnx(src)
+    settings: dict[str, Any] = {}
+    if precision == "int8":
+        if calib_arrays is None:
+            raise DataError("int8 needs the calibrate stage's observations (calib_set.npz)")
+        model, qinfo = quantize_int8(model, calib_arrays, export, cfg.int8, tmp / ".nncf")
+        settings["int8"] = {
+            k: v for k, v in qinfo.items() if k not in ("quantized_layers", "reverted_layers")
+        }
+        settings["int8"]["config"] = {
+            k: getattr(cfg.int8, k) for k in cfg.int8.__dataclass_fields__
+        }
+    else:
+        qinfo = None
+    ov.save_model(model, str(tmp / MODEL_XML), compress_to_fp16=precision == "fp16")
+    if (tmp / ".nncf").exists():
+        import shutil
+
+        shutil.rmtree(tmp / ".nncf")
+    config = runtime_config(precision, float_precision)
+    t0 = time.perf_counter()
+    compiled = compile_model(ov.Core().read_model(str(tmp / MODEL_XML)), config, threads)
+    settings["compile_s"] = round(time.perf_counter() - t0, 3)
+    layers = runtime_layers(compiled)
+    _check_runtime(layers, precision, float_precision)
+    matrix = [x for x in layers if x["matrix"]]
+    report: dict[str, Any] = {
+        "source": "openvino-runtime-graph",
+        "runtime": summarize(layers),
+        "runtime_layers": layers,
+        "matrix": summarize(matrix),
+        "kernels": kernel_summary(layers),
+        "graph": summarize(layers),
+    }
+    if qinfo is not None:
+        from edgeflow.engines.layers import component_of
+
+        reverted = qinfo["reverted_layers"]
+        by: dict[str, int] = {}
+        for name in reverted:
+            by[component_of(name)] = by.get(component_of(name), 0) + 1
+        quantized_by: dict[str, int] = {}
+        for name in qinfo["quantized_layers"]:
+            quantized_by[component_of(name)] = quantized_by.get(component_of(name), 0) + 1
+        report["int8_reverted"] = {
+            "accuracy_control": qinfo["accuracy_control"],
+            "reverted_layers": reverted,
+            "reverted_by_component": by,
+            "quantized_by_component": quantized_by,
+            "quantized_layers": len(qinfo["quantized_layers"]),
+        }
+    report["headline"] = report["matrix"]["headline"].replace("layers running", "matrix layers running")
+    del compiled
+    return {
+        "model_file": MODEL_XML,
+        "weights_file": MODEL_BIN,
+        "runtime_config": config,
+        "settings": settings,
+        "report": report,
+        "versions": {"openvino": ov.get_version(), **({"nncf": qinfo["nncf"]} if qinfo else {})},
+    }
