@@ -109,7 +109,7 @@ stages:
   build-engine:
     # Device-bound: one engine folder per precision (model + engine.json + layers.json); int8 reads calibrate.
     matrix:
-      precision: [fp32, fp16, int8]
+      precision: [fp32, fp16, bf16, int8]
     cmd: python stages/build_engine.py ${item.precision}
     deps:
       - src/edgeflow/remote
@@ -163,7 +163,7 @@ stages:
       - artifacts/fidelity-golden
   fidelity:
     matrix:
-      precision: [fp32, fp16, int8]
+      precision: [fp32, fp16, bf16, int8]
     cmd: python stages/fidelity.py ${item.precision}
     deps:
       - src/edgeflow/remote
@@ -182,7 +182,7 @@ stages:
       - artifacts/fidelity/${item.precision}
   benchmark:
     matrix:
-      precision: [fp32, fp16, int8]
+      precision: [fp32, fp16, bf16, int8]
     cmd: python stages/benchmark.py ${item.precision}
     deps:
       - src/edgeflow/remote
@@ -210,6 +210,7 @@ stages:
       - src/edgeflow/bench
       - artifacts/benchmark/fp32
       - artifacts/benchmark/fp16
+      - artifacts/benchmark/bf16
       - artifacts/benchmark/int8
     params:
       - base
@@ -279,6 +280,10 @@ stages:
       - ${paths.artifacts}/build-engine/fp16/manifest.json
       - ${paths.artifacts}/build-engine/fp16/engine.json
       - ${paths.artifacts}/build-engine/fp16/layers.json
+      - ${paths.artifacts}/build-engine/bf16/metrics.json
+      - ${paths.artifacts}/build-engine/bf16/manifest.json
+      - ${paths.artifacts}/build-engine/bf16/engine.json
+      - ${paths.artifacts}/build-engine/bf16/layers.json
       - ${paths.artifacts}/build-engine/int8/metrics.json
       - ${paths.artifacts}/build-engine/int8/manifest.json
       - ${paths.artifacts}/build-engine/int8/engine.json
@@ -287,12 +292,16 @@ stages:
       - ${paths.artifacts}/fidelity/fp32/manifest.json
       - ${paths.artifacts}/fidelity/fp16/fidelity.json
       - ${paths.artifacts}/fidelity/fp16/manifest.json
+      - ${paths.artifacts}/fidelity/bf16/fidelity.json
+      - ${paths.artifacts}/fidelity/bf16/manifest.json
       - ${paths.artifacts}/fidelity/int8/fidelity.json
       - ${paths.artifacts}/fidelity/int8/manifest.json
       - ${paths.artifacts}/benchmark/fp32/benchmark.json
       - ${paths.artifacts}/benchmark/fp32/manifest.json
       - ${paths.artifacts}/benchmark/fp16/benchmark.json
       - ${paths.artifacts}/benchmark/fp16/manifest.json
+      - ${paths.artifacts}/benchmark/bf16/benchmark.json
+      - ${paths.artifacts}/benchmark/bf16/manifest.json
       - ${paths.artifacts}/benchmark/int8/benchmark.json
       - ${paths.artifacts}/benchmark/int8/manifest.json
       - ${paths.artifacts}/feasibility/feasibility.json
@@ -322,14 +331,17 @@ metrics:
   - artifacts/calibrate/metrics.json
   - artifacts/build-engine/fp32/metrics.json
   - artifacts/build-engine/fp16/metrics.json
+  - artifacts/build-engine/bf16/metrics.json
   - artifacts/build-engine/int8/metrics.json
   - artifacts/eval/metrics.json
   - artifacts/fidelity-golden/metrics.json
   - artifacts/fidelity/fp32/metrics.json
   - artifacts/fidelity/fp16/metrics.json
+  - artifacts/fidelity/bf16/metrics.json
   - artifacts/fidelity/int8/metrics.json
   - artifacts/benchmark/fp32/metrics.json
   - artifacts/benchmark/fp16/metrics.json
+  - artifacts/benchmark/bf16/metrics.json
   - artifacts/benchmark/int8/metrics.json
   - artifacts/feasibility/metrics.json
   - artifacts/camera-bench/legacy/metrics.json

@@ -166,7 +166,7 @@ calibrate:
   - MatMul
   batch_size: 4
 build_engine:
-  backend: onnxruntime
+  backend: auto
   threads: 0
   fp16:
     block_nodes: []
@@ -181,6 +181,19 @@ build_engine:
     per_channel: false
     activation_type: QUInt8
     tensorrt_mode: explicit
+  openvino:
+    int8:
+      subset_size: 64
+      method: default
+      preset: performance
+      model_type: transformer
+      float_precision: bf16
+      ignored_scopes: []
+      accuracy_control: true
+      max_dim_deviation_pct: 4.0
+      validation_samples: 32
+      ranking_subset_size: 8
+      max_reverted_groups: null
   tensorrt:
     workspace_mb: 1024
     optimization_level: 3

@@ -1,2 +1,2 @@
-# The precision deployed (deploy, sweeps). build-engine, fidelity and benchmark build and measure all three (the matrices in dvc.yaml).
+# The precision deployed (deploy, sweeps). build-engine, fidelity and benchmark build and measure all four (the matrices in dvc.yaml).
 name: int8

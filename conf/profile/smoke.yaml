@@ -33,6 +33,13 @@ calibrate:
   samples: 8
   # a real (small) bin count keeps entropy real and the test fast
   num_bins: 128
+build_engine:
+  openvino:
+    int8:
+      # the smoke calibrate set holds 8 observations
+      subset_size: 4
+      validation_samples: 4
+      ranking_subset_size: 2
 control:
   # 20 Hz keeps a smoke trial to about a second (the sim step is ~25 ms here)
   rate_hz: 20.0

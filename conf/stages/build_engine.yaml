@@ -1,7 +1,8 @@
 # @package _global_
 build_engine:
-  # Backend that builds and runs the engines: onnxruntime (here) or tensorrt (Jetson).
-  backend: onnxruntime
+  # Backend that builds and runs the engines: auto (by the device's CPU: openvino where it has AMX or
+  # VNNI, onnxruntime otherwise; recorded in engine.json), onnxruntime, openvino or tensorrt (Jetson).
+  backend: auto
   # ONNX Runtime intra-op threads while building (0: ORT's default).
   threads: 0
   fp16:
@@ -22,6 +23,30 @@ build_engine:
     activation_type: QUInt8
     # TensorRT INT8: explicit (Q/DQ ONNX) or implicit (entropy calibrator, deprecated since TRT 10.1).
     tensorrt_mode: explicit
+  openvino:
+    int8:
+      # Calibration observations NNCF collects statistics on: the first N of the calibrate set.
+      subset_size: 64
+      # Activation range estimator: default (NNCF's), minmax, mean_minmax or mean_quantile.
+      method: default
+      # NNCF preset: performance (symmetric activations) or mixed.
+      preset: performance
+      # NNCF model type: transformer or none.
+      model_type: transformer
+      # Precision of the layers left in float: bf16 (AMX) or fp32.
+      float_precision: bf16
+      # Regexes on ONNX node names never quantized, e.g. "/decoder/".
+      ignored_scopes: []
+      # Revert quantized layers (NNCF accuracy control) until the fidelity bound holds.
+      accuracy_control: true
+      # The bound: worst action dimension vs the FP32 model, % of the dataset range, on validation observations.
+      max_dim_deviation_pct: 4.0
+      # Validation observations: the last N of the calibrate set (disjoint from the subset when it fits).
+      validation_samples: 32
+      # Observations each quantizer group is ranked on.
+      ranking_subset_size: 8
+      # Most quantizer groups reverted (null: as many as needed).
+      max_reverted_groups: null
   tensorrt:
     # Builder workspace limit in MiB.
     workspace_mb: 1024

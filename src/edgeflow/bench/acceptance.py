@@ -1,12 +1,15 @@
-"""``edgeflow bench inference``: the acceptance benchmark of issue 5, in one run on this machine.
+"""``edgeflow bench inference``: the acceptance benchmark of issues 5 and 15, in one run on this machine.
 
 Builds a random-weight ACT (no download) at the seed's size — three 480×640 cameras, chunk 100,
-ResNet18, dim_model 512 — exports it, calibrates INT8 (MinMax on a few samples: entropy calibration
-of this model peaks at 24 GB, shared/MEASURED.md), builds the fp32 / fp16 / int8 ONNX Runtime
-engines with edgeflow.engines' own build, saves golden FP32 outputs, then measures PyTorch eager
-FP32 and the three engines with the timing protocol, the peak matrix-multiply rates and the FLOPs in
-the same run, each engine's fidelity, and ORT's per-op profile of the engines — and checks the
-issue's targets. Host side (torch, lerobot).
+ResNet18, dim_model 512 — exports it, calibrates INT8 (MinMax on a few samples for ONNX Runtime:
+entropy calibration of this model peaks at 24 GB, shared/MEASURED.md; NNCF for OpenVINO, on the same
+observations), builds the fp32 / fp16 / int8 ONNX Runtime engines and the fp32 / bf16 / fp16 / int8
+OpenVINO engines with edgeflow.engines' own build, saves golden FP32 outputs, then measures PyTorch
+eager FP32 and every engine with the timing protocol (interleaved, one process each), the peak
+matrix-multiply rate of every precision (the best of ORT's, numpy's and OpenVINO's own GEMM) and
+the FLOPs in the same run, each engine's fidelity, each engine's per-op profile (its own runtime's
+profiler), and whether the control loop at n_action_steps = 1 keeps its rate — and checks the
+issues' targets. Host side (torch, lerobot).
 """
 
 from __future__ import annotations
@@ -55,11 +58,20 @@ SIZES = {
 }
 
 TARGETS = {
-    "int8_speedup_vs_eager_min": 9.0,
-    "int8_max_dim_deviation_pct_max": 5.0,
+    # issue 15: the best INT8 engine ≥ 10× eager FP32 (the seed's Jetson INT8 was 9.0×) …
+    "best_int8_speedup_vs_eager_min": 10.0,
+    # … bf16 ≥ 6.4× (the seed's FP16 ratio) …
+    "bf16_speedup_vs_eager_min": 6.4,
+    # … each with its worst action dimension ≤ 5 % of range from FP32 …
+    "max_dim_deviation_pct_max": 5.0,
+    # … and the best engine at ≥ 30 % of the measured peak of its precision.
+    "best_engine_fraction_of_peak_min": 0.3,
+    # issue 5 (the seed): an fp32 engine ≥ 2× eager.
     "fp32_speedup_vs_eager_min": 2.0,
-    "best_engine_fraction_of_peak_min": 0.5,
 }
+# Engine backends the benchmark builds (every one in the same run).
+BENCH_BACKENDS = ("onnxruntime", "openvino")
+BACKEND_BENCH_PRECISIONS = {"onnxruntime": ("fp32", "fp16", "int8"), "openvino": ("fp32", "bf16", "fp16", "int8")}
 
 
 def synthetic_observations(
@@ -98,6 +110,7 @@ def build_all(
     seed: int,
     *,
     layout: dict[str, Path] | None = None,
+    backends: tuple[str, ...] = ("onnxruntime",),
 ) -> dict[str, Any]:
     """Checkpoint, export, calibration, engines and golden data under ``work``; returns their paths.
 
@@ -115,6 +128,7 @@ def build_all(
     from edgeflow.bench.fidelity import save_golden
     from edgeflow.bench.torch_ref import TorchReferencePolicy
     from edgeflow.engines.build import BuildEngineConfig, build_engine
+    from edgeflow.engines.build_openvino import OpenVINOConfig, OpenVINOInt8Config
     from edgeflow.engines.inputs import CALIB_TABLE
     from edgeflow.engines.memory import MemorySampler
     from edgeflow.engines.policy import preprocess
@@ -206,13 +220,23 @@ def build_all(
     write_json(calib_dir / "calibration.json", cinfo)
 
     engines, manifests = {}, {}
-    bcfg = BuildEngineConfig()
-    for p in ("fp32", "fp16", "int8"):
-        d = where["engines"] / p
-        t0 = time.perf_counter()
-        manifests[p] = build_engine(onnx_path, p, d, export=export, cfg=bcfg, calib_dir=calib_dir)
-        timings[f"build_{p}_s"] = time.perf_counter() - t0
-        engines[f"onnxruntime_{p}"] = d
+    # NNCF: statistics on the first half of the observations, its accuracy control validates on the
+    # second half (disjoint when there are at least two).
+    half = max(1, calib_samples // 2)
+    ov_int8 = OpenVINOInt8Config(
+        subset_size=half,
+        validation_samples=max(1, calib_samples - half),
+        ranking_subset_size=min(4, max(1, calib_samples - half)),
+    )
+    for backend in backends:
+        bcfg = BuildEngineConfig(backend=backend, openvino=OpenVINOConfig(int8=ov_int8))
+        for p in BACKEND_BENCH_PRECISIONS[backend]:
+            name = f"{backend}_{p}"
+            d = where["engines"] / (p if backend == "onnxruntime" else name)
+            t0 = time.perf_counter()
+            manifests[name] = build_engine(onnx_path, p, d, export=export, cfg=bcfg, calib_dir=calib_dir)
+            timings[f"build_{name}_s"] = time.perf_counter() - t0
+            engines[name] = d
 
     golden_dir = where["golden"]
     result = {
@@ -370,6 +394,14 @@ def diffusion_full_action(work: Path, golden_dir: Path, protocol: Any, seed: int
     return out
 
 
+def _reverted(folder: Path) -> dict[str, Any] | None:
+    """The int8 accuracy control's reverted layers, by component, from an engine's layers.json."""
+    from edgeflow.core.artifacts import read_json
+
+    rep = read_json(folder / "layers.json").get("int8_reverted")
+    return {k: v for k, v in rep.items() if k != "reverted_layers"} | {"count": len(rep["reverted_layers"])} if rep else None
+
+
 def run_inference_bench(
     out_dir: str | os.PathLike[str],
     *,
@@ -384,13 +416,17 @@ def run_inference_bench(
     seed: int = 0,
     profile_runs: int = 3,
     with_diffusion: bool = True,
+    backends: tuple[str, ...] = BENCH_BACKENDS,
+    control_rate_hz: float = 10.0,
+    budget_fraction: float = 0.7,
 ) -> dict[str, Any]:
     """The acceptance benchmark; writes ``inference.json`` and ``inference.md`` into ``out_dir``."""
     from edgeflow.bench.config import BenchmarkSectionConfig, PeakConfig
     from edgeflow.bench.fidelity import engine_fidelity, load_golden
     from edgeflow.bench.flops import graph_flops
     from edgeflow.bench.inference import benchmark_engines, headline, machine_load, markdown_benchmark
-    from edgeflow.bench.profile import profile_ort
+    from edgeflow.bench.feasibility import feasibility_point
+    from edgeflow.bench.profile import profile_engine
     from edgeflow.engines import load_engine_policy
 
     msize = SIZES[size]
@@ -398,7 +434,7 @@ def run_inference_bench(
     load_start = machine_load()
     with tempfile.TemporaryDirectory(prefix="edgeflow-bench-") as tmp:
         work = Path(work_dir) if work_dir else Path(tmp)
-        built = build_all(work, msize, frames, calib_samples, seed)
+        built = build_all(work, msize, frames, calib_samples, seed, backends=tuple(backends))
         golden = load_golden(built["golden"])
         fidelity = {}
         for name, d in built["engines"].items():
@@ -420,14 +456,13 @@ def run_inference_bench(
             "conv": src_flops.get("Conv", 0),
             "matmul": src_flops.get("MatMul", 0) + src_flops.get("Gemm", 0),
         }
-        feeds = load_engine_policy(built["engines"]["onnxruntime_fp32"]).feeds(golden.observation(0))
+        first = next(iter(built["engines"].values()))
+        feeds = load_engine_policy(first).feeds(golden.observation(0))
         profiles = {
-            name: profile_ort(
-                Path(d) / "model.onnx", feeds, runs=profile_runs, threads=threads, family_flops=fam
-            )
+            name: profile_engine(d, feeds, runs=profile_runs, threads=threads, family_flops=fam)
             for name, d in built["engines"].items()
         }
-        model_sizes = {name: (Path(d) / "model.onnx").stat().st_size for name, d in built["engines"].items()}
+        model_sizes = {name: m["model_bytes"] for name, m in built["manifests"].items()}
         diffusion = None
         if with_diffusion:
             from edgeflow.bench.timing import Protocol
@@ -442,27 +477,62 @@ def run_inference_bench(
             diffusion = diffusion_full_action(work, built["golden"], dp_protocol, seed)
     head = headline(report)
     engines = [n for n in head if n != "pytorch_fp32"]
+    prec = {n: report["results"][n]["precision"] for n in engines}
     best = max(engines, key=lambda n: head[n].get("speedup_vs_eager", 0))
-    best_frac = max(engines, key=lambda n: head[n].get("fraction_of_peak", 0))
-    int8 = head["onnxruntime_int8"]
-    checks = {
-        "int8_speedup_vs_eager": {
-            "value": int8["speedup_vs_eager"],
-            "target_min": TARGETS["int8_speedup_vs_eager_min"],
-        },
-        "int8_max_dim_deviation_pct": {
-            "value": fidelity["onnxruntime_int8"]["worst_dim_max_pct"],
-            "target_max": TARGETS["int8_max_dim_deviation_pct_max"],
-        },
-        "fp32_speedup_vs_eager": {
-            "value": head["onnxruntime_fp32"]["speedup_vs_eager"],
+
+    def best_of(p: str) -> str | None:
+        cands = [n for n in engines if prec[n] == p]
+        return max(cands, key=lambda n: head[n].get("speedup_vs_eager", 0)) if cands else None
+
+    best_int8, best_bf16, best_fp32 = best_of("int8"), best_of("bf16"), best_of("fp32")
+    checks: dict[str, dict[str, Any]] = {}
+    if best_int8:
+        checks["best_int8_speedup_vs_eager"] = {
+            "value": head[best_int8]["speedup_vs_eager"],
+            "engine": best_int8,
+            "target_min": TARGETS["best_int8_speedup_vs_eager_min"],
+        }
+        checks["best_int8_max_dim_deviation_pct"] = {
+            "value": fidelity[best_int8]["worst_dim_max_pct"],
+            "engine": best_int8,
+            "target_max": TARGETS["max_dim_deviation_pct_max"],
+        }
+    if best_bf16:
+        checks["bf16_speedup_vs_eager"] = {
+            "value": head[best_bf16]["speedup_vs_eager"],
+            "engine": best_bf16,
+            "target_min": TARGETS["bf16_speedup_vs_eager_min"],
+        }
+        checks["bf16_max_dim_deviation_pct"] = {
+            "value": fidelity[best_bf16]["worst_dim_max_pct"],
+            "engine": best_bf16,
+            "target_max": TARGETS["max_dim_deviation_pct_max"],
+        }
+    checks["best_engine_fraction_of_peak"] = {
+        "value": head[best]["fraction_of_peak"],
+        "engine": best,
+        "target_min": TARGETS["best_engine_fraction_of_peak_min"],
+    }
+    if best_fp32:
+        checks["fp32_speedup_vs_eager"] = {
+            "value": head[best_fp32]["speedup_vs_eager"],
+            "engine": best_fp32,
             "target_min": TARGETS["fp32_speedup_vs_eager_min"],
-        },
-        "best_engine_fraction_of_peak": {
-            "value": head[best_frac]["fraction_of_peak"],
-            "engine": best_frac,
-            "target_min": TARGETS["best_engine_fraction_of_peak_min"],
-        },
+        }
+    # The control loop at n_action_steps = 1 (temporal ensembling: one inference per tick, blocking,
+    # within budget_fraction of the period), from every engine's measured latencies.
+    control = {}
+    for n in engines:
+        lat = np.concatenate([np.asarray(x) for x in report["results"][n]["latencies_ms"]])
+        control[n] = feasibility_point(
+            lat, control_rate_hz=control_rate_hz, n_action_steps=1, budget_fraction=budget_fraction
+        )
+    checks["best_engine_sustains_n1"] = {
+        "value": float(control[best]["missed_fraction"]),
+        "engine": best,
+        "target_max": 0.01,
+        "control_rate_hz": control_rate_hz,
+        "budget_fraction": budget_fraction,
     }
     for c in checks.values():
         c["met"] = (
@@ -481,6 +551,14 @@ def run_inference_bench(
         },
         "headline": head,
         "best_engine_by_speedup": best,
+        "control_n_action_steps_1": {
+            "control_rate_hz": control_rate_hz,
+            "budget_fraction": budget_fraction,
+            "engines": control,
+        },
+        "backend_selection": next(
+            (m["backend_selection"] for m in built["manifests"].values() if "backend_selection" in m), None
+        ),
         "fidelity": {
             n: {k: v for k, v in r.items() if not isinstance(v, list) or k == "per_dim_max_pct"}
             for n, r in fidelity.items()
@@ -493,6 +571,11 @@ def run_inference_bench(
             "calibration_memory": built["calibration_memory"],
             "engines": {p: m["build"] for p, m in built["manifests"].items()},
             "layers": {p: m.get("layers") for p, m in built["manifests"].items()},
+            "int8_reverted": {
+                p: _reverted(Path(built["engines"][p]))
+                for p, m in built["manifests"].items()
+                if m["backend"] == "openvino" and m["precision"] == "int8"
+            },
         },
         "benchmark": {k: v for k, v in report.items() if k != "results"},
         "results": {
@@ -519,7 +602,24 @@ def run_inference_bench(
     for k, c in checks.items():
         bound = f"≥ {c['target_min']}" if "target_min" in c else f"≤ {c['target_max']}"
         md.append(f"| {k} | {c['value']:.3f} | {bound} | {'yes' if c['met'] else 'no'} |")
-    md += ["", "## Where the time goes (ORT profiler, ms per inference)", ""]
+    md += [
+        "",
+        f"Control loop at n_action_steps = 1, {control_rate_hz:g} Hz, inference budget "
+        f"{budget_fraction:g} of a period ({1000 * budget_fraction / control_rate_hz:.0f} ms):",
+        "",
+    ]
+    for n, c in control.items():
+        md.append(
+            f"- {n}: missed {100 * c['missed_fraction']:.1f} % of steps, duty cycle {c['duty_cycle']:.2f}, "
+            f"highest sustainable rate {c['max_rate_hz']:.1f} Hz"
+        )
+    peaks = report["peak"]
+    md += ["", "## Measured matmul peak per precision (best method; GFLOP/s, GOP/s for int8)", ""]
+    for p, pk in peaks.items():
+        methods = ", ".join(f"{m} {max(v.values()):.0f}" for m, v in pk["by_method"].items())
+        kern = next(iter(pk.get("openvino_kernels", {}).values()), {}).get("kernel", "")
+        md.append(f"- {p}: **{pk['peak_gflops']:.0f}** ({methods}){f'; OpenVINO kernel {kern}' if kern else ''}")
+    md += ["", "## Where the time goes (each runtime's own profiler, ms per inference)", ""]
     for n, p in profiles.items():
         fams = ", ".join(
             f"{f} {v['ms_per_inference']:.1f} ms ({100 * v['share']:.0f} %"
@@ -528,6 +628,9 @@ def run_inference_bench(
         )
         top = ", ".join(f"{r['op_type']} {r['ms_per_inference']:.1f}" for r in p["by_op_type"][:6])
         md.append(f"- **{n}**: {fams}; top ops: {top}")
+        if p.get("by_kernel"):
+            kern = ", ".join(f"{r['kernel']} {r['ms_per_inference']:.1f}" for r in p["by_kernel"][:5])
+            md.append(f"  - kernels: {kern}")
     if diffusion:
         md += [
             "",

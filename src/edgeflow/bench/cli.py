@@ -2,6 +2,7 @@
 
 edgeflow bench inference --out artifacts/bench             # paper-size ACT, the seed's protocol
 edgeflow bench inference --size small --min-duration-s 2   # a quick check of the whole command
+edgeflow bench inference --backends openvino               # OpenVINO rows only (eager still measured)
 """
 
 from __future__ import annotations
@@ -24,7 +25,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="paper: 3×480×640, chunk 100, ResNet18, dim_model 512; small: 96×128, dim_model 256",
     )
     p.add_argument("--frames", type=int, default=8, help="golden frames (inputs and fidelity), default 8")
-    p.add_argument("--calib-samples", type=int, default=8, help="MinMax calibration samples, default 8")
+    p.add_argument(
+        "--calib-samples",
+        type=int,
+        default=16,
+        help="calibration observations (ORT MinMax on all; NNCF statistics on the first half, its "
+        "accuracy control validates on the second), default 16",
+    )
+    p.add_argument(
+        "--backends",
+        nargs="+",
+        default=["onnxruntime", "openvino"],
+        help="engine backends built and timed in the same run (default: onnxruntime openvino)",
+    )
     p.add_argument("--warmup-iters", type=int, default=20, help="warm-up calls per repeat (the seed: 20)")
     p.add_argument(
         "--min-duration-s", type=float, default=15.0, help="measured seconds per repeat (the seed: 15)"
@@ -43,6 +56,11 @@ def run(args: argparse.Namespace) -> int:
     from edgeflow.bench.acceptance import run_inference_bench
     from edgeflow.core.errors import ConfigError
 
+    from edgeflow.bench.acceptance import BENCH_BACKENDS
+
+    unknown = sorted(set(args.backends) - set(BENCH_BACKENDS))
+    if unknown:
+        raise ConfigError(f"--backends: unknown {', '.join(unknown)}; known: {', '.join(BENCH_BACKENDS)}")
     for name in ("frames", "calib_samples", "repeats"):
         if getattr(args, name) < 1:
             raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
@@ -58,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         repeats=args.repeats,
         threads=args.threads,
         work_dir=args.work_dir,
+        backends=tuple(args.backends),
     )
     for k, c in res["targets"].items():
         log.info("target %s: %.3f (%s)", k, c["value"], "met" if c["met"] else "MISSED")
@@ -69,6 +88,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     """Add ``inference`` under the ``bench`` verb (edgeflow.data.bench's dispatcher, which runs it in
     ``bench all``; created here when absent)."""
     bsub = bench_subparsers(sub)
-    q = bsub.add_parser("inference", help="PyTorch eager vs ORT fp32/fp16/int8 on the paper-size ACT")
+    q = bsub.add_parser(
+        "inference", help="PyTorch eager vs ORT fp32/fp16/int8 and OpenVINO fp32/bf16/fp16/int8, paper-size ACT"
+    )
     add_arguments(q)
     q.set_defaults(func=run)

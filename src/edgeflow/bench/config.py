@@ -12,8 +12,8 @@ from edgeflow.core.config import require_positive, validate_choice
 from edgeflow.core.sections import BaseConfig, PathsConfig
 from edgeflow.remote.config import DeviceConfig
 
-PrecisionName = Literal["fp32", "fp16", "int8"]
-PRECISIONS: tuple[str, ...] = ("fp32", "fp16", "int8")
+PrecisionName = Literal["fp32", "fp16", "bf16", "int8"]
+PRECISIONS: tuple[str, ...] = ("fp32", "fp16", "bf16", "int8")
 
 
 @dataclass(frozen=True)

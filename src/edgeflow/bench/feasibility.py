@@ -31,7 +31,7 @@ import numpy as np
 Execution = Literal["blocking", "pipelined"]
 EXECUTIONS: tuple[str, ...] = ("blocking", "pipelined")
 # Lower index = higher precision; "needs quantization" means a later entry is sustainable.
-PRECISION_ORDER: tuple[str, ...] = ("fp32", "fp16", "int8")
+PRECISION_ORDER: tuple[str, ...] = ("fp32", "fp16", "bf16", "int8")
 VERDICTS: tuple[str, ...] = ("feasible", "needs quantization", "infeasible")
 
 

@@ -1,4 +1,4 @@
-"""Where an ONNX Runtime engine spends its time: ORT's own profiler, aggregated per op type.
+"""Where an engine spends its time: its runtime's own profiler (ONNX Runtime's, OpenVINO's PERF_COUNT), per op type.
 
 Used to say what bounds an engine that misses a target (measured, not guessed): the share of
 kernel time per op type, and the FLOP rate each op type achieves when its FLOPs are known.
@@ -124,3 +124,101 @@ def profile_ort(
         "families": families,
         "by_op_type": rows,
     }
+
+
+# OpenVINO runtime node types per family (the compiled graph's layerType / node_type).
+OV_FAMILIES = {
+    "conv": ("Convolution", "GroupConvolution"),
+    "matmul": ("FullyConnected", "MatMul", "ScaledDotProductAttention", "MHA"),
+}
+
+
+def profile_openvino(
+    folder: str | os.PathLike[str],
+    feeds: dict[str, np.ndarray],
+    runs: int = 5,
+    threads: int = 0,
+    family_flops: dict[str, int] | None = None,
+) -> dict[str, Any]:
+    """Per-node time of an OpenVINO engine from its own performance counters (``PERF_COUNT``).
+
+    Aggregated per node type and per kernel (``exec_type``: ``brgemm_avx512_amx_i8``, …), ms per
+    inference over ``runs`` profiled inferences after one dropped warm-up. Same shape as
+    :func:`profile_ort`'s result, plus ``by_kernel``.
+    """
+    import time
+
+    from edgeflow.engines.manifest import read_engine_manifest
+    from edgeflow.engines.openvino import compile_model
+
+    ov = require("openvino", "profiling an OpenVINO engine")
+    folder = Path(folder)
+    manifest = read_engine_manifest(folder)
+    model = ov.Core().read_model(str(folder / manifest["model_file"]))
+    compiled = compile_model(model, manifest["runtime_config"], threads or None, profile=True)
+    req = compiled.create_infer_request()
+    req.infer(feeds)
+    by_op: dict[str, float] = defaultdict(float)
+    by_kernel: dict[str, float] = defaultdict(float)
+    count: dict[str, int] = defaultdict(int)
+    wall = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        req.infer(feeds)
+        wall.append(time.perf_counter() - t0)
+        for p in req.get_profiling_info():
+            us = p.real_time.total_seconds() * 1e6
+            if us <= 0:
+                continue
+            by_op[p.node_type] += us
+            by_kernel[f"{p.node_type}:{p.exec_type}"] += us
+            count[p.node_type] += 1
+    n = max(1, runs)
+    total = sum(by_op.values())
+    rows = [
+        {
+            "op_type": op,
+            "ms_per_inference": us / n / 1000.0,
+            "share": us / total if total else 0.0,
+            "nodes": count[op] // n,
+        }
+        for op, us in sorted(by_op.items(), key=lambda kv: -kv[1])
+    ]
+    families = {}
+    for fam, ops in OV_FAMILIES.items():
+        us = sum(by_op.get(o, 0.0) for o in ops)
+        entry = {"ms_per_inference": us / n / 1000.0, "share": us / total if total else 0.0}
+        if family_flops and family_flops.get(fam) and us > 0:
+            entry["gflops"] = family_flops[fam] / (us / n / 1e6) / 1e9
+        families[fam] = entry
+    other = total - sum(sum(by_op.get(o, 0.0) for o in ops) for ops in OV_FAMILIES.values())
+    families["other"] = {"ms_per_inference": other / n / 1000.0, "share": other / total if total else 0.0}
+    return {
+        "runs": n,
+        "model_run_ms": float(np.median(wall)) * 1000.0,
+        "kernel_ms_per_inference": total / n / 1000.0,
+        "families": families,
+        "by_op_type": rows,
+        "by_kernel": [
+            {"kernel": k, "ms_per_inference": us / n / 1000.0, "share": us / total if total else 0.0}
+            for k, us in sorted(by_kernel.items(), key=lambda kv: -kv[1])[:15]
+        ],
+    }
+
+
+def profile_engine(
+    folder: str | os.PathLike[str],
+    feeds: dict[str, np.ndarray],
+    runs: int = 5,
+    threads: int = 0,
+    family_flops: dict[str, int] | None = None,
+) -> dict[str, Any]:
+    """The per-op profile of an engine folder with its own backend's profiler."""
+    from edgeflow.engines.manifest import read_engine_manifest
+
+    m = read_engine_manifest(folder)
+    if m["backend"] == "openvino":
+        return profile_openvino(folder, feeds, runs, threads, family_flops)
+    if m["backend"] == "onnxruntime":
+        return profile_ort(Path(folder) / m["model_file"], feeds, runs, threads, family_flops)
+    raise ValueError(f"no profiler for backend {m['backend']!r}; known: onnxruntime, openvino")

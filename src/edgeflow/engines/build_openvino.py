@@ -237,9 +237,12 @@ def quantize_int8(
     del fp32
 
     def validate(compiled: Any, data: Any) -> tuple[float, list[float]]:
-        # Higher is better for NNCF: the negated worst-dimension deviation, per item and overall.
+        # Higher is better for NNCF: 100 minus the worst-dimension deviation (%), per item and overall
+        # (offset from 0: NNCF 3.4 divides by the initial metric even for an absolute drop).
         port = compiled.output(0)
-        per_item = [-worst_dim_pct(reference[i], post(compiled(f)[port][0]), act_range) for i, f in data]
+        per_item = [
+            100.0 - worst_dim_pct(reference[i], post(compiled(f)[port][0]), act_range) for i, f in data
+        ]
         return min(per_item), per_item
 
     restorer = AdvancedAccuracyRestorerParameters(

@@ -18,11 +18,11 @@ from edgeflow.report.series import trial_records
 from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, lookup
 from edgeflow.report.stats import mcnemar_exact, paired_counts, wilson_interval
 
-PRECISIONS = ("fp32", "fp16", "int8")
+PRECISIONS = ("fp32", "fp16", "bf16", "int8")
 
 
 def _order(names: list[str]) -> list[str]:
-    """Precisions first in fp32 → fp16 → int8 order, then the rest alphabetically."""
+    """Precisions first in fp32 → fp16 → bf16 → int8 order, then the rest alphabetically."""
 
     def key(n: str) -> tuple[int, str]:
         for i, p in enumerate(PRECISIONS):
