@@ -83,7 +83,7 @@ def small_export(tmp_path_factory: pytest.TempPathFactory) -> dict:
 
 @pytest.fixture(scope="session")
 def built_engines(small_export: dict, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    from edgeflow.engines.build import build_engine
+    from edgeflow.engines.build import BuildEngineConfig, build_engine
 
     out = tmp_path_factory.mktemp("engines")
     folders = {}
@@ -93,6 +93,7 @@ def built_engines(small_export: dict, tmp_path_factory: pytest.TempPathFactory) 
             p,
             out / p,
             export=small_export["export"],
+            cfg=BuildEngineConfig(backend="onnxruntime"),
             calib_dir=small_export["calib"] if p == "int8" else None,
         )
         folders[p] = out / p

@@ -14,6 +14,8 @@ from edgeflow.engines import load_engine_policy, read_engine_manifest
 from edgeflow.engines.build import BuildEngineConfig, Int8Config, build_engine
 from tests.engines.conftest import observation
 
+ORT = BuildEngineConfig(backend="onnxruntime")
+
 
 def test_every_precision_builds_a_self_contained_engine_folder(built_engines, small_export):
     for p, folder in built_engines.items():
@@ -73,7 +75,7 @@ def test_layer_report_counts_precision_by_component(built_engines):
 
 
 def test_int8_scopes_from_config_keep_the_transformer_float(small_export, tmp_path):
-    cfg = BuildEngineConfig(int8=Int8Config(exclude_scopes=["/encoder/", "/decoder/"]))
+    cfg = BuildEngineConfig(backend="onnxruntime", int8=Int8Config(exclude_scopes=["/encoder/", "/decoder/"]))
     m = build_engine(
         small_export["onnx"],
         "int8",
@@ -101,7 +103,7 @@ def test_corrupt_or_truncated_onnx_is_one_line_and_writes_nothing(small_export, 
     bad.write_bytes(b"\x08\x07not a model at all" * 10 if damage == "garbage" else data[: len(data) // 3])
     out = tmp_path / "engines" / "fp32"
     with pytest.raises(DataError) as exc:
-        build_engine(bad, "fp32", out, export=small_export["export"])
+        build_engine(bad, "fp32", out, export=small_export["export"], cfg=ORT)
     _assert_one_line_nothing_written(exc, out, "not a valid ONNX model", "re-run export-onnx")
 
 
@@ -109,19 +111,31 @@ def test_unknown_precision_and_backend_name_the_known_ones(small_export, tmp_pat
     out = tmp_path / "e"
     with pytest.raises(ConfigError) as exc:
         build_engine(small_export["onnx"], "int4", out, export=small_export["export"])
-    _assert_one_line_nothing_written(exc, out, "unknown precision 'int4'", "fp16, fp32, int8")
+    _assert_one_line_nothing_written(exc, out, "unknown precision 'int4'", "bf16, fp16, fp32, int8")
     from edgeflow.core.config import from_dict
 
     with pytest.raises(ConfigError) as exc:
-        from_dict(BuildEngineConfig, {"backend": "openvino"}, prefix="build_engine")
-    assert "valid: onnxruntime, tensorrt" in str(exc.value) and "\n" not in str(exc.value)
+        from_dict(BuildEngineConfig, {"backend": "coreml"}, prefix="build_engine")
+    assert "auto, onnxruntime, openvino, tensorrt" in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_onnxruntime_has_no_bf16_and_says_which_backend_does(small_export, tmp_path):
+    out = tmp_path / "bf16"
+    with pytest.raises(ConfigError) as exc:
+        build_engine(small_export["onnx"], "bf16", out, export=small_export["export"], cfg=ORT)
+    _assert_one_line_nothing_written(exc, out, "builds no bf16 engine", "fp32, fp16, int8", "backend=openvino")
 
 
 def test_int8_without_calibration_set_is_one_line(small_export, tmp_path):
     out = tmp_path / "int8"
     with pytest.raises(DataError) as exc:
         build_engine(
-            small_export["onnx"], "int8", out, export=small_export["export"], calib_dir=tmp_path / "nope"
+            small_export["onnx"],
+            "int8",
+            out,
+            export=small_export["export"],
+            cfg=ORT,
+            calib_dir=tmp_path / "nope",
         )
     _assert_one_line_nothing_written(exc, out, "int8 needs the calibrate stage", "dvc repro calibrate")
 
@@ -135,14 +149,14 @@ def test_calibration_set_with_wrong_shapes_is_one_line(small_export, tmp_path):
     np.savez(calib / "calib_set.npz", **arrays)
     out = tmp_path / "int8"
     with pytest.raises(DataError) as exc:
-        build_engine(small_export["onnx"], "int8", out, export=small_export["export"], calib_dir=calib)
+        build_engine(small_export["onnx"], "int8", out, export=small_export["export"], cfg=ORT, calib_dir=calib)
     _assert_one_line_nothing_written(
         exc, out, "'observation.images.top' is float32 [3, 24, 64]", "[3, 48, 64]"
     )
 
 
 def test_int8_op_types_must_have_been_calibrated(small_export, tmp_path):
-    cfg = BuildEngineConfig(int8=Int8Config(op_types=["Conv", "Softmax"]))
+    cfg = BuildEngineConfig(backend="onnxruntime", int8=Int8Config(op_types=["Conv", "Softmax"]))
     out = tmp_path / "int8"
     with pytest.raises(ConfigError) as exc:
         build_engine(

@@ -22,7 +22,7 @@ SAMPLE = Path(__file__).parent / "data" / "trt_inspector_act_int8.json"
 def test_trt_inspector_json_gives_precision_by_component():
     rep = trt_report(SAMPLE.read_text())
     g = rep["graph"]
-    assert g["components"]["vision_backbone"] == {"layers": 4, "int8": 3, "fp16": 1, "fp32": 0, "other": 0}
+    assert g["components"]["vision_backbone"] == {"layers": 4, "int8": 3, "bf16": 0, "fp16": 1, "fp32": 0, "other": 0}
     assert g["transformer_layers"] == 4 and g["transformer_int8_layers"] == 0  # the seed's finding
     assert g["components"]["heads"]["fp32"] == 1
     assert rep["headline"].startswith("transformer layers running INT8: 0 of 4 (FP16: 3)")
@@ -109,8 +109,10 @@ def test_tensorrt_backend_without_tensorrt_is_one_line_and_writes_nothing(small_
 def test_engines_package_is_device_safe():
     code = (
         "import sys, edgeflow.engines, edgeflow.engines.build, edgeflow.engines.tensorrt, edgeflow.engines.layers, "
-        "edgeflow.engines.build_ort, edgeflow.engines.ort, edgeflow.engines.memory, edgeflow.engines.inputs; "
-        "bad = [m for m in ('torch', 'lerobot', 'mlflow', 'tensorrt', 'onnxruntime') if m in sys.modules]; "
+        "edgeflow.engines.build_ort, edgeflow.engines.ort, edgeflow.engines.memory, edgeflow.engines.inputs, "
+        "edgeflow.engines.openvino, edgeflow.engines.build_openvino, edgeflow.engines.cpu; "
+        "bad = [m for m in ('torch', 'lerobot', 'mlflow', 'tensorrt', 'onnxruntime', 'openvino', 'nncf') "
+        "if m in sys.modules]; "
         "print(bad); sys.exit(1 if bad else 0)"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

@@ -73,7 +73,7 @@ def test_export_calibrate_build_on_real_observations(pipeline_artifacts, tmp_pat
     assert "Entropy" in json.dumps(table)[:2000] or info["table"]["method"] == "entropy"
 
     eng = build_engine_stage(
-        BuildEngineStageConfig(base, paths, BuildEngineConfig(), DeviceConfig()),
+        BuildEngineStageConfig(base, paths, BuildEngineConfig(backend="onnxruntime"), DeviceConfig()),
         argparse.Namespace(precision="int8"),
     )
     m = json.loads((eng / "engine.json").read_text())

@@ -129,7 +129,14 @@ def profile_ort(
 # OpenVINO runtime node types per family (the compiled graph's layerType / node_type).
 OV_FAMILIES = {
     "conv": ("Convolution", "GroupConvolution"),
-    "matmul": ("FullyConnected", "MatMul", "ScaledDotProductAttention", "MHA"),
+    "matmul": (
+        "FullyConnected",
+        "FullyConnectedQuantizedLegacy",
+        "FullyConnectedQuantized",
+        "MatMul",
+        "ScaledDotProductAttention",
+        "MHA",
+    ),
 }
 
 

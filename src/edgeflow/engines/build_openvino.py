@@ -180,8 +180,8 @@ def quantize_int8(
     from nncf.quantization.advanced_parameters import (
         AdvancedAccuracyRestorerParameters,
         AdvancedQuantizationParameters,
-        RangeEstimatorParametersSet,
     )
+    from nncf.quantization.range_estimator import RangeEstimatorParametersSet
 
     n = len(next(iter(arrays.values())))
     calib_idx = list(range(min(cfg.subset_size, n)))

@@ -62,6 +62,8 @@ _NON_LAYERS = {
 MATRIX_LAYERS = {
     "Convolution",
     "FullyConnected",
+    "FullyConnectedQuantizedLegacy",
+    "FullyConnectedQuantized",
     "MatMul",
     "Deconvolution",
     "ScaledDotProductAttention",
