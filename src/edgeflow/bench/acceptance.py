@@ -445,7 +445,8 @@ def run_inference_bench(
             min_duration_s=min_duration_s,
             repeats=repeats,
             threads=threads,
-            peak=PeakConfig(sizes=[512, 1024, 2048]),
+            # large GEMMs: the matrix units reach their rate only on big tiles (issue 15)
+            peak=PeakConfig(sizes=[1024, 2048, 4096]),
         )
         report = benchmark_engines(
             built["engines"], built["golden"], cfg, built["checkpoint"], source_onnx=built["onnx"]
