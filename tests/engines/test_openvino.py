@@ -92,10 +92,10 @@ def test_int8_engine_accuracy_control_holds_the_bound_and_reports_reverted_layer
     q = m["build"]["int8"]
     assert m["calibration_method"] == "nncf" and m["calibration_sha256"]
     assert q["calibration_samples"] == [0, 1, 2] and q["validation_samples"] == [3, 4, 5]
-    assert q["validation_overlap"] == 0 and q["met_bound"] and q["validation_worst_dim_pct_fp32_float_part"] <= 4.0
+    assert q["validation_overlap"] == 0 and q["met_bound"] and q["validation_worst_dim_pct"] <= 4.0
     rep = json.loads((out / "int8" / "layers.json").read_text())
     rev = rep["int8_reverted"]
-    assert rev["accuracy_control"] and isinstance(rev["reverted_layers"], list)
+    assert rev["accuracy_control"] == "blocks" and isinstance(rev["reverted_layers"], list)
     assert rep["matrix"]["int8_layers"] > 0  # what really executes in int8, read from the compiled graph
     kernels = {x["kernel"] for x in rep["runtime_layers"] if x["precision"] == "int8"}
     assert kernels and all(("amx" in k or "avx512" in k or "vnni" in k or "jit" in k) for k in kernels)

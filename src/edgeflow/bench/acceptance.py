@@ -422,10 +422,10 @@ def run_inference_bench(
 ) -> dict[str, Any]:
     """The acceptance benchmark; writes ``inference.json`` and ``inference.md`` into ``out_dir``."""
     from edgeflow.bench.config import BenchmarkSectionConfig, PeakConfig
+    from edgeflow.bench.feasibility import feasibility_point
     from edgeflow.bench.fidelity import engine_fidelity, load_golden
     from edgeflow.bench.flops import graph_flops
     from edgeflow.bench.inference import benchmark_engines, headline, machine_load, markdown_benchmark
-    from edgeflow.bench.feasibility import feasibility_point
     from edgeflow.bench.profile import profile_engine
     from edgeflow.engines import load_engine_policy
 

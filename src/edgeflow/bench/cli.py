@@ -53,10 +53,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark from parsed arguments; prints the JSON path."""
-    from edgeflow.bench.acceptance import run_inference_bench
+    from edgeflow.bench.acceptance import BENCH_BACKENDS, run_inference_bench
     from edgeflow.core.errors import ConfigError
-
-    from edgeflow.bench.acceptance import BENCH_BACKENDS
 
     unknown = sorted(set(args.backends) - set(BENCH_BACKENDS))
     if unknown:

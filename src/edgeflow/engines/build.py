@@ -178,9 +178,8 @@ def build_engine(
         The engine.json written.
     """
     from edgeflow.core.artifacts import clean_stale_tmp
-    from edgeflow.engines.inputs import check_onnx_file
-
     from edgeflow.engines.cpu import resolve_backend
+    from edgeflow.engines.inputs import check_onnx_file
 
     cfg = cfg or BuildEngineConfig()
     PRECISIONS.get(precision)

@@ -25,6 +25,7 @@ import logging
 import re
 import time
 from collections.abc import Callable, Mapping, Sequence
+from copy import deepcopy
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -45,6 +46,14 @@ OPENVINO_PRECISIONS = ("fp32", "bf16", "fp16", "int8")
 # Op types of the IR whose inputs NNCF quantizes (what "reverted" is counted on).
 QUANTIZABLE_OPS = ("Convolution", "GroupConvolution", "MatMul", "ConvolutionBackpropData")
 RANGE_ESTIMATORS = ("default", "minmax", "mean_minmax", "mean_quantile")
+ACCURACY_CONTROLS = ("blocks", "nncf", "none")
+# Block of a matrix op, from the exporter's module scopes (first match wins); else its component.
+_BLOCKS = (
+    (re.compile(r"/encoder/layers\.(\d+)/"), "transformer_encoder.layers.{}"),
+    (re.compile(r"/decoder/layers\.(\d+)/"), "transformer_decoder.layers.{}"),
+    (re.compile(r"/backbone/(layer\d)/"), "vision_backbone.{}"),
+    (re.compile(r"/backbone/conv1/"), "vision_backbone.stem"),
+)
 
 
 @dataclass(frozen=True)
@@ -64,9 +73,13 @@ class OpenVINOInt8Config:
     float_precision: Literal["bf16", "fp32"] = "bf16"
     # Regexes on ONNX node names NNCF never quantizes (e.g. "/decoder/"); empty: NNCF decides.
     ignored_scopes: list[str] = field(default_factory=list)
-    # Revert quantized layers until the fidelity bound holds (nncf.quantize_with_accuracy_control).
-    # Off: NNCF's plain post-training quantization, whatever its fidelity.
-    accuracy_control: bool = True
+    # Keep the fidelity bound by reverting quantized layers to float: "blocks" (edgeflow's loop over
+    # blocks — a transformer layer, a ResNet stage, the heads — measured on the engine's own runtime
+    # configuration; a few dozen compiles), "nncf" (nncf.quantize_with_accuracy_control, per
+    # quantizer group, validated in FP32; re-ranks every group after each step back, hours on
+    # 2 cores for a trained ACT) or "none" (NNCF's plain post-training quantization, whatever its
+    # fidelity).
+    accuracy_control: Literal["blocks", "nncf", "none"] = "blocks"
     # Fidelity bound of the accuracy control: worst action dimension's deviation from the FP32
     # model, % of the dataset's per-dimension range, on the validation observations. Below the
     # fidelity stage's 5 % to leave room for held-out frames and the bf16 float part.
@@ -88,6 +101,10 @@ class OpenVINOInt8Config:
         )
         if self.max_reverted_groups is not None:
             require_positive(max_reverted_groups=self.max_reverted_groups)
+        if self.accuracy_control not in ACCURACY_CONTROLS:
+            raise ValueError(
+                f"accuracy_control={self.accuracy_control!r} is not valid; valid: {', '.join(ACCURACY_CONTROLS)}"
+            )
         if self.method not in RANGE_ESTIMATORS:
             raise ValueError(f"method={self.method!r} is not valid; valid: {', '.join(RANGE_ESTIMATORS)}")
         for p in self.ignored_scopes:
@@ -221,7 +238,7 @@ def quantize_int8(
         "accuracy_control": cfg.accuracy_control,
     }
     t0 = time.perf_counter()
-    if not cfg.accuracy_control:
+    if cfg.accuracy_control == "none":
         plain = {k: v for k, v in common.items() if k != "advanced_quantization_parameters"}
         q = nncf.quantize(model, nncf.Dataset(calib_items), advanced_parameters=adv, **plain)
         info["quantize_s"] = time.perf_counter() - t0
@@ -235,6 +252,16 @@ def quantize_int8(
     out_port = fp32.output(0)
     reference = [post(fp32(f)[out_port][0]) for f in val_items]
     del fp32
+    info.update({"validation_samples": val_idx, "validation_overlap": overlap})
+    info["max_dim_deviation_pct"] = cfg.max_dim_deviation_pct
+
+    if cfg.accuracy_control == "blocks":
+        q, loop = _revert_blocks(
+            nncf, model, calib_items, val_items, reference, post, act_range, cfg, common, adv
+        )
+        info.update(loop)
+        info["quantize_s"] = time.perf_counter() - t0
+        return q, info
 
     def validate(compiled: Any, data: Any) -> tuple[float, list[float]]:
         # Higher is better for NNCF: 100 minus the worst-dimension deviation (%), per item and overall
@@ -250,6 +277,7 @@ def quantize_int8(
         intermediate_model_dir=str(work_dir),
         **({"max_num_iterations": cfg.max_reverted_groups} if cfg.max_reverted_groups else {}),
     )
+    work_dir.mkdir(parents=True, exist_ok=True)
     q = nncf.quantize_with_accuracy_control(
         model,
         nncf.Dataset(calib_items),
@@ -258,8 +286,7 @@ def quantize_int8(
         max_drop=cfg.max_dim_deviation_pct,
         drop_type=nncf.DropType.ABSOLUTE,
         advanced_accuracy_restorer_parameters=restorer,
-        **{k: v for k, v in common.items() if k != "advanced_quantization_parameters"},
-        advanced_quantization_parameters=adv,
+        **common,
     )
     info["quantize_s"] = time.perf_counter() - t0
     ov = require("openvino", "building an OpenVINO engine")
@@ -267,18 +294,9 @@ def quantize_int8(
     before, after = _quantized_ops(full), _quantized_ops(q)
     info["quantized_layers"] = sorted(after)
     info["reverted_layers"] = sorted(before - after)
-    final = compile_model(q, runtime_config("int8", "fp32"))
-    fport = final.output(0)
-    worst = max(worst_dim_pct(r, post(final(f)[fport][0]), act_range) for r, f in zip(reference, val_items, strict=True))
-    info.update(
-        {
-            "validation_samples": val_idx,
-            "validation_overlap": overlap,
-            "max_dim_deviation_pct": cfg.max_dim_deviation_pct,
-            "validation_worst_dim_pct_fp32_float_part": worst,
-            "met_bound": bool(worst <= cfg.max_dim_deviation_pct),
-        }
-    )
+    worst = _validation_worst(q, val_items, reference, post, act_range, runtime_config("int8", cfg.float_precision))
+    info["validation_worst_dim_pct"] = worst
+    info["met_bound"] = bool(worst <= cfg.max_dim_deviation_pct)
     if not info["met_bound"]:
         log.warning(
             "int8 accuracy control stopped at %.2f %% worst-dimension deviation (bound %.2f %%)",
@@ -286,6 +304,154 @@ def quantize_int8(
             cfg.max_dim_deviation_pct,
         )
     return q, info
+
+
+def _validation_worst(
+    model: Any,
+    items: list[dict[str, np.ndarray]],
+    reference: list[np.ndarray],
+    post: Callable[[np.ndarray], np.ndarray],
+    act_range: np.ndarray,
+    config: Mapping[str, str],
+) -> float:
+    """Worst-dimension deviation (%) of ``model`` compiled with ``config`` on the validation items."""
+    compiled = compile_model(model, config)
+    port = compiled.output(0)
+    return max(
+        worst_dim_pct(r, post(compiled(f)[port][0]), act_range) for r, f in zip(reference, items, strict=True)
+    )
+
+
+def block_of(name: str) -> str:
+    """The block (transformer layer, ResNet stage, or component) an op name belongs to."""
+    from edgeflow.engines.layers import component_of
+
+    for rx, fmt in _BLOCKS:
+        m = rx.search(name)
+        if m:
+            return fmt.format(*m.groups())
+    return component_of(name)
+
+
+def _activation_quantizers(model: Any) -> dict[str, list[Any]]:
+    """Block → the activation FakeQuantize nodes feeding its matrix ops (weights' ones excluded)."""
+    groups: dict[str, list[Any]] = {}
+    for op in model.get_ordered_ops():
+        if op.get_type_name() != "FakeQuantize" or op.input_value(0).get_node().get_type_name() == "Constant":
+            continue
+        consumers = [t.get_node() for t in op.output(0).get_target_inputs()]
+        names = [c.get_friendly_name() for c in consumers]
+        block = next((b for b in map(block_of, names) if b != "other"), block_of(op.get_friendly_name()))
+        groups.setdefault(block, []).append(op)
+    return groups
+
+
+def _bypass(fq: Any) -> list[str]:
+    """Route a FakeQuantize's consumers to its input (and drop the weight quantizers of those
+    consumers), so they compute in float; returns the matrix ops reverted."""
+    reverted = []
+    for target in list(fq.output(0).get_target_inputs()):
+        node = target.get_node()
+        target.replace_source_output(fq.input_value(0))
+        if node.get_type_name() in QUANTIZABLE_OPS:
+            reverted.append(node.get_friendly_name())
+            if node.get_input_size() > 1:
+                w = node.input_value(1).get_node()
+                if w.get_type_name() == "FakeQuantize" and w.input_value(0).get_node().get_type_name() == "Constant":
+                    node.input(1).replace_source_output(w.input_value(0))
+    return reverted
+
+
+def _with_blocks(q: Any, keep: set[str]) -> tuple[Any, list[str]]:
+    """A copy of the fully quantized ``q`` with every block outside ``keep`` back in float."""
+    m = q.clone()
+    reverted: list[str] = []
+    for block, fqs in _activation_quantizers(m).items():
+        if block not in keep:
+            for fq in fqs:
+                reverted += _bypass(fq)
+    m.validate_nodes_and_infer_types()
+    return m, reverted
+
+
+def _revert_blocks(
+    nncf: Any,
+    model: Any,
+    calib_items: list[dict[str, np.ndarray]],
+    val_items: list[dict[str, np.ndarray]],
+    reference: list[np.ndarray],
+    post: Callable[[np.ndarray], np.ndarray],
+    act_range: np.ndarray,
+    cfg: OpenVINOInt8Config,
+    common: Mapping[str, Any],
+    adv: Any,
+) -> tuple[Any, dict[str, Any]]:
+    """edgeflow's accuracy control: quantize everything once, then keep in int8 the largest set of
+    blocks whose engine still meets the bound.
+
+    Every block is measured alone in int8 (the rest float) — its own harm — and blocks are then
+    added back cheapest first, each kept only if the engine with it stays within the bound. The
+    worst-dimension metric is a maximum, so harms do not add; building up from float suits it better
+    than NNCF's tear-down with re-ranking. Evaluations use the engine's own runtime configuration
+    (int8 + ``float_precision``) on the validation observations.
+    """
+    from nncf.openvino.quantization.backend_parameters import BackendParameters
+    from openvino._offline_transformations import compress_quantize_weights_transformation
+
+    adv = deepcopy(adv)
+    adv.backend_params[BackendParameters.COMPRESS_WEIGHTS] = False  # keep weight quantizers revertible
+    plain = {k: v for k, v in common.items() if k != "advanced_quantization_parameters"}
+    q = nncf.quantize(model, nncf.Dataset(calib_items), advanced_parameters=adv, **plain)
+    config = runtime_config("int8", cfg.float_precision)
+    blocks = sorted(_activation_quantizers(q))
+    evals = 0
+
+    def worst(m: Any) -> float:
+        nonlocal evals
+        evals += 1
+        return _validation_worst(m, val_items, reference, post, act_range, config)
+
+    full = worst(q)
+    log.info("int8: all %d blocks quantized: worst dimension %.2f %% (bound %.2f %%)", len(blocks), full, cfg.max_dim_deviation_pct)
+    alone: dict[str, float] = {}
+    if full <= cfg.max_dim_deviation_pct:
+        keep, final = set(blocks), full
+    else:
+        from tqdm import tqdm
+
+        for b in tqdm(blocks, desc="int8: each block alone", unit="block"):
+            alone[b] = worst(_with_blocks(q, {b})[0])
+        keep, final = set(), worst(_with_blocks(q, set())[0])
+        limit = cfg.max_reverted_groups
+        for b in tqdm(sorted(blocks, key=alone.get), desc="int8: building up", unit="block"):
+            if alone[b] > cfg.max_dim_deviation_pct:
+                continue
+            trial = keep | {b}
+            e = worst(_with_blocks(q, trial)[0])
+            if e <= cfg.max_dim_deviation_pct:
+                keep, final = trial, e
+        if limit is not None and len(blocks) - len(keep) > limit:
+            log.warning("int8: %d blocks reverted, more than max_reverted_groups=%d", len(blocks) - len(keep), limit)
+    out, reverted = _with_blocks(q, keep)
+    compress_quantize_weights_transformation(out)
+    info = {
+        "accuracy_control": "blocks",
+        "blocks": {b: {"kept_int8": b in keep, **({"alone_worst_dim_pct": alone[b]} if b in alone else {})} for b in blocks},
+        "all_quantized_worst_dim_pct": full,
+        "validation_worst_dim_pct": final,
+        "met_bound": bool(final <= cfg.max_dim_deviation_pct),
+        "evaluations": evals,
+        "quantized_layers": sorted(_quantized_ops(out)),
+        "reverted_layers": sorted(set(reverted)),
+    }
+    log.info(
+        "int8: kept %d of %d blocks in int8 (%d matrix layers reverted): worst dimension %.2f %%",
+        len(keep),
+        len(blocks),
+        len(info["reverted_layers"]),
+        final,
+    )
+    return out, info
 
 
 def _check_runtime(layers: list[dict[str, Any]], precision: str, float_precision: str) -> None:
@@ -329,7 +495,7 @@ def build_openvino(
             raise DataError("int8 needs the calibrate stage's observations (calib_set.npz)")
         model, qinfo = quantize_int8(model, calib_arrays, export, cfg.int8, tmp / ".nncf")
         settings["int8"] = {
-            k: v for k, v in qinfo.items() if k not in ("quantized_layers", "reverted_layers")
+            k: v for k, v in qinfo.items() if k not in ("quantized_layers", "reverted_layers", "blocks")
         }
         settings["int8"]["config"] = {
             k: getattr(cfg.int8, k) for k in cfg.int8.__dataclass_fields__
@@ -368,6 +534,8 @@ def build_openvino(
             quantized_by[component_of(name)] = quantized_by.get(component_of(name), 0) + 1
         report["int8_reverted"] = {
             "accuracy_control": qinfo["accuracy_control"],
+            "blocks": qinfo.get("blocks"),
+            "validation_worst_dim_pct": qinfo.get("validation_worst_dim_pct"),
             "reverted_layers": reverted,
             "reverted_by_component": by,
             "quantized_by_component": quantized_by,

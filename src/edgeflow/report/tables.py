@@ -97,6 +97,15 @@ def system_table(outs: PipelineOutputs, tags: Mapping[str, str]) -> Table:
     )
     eng = next(iter(engines.values()), None)
     t.add("inference backend", cell(", ".join(backends) or None, "{}", eng), seed.SYSTEM["backend"])
+    reasons = sorted(
+        {
+            str(lookup(o.json.get("engine.json"), "backend_selection.reason") or "")
+            for o in engines.values()
+        }
+        - {""}
+    )
+    if reasons:
+        t.add("backend choice", cell("; ".join(reasons), "{}", eng), "—")
     params = first.params if first else {}
     t.add("profile", cell(lookup(params, "base.profile"), "{}", first), "—")
     collect = outs.get("collect")
@@ -619,6 +628,7 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
             "INT8 (graph)",
             "INT8 (as run)",
             "FP16",
+            "BF16",
             "FP32",
             "share INT8 (as run)",
             "seed",
@@ -628,8 +638,10 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
         t.missing.append("build-engine@int8")
         return t, None
     rep = o.json["layers.json"]
-    graph = rep.get("graph", {})
-    run = rep.get("runtime")
+    openvino = rep.get("source") == "openvino-runtime-graph"
+    # OpenVINO: the compiled graph is the only graph; its matrix layers are the seed's "layers".
+    graph = rep.get("matrix", {}) if openvino else rep.get("graph", {})
+    run = rep.get("matrix") if openvino else rep.get("runtime")
     final = run or graph
     comps = graph.get("components", {})
     order = ("vision_backbone", "transformer_encoder", "transformer_decoder", "heads", "denoiser", "other")
@@ -644,6 +656,7 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
             num(c.get("int8"), "{:.0f}", o),
             num(r.get("int8") if run else None, "{:.0f}", o),
             num(c.get("fp16"), "{:.0f}", o),
+            num(c.get("bf16", 0), "{:.0f}", o),
             num(c.get("fp32"), "{:.0f}", o),
             num(share, "{:.0f} %", o),
             _COMPONENT_SEED.get(name, EMPTY),
@@ -657,6 +670,7 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
             num(graph.get("transformer_int8_layers"), "{:.0f}", o),
             num(run.get("transformer_int8_layers") if run else None, "{:.0f}", o),
             num(final.get("transformer_fp16_layers"), "{:.0f}", o),
+            num(final.get("transformer_bf16_layers", 0), "{:.0f}", o),
             Cell(EMPTY),
             num(100 * tf_q / tf_n if tf_n else None, "{:.0f} %", o),
             f"{seed.LAYERS['transformer_int8']} of {seed.LAYERS['transformer_total']}",
@@ -665,6 +679,22 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
             f"This run: {final.get('headline', sentence)}. Seed: {seed.LAYERS['transformer_int8']} of "
             f"{seed.LAYERS['transformer_total']} transformer layers accepted INT8; ResNet18 backbone quantized."
         )
+    if openvino:
+        rev = rep.get("int8_reverted") or {}
+        t.notes.append(
+            "Source: OpenVINO's compiled runtime graph (CompiledModel.get_runtime_model()): each matrix "
+            "layer (Convolution, FullyConnected, MatMul) with the precision it executes in and its kernel "
+            f"({', '.join(f'{p}: {k}' for p, k in sorted(rep.get('kernels', {}).items()))})."
+        )
+        if rev:
+            by = ", ".join(f"{c} {n}" for c, n in sorted(rev.get("reverted_by_component", {}).items())) or "none"
+            kept = [b for b, v in (rev.get("blocks") or {}).items() if v.get("kept_int8")]
+            t.notes.append(
+                f"INT8 accuracy control ({rev.get('accuracy_control')}): {len(rev.get('reverted_layers', []))} "
+                f"matrix layers reverted to float ({by}); blocks kept in INT8: {', '.join(kept) or 'none'}; "
+                f"validation worst dimension {as_float(rev.get('validation_worst_dim_pct')) or 0:.2f} % of range."
+            )
+        return t, sentence
     t.notes.append(
         "Share INT8 counts the graph that runs (ORT's fusions merge layers, so its totals are smaller). "
         f"Source: {rep.get('source', '?')}. Graph: a compute node is INT8 when its activation inputs come "
