@@ -151,3 +151,13 @@ def test_openvino_engine_loads_on_the_device_python_310_without_torch(ov_engines
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.loads(proc.stdout.strip().splitlines()[-1])
     assert res == {"python": [3, 10], "torch": False, "backend": "openvino", "shape": [5, 14], "finite": True}
+
+
+def test_blocks_follow_the_exporters_scopes():
+    from edgeflow.engines.build_openvino import block_of
+
+    assert block_of("/encoder/layers.2/linear2/MatMul") == "transformer_encoder.layers.2"
+    assert block_of("/decoder/layers.0/multihead_attn/MatMul_1") == "transformer_decoder.layers.0"
+    assert block_of("/backbone/layer3/layer3.0/conv1/Conv") == "vision_backbone.layer3"
+    assert block_of("/backbone/conv1/Conv") == "vision_backbone.stem"
+    assert block_of("/action_head/MatMul") == "heads"
