@@ -123,7 +123,9 @@ def test_onnxruntime_has_no_bf16_and_says_which_backend_does(small_export, tmp_p
     out = tmp_path / "bf16"
     with pytest.raises(ConfigError) as exc:
         build_engine(small_export["onnx"], "bf16", out, export=small_export["export"], cfg=ORT)
-    _assert_one_line_nothing_written(exc, out, "builds no bf16 engine", "fp32, fp16, int8", "backend=openvino")
+    _assert_one_line_nothing_written(
+        exc, out, "builds no bf16 engine", "fp32, fp16, int8", "backend=openvino"
+    )
 
 
 def test_int8_without_calibration_set_is_one_line(small_export, tmp_path):
@@ -149,7 +151,9 @@ def test_calibration_set_with_wrong_shapes_is_one_line(small_export, tmp_path):
     np.savez(calib / "calib_set.npz", **arrays)
     out = tmp_path / "int8"
     with pytest.raises(DataError) as exc:
-        build_engine(small_export["onnx"], "int8", out, export=small_export["export"], cfg=ORT, calib_dir=calib)
+        build_engine(
+            small_export["onnx"], "int8", out, export=small_export["export"], cfg=ORT, calib_dir=calib
+        )
     _assert_one_line_nothing_written(
         exc, out, "'observation.images.top' is float32 [3, 24, 64]", "[3, 48, 64]"
     )

@@ -22,7 +22,14 @@ SAMPLE = Path(__file__).parent / "data" / "trt_inspector_act_int8.json"
 def test_trt_inspector_json_gives_precision_by_component():
     rep = trt_report(SAMPLE.read_text())
     g = rep["graph"]
-    assert g["components"]["vision_backbone"] == {"layers": 4, "int8": 3, "bf16": 0, "fp16": 1, "fp32": 0, "other": 0}
+    assert g["components"]["vision_backbone"] == {
+        "layers": 4,
+        "int8": 3,
+        "bf16": 0,
+        "fp16": 1,
+        "fp32": 0,
+        "other": 0,
+    }
     assert g["transformer_layers"] == 4 and g["transformer_int8_layers"] == 0  # the seed's finding
     assert g["components"]["heads"]["fp32"] == 1
     assert rep["headline"].startswith("transformer layers running INT8: 0 of 4 (FP16: 3)")

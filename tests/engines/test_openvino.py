@@ -41,7 +41,9 @@ def _cfg(**int8) -> BuildEngineConfig:
     return BuildEngineConfig(
         backend="openvino",
         openvino=OpenVINOConfig(
-            int8=OpenVINOInt8Config(**{"subset_size": 3, "validation_samples": 3, "ranking_subset_size": 2, **int8})
+            int8=OpenVINOInt8Config(
+                **{"subset_size": 3, "validation_samples": 3, "ranking_subset_size": 2, **int8}
+            )
         ),
     )
 
@@ -54,7 +56,12 @@ def ov_engines(small_export, tmp_path_factory):
         if not cpu_info().native(p):
             continue
         ms[p] = build_engine(
-            small_export["onnx"], p, out / p, export=small_export["export"], cfg=_cfg(), calib_dir=small_export["calib"]
+            small_export["onnx"],
+            p,
+            out / p,
+            export=small_export["export"],
+            cfg=_cfg(),
+            calib_dir=small_export["calib"],
         )
     return out, ms
 
@@ -65,13 +72,21 @@ def test_fp32_engine_is_self_contained_ir_with_its_compile_config(ov_engines, sm
     assert m["backend"] == "openvino" and m["model_file"] == "model.xml" and m["weights_file"] == "model.bin"
     assert m["runtime_config"]["INFERENCE_PRECISION_HINT"] == "f32"  # the CPU plugin's default is bf16 on AMX
     assert m["backend_selection"]["requested"] == "openvino" and "cpu" in m["backend_selection"]
-    assert {p.name for p in (out / "fp32").iterdir()} == {"model.xml", "model.bin", "engine.json", "layers.json"}
+    assert {p.name for p in (out / "fp32").iterdir()} == {
+        "model.xml",
+        "model.bin",
+        "engine.json",
+        "layers.json",
+    }
     obs = observation()
     ov_chunk = load_engine_policy(out / "fp32", threads=1).predict_chunk(obs)
     from edgeflow.engines.ort import OrtRunner
     from edgeflow.engines.policy import EnginePolicy
 
-    ort = EnginePolicy({**small_export["export"], "backend": "onnxruntime", "precision": "fp32"}, OrtRunner(small_export["onnx"]))
+    ort = EnginePolicy(
+        {**small_export["export"], "backend": "onnxruntime", "precision": "fp32"},
+        OrtRunner(small_export["onnx"]),
+    )
     np.testing.assert_allclose(ov_chunk, ort.predict_chunk(obs), rtol=1e-4, atol=1e-4)
 
 

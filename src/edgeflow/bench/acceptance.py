@@ -71,7 +71,10 @@ TARGETS = {
 }
 # Engine backends the benchmark builds (every one in the same run).
 BENCH_BACKENDS = ("onnxruntime", "openvino")
-BACKEND_BENCH_PRECISIONS = {"onnxruntime": ("fp32", "fp16", "int8"), "openvino": ("fp32", "bf16", "fp16", "int8")}
+BACKEND_BENCH_PRECISIONS = {
+    "onnxruntime": ("fp32", "fp16", "int8"),
+    "openvino": ("fp32", "bf16", "fp16", "int8"),
+}
 
 
 def synthetic_observations(
@@ -399,7 +402,11 @@ def _reverted(folder: Path) -> dict[str, Any] | None:
     from edgeflow.core.artifacts import read_json
 
     rep = read_json(folder / "layers.json").get("int8_reverted")
-    return {k: v for k, v in rep.items() if k != "reverted_layers"} | {"count": len(rep["reverted_layers"])} if rep else None
+    return (
+        {k: v for k, v in rep.items() if k != "reverted_layers"} | {"count": len(rep["reverted_layers"])}
+        if rep
+        else None
+    )
 
 
 def run_inference_bench(
@@ -619,7 +626,9 @@ def run_inference_bench(
     for p, pk in peaks.items():
         methods = ", ".join(f"{m} {max(v.values()):.0f}" for m, v in pk["by_method"].items())
         kern = next(iter(pk.get("openvino_kernels", {}).values()), {}).get("kernel", "")
-        md.append(f"- {p}: **{pk['peak_gflops']:.0f}** ({methods}){f'; OpenVINO kernel {kern}' if kern else ''}")
+        md.append(
+            f"- {p}: **{pk['peak_gflops']:.0f}** ({methods}){f'; OpenVINO kernel {kern}' if kern else ''}"
+        )
     md += ["", "## Where the time goes (each runtime's own profiler, ms per inference)", ""]
     for n, p in profiles.items():
         fams = ", ".join(

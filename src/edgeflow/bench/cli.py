@@ -87,7 +87,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     ``bench all``; created here when absent)."""
     bsub = bench_subparsers(sub)
     q = bsub.add_parser(
-        "inference", help="PyTorch eager vs ORT fp32/fp16/int8 and OpenVINO fp32/bf16/fp16/int8, paper-size ACT"
+        "inference",
+        help="PyTorch eager vs ORT fp32/fp16/int8 and OpenVINO fp32/bf16/fp16/int8, paper-size ACT",
     )
     add_arguments(q)
     q.set_defaults(func=run)

@@ -66,7 +66,9 @@ def _matmul_session(precision: str, n: int, threads: int) -> Any:
         raise PeakUnavailableError(f"ONNX Runtime has no CPU MatMul kernel for {precision} ({exc})") from exc
 
 
-def _openvino_gemm(precision: str, n: int, threads: int, rng: np.random.Generator) -> tuple[Any, dict[str, str]]:
+def _openvino_gemm(
+    precision: str, n: int, threads: int, rng: np.random.Generator
+) -> tuple[Any, dict[str, str]]:
     """A compiled OpenVINO ``[n, n] × [n, n]`` GEMM in ``precision`` and the kernel it runs on."""
     ov = require("openvino", "the OpenVINO peak matrix-multiply measurement")
     from openvino import opset13 as ops

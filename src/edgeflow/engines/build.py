@@ -218,11 +218,7 @@ def build_engine(
             "model_file": built["model_file"],
             "model_bytes": model_file.stat().st_size + (weights.stat().st_size if weights else 0),
             "model_sha256": sha256_file(model_file),
-            **(
-                {"weights_file": weights.name, "weights_sha256": sha256_file(weights)}
-                if weights
-                else {}
-            ),
+            **({"weights_file": weights.name, "weights_sha256": sha256_file(weights)} if weights else {}),
             **({"runtime_config": built["runtime_config"]} if "runtime_config" in built else {}),
             "policy": export["policy"],
             "inputs": export["inputs"],
@@ -231,11 +227,7 @@ def build_engine(
             "source_onnx_sha256": export["onnx_sha256"],
             "calibration_sha256": calib["calib_set_sha256"] if calib else None,
             "calibration_table_sha256": calib.get("table_sha256") if calib else None,
-            "calibration_method": (
-                "nncf" if backend == "openvino" else calib["method"]
-            )
-            if calib
-            else None,
+            "calibration_method": ("nncf" if backend == "openvino" else calib["method"]) if calib else None,
             "build": {
                 **built.get("settings", {}),
                 "build_s": round(build_s, 3),

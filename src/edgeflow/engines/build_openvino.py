@@ -140,7 +140,9 @@ def _read_onnx(src: Path) -> Any:
     try:
         return ov.Core().read_model(str(src))
     except RuntimeError as exc:
-        raise DataError(f"{src}: OpenVINO cannot read the ONNX model ({str(exc)[:200]}); re-export it") from exc
+        raise DataError(
+            f"{src}: OpenVINO cannot read the ONNX model ({str(exc)[:200]}); re-export it"
+        ) from exc
 
 
 def _action_postprocess(export: Mapping[str, Any]) -> tuple[Callable[[np.ndarray], np.ndarray], np.ndarray]:
@@ -294,7 +296,9 @@ def quantize_int8(
     before, after = _quantized_ops(full), _quantized_ops(q)
     info["quantized_layers"] = sorted(after)
     info["reverted_layers"] = sorted(before - after)
-    worst = _validation_worst(q, val_items, reference, post, act_range, runtime_config("int8", cfg.float_precision))
+    worst = _validation_worst(
+        q, val_items, reference, post, act_range, runtime_config("int8", cfg.float_precision)
+    )
     info["validation_worst_dim_pct"] = worst
     info["met_bound"] = bool(worst <= cfg.max_dim_deviation_pct)
     if not info["met_bound"]:
@@ -357,7 +361,10 @@ def _bypass(fq: Any) -> list[str]:
             reverted.append(node.get_friendly_name())
             if node.get_input_size() > 1:
                 w = node.input_value(1).get_node()
-                if w.get_type_name() == "FakeQuantize" and w.input_value(0).get_node().get_type_name() == "Constant":
+                if (
+                    w.get_type_name() == "FakeQuantize"
+                    and w.input_value(0).get_node().get_type_name() == "Constant"
+                ):
                     node.input(1).replace_source_output(w.input_value(0))
     return reverted
 
@@ -412,7 +419,12 @@ def _revert_blocks(
         return _validation_worst(m, val_items, reference, post, act_range, config)
 
     full = worst(q)
-    log.info("int8: all %d blocks quantized: worst dimension %.2f %% (bound %.2f %%)", len(blocks), full, cfg.max_dim_deviation_pct)
+    log.info(
+        "int8: all %d blocks quantized: worst dimension %.2f %% (bound %.2f %%)",
+        len(blocks),
+        full,
+        cfg.max_dim_deviation_pct,
+    )
     alone: dict[str, float] = {}
     if full <= cfg.max_dim_deviation_pct:
         keep, final = set(blocks), full
@@ -431,12 +443,17 @@ def _revert_blocks(
             if e <= cfg.max_dim_deviation_pct:
                 keep, final = trial, e
         if limit is not None and len(blocks) - len(keep) > limit:
-            log.warning("int8: %d blocks reverted, more than max_reverted_groups=%d", len(blocks) - len(keep), limit)
+            log.warning(
+                "int8: %d blocks reverted, more than max_reverted_groups=%d", len(blocks) - len(keep), limit
+            )
     out, reverted = _with_blocks(q, keep)
     compress_quantize_weights_transformation(out)
     info = {
         "accuracy_control": "blocks",
-        "blocks": {b: {"kept_int8": b in keep, **({"alone_worst_dim_pct": alone[b]} if b in alone else {})} for b in blocks},
+        "blocks": {
+            b: {"kept_int8": b in keep, **({"alone_worst_dim_pct": alone[b]} if b in alone else {})}
+            for b in blocks
+        },
         "all_quantized_worst_dim_pct": full,
         "validation_worst_dim_pct": final,
         "met_bound": bool(final <= cfg.max_dim_deviation_pct),
@@ -497,9 +514,7 @@ def build_openvino(
         settings["int8"] = {
             k: v for k, v in qinfo.items() if k not in ("quantized_layers", "reverted_layers", "blocks")
         }
-        settings["int8"]["config"] = {
-            k: getattr(cfg.int8, k) for k in cfg.int8.__dataclass_fields__
-        }
+        settings["int8"]["config"] = {k: getattr(cfg.int8, k) for k in cfg.int8.__dataclass_fields__}
     else:
         qinfo = None
     ov.save_model(model, str(tmp / MODEL_XML), compress_to_fp16=precision == "fp16")

@@ -103,13 +103,17 @@ def compile_model(
 class OpenVINORunner:
     """feeds → outputs for one OpenVINO engine (one infer request, reused: batch 1, one stream)."""
 
-    def __init__(self, model: str | os.PathLike[str] | Any, config: Mapping[str, str], threads: int | None = None):
+    def __init__(
+        self, model: str | os.PathLike[str] | Any, config: Mapping[str, str], threads: int | None = None
+    ):
         ov = require("openvino", "running an OpenVINO engine")
         if isinstance(model, (str, os.PathLike)):
             try:
                 model = ov.Core().read_model(os.fspath(model))
             except RuntimeError as exc:
-                raise DataError(f"{model}: OpenVINO cannot read the IR ({str(exc)[:160]}); rebuild it") from exc
+                raise DataError(
+                    f"{model}: OpenVINO cannot read the IR ({str(exc)[:160]}); rebuild it"
+                ) from exc
         self.compiled = compile_model(model, config, threads)
         self.request = self.compiled.create_infer_request()
         self.outputs = [(o.get_any_name(), o) for o in self.compiled.outputs]
@@ -146,7 +150,9 @@ def runtime_layers(compiled: Any) -> list[dict[str, Any]]:
         if ltype in _NON_LAYERS:
             continue
         original = [n for n in info.get("originalLayersNames", "").split(",") if n]
-        comp = next((c for c in map(component_of, original or [op.get_friendly_name()]) if c != "other"), "other")
+        comp = next(
+            (c for c in map(component_of, original or [op.get_friendly_name()]) if c != "other"), "other"
+        )
         rp = info.get("runtimePrecision", "").lower()
         layers.append(
             {

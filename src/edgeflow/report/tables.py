@@ -98,10 +98,7 @@ def system_table(outs: PipelineOutputs, tags: Mapping[str, str]) -> Table:
     eng = next(iter(engines.values()), None)
     t.add("inference backend", cell(", ".join(backends) or None, "{}", eng), seed.SYSTEM["backend"])
     reasons = sorted(
-        {
-            str(lookup(o.json.get("engine.json"), "backend_selection.reason") or "")
-            for o in engines.values()
-        }
+        {str(lookup(o.json.get("engine.json"), "backend_selection.reason") or "") for o in engines.values()}
         - {""}
     )
     if reasons:
@@ -687,7 +684,10 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
             f"({', '.join(f'{p}: {k}' for p, k in sorted(rep.get('kernels', {}).items()))})."
         )
         if rev:
-            by = ", ".join(f"{c} {n}" for c, n in sorted(rev.get("reverted_by_component", {}).items())) or "none"
+            by = (
+                ", ".join(f"{c} {n}" for c, n in sorted(rev.get("reverted_by_component", {}).items()))
+                or "none"
+            )
             kept = [b for b, v in (rev.get("blocks") or {}).items() if v.get("kept_int8")]
             t.notes.append(
                 f"INT8 accuracy control ({rev.get('accuracy_control')}): {len(rev.get('reverted_layers', []))} "
