@@ -423,6 +423,7 @@ def run_inference_bench(
     seed: int = 0,
     profile_runs: int = 3,
     with_diffusion: bool = True,
+    min_iters: int = 10,
     backends: tuple[str, ...] = BENCH_BACKENDS,
     control_rate_hz: float = 10.0,
     budget_fraction: float = 0.7,
@@ -450,6 +451,7 @@ def run_inference_bench(
             baseline="pytorch",
             warmup_iters=warmup_iters,
             min_duration_s=min_duration_s,
+            min_iters=min_iters,
             repeats=repeats,
             threads=threads,
             # large GEMMs: the matrix units reach their rate only on big tiles (issue 15)

@@ -45,6 +45,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--repeats", type=int, default=3, help="interleaved repeats per candidate (95 %% interval)"
     )
+    p.add_argument(
+        "--min-iters", type=int, default=10, help="measured calls per repeat at least (default 10)"
+    )
+    p.add_argument(
+        "--no-diffusion",
+        action="store_true",
+        help="skip Diffusion Policy's full-action latency (its paper-size U-Net costs minutes)",
+    )
     p.add_argument("--threads", type=int, default=0, help="intra-op threads (0: each runtime's default)")
     p.add_argument(
         "--work-dir", default=None, help="keep the checkpoint, ONNX and engines here (default: temp)"
@@ -59,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     unknown = sorted(set(args.backends) - set(BENCH_BACKENDS))
     if unknown:
         raise ConfigError(f"--backends: unknown {', '.join(unknown)}; known: {', '.join(BENCH_BACKENDS)}")
-    for name in ("frames", "calib_samples", "repeats"):
+    for name in ("frames", "calib_samples", "repeats", "min_iters"):
         if getattr(args, name) < 1:
             raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if args.min_duration_s < 0 or args.warmup_iters < 0 or args.threads < 0:
@@ -75,6 +83,8 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads,
         work_dir=args.work_dir,
         backends=tuple(args.backends),
+        min_iters=args.min_iters,
+        with_diffusion=not args.no_diffusion,
     )
     for k, c in res["targets"].items():
         log.info("target %s: %.3f (%s)", k, c["value"], "met" if c["met"] else "MISSED")
