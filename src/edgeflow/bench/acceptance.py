@@ -436,6 +436,7 @@ def run_inference_bench(
     from edgeflow.bench.inference import benchmark_engines, headline, machine_load, markdown_benchmark
     from edgeflow.bench.profile import profile_engine
     from edgeflow.engines import load_engine_policy
+    from edgeflow.engines.cpu import resolve_backend
 
     msize = SIZES[size]
     started = time.time()
@@ -566,9 +567,8 @@ def run_inference_bench(
             "budget_fraction": budget_fraction,
             "engines": control,
         },
-        "backend_selection": next(
-            (m["backend_selection"] for m in built["manifests"].values() if "backend_selection" in m), None
-        ),
+        # What build_engine.backend=auto picks on this machine (every row here forces its backend).
+        "backend_selection": resolve_backend("auto"),
         "fidelity": {
             n: {k: v for k, v in r.items() if not isinstance(v, list) or k == "per_dim_max_pct"}
             for n, r in fidelity.items()
