@@ -14,7 +14,7 @@ from tests.conftest import run_cmd
     [
         (["stages/fidelity.py", "fp32"], "run 'dvc repro fidelity-golden' first"),
         (["stages/benchmark.py", "int8"], "no golden inputs; run 'dvc repro fidelity-golden' first"),
-        (["stages/fidelity.py", "bf16"], "precision='bf16' is not valid; valid: fp32, fp16, int8"),
+        (["stages/fidelity.py", "int4"], "precision='int4' is not valid; valid: fp32, fp16, bf16, int8"),
         (["stages/feasibility.py"], "no benchmark.json; run 'dvc repro benchmark' first"),
         (["stages/fidelity_golden.py"], "export.json: missing; run the upstream stages first"),
     ],

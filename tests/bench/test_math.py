@@ -126,4 +126,4 @@ def test_verdicts_feasible_needs_quantization_infeasible():
     md = markdown_table(rows, 10, "pipelined")
     assert "| int8 | 1 |" in md and "affordable with: int8" in md
     with pytest.raises(ValueError, match="unknown precision"):
-        feasibility_table({"bf16": [1.0]}, control_rate_hz=10, n_action_steps_grid=[1])
+        feasibility_table({"int4": [1.0]}, control_rate_hz=10, n_action_steps_grid=[1])
