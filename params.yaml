@@ -189,7 +189,7 @@ build_engine:
       model_type: transformer
       float_precision: bf16
       ignored_scopes: []
-      accuracy_control: true
+      accuracy_control: blocks
       max_dim_deviation_pct: 4.0
       validation_samples: 32
       ranking_subset_size: 8

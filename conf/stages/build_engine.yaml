@@ -37,8 +37,9 @@ build_engine:
       float_precision: bf16
       # Regexes on ONNX node names never quantized, e.g. "/decoder/".
       ignored_scopes: []
-      # Revert quantized layers (NNCF accuracy control) until the fidelity bound holds.
-      accuracy_control: true
+      # Revert quantized layers to float until the fidelity bound holds: blocks (edgeflow's loop over
+      # transformer layers / ResNet stages / heads), nncf (nncf.quantize_with_accuracy_control) or none.
+      accuracy_control: blocks
       # The bound: worst action dimension vs the FP32 model, % of the dataset range, on validation observations.
       max_dim_deviation_pct: 4.0
       # Validation observations: the last N of the calibrate set (disjoint from the subset when it fits).
