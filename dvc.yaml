@@ -312,28 +312,27 @@ stages:
       - report
     outs:
       - ${paths.artifacts}/report
+# What `dvc metrics show` / `dvc exp show` compare: each stage's headline.json, a few dozen numbers
+# chosen in src/edgeflow/tracking/headline.py. Every metric stays in the stage's metrics.json and MLflow.
 metrics:
-  - artifacts/collect/metrics.json
-  - artifacts/dataset/metrics.json
-  - artifacts/train/act/metrics.json
-  - artifacts/train/diffusion/metrics.json
-  - artifacts/select/metrics.json
-  - artifacts/export-onnx/metrics.json
-  - artifacts/calibrate/metrics.json
-  - artifacts/build-engine/fp32/metrics.json
-  - artifacts/build-engine/fp16/metrics.json
-  - artifacts/build-engine/int8/metrics.json
-  - artifacts/eval/metrics.json
-  - artifacts/fidelity-golden/metrics.json
-  - artifacts/fidelity/fp32/metrics.json
-  - artifacts/fidelity/fp16/metrics.json
-  - artifacts/fidelity/int8/metrics.json
-  - artifacts/benchmark/fp32/metrics.json
-  - artifacts/benchmark/fp16/metrics.json
-  - artifacts/benchmark/int8/metrics.json
-  - artifacts/feasibility/metrics.json
-  - artifacts/camera-bench/legacy/metrics.json
-  - artifacts/camera-bench/gstreamer/metrics.json
+  - artifacts/collect/headline.json
+  - artifacts/train/act/headline.json
+  - artifacts/train/diffusion/headline.json
+  - artifacts/select/headline.json
+  - artifacts/export-onnx/headline.json
+  - artifacts/build-engine/fp32/headline.json
+  - artifacts/build-engine/fp16/headline.json
+  - artifacts/build-engine/int8/headline.json
+  - artifacts/fidelity/fp32/headline.json
+  - artifacts/fidelity/fp16/headline.json
+  - artifacts/fidelity/int8/headline.json
+  - artifacts/benchmark/fp32/headline.json
+  - artifacts/benchmark/fp16/headline.json
+  - artifacts/benchmark/int8/headline.json
+  - artifacts/feasibility/headline.json
+  - artifacts/eval/headline.json
+  - artifacts/camera-bench/legacy/headline.json
+  - artifacts/camera-bench/gstreamer/headline.json
 plots:
   - Camera capture, CPU of the capturing process (first run, % of one core):
       template: linear

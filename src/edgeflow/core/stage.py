@@ -54,6 +54,7 @@ def run_stage(
 ) -> Path:
     """Run ``body(cfg, ctx)`` inside an atomic output folder and an MLflow run; returns ``out_dir``."""
     from edgeflow.tracking import stage_run
+    from edgeflow.tracking.models import log_stage_models
 
     params = to_dict(cfg)
     out_dir = Path(out_dir)
@@ -64,6 +65,7 @@ def run_stage(
         ) as tracker,
     ):
         body(cfg, StageContext(stage=stage, out_dir=tmp, tracker=tracker, final_dir=out_dir))
+        log_stage_models(tracker, stage, tmp)  # the policy / engine folder as an MLflow model
         tracker.set_tags({"mlflow_run_id_file": "mlflow_run.json"})
         if tracker.run_id:
             (tmp / "mlflow_run.json").write_text(f'{{"run_id": "{tracker.run_id}"}}\n', encoding="utf-8")

@@ -171,6 +171,7 @@ def _slug(address: str) -> str:
 def run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: Path, argv: list[str]) -> None:
     """Send, run, fetch, verify and promote one stage execution on ``device`` (see module docs)."""
     from edgeflow.tracking import stage_run
+    from edgeflow.tracking.models import log_stage_models
 
     root = Path.cwd()
     script = _inside(argv[0], root)
@@ -236,6 +237,7 @@ def run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: Pa
             manifests = {out: read_json(staging[out] / MANIFEST) for out in outs}
             for out in outs:
                 _promote(staging.pop(out), out)
+                log_stage_models(tracker, spec.address, out)  # engines as MLflow models, host side
             for out, manifest in manifests.items():
                 if (out / "metrics.json").is_file():
                     tracker.log_metrics(read_json(out / "metrics.json"))

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from edgeflow.core.artifacts import sha256_tree, write_json
+from edgeflow.tracking.headline import HEADLINE_FILE, has_headline, headline_metrics
 
 log = logging.getLogger(__name__)
 
@@ -117,6 +118,72 @@ def _tracking_enabled() -> bool:
     return os.environ.get("EDGEFLOW_TRACKING", "1") not in ("0", "false", "off")
 
 
+# The MLflow UI opens an experiment on the page its kind says; without this tag MLflow 3 shows the
+# GenAI traces page. edgeflow's runs are model-development runs.
+EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
+EXPERIMENT_KIND = "custom_model_development"
+
+
+def ensure_experiment(name: str) -> str:
+    """The id of MLflow experiment ``name``, created (artifacts under ``<repo>/mlartifacts``) if needed,
+    and tagged as a model-development experiment so the UI opens on its runs."""
+    import mlflow
+
+    exp = mlflow.get_experiment_by_name(name)
+    if exp is None:
+        artifacts = repo_root() / "mlartifacts"
+        exp_id = mlflow.create_experiment(
+            name, artifact_location=artifacts.as_uri(), tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND}
+        )
+        return exp_id
+    if EXPERIMENT_KIND_TAG not in exp.tags:
+        mlflow.MlflowClient().set_experiment_tag(exp.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
+    return exp.experiment_id
+
+
+def _dataset_name(path: Path) -> str:
+    """A stage input as the Datasets column shows it: its path relative to the repo."""
+    try:
+        return path.resolve().relative_to(repo_root()).as_posix()
+    except ValueError:
+        return path.as_posix()
+
+
+def log_datasets(run_id: str, inputs: Mapping[str, str | os.PathLike[str]], digests: Mapping[str, str]) -> None:
+    """Log each stage input as an MLflow dataset of the run: name = its path in the repo, digest = the
+    same content hash as the ``input.<name>`` tag, context = the input's role (``dataset``, ``calib_set``).
+
+    A LeRobotDataset root also gets its episode and frame counts as dataset tags."""
+    import warnings
+
+    import mlflow
+    from mlflow.data.dataset_source_registry import resolve_dataset_source
+    from mlflow.data.meta_dataset import MetaDataset
+    from mlflow.entities import DatasetInput, InputTag
+
+    entries = []
+    for role, p in inputs.items():
+        if role not in digests:
+            continue
+        path = Path(p)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            source = resolve_dataset_source(str(path.resolve()))
+        ds = MetaDataset(source, name=_dataset_name(path), digest=digests[role])
+        input_tags = [InputTag(key="mlflow.data.context", value=role)]
+        info = path / "meta" / "info.json"
+        if info.is_file():  # a LeRobotDataset (LeRobot's own format)
+            meta = json.loads(info.read_text(encoding="utf-8"))
+            input_tags += [
+                InputTag(key=k, value=str(meta[k]))
+                for k in ("codebase_version", "total_episodes", "total_frames", "fps")
+                if k in meta
+            ]
+        entries.append(DatasetInput(dataset=ds._to_mlflow_entity(), tags=input_tags))
+    if entries:
+        mlflow.MlflowClient().log_inputs(run_id, datasets=entries)
+
+
 @contextlib.contextmanager
 def stage_run(
     stage: str,
@@ -134,7 +201,8 @@ def stage_run(
         experiment: MLflow experiment name.
         params: the resolved config sections; logged flattened, hashed into ``params_hash``.
         inputs: name → path of inputs; each one's content hash becomes an ``input.<name>`` tag.
-        metrics_path: where the final metrics JSON goes (inside the stage's output folder).
+        metrics_path: where the final metrics JSON goes (inside the stage's output folder); the
+            stage's headline metrics (:mod:`edgeflow.tracking.headline`, what DVC shows) go beside it.
         run_name: MLflow run name (default: the stage name).
 
     ``EDGEFLOW_TRACKING=0`` turns MLflow off (metrics.json is still written).
@@ -147,20 +215,18 @@ def stage_run(
     }
     if exp := dvc_experiment_name():
         tags["dvc_experiment"] = exp
-    for name, p in (inputs or {}).items():
-        if Path(p).exists():
-            tags[f"input.{name}"] = sha256_tree(p)[:16]
+    input_hashes = {name: sha256_tree(p)[:16] for name, p in (inputs or {}).items() if Path(p).exists()}
+    tags.update({f"input.{name}": h for name, h in input_hashes.items()})
     handle = StageRun(stage=stage)
     active = None
     if _tracking_enabled():
         import mlflow  # lazy: host side only
 
         mlflow.set_tracking_uri(default_tracking_uri())
-        if mlflow.get_experiment_by_name(experiment) is None:
-            artifacts = repo_root() / "mlartifacts"
-            mlflow.create_experiment(experiment, artifact_location=artifacts.as_uri())
+        ensure_experiment(experiment)
         mlflow.set_experiment(experiment)
         active = mlflow.start_run(run_name=run_name or stage, tags=tags)
+        log_datasets(active.info.run_id, inputs or {}, input_hashes)
         flat = {k: str(v)[:500] for k, v in _flatten(params).items()}
         items = list(flat.items())
         for i in range(0, len(items), 100):  # MLflow caps a batch at 100 params
@@ -174,6 +240,9 @@ def stage_run(
     finally:
         if metrics_path is not None and ok:
             write_json(metrics_path, _nest(handle.metrics))
+            if has_headline(stage):
+                headline = headline_metrics(stage, handle.metrics)
+                write_json(Path(metrics_path).with_name(HEADLINE_FILE), _nest(headline))
         if active is not None:
             import mlflow
 

@@ -1,0 +1,101 @@
+"""Engines and policies as MLflow models, datasets as run inputs, the Model Registry round trip — all in a
+real SQLite MLflow store, with a real (tiny) ONNX Runtime engine folder."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+from edgeflow.core.artifacts import read_json, write_json
+from edgeflow.core.errors import DataError
+from edgeflow.core.stage import run_stage
+from edgeflow.tracking.models import (
+    DIGEST_TAG,
+    model_digest,
+    register_engine,
+    resolve_model_uri,
+)
+from edgeflow.tracking.run import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG
+
+
+def _engine_folder(dest):
+    """A real engine folder: a one-node ONNX graph and its engine.json."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    dest.mkdir(parents=True)
+    x = helper.make_tensor_value_info("observation.state", TensorProto.FLOAT, [1, 4])
+    y = helper.make_tensor_value_info("action", TensorProto.FLOAT, [1, 4])
+    graph = helper.make_graph([helper.make_node("Relu", ["observation.state"], ["action"])], "g", [x], [y])
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), dest / "model.onnx")
+    write_json(
+        dest / "engine.json",
+        {
+            "backend": "onnxruntime",
+            "precision": "int8",
+            "model_file": "model.onnx",
+            "inputs": [{"name": "observation.state", "shape": [1, 4]}],
+            "outputs": [{"name": "action", "shape": [1, 4]}],
+        },
+    )
+    return dest
+
+
+def test_build_engine_run_logs_the_engine_as_a_model_and_its_inputs_as_datasets(tmp_path, mlflow_uri):
+    src = _engine_folder(tmp_path / "built")
+    lerobot = tmp_path / "data"
+    (lerobot / "meta").mkdir(parents=True)
+    (lerobot / "meta" / "info.json").write_text(json.dumps({"total_episodes": 2, "total_frames": 200}))
+    out = tmp_path / "artifacts" / "build-engine" / "int8"
+
+    def body(cfg, ctx):
+        for p in src.iterdir():
+            shutil.copy2(p, ctx.out_dir / p.name)
+        ctx.tracker.log_metrics({"build_engine": {"model_mb": 0.001}})
+
+    run_stage("build-engine@int8", {"k": 1}, body, out_dir=out, inputs={"calib_set": lerobot}, experiment="t-models")
+    client = MlflowClient(mlflow_uri)
+    exp = client.get_experiment_by_name("t-models")
+    assert exp.tags[EXPERIMENT_KIND_TAG] == EXPERIMENT_KIND  # the UI opens on the runs, not on traces
+    run = client.get_run(read_json(out / "mlflow_run.json")["run_id"])
+    model_id = run.data.tags["edgeflow.model_id"]
+    model = client.get_logged_model(model_id)
+    assert model.tags["precision"] == "int8" and model.tags["backend"] == "onnxruntime"
+    assert model.tags[DIGEST_TAG] == model_digest(out) == model_digest(src)
+    assert [o.model_id for o in run.outputs.model_outputs] == [model_id]
+    ds = run.inputs.dataset_inputs
+    assert len(ds) == 1 and ds[0].dataset.digest == run.data.tags["input.calib_set"]
+    assert ds[0].dataset.name.endswith("data")
+    tags = {t.key: t.value for t in ds[0].tags}
+    assert tags["mlflow.data.context"] == "calib_set" and tags["total_frames"] == "200"
+    # headline.json beside metrics.json: what DVC shows, keyed by the matrix item
+    assert read_json(out / "headline.json") == {"build_engine": {"int8": {"model_mb": 0.001}}}
+
+
+def test_register_then_resolve_by_alias_and_version(tmp_path, mlflow_uri):
+    import mlflow
+
+    mlflow.set_tracking_uri(mlflow_uri)
+    folder = tmp_path / "artifacts" / "build-engine" / "fp16"
+    run_stage(
+        "build-engine@fp16",
+        {},
+        lambda cfg, ctx: [shutil.copy2(p, ctx.out_dir / p.name) for p in _engine_folder(tmp_path / "e").iterdir()],
+        out_dir=folder,
+        experiment="t-registry",
+    )
+    exp_id = MlflowClient(mlflow_uri).get_experiment_by_name("t-registry").experiment_id
+    tags = {"precision": "fp16", "latency_p50_ms": "1.5", "success_rate": "0.9"}
+    v1 = register_engine(folder, registered_name="t-engine", alias="recommended", tags=tags, run_id=None, experiment_id=exp_id)
+    # the same engine again (a report rerun) is the same version, not a new one
+    v1b = register_engine(folder, registered_name="t-engine", alias="recommended", tags=tags, run_id=None, experiment_id=exp_id)
+    assert v1b.version == v1.version and v1.tags["precision"] == "fp16" and v1.tags["success_rate"] == "0.9"
+    got = resolve_model_uri("models:/t-engine@recommended", cache_dir=tmp_path / "cache")
+    assert (got / "engine.json").is_file() and (got / "model.onnx").is_file() and (got / "MLmodel").is_file()
+    assert model_digest(got) == model_digest(folder)
+    assert resolve_model_uri(f"models:/t-engine/{v1.version}", cache_dir=tmp_path / "cache") == got
+    with pytest.raises(DataError, match="registered models: .*t-engine"):
+        resolve_model_uri("models:/t-engine@deployed", cache_dir=tmp_path / "cache")
