@@ -238,6 +238,8 @@ report:
   max_dim_deviation_pct: 5.0
   probe_int4: true
   plot_dpi: 110
+  registered_model: edgeflow-engine
+  registry_alias: recommended
 control:
   rate_hz: 10.0
   n_action_steps: null

@@ -14,3 +14,7 @@ report:
   probe_int4: true
   # Resolution of the embedded plots (dots per inch).
   plot_dpi: 110
+  # Registered model (MLflow Model Registry) the recommended engine becomes a version of ("" = none).
+  registered_model: edgeflow-engine
+  # Alias the report moves to that version (deploy with models:/<registered_model>@<alias>).
+  registry_alias: recommended

@@ -9,10 +9,10 @@ Other verbs (bench, deploy, device, …) register themselves from their area's `
 
 from __future__ import annotations
 
-import argparse
 import importlib
 
 from edgeflow import __version__
+from edgeflow.cli_help import SuggestingArgumentParser, add_examples
 from edgeflow.core.entry import run_main
 
 # Modules that add subcommands: each defines add_parser(subparsers). Keep their imports light.
@@ -30,11 +30,12 @@ COMMAND_MODULES = [
     # Adds "camera" under an existing "bench" verb (or creates it): keep it after other bench modules.
     "edgeflow.sensing.cli",
     "edgeflow.report.cli",
+    "edgeflow.tracking.cli",
 ]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = SuggestingArgumentParser(
         prog="edgeflow",
         description="From demonstrations to a quantized policy on an 8 GB Jetson. "
         "The pipeline runs with `dvc repro`; these verbs are for everything around it.",
@@ -43,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).add_parser(sub)
+    add_examples(parser)
     return parser
 
 

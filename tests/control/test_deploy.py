@@ -111,3 +111,20 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(deploy_dir, onnx_policy
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("edgeflow: error:") and message in lines[0], lines
     assert not (deploy_dir / "logs").exists()
+
+
+def test_an_unknown_registered_engine_is_one_line_exit_2(deploy_dir, tmp_path):
+    db = f"sqlite:///{tmp_path / 'empty.db'}"
+    env = {**os.environ, "EDGEFLOW_TRACKING": "0", "MLFLOW_TRACKING_URI": db}
+    proc = subprocess.run(
+        [EDGEFLOW, "deploy", "--engine", "models:/edgeflow-engine@deployed", "--log-dir", "logs"],
+        cwd=deploy_dir,
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env=env,
+    )
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and ln.startswith("edgeflow: error:")]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
+    assert "no such registered model version" in lines[0] and "dvc repro report" in lines[0]
+    assert not (deploy_dir / "logs").exists()

@@ -233,6 +233,13 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
     assert rec["precision"]["choice"] == "int8" and rec["precision"]["rule"]
     assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 11
     assert (out / "manifest.json").is_file() and (out / "mlflow_run.json").is_file()
+    # The recommended engine is a Model Registry version, tagged with what it was chosen on.
+    from mlflow.tracking import MlflowClient
+
+    mv = MlflowClient().get_model_version_by_alias("edgeflow-engine", "recommended")
+    assert mv.tags["precision"] == "int8" and mv.tags["backend"] == "onnxruntime"
+    assert {"fidelity_worst_dim_max_pct", "latency_p50_ms", "success", "n_action_steps"} <= set(mv.tags)
+    assert float(mv.tags["latency_p50_ms"]) > 0 and "/" in mv.tags["success"]
 
     int4 = {r["capability"]: r for r in read_json(out / "int4_audit.json")}
     assert int4["4-bit weight-only quantizer (MatMulNBitsQuantizer)"]["outcome"] == "yes"

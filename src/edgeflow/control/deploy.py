@@ -2,6 +2,7 @@
 
     edgeflow deploy --engine artifacts/build-engine/int8 --robot sim --episodes 3
     edgeflow deploy --engine artifacts/train/act/pretrained_model          # the PyTorch reference
+    edgeflow deploy --engine models:/edgeflow-engine@recommended           # from the MLflow Model Registry
     edgeflow deploy --engine artifacts/build-engine/fp16 --robot so101 --params params-so101.yaml \\
         --robot-option max_relative_target=10 --episodes 20
 
@@ -66,9 +67,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--policy",
         dest="engine",
         required=True,
-        metavar="PATH",
+        metavar="PATH|URI",
         help="engine folder (artifacts/build-engine/<precision>), LeRobot checkpoint "
-        "(artifacts/train/<policy>/pretrained_model, host only) or .onnx graph",
+        "(artifacts/train/<policy>/pretrained_model, host only), .onnx graph, or a registered engine "
+        "models:/<name>/<version> or models:/<name>@<alias> (resolved through MLflow, host only)",
     )
     p.add_argument(
         "--robot",
@@ -226,6 +228,20 @@ def _write_jsonl(path: Path, rows: list[dict[str, Any]]) -> None:
     os.replace(tmp, path)
 
 
+def _resolve_registered(uri: str) -> Path:
+    """The engine folder behind a Model Registry URI (needs mlflow: the host's side)."""
+    from edgeflow.core.errors import MissingDependencyError
+    from edgeflow.core.optional import is_available
+    from edgeflow.tracking.models import resolve_model_uri
+
+    if not is_available("mlflow"):
+        raise MissingDependencyError(
+            f"{uri}: resolving a registered model needs mlflow, which this machine (the device side) does not "
+            f"have; on the host run 'edgeflow model fetch {uri} --host <device>' and deploy the folder it prints"
+        )
+    return resolve_model_uri(uri)
+
+
 def _deploy(args: argparse.Namespace) -> int:
     from edgeflow.control.loop import FAULT_REASONS, ControlLoop
     from edgeflow.control.policies import load_policy, policy_kind
@@ -240,6 +256,8 @@ def _deploy(args: argparse.Namespace) -> int:
 
     ROBOTS.get(args.robot)  # an unknown target fails before anything is built
     task, control, render = load_deploy_config(args)
+    if str(args.engine).startswith("models:/"):
+        args.engine = str(_resolve_registered(args.engine))
     kind = policy_kind(args.engine)
     limits = load_limits(control.safety.stats_path, control.safety)
     options = _robot_options(args.robot_option)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 from edgeflow.core.config import require_positive
@@ -26,6 +27,10 @@ class ReportConfig:
     probe_int4: bool = True
     # Resolution of the embedded PNG plots (dots per inch).
     plot_dpi: int = 110
+    # Registered model (MLflow Model Registry) the recommended engine becomes a version of ("" = none).
+    registered_model: str = "edgeflow-engine"
+    # Alias the report moves to that version (deploy with models:/<registered_model>@<alias>).
+    registry_alias: str = "recommended"
 
     def __post_init__(self) -> None:
         if not self.mlflow_ui_url.startswith(("http://", "https://")):
@@ -35,6 +40,19 @@ class ReportConfig:
         if self.camera_cpu_tolerance_pct < 0:
             raise ValueError(f"camera_cpu_tolerance_pct must be >= 0, got {self.camera_cpu_tolerance_pct}")
         require_positive(max_dim_deviation_pct=self.max_dim_deviation_pct, plot_dpi=self.plot_dpi)
+        if self.registered_model and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.\-]*", self.registered_model):
+            raise ValueError(
+                f"registered_model must be letters, digits, '_', '.', '-' (or empty for none), got {self.registered_model!r}"
+            )
+        if self.registry_alias and (
+            not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_\-]*", self.registry_alias)
+            or self.registry_alias == "latest"
+            or re.fullmatch(r"[vV]\d+", self.registry_alias)
+        ):
+            raise ValueError(
+                "registry_alias must start with a letter or '_', hold only letters, digits, '_', '-', and not be "
+                f"'latest' or v<number> (MLflow reserves them), got {self.registry_alias!r}"
+            )
 
 
 @dataclass(frozen=True)

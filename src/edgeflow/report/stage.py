@@ -10,7 +10,9 @@ self-contained ``report.html`` (plots embedded as base64 PNG), ``recommendation.
 configuration with rule and basis per choice), ``int4_audit.json``, ``sources.json`` (every stage
 output read, its MLflow run and link, and what was missing) and ``series/*.csv`` — the plotted
 curves in tidy form, which the top-level ``plots:`` of ``dvc.yaml`` name so that ``dvc plots diff``
-compares them across experiments (the loss curves are the train stage's own ``loss.csv``).
+compares them across experiments (the loss curves are the train stage's own ``loss.csv``). With
+tracking on, the recommended precision's engine is registered in the MLflow Model Registry
+(``report.registered_model``, alias ``report.registry_alias``; :mod:`edgeflow.report.registry`).
 
 How it depends on the other stages (the DVC choice). ``deps`` in ``dvc.yaml`` are the small files
 the report reads — each stage's ``metrics.json`` or result JSON/CSV (``selected.json``, ``loss.csv``,
@@ -40,6 +42,7 @@ from edgeflow.core.artifacts import write_json
 from edgeflow.core.stage import StageContext, run_stage
 from edgeflow.report.build import build_report
 from edgeflow.report.config import ReportStageConfig
+from edgeflow.report.registry import register_recommended
 from edgeflow.report.render import to_html, to_markdown
 from edgeflow.report.rules import recommend
 from edgeflow.report.series import plot_series, write_csv
@@ -122,6 +125,8 @@ def report_stage(cfg: ReportStageConfig, args: argparse.Namespace | None = None)
     def body(c: ReportStageConfig, ctx: StageContext) -> None:
         summary = write_report(outs, c, ctx.out_dir, linker)
         ctx.tracker.log_metrics({"report": summary})
+        # The recommended engine as a Model Registry version (MLflow state, not a DVC output).
+        register_recommended(outs, recommend(outs, c.report), c.report, ctx.tracker)
         for name in ("report.html", "report.md"):
             ctx.tracker.log_artifact(ctx.out_dir / name)
         log.info("report: %s", json.dumps(summary))
