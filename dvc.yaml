@@ -349,6 +349,7 @@ plots:
   - Inference duty cycle vs n_action_steps (report; > 1 = the loop cannot keep up):
       template: linear
       x: n_action_steps
+      y_label: duty cycle (inference time per chunk / time the chunk lasts)
       y:
         ${paths.artifacts}/report/series/duty_cycle.csv: [fp32, fp16, int8]
   - Latency CDF per engine (report; ms per action chunk):
@@ -363,8 +364,10 @@ plots:
       x: success_pct
       y:
         ${paths.artifacts}/report/series/success.csv: condition
-  - Per-dimension max deviation vs FP32 (report; % of the dimension's range):
+  # No quotes in a title: DVC's HTML puts it inside a JavaScript string (an apostrophe broke this plot).
+  - Per-dimension max deviation vs FP32 (report; % of the dimension range):
       template: scatter
       x: dim
+      y_label: max deviation (% of range)
       y:
         ${paths.artifacts}/report/series/deviation.csv: [fp16, int8]

@@ -129,15 +129,24 @@ def test_stages_and_a_2x2_sweep_that_never_retrains(project, tmp_path, mlflow_ur
         status + run_cmd(["dvc", "queue", "logs", status.split()[-1]], cwd=project, check=False).stdout
     )
     shown = json.loads(run_cmd(["dvc", "exp", "show", "--json"], cwd=project, env=env).stdout)
-    points = set()
+    points = {}
     for rev in shown:
         for exp in rev.get("experiments") or []:
             data = exp["revs"][0]["data"]
             params = data["params"]["params.yaml"]["data"]
-            feas_m = data["metrics"]["artifacts/feasibility/metrics.json"]["data"]["feasibility"]["deployed"]
-            assert params["feasibility"]["n_action_steps"] == feas_m["n_action_steps"]
-            points.add((params["precision"]["name"], feas_m["n_action_steps"]))
-    assert points == {("fp32", 1), ("fp32", 10), ("int8", 1), ("int8", 10)}, shown
+            feas_m = data["metrics"]["artifacts/feasibility/headline.json"]["data"]["feasibility"]["deployed"]
+            points[(params["precision"]["name"], params["feasibility"]["n_action_steps"])] = feas_m["duty_cycle"]
+    assert set(points) == {("fp32", 1), ("fp32", 10), ("int8", 1), ("int8", 10)}, shown
+    # Each point's feasibility ran at its own n_action_steps: one inference per n steps.
+    for p in ("fp32", "int8"):
+        assert points[(p, 1)] == pytest.approx(10 * points[(p, 10)], rel=1e-6), points
+    # The table a person reads: only what the sweep changed, at its natural width (no pager squeeze).
+    table = run_cmd(
+        ["dvc", "exp", "show", "--only-changed", "--no-pager"], cwd=project, env={**env, "COLUMNS": "1024"}
+    ).stdout
+    (tmp_path / "exp_show.txt").write_text(table)
+    width = max(len(line.rstrip()) for line in table.splitlines())
+    assert width <= 160 and "…" not in table, table
     # Training ran once for the baseline, never for a sweep point.
     assert train_log.read_text().count("train ran") == 1
 

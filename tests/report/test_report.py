@@ -181,13 +181,13 @@ def test_numbers_link_to_their_mlflow_runs(smoke_artifacts: Path, mlflow_uri: st
     run_id = read_json(smoke_artifacts / "benchmark/int8/mlflow_run.json")["run_id"]
     exp_id = MlflowClient(mlflow_uri).get_run(run_id).info.experiment_id
     cell = next(r for r in report.table("inference").rows if r[0].text == "onnxruntime int8")[2]
-    assert cell.url == f"{UI}/#/experiments/{exp_id}/runs/{run_id}"
+    assert cell.url == f"{UI}/#/experiments/{exp_id}/runs/{run_id}?workflowType=machine_learning"
     # Each eval condition links to the stage's run (or its own child run when eval logged one).
     eval_run = read_json(smoke_artifacts / "eval/mlflow_run.json")["run_id"]
     trial_cell = next(r for r in report.table("trials").rows if r[0].text == "engine_int8")[3]
     assert trial_cell.url.endswith(f"/runs/{eval_run}")
     md = to_markdown(report)
-    assert f"({UI}/#/experiments/{exp_id}/runs/{run_id})" in md
+    assert f"({UI}/#/experiments/{exp_id}/runs/{run_id}?workflowType=machine_learning)" in md
 
 
 def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: Path, monkeypatch) -> None:

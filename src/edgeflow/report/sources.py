@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from edgeflow.core.errors import DataError
+from edgeflow.tracking.run import ui_url
 
 log = logging.getLogger(__name__)
 
@@ -184,7 +185,8 @@ def discover(root: str | os.PathLike[str], exclude: Iterable[str] = ("report",))
 class RunLinker:
     """Turns a stage's MLflow run id into a link to the MLflow UI.
 
-    The UI's address is ``<ui>/#/experiments/<experiment_id>/runs/<run_id>``; the experiment id is
+    The UI's address is ``<ui>/#/experiments/<experiment_id>/runs/<run_id>?workflowType=machine_learning``
+    (MLflow 3's model-training layout, :func:`edgeflow.tracking.run.ui_url`); the experiment id is
     looked up in the tracking store (the one the stages wrote to), so a link is given only for a run
     that exists there.
     """
@@ -217,7 +219,7 @@ class RunLinker:
         if not run_id:
             return None
         exp = self.experiment_id(run_id)
-        return f"{self.ui_url}/#/experiments/{exp}/runs/{run_id}" if exp is not None else None
+        return ui_url(self.ui_url, exp, run_id) if exp is not None else None
 
     def tags(self, run_id: str | None) -> dict[str, str]:
         """The run's tags (git commit, params hash …); {} when unknown."""
@@ -240,7 +242,7 @@ class RunLinker:
         return {
             r.data.tags.get(
                 "stage_item", r.info.run_name
-            ): f"{self.ui_url}/#/experiments/{exp}/runs/{r.info.run_id}"
+            ): ui_url(self.ui_url, exp, r.info.run_id)
             for r in runs
         }
 

@@ -124,6 +124,28 @@ EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
 EXPERIMENT_KIND = "custom_model_development"
 
 
+# MLflow 3's UI picks its GenAI or model-training layout from this query parameter (then remembers the
+# choice in the browser); the experiment kind alone does not switch it. Links edgeflow prints carry it.
+UI_TRAINING_VIEW = "workflowType=machine_learning"
+
+
+def ui_url(base: str, experiment_id: str, run_id: str | None = None) -> str:
+    """A link to an experiment's runs (or one run) in the MLflow UI at ``base``, in its training layout."""
+    page = f"runs/{run_id}" if run_id else "runs"
+    return f"{base.rstrip('/')}/#/experiments/{experiment_id}/{page}?{UI_TRAINING_VIEW}"
+
+
+def runs_link(base: str, params_path: str = "params.yaml") -> str:
+    """The link to the pipeline experiment's runs (``make ui`` prints it), creating the experiment if needed."""
+    import mlflow
+
+    from edgeflow.core.config import read_params
+
+    name = read_params(params_path).get("base", {}).get("experiment", "edgeflow")
+    mlflow.set_tracking_uri(default_tracking_uri())
+    return ui_url(base, ensure_experiment(name))
+
+
 def ensure_experiment(name: str) -> str:
     """The id of MLflow experiment ``name``, created (artifacts under ``<repo>/mlartifacts``) if needed,
     and tagged as a model-development experiment so the UI opens on its runs."""
