@@ -70,7 +70,9 @@ def resolve_pretrained(src: str | os.PathLike[str]) -> tuple[Path, int | None]:
         return src / "pretrained_model", step
     if (src / WEIGHTS).is_file():
         return src, None
-    raise DataError(f"{src}: no {WEIGHTS} found; pass a pretrained_model folder, a checkpoint or a run folder")
+    raise DataError(
+        f"{src}: no {WEIGHTS} found; pass a pretrained_model folder, a checkpoint or a run folder"
+    )
 
 
 def pack(src: str | os.PathLike[str], out: str | os.PathLike[str], name: str, part_mib: float = 15.0) -> dict:
@@ -88,7 +90,9 @@ def pack(src: str | os.PathLike[str], out: str | os.PathLike[str], name: str, pa
     back = bf16_to_f32(bits)
     finite = np.isfinite(flat)
     if not finite.all():
-        raise DataError(f"{pretrained / WEIGHTS}: {int((~finite).sum())} non-finite weights; not packing a diverged policy")
+        raise DataError(
+            f"{pretrained / WEIGHTS}: {int((~finite).sum())} non-finite weights; not packing a diverged policy"
+        )
     rel_err = np.abs(back - flat) / np.maximum(np.abs(flat), np.finfo(np.float32).tiny)
     meta = {
         "format": FORMAT,
@@ -106,7 +110,9 @@ def pack(src: str | os.PathLike[str], out: str | os.PathLike[str], name: str, pa
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp, name)
         (folder / "files").mkdir(parents=True)
-        planes = bits.view(np.uint8).reshape(-1, 2)  # little-endian: [:, 0] mantissa byte, [:, 1] sign/exponent
+        planes = bits.view(np.uint8).reshape(
+            -1, 2
+        )  # little-endian: [:, 0] mantissa byte, [:, 1] sign/exponent
         (folder / "lo.zlib").write_bytes(zlib.compress(np.ascontiguousarray(planes[:, 0]).tobytes(), 6))
         (folder / "hi.zlib").write_bytes(zlib.compress(np.ascontiguousarray(planes[:, 1]).tobytes(), 6))
         if others:
@@ -130,7 +136,9 @@ def unpack(parts_dir: str | os.PathLike[str], dest: str | os.PathLike[str], name
         folder = slices.join(parts_dir, Path(tmp, name), name=name)
         meta = json.loads((folder / META).read_text())
         if meta.get("format") != FORMAT:
-            raise DataError(f"{folder / META}: pack format {meta.get('format')!r}, this edgeflow reads {FORMAT}")
+            raise DataError(
+                f"{folder / META}: pack format {meta.get('format')!r}, this edgeflow reads {FORMAT}"
+            )
         lo = np.frombuffer(zlib.decompress((folder / "lo.zlib").read_bytes()), np.uint8)
         hi = np.frombuffer(zlib.decompress((folder / "hi.zlib").read_bytes()), np.uint8)
         if lo.size != meta["n_float_values"] or hi.size != lo.size:
@@ -179,7 +187,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if a.cmd == "pack":
             meta = pack(a.src, a.out, a.name, a.part_mib)
-            print(json.dumps({k: meta[k] for k in ("name", "step", "parts", "packed_bytes", "max_rel_rounding_error")}))
+            print(
+                json.dumps(
+                    {k: meta[k] for k in ("name", "step", "parts", "packed_bytes", "max_rel_rounding_error")}
+                )
+            )
         else:
             print(unpack(a.parts_dir, a.dest, a.name))
     except DataError as e:
