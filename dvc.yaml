@@ -246,65 +246,34 @@ stages:
     outs:
       - artifacts/eval
   report:
-    # Last: the seed's tables and plots from every stage's small outputs (metrics, manifests, result
-    # JSON), never models or data; outputs of stages not in this file are read if present (see
-    # edgeflow.report.stage).
+    # Last: the seed's tables and plots from every stage's small outputs (metrics, result JSON/CSV),
+    # never models or data. Its deps are each stage output's manifest.json, which holds the sha256 of
+    # every file that stage wrote: one dep per output, so `dvc exp show` lists 20 report deps, not 52.
+    # Outputs of stages not in this file are read if present (see edgeflow.report.stage).
     cmd: python stages/report.py
     deps:
       - stages/report.py
       - src/edgeflow/core
       - src/edgeflow/report
-      - ${paths.artifacts}/collect/metrics.json
       - ${paths.artifacts}/collect/manifest.json
-      - ${paths.artifacts}/dataset/metrics.json
       - ${paths.artifacts}/dataset/manifest.json
-      - ${paths.artifacts}/dataset/split.json
-      - ${paths.artifacts}/train/act/train.json
-      - ${paths.artifacts}/train/act/loss.csv
       - ${paths.artifacts}/train/act/manifest.json
-      - ${paths.artifacts}/train/diffusion/train.json
-      - ${paths.artifacts}/train/diffusion/loss.csv
       - ${paths.artifacts}/train/diffusion/manifest.json
-      - ${paths.artifacts}/select/selected.json
       - ${paths.artifacts}/select/manifest.json
-      - ${paths.artifacts}/export-onnx/metrics.json
       - ${paths.artifacts}/export-onnx/manifest.json
-      - ${paths.artifacts}/calibrate/metrics.json
       - ${paths.artifacts}/calibrate/manifest.json
-      - ${paths.artifacts}/build-engine/fp32/metrics.json
       - ${paths.artifacts}/build-engine/fp32/manifest.json
-      - ${paths.artifacts}/build-engine/fp32/engine.json
-      - ${paths.artifacts}/build-engine/fp32/layers.json
-      - ${paths.artifacts}/build-engine/fp16/metrics.json
       - ${paths.artifacts}/build-engine/fp16/manifest.json
-      - ${paths.artifacts}/build-engine/fp16/engine.json
-      - ${paths.artifacts}/build-engine/fp16/layers.json
-      - ${paths.artifacts}/build-engine/int8/metrics.json
       - ${paths.artifacts}/build-engine/int8/manifest.json
-      - ${paths.artifacts}/build-engine/int8/engine.json
-      - ${paths.artifacts}/build-engine/int8/layers.json
-      - ${paths.artifacts}/fidelity/fp32/fidelity.json
       - ${paths.artifacts}/fidelity/fp32/manifest.json
-      - ${paths.artifacts}/fidelity/fp16/fidelity.json
       - ${paths.artifacts}/fidelity/fp16/manifest.json
-      - ${paths.artifacts}/fidelity/int8/fidelity.json
       - ${paths.artifacts}/fidelity/int8/manifest.json
-      - ${paths.artifacts}/benchmark/fp32/benchmark.json
       - ${paths.artifacts}/benchmark/fp32/manifest.json
-      - ${paths.artifacts}/benchmark/fp16/benchmark.json
       - ${paths.artifacts}/benchmark/fp16/manifest.json
-      - ${paths.artifacts}/benchmark/int8/benchmark.json
       - ${paths.artifacts}/benchmark/int8/manifest.json
-      - ${paths.artifacts}/feasibility/feasibility.json
       - ${paths.artifacts}/feasibility/manifest.json
-      - ${paths.artifacts}/eval/summary.json
-      - ${paths.artifacts}/eval/trials.csv
       - ${paths.artifacts}/eval/manifest.json
-      - ${paths.artifacts}/camera-bench/legacy/metrics.json
-      - ${paths.artifacts}/camera-bench/legacy/runs.json
       - ${paths.artifacts}/camera-bench/legacy/manifest.json
-      - ${paths.artifacts}/camera-bench/gstreamer/metrics.json
-      - ${paths.artifacts}/camera-bench/gstreamer/runs.json
       - ${paths.artifacts}/camera-bench/gstreamer/manifest.json
     params:
       - base

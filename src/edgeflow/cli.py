@@ -9,6 +9,7 @@ Other verbs (bench, deploy, device, …) register themselves from their area's `
 
 from __future__ import annotations
 
+import argparse
 import importlib
 
 from edgeflow import __version__

@@ -69,7 +69,9 @@ class SuggestingArgumentParser(argparse.ArgumentParser):
         super()._check_value(action, value)
 
 
-def walk(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()) -> Iterator[tuple[str, argparse.ArgumentParser]]:
+def walk(
+    parser: argparse.ArgumentParser, path: tuple[str, ...] = ()
+) -> Iterator[tuple[str, argparse.ArgumentParser]]:
     """Every (command path, parser) below ``parser``, itself first (path "")."""
     yield " ".join(path), parser
     for action in parser._actions:

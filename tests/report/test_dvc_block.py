@@ -45,7 +45,7 @@ def test_report_deps_are_small_files_that_a_stage_produces() -> None:
     assert data_deps, "report depends on no stage output"
     all_outs = [o for os_ in outs.values() for o in os_]
     for dep in data_deps:
-        assert dep.endswith((".json", ".csv")), f"{dep}: the report depends on small JSON/CSV files only"
+        assert dep.endswith("/manifest.json"), f"{dep}: the report depends on each output's manifest only"
         assert any(dep.startswith(o.rstrip("/") + "/") for o in all_outs), (
             f"{dep}: no stage in dvc.yaml produces it"
         )

@@ -51,7 +51,11 @@ def test_headline_keys_are_unique_few_and_not_params():
 
 
 def test_headline_selects_and_renames_by_item_and_wildcard():
-    flat = {"benchmark.engine.p50_ms": 3.0, "benchmark.eager.p50_ms": 9.0, "benchmark.engine.speedup_vs_eager": 3.0}
+    flat = {
+        "benchmark.engine.p50_ms": 3.0,
+        "benchmark.eager.p50_ms": 9.0,
+        "benchmark.engine.speedup_vs_eager": 3.0,
+    }
     assert headline_metrics("benchmark@int8", flat) == {
         "benchmark.int8.p50_ms": 3.0,
         "benchmark.int8.speedup_vs_eager": 3.0,

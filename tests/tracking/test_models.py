@@ -56,7 +56,9 @@ def test_build_engine_run_logs_the_engine_as_a_model_and_its_inputs_as_datasets(
             shutil.copy2(p, ctx.out_dir / p.name)
         ctx.tracker.log_metrics({"build_engine": {"model_mb": 0.001}})
 
-    run_stage("build-engine@int8", {"k": 1}, body, out_dir=out, inputs={"calib_set": lerobot}, experiment="t-models")
+    run_stage(
+        "build-engine@int8", {"k": 1}, body, out_dir=out, inputs={"calib_set": lerobot}, experiment="t-models"
+    )
     client = MlflowClient(mlflow_uri)
     exp = client.get_experiment_by_name("t-models")
     assert exp.tags[EXPERIMENT_KIND_TAG] == EXPERIMENT_KIND  # the UI opens on the runs, not on traces
@@ -83,15 +85,21 @@ def test_register_then_resolve_by_alias_and_version(tmp_path, mlflow_uri):
     run_stage(
         "build-engine@fp16",
         {},
-        lambda cfg, ctx: [shutil.copy2(p, ctx.out_dir / p.name) for p in _engine_folder(tmp_path / "e").iterdir()],
+        lambda cfg, ctx: [
+            shutil.copy2(p, ctx.out_dir / p.name) for p in _engine_folder(tmp_path / "e").iterdir()
+        ],
         out_dir=folder,
         experiment="t-registry",
     )
     exp_id = MlflowClient(mlflow_uri).get_experiment_by_name("t-registry").experiment_id
     tags = {"precision": "fp16", "latency_p50_ms": "1.5", "success_rate": "0.9"}
-    v1 = register_engine(folder, registered_name="t-engine", alias="recommended", tags=tags, run_id=None, experiment_id=exp_id)
+    v1 = register_engine(
+        folder, registered_name="t-engine", alias="recommended", tags=tags, run_id=None, experiment_id=exp_id
+    )
     # the same engine again (a report rerun) is the same version, not a new one
-    v1b = register_engine(folder, registered_name="t-engine", alias="recommended", tags=tags, run_id=None, experiment_id=exp_id)
+    v1b = register_engine(
+        folder, registered_name="t-engine", alias="recommended", tags=tags, run_id=None, experiment_id=exp_id
+    )
     assert v1b.version == v1.version and v1.tags["precision"] == "fp16" and v1.tags["success_rate"] == "0.9"
     got = resolve_model_uri("models:/t-engine@recommended", cache_dir=tmp_path / "cache")
     assert (got / "engine.json").is_file() and (got / "model.onnx").is_file() and (got / "MLmodel").is_file()

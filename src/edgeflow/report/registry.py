@@ -28,9 +28,13 @@ def version_tags(outs: PipelineOutputs, choices: list[Choice], precision: str) -
     tags = {
         "precision": precision,
         "backend": str(meta.get("backend", "")),
-        "fidelity_worst_dim_max_pct": as_float(lookup(fid.metrics if fid else None, "fidelity.worst_dim_max_pct")),
+        "fidelity_worst_dim_max_pct": as_float(
+            lookup(fid.metrics if fid else None, "fidelity.worst_dim_max_pct")
+        ),
         "latency_p50_ms": as_float(lookup(bench.metrics if bench else None, "benchmark.engine.p50_ms")),
-        "speedup_vs_eager": as_float(lookup(bench.metrics if bench else None, "benchmark.engine.speedup_vs_eager")),
+        "speedup_vs_eager": as_float(
+            lookup(bench.metrics if bench else None, "benchmark.engine.speedup_vs_eager")
+        ),
         "success": by_item["task success"].value if "task success" in by_item else None,
         "n_action_steps": by_item["n_action_steps"].value if "n_action_steps" in by_item else None,
         "policy": by_item["policy"].value if "policy" in by_item else None,

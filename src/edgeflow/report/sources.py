@@ -240,9 +240,7 @@ class RunLinker:
         except Exception:
             return {}
         return {
-            r.data.tags.get(
-                "stage_item", r.info.run_name
-            ): ui_url(self.ui_url, exp, r.info.run_id)
+            r.data.tags.get("stage_item", r.info.run_name): ui_url(self.ui_url, exp, r.info.run_id)
             for r in runs
         }
 

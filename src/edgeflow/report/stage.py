@@ -14,18 +14,19 @@ compares them across experiments (the loss curves are the train stage's own ``lo
 tracking on, the recommended precision's engine is registered in the MLflow Model Registry
 (``report.registered_model``, alias ``report.registry_alias``; :mod:`edgeflow.report.registry`).
 
-How it depends on the other stages (the DVC choice). ``deps`` in ``dvc.yaml`` are the small files
-the report reads — each stage's ``metrics.json`` or result JSON/CSV (``selected.json``, ``loss.csv``,
-``benchmark.json``, ``trials.csv``, ``layers.json`` …) and its ``manifest.json``, paths templated
-from ``${paths.artifacts}`` — never models, datasets or videos, so checking the report's status
-hashes kilobytes, not the engines. (``mlflow_run.json`` is read but not a dep: it is absent when
-tracking is off, and the manifest already hashes it.) DVC links a dep inside another stage's output
-folder to that stage, so ``dvc repro report`` runs what is out of date upstream first. A declared dep
-that no stage produces makes ``dvc repro`` fail ("missing dependency"), so the report's block lists
-only files of stages that exist in ``dvc.yaml`` (``tests/report`` checks both directions), and only
-files those stages always write. A file a stage writes only sometimes (camera-bench's per-core trace
-``cpu_per_core.csv``) is covered through the stage's ``manifest.json``, which is a dep and lists the
-sha256 of every file the stage wrote: any change to it reruns the report. What the
+How it depends on the other stages (the DVC choice). The report reads each stage's small files —
+``metrics.json`` and result JSON/CSV (``selected.json``, ``loss.csv``, ``benchmark.json``,
+``trials.csv``, ``layers.json`` …) — and its ``deps`` in ``dvc.yaml`` are each stage output's
+``manifest.json``, which holds the sha256 of every file the stage wrote (paths templated from
+``${paths.artifacts}``): one dep per output, never a model, dataset or video, so checking the
+report's status hashes kilobytes, not the engines, and ``dvc exp show`` has one column per output.
+(``mlflow_run.json`` is read but not a dep: it is absent when tracking is off, and the manifest
+already hashes it.) DVC links a dep inside another stage's output folder to that stage, so ``dvc
+repro report`` runs what is out of date upstream first. A declared dep that no stage produces makes
+``dvc repro`` fail ("missing dependency"), so the report's block lists only manifests of stages that
+exist in ``dvc.yaml`` (``tests/report`` checks both directions); every stage always writes one, and
+any change to a file it wrote (also one it writes only sometimes, such as camera-bench's per-core
+trace ``cpu_per_core.csv``) changes it and so reruns the report. What the
 report can read beyond its deps — outputs of stages this ``dvc.yaml`` does not define, or that did
 not run (``python stages/report.py`` on a partial tree) — it reads if present and lists as missing
 otherwise; nothing a stage did not produce is filled in from elsewhere.

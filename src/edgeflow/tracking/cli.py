@@ -53,7 +53,9 @@ def _list(args: argparse.Namespace) -> int:
     client = mlflow.MlflowClient(tracking_uri=default_tracking_uri())
     models = [m for m in client.search_registered_models() if not args.name or m.name == args.name]
     if not models:
-        print(f"no registered models in {default_tracking_uri()} (dvc repro report registers the recommended engine)")
+        print(
+            f"no registered models in {default_tracking_uri()} (dvc repro report registers the recommended engine)"
+        )
         return 0
     for m in models:
         aliases = {v: a for a, v in (m.aliases or {}).items()}
@@ -110,6 +112,10 @@ def send_folder(folder: Path, args: argparse.Namespace) -> str:
         exc = classify_ssh_failure(device.host, err) if proc.returncode == 255 else None
         if isinstance(exc, DeviceError):
             raise exc
-        last = next((ln.strip() for ln in reversed(err.splitlines()) if ln.strip()), f"exit {proc.returncode}")
-        raise DeviceError(f"sending {folder} to {device.host}:{dest} failed ({last}); check the device and retry")
+        last = next(
+            (ln.strip() for ln in reversed(err.splitlines()) if ln.strip()), f"exit {proc.returncode}"
+        )
+        raise DeviceError(
+            f"sending {folder} to {device.host}:{dest} failed ({last}); check the device and retry"
+        )
     return dest

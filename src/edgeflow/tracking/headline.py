@@ -42,9 +42,10 @@ HEADLINE: dict[str, tuple[tuple[str, str], ...]] = {
         ("benchmark.engine.p50_ms", "benchmark.{item}.p50_ms"),
         ("benchmark.engine.speedup_vs_eager", "benchmark.{item}.speedup_vs_eager"),
     ),
+    # The deployed point's (precision.name, control.n_action_steps): what a sweep varies.
     "feasibility": (
-        ("feasibility.deployed.duty_cycle", "feasibility.deployed.duty_cycle"),
-        ("feasibility.deployed.verdict_code", "feasibility.deployed.verdict_code"),
+        ("feasibility.deployed.duty_cycle", "feasibility.duty_cycle"),
+        ("feasibility.deployed.verdict_code", "feasibility.verdict_code"),
     ),
     "eval": (("eval.*.success_rate", "eval.{0}.success_rate"),),
     "camera-bench": (

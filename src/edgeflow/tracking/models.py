@@ -202,7 +202,11 @@ def register_engine(
     if model is None:
         log.info("engine %s is not an MLflow model yet: logging it with run %s", folder, run_id)
         model_id = log_model_folder(
-            folder, kind="engine", name=f"engine-{Path(folder).name}", run_id=run_id, experiment_id=experiment_id
+            folder,
+            kind="engine",
+            name=f"engine-{Path(folder).name}",
+            run_id=run_id,
+            experiment_id=experiment_id,
         )
     else:
         model_id = model.model_id
@@ -262,7 +266,11 @@ def resolve_model_uri(uri: str, cache_dir: str | os.PathLike[str] | None = None)
         raise ConfigError(f"{uri}: expected models:/<name>/<version> or models:/<name>@<alias>")
     client = mlflow.MlflowClient(tracking_uri=default_tracking_uri())
     try:
-        mv = client.get_model_version_by_alias(name, alias) if alias else client.get_model_version(name, version)
+        mv = (
+            client.get_model_version_by_alias(name, alias)
+            if alias
+            else client.get_model_version(name, version)
+        )
     except Exception as exc:
         known = ", ".join(sorted(m.name for m in client.search_registered_models())) or "none"
         raise DataError(
@@ -277,7 +285,9 @@ def resolve_model_uri(uri: str, cache_dir: str | os.PathLike[str] | None = None)
     tmp = Path(tempfile.mkdtemp(prefix=f".{mv.version}-", dir=dest.parent))
     try:
         mlflow.artifacts.download_artifacts(
-            artifact_uri=f"models:/{name}/{mv.version}", dst_path=str(tmp), tracking_uri=default_tracking_uri()
+            artifact_uri=f"models:/{name}/{mv.version}",
+            dst_path=str(tmp),
+            tracking_uri=default_tracking_uri(),
         )
         if not (tmp / "MLmodel").is_file():
             raise DataError(f"{uri}: version {mv.version} has no MLmodel file; it is not an edgeflow model")

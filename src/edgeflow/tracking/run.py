@@ -171,7 +171,9 @@ def _dataset_name(path: Path) -> str:
         return path.as_posix()
 
 
-def log_datasets(run_id: str, inputs: Mapping[str, str | os.PathLike[str]], digests: Mapping[str, str]) -> None:
+def log_datasets(
+    run_id: str, inputs: Mapping[str, str | os.PathLike[str]], digests: Mapping[str, str]
+) -> None:
     """Log each stage input as an MLflow dataset of the run: name = its path in the repo, digest = the
     same content hash as the ``input.<name>`` tag, context = the input's role (``dataset``, ``calib_set``).
 
