@@ -19,6 +19,7 @@ from edgeflow.tracking.models import (
     resolve_model_uri,
 )
 from edgeflow.tracking.run import EXPERIMENT_KIND, EXPERIMENT_KIND_TAG
+from tests.conftest import run_cmd
 
 
 def _engine_folder(dest):
@@ -92,7 +93,7 @@ def test_register_then_resolve_by_alias_and_version(tmp_path, mlflow_uri):
         experiment="t-registry",
     )
     exp_id = MlflowClient(mlflow_uri).get_experiment_by_name("t-registry").experiment_id
-    tags = {"precision": "fp16", "latency_p50_ms": "1.5", "success_rate": "0.9"}
+    tags = {"precision": "fp16", "latency_p50_ms": "1.5", "success": "9/10 (90 %)"}
     v1 = register_engine(
         folder, registered_name="t-engine", alias="recommended", tags=tags, run_id=None, experiment_id=exp_id
     )
@@ -100,10 +101,14 @@ def test_register_then_resolve_by_alias_and_version(tmp_path, mlflow_uri):
     v1b = register_engine(
         folder, registered_name="t-engine", alias="recommended", tags=tags, run_id=None, experiment_id=exp_id
     )
-    assert v1b.version == v1.version and v1.tags["precision"] == "fp16" and v1.tags["success_rate"] == "0.9"
+    assert (
+        v1b.version == v1.version and v1.tags["precision"] == "fp16" and v1.tags["success"] == "9/10 (90 %)"
+    )
     got = resolve_model_uri("models:/t-engine@recommended", cache_dir=tmp_path / "cache")
     assert (got / "engine.json").is_file() and (got / "model.onnx").is_file() and (got / "MLmodel").is_file()
     assert model_digest(got) == model_digest(folder)
     assert resolve_model_uri(f"models:/t-engine/{v1.version}", cache_dir=tmp_path / "cache") == got
+    listed = run_cmd(["edgeflow", "model", "list", "--name", "t-engine"], cwd=tmp_path).stdout
+    assert f"version {v1.version} @recommended  precision=fp16" in listed and "success=9/10 (90 %)" in listed
     with pytest.raises(DataError, match="registered models: .*t-engine"):
         resolve_model_uri("models:/t-engine@deployed", cache_dir=tmp_path / "cache")
