@@ -118,8 +118,9 @@ def _tracking_enabled() -> bool:
     return os.environ.get("EDGEFLOW_TRACKING", "1") not in ("0", "false", "off")
 
 
-# The MLflow UI opens an experiment on the page its kind says; without this tag MLflow 3 shows the
-# GenAI traces page. edgeflow's runs are model-development runs.
+# MLflow's own record of what an experiment is for: edgeflow's runs are model development, not GenAI.
+# (MLflow 3.18's UI does not switch its layout on it — measured: it still opened on the GenAI overview —
+# so the links edgeflow prints also carry UI_TRAINING_VIEW.)
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
 EXPERIMENT_KIND = "custom_model_development"
 
