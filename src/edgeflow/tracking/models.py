@@ -142,7 +142,7 @@ def log_model_folder(
         client.finalize_logged_model(model.model_id, LoggedModelStatus.FAILED)
         raise
     client.finalize_logged_model(model.model_id, LoggedModelStatus.READY)
-    log.info("logged %s %s as MLflow model %s (%s)", kind, folder, model.model_id, name)
+    log.info("logged the %s as MLflow model %s (%s)", kind, model.model_id, name)
     return model.model_id
 
 
