@@ -168,13 +168,14 @@ def log_stage_models(tracker: Any, stage: str, out_dir: str | os.PathLike[str]) 
 def find_logged_model(digest: str, experiment_id: str) -> Any | None:
     """The newest READY LoggedModel of ``experiment_id`` whose files hash to ``digest``."""
     import mlflow
+    from mlflow.entities import LoggedModelStatus
 
     models = mlflow.MlflowClient().search_logged_models(
         experiment_ids=[experiment_id],
         filter_string=f"tags.`{DIGEST_TAG}` = '{digest}'",
         order_by=[{"field_name": "creation_time", "ascending": False}],
     )
-    ready = [m for m in models if str(m.status) in ("READY", "LoggedModelStatus.READY")]
+    ready = [m for m in models if LoggedModelStatus(m.status) == LoggedModelStatus.READY]
     return ready[0] if ready else None
 
 
