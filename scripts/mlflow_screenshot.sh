@@ -19,12 +19,12 @@ log=$(mktemp)
 "$root/.venv/bin/mlflow" server --backend-store-uri "$uri" --host 127.0.0.1 --port "$port" --workers 1 >"$log" 2>&1 &
 server=$!
 trap 'kill $server 2>/dev/null; pkill -P $server 2>/dev/null || true; rm -f "$log"' EXIT
-for _ in $(seq 120); do curl -sf "http://127.0.0.1:$port/health" >/dev/null && break; sleep 1; done
+for _ in $(seq "${MLFLOW_UI_WAIT_S:-300}"); do curl -sf "http://127.0.0.1:$port/health" >/dev/null && break; sleep 1; done
 if [ "$page" = registry ]; then
   url="http://127.0.0.1:$port/#/models/edgeflow-engine?workflowType=machine_learning"
 else
   url="http://127.0.0.1:$port/#/experiments/$exp/$page?workflowType=machine_learning"
 fi
 "$browser" --no-sandbox --disable-gpu --hide-scrollbars --window-size=1800,1000 \
-  --virtual-time-budget=30000 --screenshot="$out" "$url" 2>/dev/null
+  --virtual-time-budget=60000 --timeout=240000 --screenshot="$out" "$url" 2>/dev/null
 echo "$url -> $out"
