@@ -148,7 +148,8 @@ def test_stages_and_a_2x2_sweep_that_never_retrains(project, tmp_path, mlflow_ur
     ).stdout
     (tmp_path / "exp_show.txt").write_text(table)
     width = max(len(line.rstrip()) for line in table.splitlines())
-    # 206 measured; 53 of it are feasibility.precision / feasibility.n_action_steps, copies of the swept params.
+    # 224 measured with feasibility.deployed.* keys (18 characters longer than now; the shorter table is not
+    # measured yet); 53 of it are feasibility.precision / .n_action_steps, copies of the swept params.
     assert width <= 215 and "…" not in table, table
     # Training ran once for the baseline, never for a sweep point.
     assert train_log.read_text().count("train ran") == 1
