@@ -248,74 +248,38 @@ stages:
     outs:
       - artifacts/eval
   report:
-    # Last: the seed's tables and plots from every stage's small outputs (metrics, manifests, result
-    # JSON), never models or data; outputs of stages not in this file are read if present (see
-    # edgeflow.report.stage).
+    # Last: the seed's tables and plots from every stage's small outputs (metrics, result JSON/CSV),
+    # never models or data. Its deps are each stage output's manifest.json, which holds the sha256 of
+    # every file that stage wrote: one dep per output, so `dvc exp show` lists 20 report deps, not 52.
+    # Outputs of stages not in this file are read if present (see edgeflow.report.stage).
     cmd: python stages/report.py
     deps:
       - stages/report.py
       - src/edgeflow/core
       - src/edgeflow/report
       - src/edgeflow/control/failures.py
-      - ${paths.artifacts}/collect/metrics.json
       - ${paths.artifacts}/collect/manifest.json
-      - ${paths.artifacts}/dataset/metrics.json
       - ${paths.artifacts}/dataset/manifest.json
-      - ${paths.artifacts}/dataset/split.json
-      - ${paths.artifacts}/train/act/train.json
-      - ${paths.artifacts}/train/act/loss.csv
       - ${paths.artifacts}/train/act/manifest.json
-      - ${paths.artifacts}/train/diffusion/train.json
-      - ${paths.artifacts}/train/diffusion/loss.csv
       - ${paths.artifacts}/train/diffusion/manifest.json
-      - ${paths.artifacts}/select/selected.json
       - ${paths.artifacts}/select/manifest.json
-      - ${paths.artifacts}/export-onnx/metrics.json
       - ${paths.artifacts}/export-onnx/manifest.json
-      - ${paths.artifacts}/calibrate/metrics.json
       - ${paths.artifacts}/calibrate/manifest.json
-      - ${paths.artifacts}/build-engine/fp32/metrics.json
       - ${paths.artifacts}/build-engine/fp32/manifest.json
-      - ${paths.artifacts}/build-engine/fp32/engine.json
-      - ${paths.artifacts}/build-engine/fp32/layers.json
-      - ${paths.artifacts}/build-engine/fp16/metrics.json
       - ${paths.artifacts}/build-engine/fp16/manifest.json
-      - ${paths.artifacts}/build-engine/fp16/engine.json
-      - ${paths.artifacts}/build-engine/fp16/layers.json
-      - ${paths.artifacts}/build-engine/bf16/metrics.json
       - ${paths.artifacts}/build-engine/bf16/manifest.json
-      - ${paths.artifacts}/build-engine/bf16/engine.json
-      - ${paths.artifacts}/build-engine/bf16/layers.json
-      - ${paths.artifacts}/build-engine/int8/metrics.json
       - ${paths.artifacts}/build-engine/int8/manifest.json
-      - ${paths.artifacts}/build-engine/int8/engine.json
-      - ${paths.artifacts}/build-engine/int8/layers.json
-      - ${paths.artifacts}/fidelity/fp32/fidelity.json
       - ${paths.artifacts}/fidelity/fp32/manifest.json
-      - ${paths.artifacts}/fidelity/fp16/fidelity.json
       - ${paths.artifacts}/fidelity/fp16/manifest.json
-      - ${paths.artifacts}/fidelity/bf16/fidelity.json
       - ${paths.artifacts}/fidelity/bf16/manifest.json
-      - ${paths.artifacts}/fidelity/int8/fidelity.json
       - ${paths.artifacts}/fidelity/int8/manifest.json
-      - ${paths.artifacts}/benchmark/fp32/benchmark.json
       - ${paths.artifacts}/benchmark/fp32/manifest.json
-      - ${paths.artifacts}/benchmark/fp16/benchmark.json
       - ${paths.artifacts}/benchmark/fp16/manifest.json
-      - ${paths.artifacts}/benchmark/bf16/benchmark.json
       - ${paths.artifacts}/benchmark/bf16/manifest.json
-      - ${paths.artifacts}/benchmark/int8/benchmark.json
       - ${paths.artifacts}/benchmark/int8/manifest.json
-      - ${paths.artifacts}/feasibility/feasibility.json
       - ${paths.artifacts}/feasibility/manifest.json
-      - ${paths.artifacts}/eval/summary.json
-      - ${paths.artifacts}/eval/trials.csv
       - ${paths.artifacts}/eval/manifest.json
-      - ${paths.artifacts}/camera-bench/legacy/metrics.json
-      - ${paths.artifacts}/camera-bench/legacy/runs.json
       - ${paths.artifacts}/camera-bench/legacy/manifest.json
-      - ${paths.artifacts}/camera-bench/gstreamer/metrics.json
-      - ${paths.artifacts}/camera-bench/gstreamer/runs.json
       - ${paths.artifacts}/camera-bench/gstreamer/manifest.json
     params:
       - base
@@ -323,31 +287,30 @@ stages:
       - report
     outs:
       - ${paths.artifacts}/report
+# What `dvc metrics show` / `dvc exp show` compare: each stage's headline.json, a few dozen numbers
+# chosen in src/edgeflow/tracking/headline.py. Every metric stays in the stage's metrics.json and MLflow.
 metrics:
-  - artifacts/collect/metrics.json
-  - artifacts/dataset/metrics.json
-  - artifacts/train/act/metrics.json
-  - artifacts/train/diffusion/metrics.json
-  - artifacts/select/metrics.json
-  - artifacts/export-onnx/metrics.json
-  - artifacts/calibrate/metrics.json
-  - artifacts/build-engine/fp32/metrics.json
-  - artifacts/build-engine/fp16/metrics.json
-  - artifacts/build-engine/bf16/metrics.json
-  - artifacts/build-engine/int8/metrics.json
-  - artifacts/eval/metrics.json
-  - artifacts/fidelity-golden/metrics.json
-  - artifacts/fidelity/fp32/metrics.json
-  - artifacts/fidelity/fp16/metrics.json
-  - artifacts/fidelity/bf16/metrics.json
-  - artifacts/fidelity/int8/metrics.json
-  - artifacts/benchmark/fp32/metrics.json
-  - artifacts/benchmark/fp16/metrics.json
-  - artifacts/benchmark/bf16/metrics.json
-  - artifacts/benchmark/int8/metrics.json
-  - artifacts/feasibility/metrics.json
-  - artifacts/camera-bench/legacy/metrics.json
-  - artifacts/camera-bench/gstreamer/metrics.json
+  - artifacts/collect/headline.json
+  - artifacts/train/act/headline.json
+  - artifacts/train/diffusion/headline.json
+  - artifacts/select/headline.json
+  - artifacts/export-onnx/headline.json
+  - artifacts/build-engine/fp32/headline.json
+  - artifacts/build-engine/fp16/headline.json
+  - artifacts/build-engine/bf16/headline.json
+  - artifacts/build-engine/int8/headline.json
+  - artifacts/fidelity/fp32/headline.json
+  - artifacts/fidelity/fp16/headline.json
+  - artifacts/fidelity/bf16/headline.json
+  - artifacts/fidelity/int8/headline.json
+  - artifacts/benchmark/fp32/headline.json
+  - artifacts/benchmark/fp16/headline.json
+  - artifacts/benchmark/bf16/headline.json
+  - artifacts/benchmark/int8/headline.json
+  - artifacts/feasibility/headline.json
+  - artifacts/eval/headline.json
+  - artifacts/camera-bench/legacy/headline.json
+  - artifacts/camera-bench/gstreamer/headline.json
 plots:
   - Camera capture, CPU of the capturing process (first run, % of one core):
       template: linear
@@ -364,6 +327,7 @@ plots:
   - Inference duty cycle vs n_action_steps (report; > 1 = the loop cannot keep up):
       template: linear
       x: n_action_steps
+      y_label: duty cycle (inference time per chunk / time the chunk lasts)
       y:
         ${paths.artifacts}/report/series/duty_cycle.csv: [fp32, fp16, int8]
   - Latency CDF per engine (report; ms per action chunk):
@@ -378,8 +342,10 @@ plots:
       x: success_pct
       y:
         ${paths.artifacts}/report/series/success.csv: condition
-  - Per-dimension max deviation vs FP32 (report; % of the dimension's range):
+  # No quotes in a title: DVC's HTML puts it inside a JavaScript string (an apostrophe broke this plot).
+  - Per-dimension max deviation vs FP32 (report; % of the dimension range):
       template: scatter
       x: dim
+      y_label: max deviation (% of range)
       y:
         ${paths.artifacts}/report/series/deviation.csv: [fp16, int8]
