@@ -74,6 +74,8 @@ precision:
 device:
   kind: local
   host: ''
+  hosts: []
+  pool_wait_s: 0
   memory_budget_mb: 8192
   ssh_config: ''
   ssh_options: []
@@ -127,6 +129,9 @@ train:
   torch_threads: 0
   checkpoints_dir: artifacts/train/checkpoints
   max_wall_s: 0
+  launcher: none
+  num_processes: 1
+  lr_scaling: none
 select:
   policies:
   - act

@@ -4,6 +4,12 @@
 kind: ssh
 # SSH host alias from ~/.ssh/config.
 host: jetson
+# A pool of devices for concurrent sweep points (`dvc queue start -j N`): each device-bound stage
+# takes a free one, one stage per device at a time (a lock held for the stage, released on any exit).
+# Empty: the pool is [host]. With a pool, set host: "" (or to one of them), e.g. hosts: [jetson-a, jetson-b].
+hosts: []
+# Seconds a stage waits for a free device before it fails (0: as long as it takes).
+pool_wait_s: 0
 # Memory the policy may use at inference on the device (Orin Nano: 8 GB shared by CPU and GPU).
 memory_budget_mb: 8192
 # ssh client config file (ssh -F); empty: your ~/.ssh/config.

@@ -2,6 +2,9 @@
 kind: local
 # SSH host alias of the device (unused when local).
 host: ""
+# A pool of devices for concurrent stages (unused when local); see conf/device/jetson.yaml.
+hosts: []
+pool_wait_s: 0
 # Memory the device may use for the policy at inference (the seed's Orin Nano: 8 GB shared).
 memory_budget_mb: 8192
 # The remote-only keys (see conf/device/jetson.yaml) keep their defaults here so that

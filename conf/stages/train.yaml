@@ -18,3 +18,11 @@ train:
   checkpoints_dir: ${paths.artifacts}/train/checkpoints
   # Stop at this much training wall time (s) with a checkpoint and a complete output (0 = no limit).
   max_wall_s: 0
+  # How the stage starts its processes: none = this process (or the `accelerate launch` that started it);
+  # accelerate = the stage relaunches itself under `accelerate launch --num_processes <num_processes>`.
+  launcher: none
+  # Training processes of the run (one per GPU; CPU: processes over gloo); must equal the launch's world
+  # size. Effective batch = policy.<name>.batch_size (per process) x num_processes (recorded in train.json).
+  num_processes: 1
+  # Learning rate for the effective batch: none (policy.<name>.lr as given), linear (x num_processes), sqrt.
+  lr_scaling: none

@@ -55,7 +55,7 @@ def _device(args: argparse.Namespace):
     dev = from_dict(DeviceConfig, section, prefix="device")
     changes = {}
     if args.host:
-        changes.update(kind="ssh", host=args.host)
+        changes.update(kind="ssh", host=args.host, hosts=[])
     if args.ssh_config:
         changes["ssh_config"] = args.ssh_config
     try:
@@ -65,6 +65,11 @@ def _device(args: argparse.Namespace):
     if not dev.is_remote:
         raise ConfigError(
             "device.kind is local: nothing to check; give --host ALIAS or compose with device=jetson"
+        )
+    if not dev.host:
+        raise ConfigError(
+            f"device.hosts is a pool of {len(dev.pool)} devices ({', '.join(dev.pool)}): give each one "
+            "with --host ALIAS (e.g. for h in " + " ".join(dev.pool) + "; do edgeflow device check --host $h; done)"
         )
     return dev
 

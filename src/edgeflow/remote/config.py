@@ -62,6 +62,11 @@ class DeviceConfig:
     backoff_max_s: float = 30.0
     # Finished remote runs kept per stage on the device (for debugging); older ones are deleted.
     keep_runs: int = 3
+    # A pool of devices (SSH host aliases) for concurrent stages (`dvc queue start -j N`): each stage
+    # execution takes a free one, one stage per device at a time; empty: the pool is [host].
+    hosts: list[str] = field(default_factory=list)
+    # Seconds a stage waits for a free device of the pool before it fails (0: as long as it takes).
+    pool_wait_s: float = 0.0
 
     def __post_init__(self) -> None:
         validate_choice("kind", self.kind, ("local", "ssh"))
@@ -76,15 +81,18 @@ class DeviceConfig:
         if self.retries < 0:
             raise ValueError(f"retries must be >= 0, got {self.retries}")
         if self.kind == "ssh":
-            if not self.host:
+            if not self.host and not self.hosts:
                 raise ValueError(
                     "host is required for kind=ssh: an SSH host alias from ~/.ssh/config, e.g. host=jetson"
                 )
-            if not _HOST_RE.match(self.host):
-                raise ValueError(
-                    f"host={self.host!r} is not an SSH host alias (letters, digits, '._-@:'; "
-                    "no leading '-', no spaces); put user/port/key in ~/.ssh/config"
-                )
+            aliases = ([("host", self.host)] if self.host else []) + [("hosts", h) for h in self.hosts]
+            for name, alias in aliases:
+                if not isinstance(alias, str) or not _HOST_RE.match(alias):
+                    raise ValueError(
+                        f"{name}={alias!r} is not an SSH host alias (letters, digits, '._-@:'; "
+                        "no leading '-', no spaces); put user/port/key in ~/.ssh/config"
+                    )
+        _check_pool(self.host, self.hosts, self.pool_wait_s)
         for name, value in (
             ("workdir", self.workdir),
             ("python", self.python),
@@ -97,6 +105,11 @@ class DeviceConfig:
             raise ValueError("workdir, python and venv must not be empty")
         for opt in self.ssh_options:
             check_ssh_option(opt)
+
+    @property
+    def pool(self) -> list[str]:
+        """The devices a stage may take: ``hosts``, or ``[host]`` when no pool is given."""
+        return list(self.hosts) if self.hosts else [self.host]
 
     @property
     def is_remote(self) -> bool:
@@ -113,6 +126,18 @@ class DeviceConfig:
     def venv_python(self) -> str:
         """The device venv's interpreter."""
         return f"{self.remote_path(self.venv).rstrip('/')}/bin/python"
+
+
+def _check_pool(host: str, hosts: list[str], pool_wait_s: float) -> None:
+    if len(set(hosts)) != len(hosts):
+        dup = next(h for h in hosts if hosts.count(h) > 1)
+        raise ValueError(f"hosts lists {dup!r} twice; each device of the pool once")
+    if hosts and host and host not in hosts:
+        raise ValueError(
+            f"host={host!r} is not in hosts={hosts}; with a pool, set host='' (or to one of the pool)"
+        )
+    if pool_wait_s < 0:
+        raise ValueError(f"pool_wait_s must be >= 0 (0 = wait as long as it takes), got {pool_wait_s}")
 
 
 def check_ssh_option(opt: str) -> None:

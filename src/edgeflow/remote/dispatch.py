@@ -16,6 +16,9 @@
    place — an out is either the verified whole or untouched;
 5. records the host's MLflow run for the stage with the returned ``metrics.json``.
 
+All of it runs holding one device of the pool ``device.hosts`` (or ``[device.host]``), so concurrent
+stages never share a device (:mod:`edgeflow.remote.pool`).
+
 Transient SSH failures are retried with backoff at every step; each step resumes.
 """
 
@@ -169,7 +172,15 @@ def _slug(address: str) -> str:
 
 
 def run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: Path, argv: list[str]) -> None:
-    """Send, run, fetch, verify and promote one stage execution on ``device`` (see module docs)."""
+    """Take a free device of ``device.pool`` (:mod:`edgeflow.remote.pool`: one stage per device at a
+    time), then send, run, fetch, verify and promote one stage execution on it (see module docs)."""
+    from edgeflow.remote.pool import take_device
+
+    with take_device(device, stage) as taken:
+        _run_on_device(stage, cfg, taken, params_path=params_path, argv=argv)
+
+
+def _run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: Path, argv: list[str]) -> None:
     from edgeflow.tracking import stage_run
 
     root = Path.cwd()

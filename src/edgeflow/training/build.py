@@ -181,6 +181,7 @@ def build_training(
     stats_path: str | os.PathLike[str] | None = None,
     device: str = "auto",
     seed: int = 0,
+    lr_scale: float = 1.0,
 ) -> TrainingParts:
     """Build LeRobot's policy, processors, optimizer/scheduler presets, dataset and sampler.
 
@@ -191,6 +192,8 @@ def build_training(
         stats_path: ``stats.json`` of the dataset stage (state/action statistics).
         device: ``auto``, ``cuda`` or ``cpu``.
         seed: seeds torch/numpy/random and the sampler's permutation.
+        lr_scale: multiplies every learning rate of the optimizer preset (backbone group included),
+            before the scheduler captures them (``train.lr_scaling`` for the effective batch).
     """
     require("torch", "training")
     import torch
@@ -219,6 +222,9 @@ def build_training(
     preprocessor, postprocessor = make_pre_post_processors(cfg, dataset_stats=stats)
     optim_cfg = cfg.get_optimizer_preset()
     optimizer = optim_cfg.build(policy.get_optim_params())
+    if lr_scale != 1.0:
+        for group in optimizer.param_groups:
+            group["lr"] *= lr_scale
     sched_cfg = cfg.get_scheduler_preset()
     scheduler = sched_cfg.build(optimizer, policy_cfg.steps) if sched_cfg is not None else None
     sampler = EpisodeAwareSampler(

@@ -39,7 +39,7 @@ class ACTPolicyConfig:
     name: Literal["act"]
     # Optimizer steps of the training budget (the seed: 100k).
     steps: int
-    # Samples per optimizer step (the seed: 8).
+    # Samples per optimizer step of one training process (the seed: 8); effective: x train.num_processes.
     batch_size: int
     # Actions predicted per inference, in control steps (the seed: 100).
     chunk_size: int
@@ -136,7 +136,7 @@ class DiffusionPolicyConfig:
     name: Literal["diffusion"]
     # Optimizer steps of the training budget (the seed: 200k).
     steps: int
-    # Samples per optimizer step (the seed: 8).
+    # Samples per optimizer step of one training process (the seed: 8); effective: x train.num_processes.
     batch_size: int
     # Observations (current + past frames) the policy is conditioned on.
     n_obs_steps: int
@@ -290,6 +290,17 @@ class TrainConfig:
     # checkpoint and a complete output at the step reached (0 = no limit). For fixed-length GPU leases:
     # train.json records the step reached and stopped_early; a rerun with more time resumes from it.
     max_wall_s: float = 0.0
+    # How train@<policy> starts its processes: "none" = this process is the run (one process, or one rank
+    # of an `accelerate launch` someone else started); "accelerate" = the stage relaunches itself under
+    # `accelerate launch --num_processes <num_processes>` on this machine.
+    launcher: Literal["none", "accelerate"] = "none"
+    # Training processes of the run, on all machines (one per GPU; on CPU, processes over gloo). Must equal
+    # the launch's world size. Gradients are averaged over them (DDP), so the effective batch is
+    # policy.<name>.batch_size (per process) x num_processes; train.json records both.
+    num_processes: int = 1
+    # Learning rate for the effective batch: "none" = policy.<name>.lr as given; "linear" = x num_processes;
+    # "sqrt" = x sqrt(num_processes). policy.<name>.lr is the rate for one process's batch.
+    lr_scaling: Literal["none", "linear", "sqrt"] = "none"
 
     def __post_init__(self) -> None:
         require_positive(
@@ -303,6 +314,22 @@ class TrainConfig:
             raise ValueError(f"max_wall_s must be >= 0 (0 = no limit), got {self.max_wall_s}")
         if not self.checkpoints_dir:
             raise ValueError("checkpoints_dir must name a folder")
+        validate_choice("launcher", self.launcher, ("none", "accelerate"))
+        validate_choice("lr_scaling", self.lr_scaling, ("none", "linear", "sqrt"))
+        require_positive(num_processes=self.num_processes)
+
+    @property
+    def lr_scale(self) -> float:
+        """Factor applied to every learning rate of the policy's optimizer preset (``lr_scaling``)."""
+        if self.lr_scaling == "linear":
+            return float(self.num_processes)
+        if self.lr_scaling == "sqrt":
+            return float(self.num_processes) ** 0.5
+        return 1.0
+
+    def effective_batch_size(self, batch_size: int) -> int:
+        """Samples per optimizer step over all processes, for a per-process ``batch_size``."""
+        return batch_size * self.num_processes
 
     def checkpoint_root(self, policy: str) -> Path:
         return Path(self.checkpoints_dir, policy)

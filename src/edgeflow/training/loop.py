@@ -16,6 +16,9 @@ clipping at the preset's norm, optimizer step, zero-grad, scheduler step. Around
   is still sample-exact).
 - **Loss curve** (mean loss over each log interval) and **throughput** (steps/s, samples/s) go to
   MLflow and into the returned history (the stage writes it as ``loss.csv`` for ``dvc plots``).
+- **Several processes** (``train.num_processes``, Hugging Face Accelerate's DDP): the same loop on
+  every rank; gradients averaged, the data sharded, only the main process writes (see
+  :mod:`edgeflow.training.distributed`). One process is the same loop on a world of one.
 """
 
 from __future__ import annotations
@@ -70,6 +73,15 @@ class TrainResult:
     checkpoint_dir: str = ""
     # Seconds this process spent writing checkpoints (excluded from train_wall_s).
     checkpoint_s: float = 0.0
+    # Training processes (DDP ranks) of the run, Accelerate's distributed type and the process-group backend.
+    num_processes: int = 1
+    distributed_type: str = "NO"
+    backend: str = ""
+    # Samples per optimizer step over all processes (policy batch_size x num_processes).
+    effective_batch_size: int = 0
+    # Factor applied to the policy's learning rates (train.lr_scaling) and the resulting main lr.
+    lr_scale: float = 1.0
+    lr: float = 0.0
 
     @property
     def steps_per_s_with_checkpoints(self) -> float:
@@ -85,9 +97,16 @@ def run_key(
     dataset_root: str | os.PathLike[str],
     split_path: str | os.PathLike[str] | None,
     stats_path: str | os.PathLike[str] | None,
+    num_processes: int = 1,
+    lr_scale: float = 1.0,
 ) -> str:
-    """A short hash naming one training run: policy config, seed and dataset (metadata + split + stats)."""
-    h = hashlib.sha256(json.dumps({"policy": asdict(policy_cfg), "seed": seed}, sort_keys=True).encode())
+    """A short hash naming one training run: policy config, seed and dataset (metadata + split + stats),
+    and the process count and learning-rate scale when they are not 1 (a run on N processes is another
+    run: its effective batch differs; a single-process run keeps the key it always had)."""
+    ident: dict = {"policy": asdict(policy_cfg), "seed": seed}
+    if num_processes != 1 or lr_scale != 1.0:
+        ident.update(num_processes=num_processes, lr_scale=lr_scale)
+    h = hashlib.sha256(json.dumps(ident, sort_keys=True).encode())
     meta = Path(dataset_root, "meta")
     for p in sorted(meta.rglob("*")) if meta.is_dir() else []:
         if p.is_file():
@@ -109,6 +128,8 @@ def save_checkpoint(
     history: list[dict[str, float]],
     batch_size: int,
     keep: int,
+    num_processes: int = 1,
+    rank_rng_states: dict | None = None,
 ) -> Path:
     """Write LeRobot's checkpoint layout for ``step`` atomically; update ``last.json``; prune old ones."""
     from lerobot.common.train_utils import save_training_state
@@ -120,7 +141,13 @@ def save_checkpoint(
     parts.policy.save_pretrained(tmp / PRETRAINED)
     parts.preprocessor.save_pretrained(tmp / PRETRAINED)
     parts.postprocessor.save_pretrained(tmp / PRETRAINED)
-    save_training_state(tmp, step, parts.optimizer, parts.scheduler, num_processes=1, batch_size=batch_size)
+    save_training_state(
+        tmp, step, parts.optimizer, parts.scheduler, num_processes=num_processes, batch_size=batch_size
+    )
+    if rank_rng_states:
+        from edgeflow.training.distributed import save_rank_rng_states
+
+        save_rank_rng_states(tmp / "training_state", rank_rng_states)
     _write_history(tmp / HISTORY, history)
     for p in tmp.rglob("*"):  # make the bytes durable before the rename publishes them
         if p.is_file():
@@ -163,10 +190,17 @@ def read_history(path: str | os.PathLike[str]) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
 
 
-def _resume(ckpt: Path, parts: TrainingParts, batch_size: int) -> tuple[int, list[dict[str, float]]]:
-    from lerobot.common.train_utils import load_training_batch_size, load_training_state
-    from lerobot.datasets.sampler import compute_sampler_state
+def _resume(
+    ckpt: Path, parts: TrainingParts, batch_size: int, num_processes: int = 1, rank: int = 0
+) -> tuple[int, list[dict[str, float]]]:
+    from lerobot.common.train_utils import (
+        load_training_batch_size,
+        load_training_num_processes,
+        load_training_state,
+    )
     from safetensors.torch import load_file
+
+    from edgeflow.training.distributed import load_rank_rng_state, sampler_state
 
     state = load_file(str(ckpt / PRETRAINED / "model.safetensors"), device=str(parts.device))
     parts.policy.load_state_dict(state, strict=True)
@@ -177,7 +211,15 @@ def _resume(ckpt: Path, parts: TrainingParts, batch_size: int) -> tuple[int, lis
             f"{ckpt}: written with batch_size={saved_batch}, not {batch_size}; "
             "delete the run's checkpoints or set train.resume=false"
         )
-    parts.sampler.load_state_dict(compute_sampler_state(step, len(parts.sampler), batch_size, 1))
+    saved_procs = load_training_num_processes(ckpt) or 1
+    if saved_procs != num_processes:
+        raise DataError(
+            f"{ckpt}: written by {saved_procs} training process(es), not {num_processes}; "
+            "delete the run's checkpoints or set train.resume=false"
+        )
+    if rank > 0:
+        load_rank_rng_state(ckpt / "training_state", rank)
+    parts.sampler.load_state_dict(sampler_state(step, len(parts.sampler), batch_size, num_processes))
     history = read_history(ckpt / HISTORY) if (ckpt / HISTORY).is_file() else []
     return step, history
 
@@ -208,28 +250,93 @@ def train_policy(
         progress: show a tqdm bar (step, loss, ETA).
     """
     import torch
-    from tqdm import tqdm
+
+    from edgeflow.training.build import resolve_device
+    from edgeflow.training.distributed import (
+        check_world,
+        die_with_launcher,
+        launch_world,
+        make_accelerator,
+        release_accelerator,
+    )
 
     if train_cfg.torch_threads:
         torch.set_num_threads(train_cfg.torch_threads)
+    world = launch_world()
+    check_world(train_cfg.num_processes, train_cfg.launcher, world, policy_cfg.name)
+    die_with_launcher()
+    accelerator = make_accelerator(resolve_device(train_cfg.device))
+    try:
+        return _train(
+            accelerator,
+            policy_cfg,
+            train_cfg,
+            dataset_root,
+            split_path=split_path,
+            stats_path=stats_path,
+            seed=seed,
+            out_dir=out_dir,
+            log_metrics=log_metrics,
+            progress=progress,
+        )
+    finally:
+        release_accelerator(accelerator)
+
+
+def _train(
+    accelerator,
+    policy_cfg: PolicyConfig,
+    train_cfg: TrainConfig,
+    dataset_root: str | os.PathLike[str],
+    *,
+    split_path: str | os.PathLike[str] | None,
+    stats_path: str | os.PathLike[str] | None,
+    seed: int,
+    out_dir: str | os.PathLike[str] | None,
+    log_metrics: Callable[[dict[str, float], int], None] | None,
+    progress: bool,
+) -> TrainResult:
+    """:func:`train_policy` on one rank of ``accelerator``'s world (a world of one: the plain loop)."""
+    import torch
+    from tqdm import tqdm
+
+    from edgeflow.training.distributed import (
+        broadcast_checkpoint,
+        distributed_summary,
+        gather_rng_states,
+        reduce_step,
+        reseed_rank,
+        steps_per_epoch,
+    )
+
+    n_procs = accelerator.num_processes
+    main = accelerator.is_main_process
     parts = build_training(
         policy_cfg,
         dataset_root,
         split_path=split_path,
         stats_path=stats_path,
-        device=train_cfg.device,
+        device=accelerator.device.type,
         seed=seed,
+        lr_scale=train_cfg.lr_scale,
     )
-    key = run_key(policy_cfg, seed, dataset_root, split_path, stats_path)
+    key = run_key(policy_cfg, seed, dataset_root, split_path, stats_path, n_procs, train_cfg.lr_scale)
     run_dir = train_cfg.checkpoint_root(policy_cfg.name) / key
-    run_dir.mkdir(parents=True, exist_ok=True)
-    for stale in run_dir.glob(".tmp-*"):
-        shutil.rmtree(stale, ignore_errors=True)
+    ckpt = None
+    if main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        for stale in run_dir.glob(".tmp-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        ckpt = last_checkpoint(run_dir) if train_cfg.resume else None
+    # Every rank resumes from the checkpoint the main process chose (it is the only writer).
+    ckpt = broadcast_checkpoint(accelerator, ckpt)
     step, history = 0, []
-    ckpt = last_checkpoint(run_dir) if train_cfg.resume else None
     if ckpt is not None:
-        step, history = _resume(ckpt, parts, policy_cfg.batch_size)
-        log.info("resumed %s from step %d (%s)", policy_cfg.name, step, ckpt)
+        step, history = _resume(ckpt, parts, policy_cfg.batch_size, n_procs, accelerator.process_index)
+        if main:
+            log.info("resumed %s from step %d (%s)", policy_cfg.name, step, ckpt)
+    elif accelerator.process_index > 0:
+        reseed_rank(seed, accelerator.process_index)
     resumed_from = step
     total = policy_cfg.steps
     if step > total:
@@ -237,39 +344,55 @@ def train_policy(
             f"{ckpt}: checkpoint is at step {step}, past the budget of {total}; "
             "delete the run's checkpoints or set train.resume=false"
         )
+    steps_per_epoch(len(parts.sampler), policy_cfg.batch_size, n_procs)  # fails when no full batch
     loader = torch.utils.data.DataLoader(
         parts.dataset,
         batch_size=policy_cfg.batch_size,
         sampler=parts.sampler,
         num_workers=train_cfg.num_workers,
         pin_memory=parts.device.type == "cuda",
-        drop_last=False,
+        # Full effective batches only: every step, on any number of processes, is the next
+        # batch_size x num_processes positions of the epoch's permutation (the remainder changes
+        # with each epoch's shuffle), so N processes match one with the N-times batch, and a resumed
+        # run continues at the exact sample (edgeflow.training.distributed.sampler_state).
+        drop_last=True,
         persistent_workers=train_cfg.num_workers > 0,
         # Each iter(loader) draws the workers' base seed from this generator. Without it the draw comes
         # from the global RNG, and a resumed run (RNG restored from the checkpoint, then a fresh iter)
         # would draw once more than the uninterrupted run: every later dropout mask would shift.
         generator=torch.Generator().manual_seed(seed),
     )
+    # DDP around the policy (gradients averaged over the ranks); the loader's batches dealt out to them.
+    model, parts.optimizer, loader = accelerator.prepare(parts.policy, parts.optimizer, loader)
+    # Accelerate's loader sets the sampler's epoch to its own pass count at every pass: start that count
+    # at the sampler's (resumed) epoch, or a run resumed after its first epoch would replay epoch 0's order.
+    loader.set_epoch(parts.sampler.state_dict()["epoch"])
     n_params = sum(p.numel() for p in parts.policy.parameters())
-    log.info(
-        "training %s on %s: %d parameters, %d frames of %d episodes, steps %d→%d, batch %d",
-        policy_cfg.name,
-        parts.device,
-        n_params,
-        parts.dataset.num_frames,
-        parts.dataset.num_episodes,
-        step,
-        total,
-        policy_cfg.batch_size,
-    )
+    effective_batch = policy_cfg.batch_size * n_procs
+    if main:
+        log.info(
+            "training %s on %s: %d parameters, %d frames of %d episodes, steps %d→%d, batch %d x %d "
+            "process(es) = %d, lr x %.3g",
+            policy_cfg.name,
+            parts.device,
+            n_params,
+            parts.dataset.num_frames,
+            parts.dataset.num_episodes,
+            step,
+            total,
+            policy_cfg.batch_size,
+            n_procs,
+            effective_batch,
+            train_cfg.lr_scale,
+        )
 
     def batches():
         while True:
             yield from loader
 
     it = batches()
-    policy = parts.policy
-    policy.train()
+    policy = parts.policy  # the module itself (saved, updated); model is its DDP wrapper when n_procs > 1
+    model.train()
     window_loss, window_grad, window_n = 0.0, 0.0, 0
     window_t0 = time.perf_counter()
     run_t0 = time.perf_counter()
@@ -280,17 +403,15 @@ def train_policy(
         initial=step,
         desc=f"train {policy_cfg.name}",
         unit="step",
-        disable=not progress,
+        disable=not progress or not main,
         dynamic_ncols=True,
     )
     try:
         while step < total:
             batch = prepare_batch(next(it), parts)
-            loss, _ = policy.forward(batch)
-            loss.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(
-                policy.parameters(), parts.grad_clip_norm, error_if_nonfinite=False
-            )
+            loss, _ = model.forward(batch)
+            accelerator.backward(loss)
+            grad_norm = accelerator.clip_grad_norm_(model.parameters(), parts.grad_clip_norm)
             parts.optimizer.step()
             parts.optimizer.zero_grad()
             if parts.scheduler is not None:
@@ -298,7 +419,9 @@ def train_policy(
             if hasattr(policy, "update"):
                 policy.update()
             step += 1
-            loss_v = float(loss.item())
+            # The main process's clock decides train.max_wall_s; the reduce hands its decision to all.
+            wants_stop = main and train_cfg.max_wall_s > 0 and time.perf_counter() - run_t0 >= train_cfg.max_wall_s
+            loss_v, out_of_time = reduce_step(accelerator, loss, wants_stop)
             if not math.isfinite(loss_v):
                 raise DataError(
                     f"{policy_cfg.name}: loss became {loss_v} at step {step}; lower policy."
@@ -309,8 +432,7 @@ def train_policy(
             window_n += 1
             bar.update(1)
             bar.set_postfix(loss=f"{loss_v:.4f}", refresh=False)
-            out_of_time = train_cfg.max_wall_s > 0 and time.perf_counter() - run_t0 >= train_cfg.max_wall_s
-            if out_of_time and step < total:
+            if out_of_time and step < total and main:
                 log.warning(
                     "%s: train.max_wall_s=%.0f reached at step %d of %d; stopping with a checkpoint",
                     policy_cfg.name,
@@ -326,19 +448,29 @@ def train_policy(
                     "lr": float(parts.optimizer.param_groups[0]["lr"]),
                     "grad_norm": window_grad / window_n,
                     "steps_per_s": window_n / dt,
-                    "samples_per_s": window_n * policy_cfg.batch_size / dt,
+                    "samples_per_s": window_n * effective_batch / dt,
                     "wall_s": time.perf_counter() - run_t0,
                 }
                 history.append(row)
-                if log_metrics is not None:
+                if log_metrics is not None and main:
                     log_metrics({f"train.{k}": v for k, v in row.items() if k != "step"}, step)
                 window_loss, window_grad, window_n = 0.0, 0.0, 0
                 window_t0 = time.perf_counter()
             if step % train_cfg.checkpoint_every_steps == 0 or step == total or out_of_time:
                 t_pause = time.perf_counter()
-                last_ckpt = save_checkpoint(
-                    run_dir, step, parts, history, policy_cfg.batch_size, train_cfg.keep_checkpoints
-                )
+                rank_states = gather_rng_states(accelerator)  # a collective: every rank takes part
+                if main:
+                    last_ckpt = save_checkpoint(
+                        run_dir,
+                        step,
+                        parts,
+                        history,
+                        policy_cfg.batch_size,
+                        train_cfg.keep_checkpoints,
+                        num_processes=n_procs,
+                        rank_rng_states=rank_states,
+                    )
+                accelerator.wait_for_everyone()
                 paused = time.perf_counter() - t_pause
                 window_t0 += paused  # checkpoint I/O is not step time
                 run_t0 += paused
@@ -349,7 +481,7 @@ def train_policy(
         bar.close()
     wall = time.perf_counter() - run_t0
     done = step - resumed_from
-    if out_dir is not None:
+    if out_dir is not None and main:
         dest = Path(out_dir) / PRETRAINED
         if last_ckpt is not None and (last_ckpt / PRETRAINED).is_dir():
             shutil.copytree(last_ckpt / PRETRAINED, dest, dirs_exist_ok=True)
@@ -357,18 +489,25 @@ def train_policy(
             policy.save_pretrained(dest)
             parts.preprocessor.save_pretrained(dest)
             parts.postprocessor.save_pretrained(dest)
+    dist = distributed_summary(accelerator)
     return TrainResult(
         step=step,
         resumed_from_step=resumed_from,
         device=parts.device.type,
         history=history,
         steps_per_s=done / wall if done and wall > 0 else 0.0,
-        samples_per_s=done * policy_cfg.batch_size / wall if done and wall > 0 else 0.0,
+        samples_per_s=done * effective_batch / wall if done and wall > 0 else 0.0,
         train_wall_s=wall,
         n_parameters=n_params,
-        checkpoint_bytes=_dir_bytes(last_ckpt) if last_ckpt is not None else 0,
+        checkpoint_bytes=_dir_bytes(last_ckpt) if last_ckpt is not None and main else 0,
         checkpoint_dir=str(last_ckpt or ""),
         checkpoint_s=ckpt_s,
+        num_processes=n_procs,
+        distributed_type=dist["distributed_type"],
+        backend=dist["backend"],
+        effective_batch_size=effective_batch,
+        lr_scale=train_cfg.lr_scale,
+        lr=float(policy_cfg.lr) * train_cfg.lr_scale,
     )
 
 

@@ -5,16 +5,23 @@ the processors), ``loss.csv`` (the curve for ``dvc plots``), ``train.json`` (dev
 throughput, sizes, the checkpoint run it came from), ``metrics.json`` and the manifest.
 Resumable checkpoints stay in ``train.checkpoints_dir`` (outside the DVC out; see
 :mod:`edgeflow.training.loop`).
+
+On several processes (``train.num_processes``; :mod:`edgeflow.training.distributed`) every rank runs
+this stage; only the main one opens the stage frame (output folder, manifest, MLflow run), the others
+train beside it and write nothing. ``train.launcher: accelerate`` makes the stage process start the
+ranks itself under ``accelerate launch`` and wait for them.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import sys
 from dataclasses import dataclass
 
 from edgeflow.core.artifacts import write_json
 from edgeflow.core.config import read_params
+from edgeflow.core.errors import EdgeflowError
 from edgeflow.core.sections import BaseConfig, PathsConfig
 from edgeflow.core.stage import StageContext, run_stage
 from edgeflow.training.config import PolicyConfig, TrainConfig, TrainStageConfig, policy_config
@@ -42,6 +49,22 @@ def dataset_inputs(paths: PathsConfig) -> dict[str, str]:
         "split": str(paths.stage_dir("dataset", "split.json")),
         "stats": str(paths.stage_dir("dataset", "stats.json")),
     }
+
+
+def train_policy_rank(cfg: TrainRunConfig) -> None:
+    """A non-main rank of a multi-process run: the same training, no output, no tracking."""
+    from edgeflow.training.loop import train_policy
+
+    inputs = dataset_inputs(cfg.paths)
+    train_policy(
+        cfg.policy,
+        cfg.train,
+        inputs["dataset"],
+        split_path=inputs["split"],
+        stats_path=inputs["stats"],
+        seed=cfg.base.seed + _SEED_OFFSET[cfg.policy.name],
+        progress=False,
+    )
 
 
 def train_body(cfg: TrainRunConfig, ctx: StageContext) -> None:
@@ -77,6 +100,16 @@ def train_body(cfg: TrainRunConfig, ctx: StageContext) -> None:
         "checkpoint_s": result.checkpoint_s,
         "steps_per_s_with_checkpoints": result.steps_per_s_with_checkpoints,
         "batch_size": cfg.policy.batch_size,
+        # How the samples of one optimizer step came about (several processes: gradients averaged by DDP).
+        "launcher": cfg.train.launcher,
+        "num_processes": result.num_processes,
+        "distributed_type": result.distributed_type,
+        "backend": result.backend,
+        "batch_size_per_process": cfg.policy.batch_size,
+        "effective_batch_size": result.effective_batch_size,
+        "lr_scaling": cfg.train.lr_scaling,
+        "lr_scale": result.lr_scale,
+        "lr": result.lr,
         "chunk_size": cfg.policy.chunk_size,
         "n_action_steps": cfg.policy.executed_steps,
     }
@@ -93,10 +126,36 @@ def train_body(cfg: TrainRunConfig, ctx: StageContext) -> None:
     )
 
 
+class TrainLaunchError(EdgeflowError):
+    """The training processes started under ``accelerate launch`` did not all finish."""
+
+
 def train_stage(cfg: TrainStageConfig, args: argparse.Namespace) -> None:
     """Stage entry (``python stages/train.py <policy>``): reads ``policy.<policy>`` besides cfg's sections."""
+    from edgeflow.training.distributed import check_world, launch_world, needs_relaunch, relaunch
+
     policy = policy_config(args.policy, read_params(args.params))
     run = TrainRunConfig(base=cfg.base, paths=cfg.paths, train=cfg.train, policy=policy)
+    world = launch_world()
+    if needs_relaunch(cfg.train.launcher, cfg.train.num_processes, world):
+        code = relaunch(
+            cfg.train.num_processes,
+            cfg.train.device,
+            list(sys.argv),
+            threads_per_process=cfg.train.torch_threads,
+            policy=policy.name,
+        )
+        if code != 0:
+            raise TrainLaunchError(
+                f"train@{policy.name}: the {cfg.train.num_processes} training processes under accelerate "
+                f"launch failed (exit {code}); the failing rank's error is above; fix it and rerun (the run "
+                "resumes from its last checkpoint)"
+            )
+        return
+    check_world(cfg.train.num_processes, cfg.train.launcher, world, policy.name)
+    if not world.is_main:  # a rank beside the main process: trains, writes nothing
+        train_policy_rank(run)
+        return
     run_stage(
         f"train@{policy.name}",
         run,
