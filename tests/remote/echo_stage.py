@@ -52,6 +52,7 @@ class EchoStageConfig:
 
 
 def _body(cfg: EchoStageConfig, ctx: StageContext) -> None:
+    started = time.time()
     data = Path(INPUT).read_bytes()
     (ctx.out_dir / "copy.bin").write_bytes(data)
     rng = random.Random(cfg.base.seed)
@@ -72,6 +73,9 @@ def _body(cfg: EchoStageConfig, ctx: StageContext) -> None:
             "torch_importable": importlib.util.find_spec("torch") is not None,
             "lerobot_importable": importlib.util.find_spec("lerobot") is not None,
             "cwd": os.getcwd(),
+            # Wall-clock span of the body (the pool tests check that no two runs on a device overlap).
+            "started": started,
+            "ended": time.time(),
         },
     )
     ctx.tracker.log_metrics(

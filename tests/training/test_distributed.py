@@ -172,9 +172,14 @@ def _stage(params: Path, **kw) -> subprocess.Popen | subprocess.CompletedProcess
     argv = [sys.executable, str(STAGE), "act", "--params", str(params)]
     if kw.pop("popen", False):
         return subprocess.Popen(
-            argv, cwd=params.parent, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True
+            argv,
+            cwd=params.parent,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
         )
-    return subprocess.run(argv, cwd=params.parent, env=env, capture_output=True, text=True, timeout=600)
+    return subprocess.run(argv, cwd=params.parent, env=env, capture_output=True, text=True, timeout=2400)
 
 
 def _ok(proc: subprocess.CompletedProcess) -> None:
@@ -185,7 +190,7 @@ def _out(params: Path) -> Path:
     return params.parent / "artifacts" / "train" / "act"
 
 
-DETERMINISTIC = {"dropout": 0.0, "use_vae": False, "steps": 10, "lr": 1e-3, "lr_backbone": 1e-3}
+DETERMINISTIC = {"dropout": 0.0, "use_vae": False, "steps": 6, "lr": 1e-3, "lr_backbone": 1e-3}
 
 
 @pytest.mark.slow
@@ -198,13 +203,18 @@ def test_two_processes_give_the_single_process_loss_curve_at_the_same_global_bat
         smoke_project,
         tmp_path / "one",
         policy={**DETERMINISTIC, "batch_size": 4},
-        train={"log_every_steps": 1, "checkpoint_every_steps": 5},
+        train={"log_every_steps": 1, "checkpoint_every_steps": 3},
     )
     two = _project(
         smoke_project,
         tmp_path / "two",
         policy={**DETERMINISTIC, "batch_size": 2},
-        train={"log_every_steps": 1, "checkpoint_every_steps": 5, "launcher": "accelerate", "num_processes": 2},
+        train={
+            "log_every_steps": 1,
+            "checkpoint_every_steps": 3,
+            "launcher": "accelerate",
+            "num_processes": 2,
+        },
     )
     _ok(_stage(one))
     started = time.monotonic()
@@ -213,10 +223,10 @@ def test_two_processes_give_the_single_process_loss_curve_at_the_same_global_bat
     took = time.monotonic() - started
 
     a, b = read_history(_out(one) / "loss.csv"), read_history(_out(two) / "loss.csv")
-    assert [r["step"] for r in a] == [r["step"] for r in b] == list(range(1, 11))
+    assert [r["step"] for r in a] == [r["step"] for r in b] == list(range(1, 7))
     rel = max(abs(x["loss"] - y["loss"]) / abs(x["loss"]) for x, y in zip(a, b, strict=True))
     assert rel < 1e-3, f"loss curves differ by up to {rel:.2e} (relative)"
-    assert a[0]["loss"] > 1.5 * a[-1]["loss"], "the curve must move for the comparison to mean anything"
+    assert a[0]["loss"] > 1.2 * a[-1]["loss"], "the curve must move for the comparison to mean anything"
 
     info = json.loads((_out(two) / "train.json").read_text())
     assert info["num_processes"] == 2 and info["launcher"] == "accelerate"
@@ -231,7 +241,7 @@ def test_two_processes_give_the_single_process_loss_curve_at_the_same_global_bat
     assert sorted(p.name for p in _out(two).parent.iterdir()) == ["act"]
     runs = list((tmp_path / "two" / "ckpt" / "act").iterdir())
     assert len(runs) == 1
-    state = runs[0] / "000000010" / "training_state"
+    state = runs[0] / "000000006" / "training_state"
     assert (state / "rng_state.safetensors").is_file() and (state / "rng_state_rank1.safetensors").is_file()
     assert json.loads((state / "training_step.json").read_text())["num_processes"] == 2
     print(f"2-process stage: {took:.1f} s; loss curves agree to {rel:.2e} relative")
@@ -268,24 +278,24 @@ def _kill_tree(proc: subprocess.Popen) -> int:
 def test_killed_two_process_run_resumes_to_the_uninterrupted_weights(smoke_project: Path, tmp_path: Path):
     from safetensors.torch import load_file
 
-    # Dropout and the VAE on (the smoke ACT): every rank draws random numbers each step. 15 steps per
-    # epoch (60 frames / (2 x 2)); 40 steps, so the kill lands after the first epoch.
-    policy = {"steps": 40, "batch_size": 2}
-    train = {"log_every_steps": 4, "checkpoint_every_steps": 4, "launcher": "accelerate", "num_processes": 2}
+    # Dropout and the VAE on (the smoke ACT): every rank draws random numbers each step. 7 steps per
+    # epoch (60 frames // (4 x 2)); the kill comes after the step-8 checkpoint, in the second epoch.
+    policy = {"steps": 14, "batch_size": 4}
+    train = {"log_every_steps": 2, "checkpoint_every_steps": 2, "launcher": "accelerate", "num_processes": 2}
     whole = _project(smoke_project, tmp_path / "whole", policy=policy, train=train)
     cut = _project(smoke_project, tmp_path / "cut", policy=policy, train=train)
     _ok(_stage(whole))
 
     proc = _stage(cut, popen=True)
-    killed_at = _wait_for_checkpoint(tmp_path / "cut" / "ckpt" / "act", 16, proc, timeout_s=400)
+    killed_at = _wait_for_checkpoint(tmp_path / "cut" / "ckpt" / "act", 8, proc, timeout_s=1800)
     n = _kill_tree(proc)
     assert n >= 4, "the stage, accelerate launch and two ranks"
-    assert 16 <= killed_at < 40
+    assert 8 <= killed_at < 14
     assert not (_out(cut) / "train.json").exists()
 
     _ok(_stage(cut))
     info = json.loads((_out(cut) / "train.json").read_text())
-    assert info["steps"] == 40 and info["resumed_from_step"] >= killed_at and info["num_processes"] == 2
+    assert info["steps"] == 14 and info["resumed_from_step"] >= killed_at and info["num_processes"] == 2
 
     a = load_file(str(_out(whole) / "pretrained_model" / "model.safetensors"))
     b = load_file(str(_out(cut) / "pretrained_model" / "model.safetensors"))

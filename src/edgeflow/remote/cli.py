@@ -69,7 +69,9 @@ def _device(args: argparse.Namespace):
     if not dev.host:
         raise ConfigError(
             f"device.hosts is a pool of {len(dev.pool)} devices ({', '.join(dev.pool)}): give each one "
-            "with --host ALIAS (e.g. for h in " + " ".join(dev.pool) + "; do edgeflow device check --host $h; done)"
+            "with --host ALIAS (e.g. for h in "
+            + " ".join(dev.pool)
+            + "; do edgeflow device check --host $h; done)"
         )
     return dev
 

@@ -234,15 +234,17 @@ def make_accelerator(device: str) -> Any:
     )
 
 
-def release_accelerator(accelerator: Any) -> None:
+def release_accelerator(accelerator: Any, *, finished: bool = True) -> None:
     """End the run's process group, and forget Accelerate's process-wide state (a later run in the
-    same process, e.g. a test, may ask for another device)."""
+    same process, e.g. a test, may ask for another device).
+
+    After a failure (``finished=False``) no barrier is entered: the other ranks may be inside another
+    collective, and the launcher ends them when this rank exits non-zero."""
     import torch.distributed as dist
     from accelerate.state import AcceleratorState, GradientState, PartialState
 
-    if accelerator.num_processes > 1 and dist.is_available() and dist.is_initialized():
-        with contextlib.suppress(Exception):
-            accelerator.wait_for_everyone()
+    if finished and accelerator.num_processes > 1 and dist.is_available() and dist.is_initialized():
+        accelerator.wait_for_everyone()
         dist.destroy_process_group()
     with contextlib.suppress(Exception):
         AcceleratorState._reset_state(reset_partial_state=True)
@@ -332,9 +334,9 @@ def reduce_step(accelerator: Any, loss: Any, stop: bool) -> tuple[float, bool]:
         return float(loss.item()), stop
     import torch
 
-    t = torch.stack(
-        [loss.detach().float().reshape(()), torch.tensor(float(stop), device=loss.device)]
-    ).to(accelerator.device)
+    t = torch.stack([loss.detach().float().reshape(()), torch.tensor(float(stop), device=loss.device)]).to(
+        accelerator.device
+    )
     t = accelerator.reduce(t, reduction="sum")
     return float(t[0]) / accelerator.num_processes, bool(t[1] > 0)
 
@@ -363,4 +365,3 @@ def distributed_summary(accelerator: Any) -> dict[str, Any]:
         "distributed_type": str(accelerator.distributed_type).split(".")[-1],
         "backend": backend,
     }
-

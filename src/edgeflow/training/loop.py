@@ -266,8 +266,9 @@ def train_policy(
     check_world(train_cfg.num_processes, train_cfg.launcher, world, policy_cfg.name)
     die_with_launcher()
     accelerator = make_accelerator(resolve_device(train_cfg.device))
+    finished = False
     try:
-        return _train(
+        result = _train(
             accelerator,
             policy_cfg,
             train_cfg,
@@ -279,8 +280,10 @@ def train_policy(
             log_metrics=log_metrics,
             progress=progress,
         )
+        finished = True
+        return result
     finally:
-        release_accelerator(accelerator)
+        release_accelerator(accelerator, finished=finished)
 
 
 def _train(
@@ -420,7 +423,9 @@ def _train(
                 policy.update()
             step += 1
             # The main process's clock decides train.max_wall_s; the reduce hands its decision to all.
-            wants_stop = main and train_cfg.max_wall_s > 0 and time.perf_counter() - run_t0 >= train_cfg.max_wall_s
+            wants_stop = (
+                main and train_cfg.max_wall_s > 0 and time.perf_counter() - run_t0 >= train_cfg.max_wall_s
+            )
             loss_v, out_of_time = reduce_step(accelerator, loss, wants_stop)
             if not math.isfinite(loss_v):
                 raise DataError(
