@@ -101,6 +101,11 @@ class DeviceConfig:
     # Longest a stage may run on the device, in seconds; past it the device stops the stage and the
     # host fails with a one-line error (a hung engine build or eval never blocks `dvc repro` forever).
     stage_timeout_s: float = 14400.0
+    # A pool of devices (SSH host aliases) for concurrent stages (`dvc queue start -j N`): each stage
+    # execution takes a free one, one stage per device at a time; empty: the pool is [host].
+    hosts: list[str] = field(default_factory=list)
+    # Seconds a stage waits for a free device of the pool before it fails (0: as long as it takes).
+    pool_wait_s: float = 0.0
 
     def __post_init__(self) -> None:
         validate_choice("kind", self.kind, ("local", "ssh"))
@@ -114,20 +119,26 @@ class DeviceConfig:
             stage_timeout_s=self.stage_timeout_s,
         )
         require_finite(
-            backoff_s=self.backoff_s, backoff_max_s=self.backoff_max_s, stage_timeout_s=self.stage_timeout_s
+            backoff_s=self.backoff_s,
+            backoff_max_s=self.backoff_max_s,
+            stage_timeout_s=self.stage_timeout_s,
+            pool_wait_s=self.pool_wait_s,
         )
         if self.retries < 0 or self.retries > 100:
             raise ValueError(f"retries must be in 0..100, got {self.retries}")
         if self.kind == "ssh":
-            if not self.host:
+            if not self.host and not self.hosts:
                 raise ValueError(
                     "host is required for kind=ssh: an SSH host alias from ~/.ssh/config, e.g. host=jetson"
                 )
-            if not _HOST_RE.match(self.host):
-                raise ValueError(
-                    f"host={self.host!r} is not an SSH host alias (letters, digits, '._-@:'; "
-                    "no leading '-', no spaces); put user/port/key in ~/.ssh/config"
-                )
+            aliases = ([("host", self.host)] if self.host else []) + [("hosts", h) for h in self.hosts]
+            for name, alias in aliases:
+                if not isinstance(alias, str) or not _HOST_RE.match(alias):
+                    raise ValueError(
+                        f"{name}={alias!r} is not an SSH host alias (letters, digits, '._-@:'; "
+                        "no leading '-', no spaces); put user/port/key in ~/.ssh/config"
+                    )
+        _check_pool(self.host, self.hosts, self.pool_wait_s)
         for name, value in (
             ("workdir", self.workdir),
             ("python", self.python),
@@ -140,6 +151,11 @@ class DeviceConfig:
             raise ValueError("workdir, python and venv must not be empty")
         for opt in self.ssh_options:
             check_ssh_option(opt)
+
+    @property
+    def pool(self) -> list[str]:
+        """The devices a stage may take: ``hosts``, or ``[host]`` when no pool is given."""
+        return list(self.hosts) if self.hosts else [self.host]
 
     @property
     def is_remote(self) -> bool:
@@ -156,6 +172,18 @@ class DeviceConfig:
     def venv_python(self) -> str:
         """The device venv's interpreter."""
         return f"{self.remote_path(self.venv).rstrip('/')}/bin/python"
+
+
+def _check_pool(host: str, hosts: list[str], pool_wait_s: float) -> None:
+    if len(set(hosts)) != len(hosts):
+        dup = next(h for h in hosts if hosts.count(h) > 1)
+        raise ValueError(f"hosts lists {dup!r} twice; each device of the pool once")
+    if hosts and host and host not in hosts:
+        raise ValueError(
+            f"host={host!r} is not in hosts={hosts}; with a pool, set host='' (or to one of the pool)"
+        )
+    if pool_wait_s < 0:
+        raise ValueError(f"pool_wait_s must be >= 0 (0 = wait as long as it takes), got {pool_wait_s}")
 
 
 def check_ssh_option(opt: str) -> None:
