@@ -146,7 +146,7 @@ def test_full_remote_disk_fails_clearly(make_echo_project, tmp_path):
         proj.write_params(payload_mb=9.0)
         proc = proj.run()
         assert proc.returncode == 2
-        assert "No space left on device" in proc.stderr
+        assert "no space left" in proc.stderr.lower()
         assert not proj.out.exists() and proj.leftovers() == []
     finally:
         subprocess.run(["umount", "-l", str(mnt)], check=False)

@@ -165,8 +165,11 @@ class StageRun:
 
     def write_metrics(self, path: str | os.PathLike[str]) -> None:
         """Write the final metrics as ``metrics.json`` now (the stage frame does, before it publishes
-        its output, so the MLflow run can end only after the output is in place)."""
+        its output, so the MLflow run can end only after the output is in place), and the stage's
+        headline metrics (:mod:`edgeflow.tracking.headline`, what DVC shows) beside it."""
         write_json(path, _nest(self.metrics))
+        if has_headline(self.stage):
+            write_json(Path(path).with_name(HEADLINE_FILE), _nest(headline_metrics(self.stage, self.metrics)))
 
 
 def _tracking_enabled() -> bool:
@@ -252,8 +255,11 @@ def log_datasets(
         ds = MetaDataset(source, name=_dataset_name(path), digest=digests[role])
         input_tags = [InputTag(key="mlflow.data.context", value=role)]
         info = path / "meta" / "info.json"
-        if info.is_file():  # a LeRobotDataset (LeRobot's own format)
-            meta = json.loads(info.read_text(encoding="utf-8"))
+        try:  # a LeRobotDataset (LeRobot's own format); a broken one is the stage's to report, not ours
+            meta = json.loads(info.read_text(encoding="utf-8")) if info.is_file() else {}
+        except (OSError, UnicodeDecodeError, ValueError):
+            meta = {}
+        if isinstance(meta, dict):
             input_tags += [
                 InputTag(key=k, value=str(meta[k]))
                 for k in ("codebase_version", "total_episodes", "total_frames", "fps")
@@ -308,23 +314,23 @@ def stage_run(
         ensure_experiment(experiment)
         mlflow.set_experiment(experiment)
         active = mlflow.start_run(run_name=run_name or stage, tags=tags)
-        log_datasets(active.info.run_id, inputs or {}, input_hashes)
-        flat = {k: str(v)[:500] for k, v in _flatten(params).items()}
-        items = list(flat.items())
-        for i in range(0, len(items), 100):  # MLflow caps a batch at 100 params
-            mlflow.log_params(dict(items[i : i + 100]))
-        handle._client = mlflow
-        handle.run_id = active.info.run_id
     ok = False
     try:
+        if active is not None:
+            import mlflow
+
+            log_datasets(active.info.run_id, inputs or {}, input_hashes)
+            flat = {k: str(v)[:500] for k, v in _flatten(params).items()}
+            items = list(flat.items())
+            for i in range(0, len(items), 100):  # MLflow caps a batch at 100 params
+                mlflow.log_params(dict(items[i : i + 100]))
+            handle._client = mlflow
+            handle.run_id = active.info.run_id
         yield handle
         ok = True
     finally:
         if metrics_path is not None and ok:
-            write_json(metrics_path, _nest(handle.metrics))
-            if has_headline(stage):
-                headline = headline_metrics(stage, handle.metrics)
-                write_json(Path(metrics_path).with_name(HEADLINE_FILE), _nest(headline))
+            handle.write_metrics(metrics_path)
         if active is not None:
             import mlflow
 
