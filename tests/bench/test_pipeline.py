@@ -67,7 +67,7 @@ def test_stages_and_a_2x2_sweep_that_never_retrains(project, tmp_path, mlflow_ur
 
     run_cmd(["dvc", "repro"], cwd=project, env=env, timeout=1200)
     art = project / "artifacts"
-    for p in ("fp32", "fp16", "int8"):
+    for p in ("fp32", "fp16", "bf16", "int8"):
         fid = json.loads((art / "fidelity" / p / "fidelity.json").read_text())
         assert fid["frames"] == 4 and fid["output_shape"] == [10, 14] and len(fid["per_dim_max_pct"]) == 14
         bench = json.loads((art / "benchmark" / p / "benchmark.json").read_text())
@@ -87,7 +87,7 @@ def test_stages_and_a_2x2_sweep_that_never_retrains(project, tmp_path, mlflow_ur
     # fp32 against the FP32 reference: only ORT-vs-PyTorch rounding.
     assert json.loads((art / "fidelity" / "fp32" / "fidelity.json").read_text())["worst_dim_max_pct"] < 1e-2
     feas = json.loads((art / "feasibility" / "feasibility.json").read_text())
-    assert len(feas["rows"]) == 3 * 5 and {r["verdict"] for r in feas["rows"]} <= {
+    assert len(feas["rows"]) == 4 * 5 and {r["verdict"] for r in feas["rows"]} <= {
         "feasible",
         "needs quantization",
         "infeasible",

@@ -101,6 +101,18 @@ def main() -> None:
         },
     )
     shutil.rmtree(art / ".standin", ignore_errors=True)
+    # bf16: the CPU's half type, OpenVINO only (the pipeline's build-engine@bf16 on this machine)
+    from edgeflow.core.artifacts import read_json
+    from edgeflow.engines.build import BuildEngineConfig, build_engine
+
+    build_engine(
+        art / "export-onnx" / "model.onnx",
+        "bf16",
+        art / "build-engine" / "bf16",
+        export=read_json(art / "export-onnx" / "export.json"),
+        cfg=BuildEngineConfig(backend="openvino"),
+        calib_dir=art / "calibrate",
+    )
 
 
 if __name__ == "__main__":

@@ -199,7 +199,7 @@ def test_numbers_link_to_their_mlflow_runs(smoke_artifacts: Path, mlflow_uri: st
     # Each eval condition links to the stage's run (or its own child run when eval logged one).
     eval_run = read_json(smoke_artifacts / "eval/mlflow_run.json")["run_id"]
     trial_cell = next(r for r in report.table("trials").rows if r[0].text == "engine_int8")[3]
-    assert trial_cell.url.endswith(f"/runs/{eval_run}")
+    assert trial_cell.url.endswith(f"/runs/{eval_run}?workflowType=machine_learning")
     md = to_markdown(report)
     assert f"({UI}/#/experiments/{exp_id}/runs/{run_id}?workflowType=machine_learning)" in md
 

@@ -217,7 +217,8 @@ def _write_history(path: Path, history: list[dict[str, float]]) -> None:
         w = csv.DictWriter(f, fieldnames=HISTORY_FIELDS)
         w.writeheader()
         for row in history:
-            w.writerow({k: row.get(k, "") for k in HISTORY_FIELDS})
+            # the step as an integer whether the row was just measured or read back on resume
+            w.writerow({k: int(row[k]) if k == "step" and k in row else row.get(k, "") for k in HISTORY_FIELDS})
 
 
 def read_history(path: str | os.PathLike[str]) -> list[dict[str, float]]:
