@@ -22,7 +22,8 @@ policy:
     lr: 1.0e-4
     lr_backbone: 1.0e-4
   diffusion:
-    # its own budget: one hour of this CPU, like ACT's
+    # its own budget: wall time (train.max_wall_s), not steps. The 2026-12-15 run stopped at 3,001
+    # steps (about 1 h of this shared CPU over two resumed runs; results/reference/reference-cpu)
     steps: 40000
 train:
   device: cpu
@@ -33,6 +34,13 @@ train:
   # autogroups on (/proc/sys/kernel/sched_autogroup_enabled) nice does not work across sessions;
   # measured 2026-12-15 under load: 6.3 s/step with autogroups on, 0.9 s/step with them off
   torch_threads: 2
+# the small ACT takes milliseconds: 5 s per timing run is plenty, and the camera benchmark is not
+# what this profile is about (its own numbers come from the default profile)
+benchmark:
+  min_duration_s: 5.0
+camera_bench:
+  frames_per_run: 600
+  runs: 3
 control:
   rate_hz: 50.0
 feasibility:
@@ -50,6 +58,9 @@ eval:
     engine_fp16: {trials: 20}
     engine_fp16_n10: {policy: "${paths.artifacts}/build-engine/fp16", trials: 20, n_action_steps: 10}
     engine_fp16_te: {policy: "${paths.artifacts}/build-engine/fp16", trials: 20, n_action_steps: 1, temporal_ensemble_coeff: 0.01}
+    engine_bf16: {policy: "${paths.artifacts}/build-engine/bf16", trials: 20}
+    engine_bf16_n10: {policy: "${paths.artifacts}/build-engine/bf16", trials: 20, n_action_steps: 10}
+    engine_bf16_te: {policy: "${paths.artifacts}/build-engine/bf16", trials: 20, n_action_steps: 1, temporal_ensemble_coeff: 0.01}
     engine_int8: {trials: 20}
     engine_int8_n10: {policy: "${paths.artifacts}/build-engine/int8", trials: 20, n_action_steps: 10}
     engine_int8_te: {policy: "${paths.artifacts}/build-engine/int8", trials: 20, n_action_steps: 1, temporal_ensemble_coeff: 0.01}

@@ -131,6 +131,7 @@ def test_stage_end_to_end_and_the_comparison_table(tmp_path):
     out = tmp_path / "artifacts/camera-bench/gstreamer"
     assert sorted(p.name for p in out.iterdir()) == [
         "cpu_per_core.csv",
+        "headline.json",
         "manifest.json",
         "metrics.json",
         "runs.json",
