@@ -486,6 +486,12 @@ def run_inference_bench(
                 threads=threads,
             )
             diffusion = diffusion_full_action(work, built["golden"], dp_protocol, seed)
+        # read while the engines still exist (the work folder is temporary unless --work-dir)
+        int8_reverted = {
+            p: _reverted(Path(built["engines"][p]))
+            for p, m in built["manifests"].items()
+            if m["backend"] == "openvino" and m["precision"] == "int8"
+        }
     head = headline(report)
     engines = [n for n in head if n != "pytorch_fp32"]
     prec = {n: report["results"][n]["precision"] for n in engines}
@@ -581,11 +587,7 @@ def run_inference_bench(
             "calibration_memory": built["calibration_memory"],
             "engines": {p: m["build"] for p, m in built["manifests"].items()},
             "layers": {p: m.get("layers") for p, m in built["manifests"].items()},
-            "int8_reverted": {
-                p: _reverted(Path(built["engines"][p]))
-                for p, m in built["manifests"].items()
-                if m["backend"] == "openvino" and m["precision"] == "int8"
-            },
+            "int8_reverted": int8_reverted,
         },
         "benchmark": {k: v for k, v in report.items() if k != "results"},
         "results": {
