@@ -255,7 +255,7 @@ def test_two_processes_give_the_single_process_loss_curve_at_the_same_global_bat
     state = runs[0] / "000000006" / "training_state"
     assert (state / "rng_state.safetensors").is_file() and (state / "rng_state_rank1.safetensors").is_file()
     assert json.loads((state / "training_step.json").read_text())["num_processes"] == 2
-    print(f"2-process stage: {took:.1f} s; loss curves agree to {rel:.2e} relative")
+    print(f"2-process stage: {took:.1f} s; loss curves agree to {max(rels):.2e} relative")
 
 
 def _wait_for_checkpoint(run_root: Path, at_least: int, proc: subprocess.Popen, timeout_s: float) -> int:
