@@ -218,7 +218,9 @@ def _write_history(path: Path, history: list[dict[str, float]]) -> None:
         w.writeheader()
         for row in history:
             # the step as an integer whether the row was just measured or read back on resume
-            w.writerow({k: int(row[k]) if k == "step" and k in row else row.get(k, "") for k in HISTORY_FIELDS})
+            w.writerow(
+                {k: int(row[k]) if k == "step" and k in row else row.get(k, "") for k in HISTORY_FIELDS}
+            )
 
 
 def read_history(path: str | os.PathLike[str]) -> list[dict[str, float]]:
