@@ -91,4 +91,6 @@ def test_psutil_sampler_sees_this_process_burn_cpu():
         0 < s["cpu_all_core_pct.mean"] <= 100
         and s["cpu_single_core_pct.peak"] >= s["cpu_all_core_pct.peak"] > 0
     )
-    assert s["rss_mb.peak"] > 10 and s["ram_used_mb.peak"] > s["rss_mb.peak"]
+    # The machine's "used" RAM excludes page cache, and a process's RSS counts its file-backed pages
+    # (torch's mapped libraries): RSS can exceed "used" (measured 1770 vs 1667 MB late in the suite).
+    assert s["rss_mb.peak"] > 10 and s["ram_used_mb.peak"] > 10
