@@ -10,6 +10,25 @@ from edgeflow.core.errors import DataError
 from edgeflow.reference.slices import join, split
 
 
+def _tiny_act(path, height_px: int, width_px: int):
+    """A random one-camera ACT small enough for a test (chunk 5, dim_model 32)."""
+    from edgeflow.export.checkpoint import make_random_checkpoint
+
+    return make_random_checkpoint(
+        path,
+        cameras=["top"],
+        height_px=height_px,
+        width_px=width_px,
+        state_dim=14,
+        action_dim=14,
+        dim_model=32,
+        dim_feedforward=64,
+        n_encoder_layers=1,
+        chunk_size=5,
+        n_action_steps=5,
+    )
+
+
 def test_split_join_round_trip_and_refuses_missing_or_corrupt_parts(tmp_path):
     src = tmp_path / "pretrained_model"
     (src / "sub").mkdir(parents=True)
@@ -172,24 +191,12 @@ def test_adopt_publishes_a_packed_policy_as_the_train_stage_output(project, mlfl
     import json
 
     from edgeflow.core.artifacts import verify_manifest
-    from edgeflow.export.checkpoint import load_checkpoint, make_random_checkpoint
+    from edgeflow.export.checkpoint import load_checkpoint
     from edgeflow.reference.pack import adopt, pack
 
     monkeypatch.chdir(project)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_uri)
-    ck = make_random_checkpoint(
-        project / "ck",
-        cameras=["top"],
-        height_px=24,
-        width_px=32,
-        state_dim=14,
-        action_dim=14,
-        dim_model=32,
-        dim_feedforward=64,
-        n_encoder_layers=1,
-        chunk_size=5,
-        n_action_steps=5,
-    )
+    ck = _tiny_act(project / "ck", 24, 32)
     parts = project / "parts"
     pack(ck, parts, "act")
     (parts / "act.loss.csv").write_text("step,loss\n1,2.0\n2,1.5\n")
@@ -214,7 +221,6 @@ def test_lerobot_client_eval_runs_lerobots_eval_policy_on_gym_alohas_env_with_th
     """LeRobot's own eval_policy runs an edgeflow checkpoint; the env's top image matches edgeflow's sim."""
     import numpy as np
 
-    from edgeflow.export.checkpoint import make_random_checkpoint
     from edgeflow.reference.lerobot_eval import lerobot_evaluate, make_vector_env
     from edgeflow.sim import make_sim_env
     from edgeflow.sim.config import RenderConfig
@@ -234,19 +240,7 @@ def test_lerobot_client_eval_runs_lerobots_eval_policy_on_gym_alohas_env_with_th
     assert theirs.shape == ours.shape == (48, 64, 3)
     assert np.abs(theirs - ours).mean() < 2.0, np.abs(theirs - ours).mean()
 
-    ck = make_random_checkpoint(
-        tmp_path / "ck",
-        cameras=["top"],
-        height_px=48,
-        width_px=64,
-        state_dim=14,
-        action_dim=14,
-        dim_model=32,
-        dim_feedforward=64,
-        n_encoder_layers=1,
-        chunk_size=5,
-        n_action_steps=5,
-    )
+    ck = _tiny_act(tmp_path / "ck", 48, 64)
     res = lerobot_evaluate(ck, task, render, episodes=2, first_seed=100000)
     assert res["evaluator"] == "lerobot.scripts.lerobot_eval.eval_policy"
     assert res["seeds"] == [100000, 100001] and res["successes"] == 0 and res["episodes"] == 2
