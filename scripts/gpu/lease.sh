@@ -5,7 +5,8 @@
 #
 # The device tool mirrors carried folders per call (a folder carried once can be gone at the next call),
 # so everything lives outside the synced tree, under $LEASE_HOME (default /root/lease): the wheels' site,
-# the dataset slices, and a copy of the repository that training runs in.
+# the dataset slices, and a copy of the repository that training runs in. Two runs side by side on one
+# GPU: a second LEASE_HOME whose site is a link to the first's (mkdir -p B; ln -s A/site B/site).
 #
 #   lease.sh install DIR        (DIR from scripts/gpu/wheels.sh) pip-install the wheels in DIR into $LEASE_HOME/site (no index, no deps)
 #   lease.sh stage DIR...       copy carried folders (dataset slices, .gpu/cfg) into $LEASE_HOME/g
@@ -51,7 +52,9 @@ PY
     ;;
   join)
     $PY -m edgeflow.reference.slices join "$L/g" artifacts/collect/dataset --name dataset
-    rm -rf artifacts/dataset && mkdir -p artifacts && cp -r "$L/g/x2/dataset_stage" artifacts/dataset
+    ds=$(find "$L/g" -maxdepth 2 -type d -name dataset_stage | head -1)
+    [ -n "$ds" ] || { echo "join: no dataset_stage folder staged under $L/g" >&2; exit 1; }
+    rm -rf artifacts/dataset && mkdir -p artifacts && cp -r "$ds" artifacts/dataset
     du -sh artifacts/collect/dataset artifacts/dataset ;;
   train)
     shift

@@ -48,7 +48,7 @@ def test_every_group_option_composes_and_validates_for_every_stage(group, option
             ["task=nope"],
             "Could not find 'task/nope'; available options in 'task': sim_insertion, sim_transfer_cube",
         ),
-        (["profile=huge"], "available options in 'profile': default, paper, reference, reference-cpu, smoke"),
+        (["profile=huge"], "available options in 'profile': default, paper, reference, reference-cpu, reference-small, smoke"),
         (["collect.episodez=3"], "Could not override 'collect.episodez': no such key in conf/"),
     ],
 )

@@ -12,7 +12,7 @@ from typing import Literal
 
 from edgeflow.core.config import require_positive
 
-ProfileName = Literal["smoke", "default", "paper", "reference", "reference-cpu"]
+ProfileName = Literal["smoke", "default", "paper", "reference", "reference-cpu", "reference-small"]
 RobotKind = Literal["sim_aloha", "so101_bimanual"]
 
 
