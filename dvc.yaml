@@ -258,6 +258,7 @@ stages:
       - src/edgeflow/core
       - src/edgeflow/report
       - src/edgeflow/control/failures.py
+      - src/edgeflow/evaluation/stats.py
       - ${paths.artifacts}/collect/manifest.json
       - ${paths.artifacts}/dataset/manifest.json
       - ${paths.artifacts}/train/act/manifest.json

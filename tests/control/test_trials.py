@@ -1,5 +1,6 @@
-"""The eval stage: seeded interleaved schedule, exact McNemar, Wilson intervals, and the stage on the
-smoke profile producing the trial table with intervals (real sim, real ONNX Runtime, real MLflow)."""
+"""The eval stage: seeded interleaved schedule, and the stage on the smoke profile producing the trial
+table with intervals (real sim, real ONNX Runtime, real MLflow). The Wilson interval and the exact
+McNemar test: tests/evaluation/test_stats.py."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 import yaml
 
 from edgeflow.control.policies import build_mlp_policy_onnx
-from edgeflow.control.stats import interleaved_schedule, mcnemar_exact
+from edgeflow.control.stats import interleaved_schedule
 from edgeflow.control.trials import EvalStageConfig, eval_stage
 from edgeflow.core.artifacts import read_json, verify_manifest, write_json
 from edgeflow.core.compose import compose_params
@@ -21,18 +22,6 @@ from edgeflow.core.config import load_stage_config
 from .conftest import DIM
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-
-def test_mcnemar_exact_is_the_two_sided_binomial_on_discordant_pairs():
-    a = [True] * 6 + [False] * 4
-    b = [True] * 2 + [False] * 4 + [True] * 1 + [False] * 3  # only_a = 4, only_b = 1
-    r = mcnemar_exact(a, b)
-    assert (r["both"], r["only_a"], r["only_b"], r["neither"]) == (2, 4, 1, 3)
-    assert r["p_value"] == pytest.approx(2 * (1 + 5) / 32)  # 0.375
-    assert mcnemar_exact([True] * 3, [True] * 3)["p_value"] == 1.0
-    assert mcnemar_exact([True] * 8, [False] * 8)["p_value"] == pytest.approx(2 / 256)
-    with pytest.raises(ValueError):
-        mcnemar_exact([True], [True, False])
 
 
 def test_schedule_is_seeded_blocked_and_covers_every_trial():

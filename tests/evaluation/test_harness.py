@@ -63,29 +63,6 @@ class ReplayPolicy:
         return chunk.astype(np.float32)
 
 
-@pytest.mark.parametrize(
-    ("k", "n", "low", "high"),
-    [
-        # Wilson 95 % score intervals (z = 1.959964), e.g. Brown, Cai & DasGupta (2001); R's prop.test(correct=FALSE)
-        (19, 20, 0.763869, 0.991123),
-        (0, 10, 0.0, 0.277540),
-        (5, 10, 0.236590, 0.763410),
-        (10, 10, 0.722460, 1.0),
-        (1, 3, 0.061490, 0.792340),
-    ],
-)
-def test_wilson_interval_known_values(k, n, low, high):
-    lo, hi = wilson_interval(k, n)
-    assert lo == pytest.approx(low, abs=1e-5) and hi == pytest.approx(high, abs=1e-5)
-
-
-def test_wilson_interval_rejects_bad_counts():
-    with pytest.raises(ValueError, match="trials must be > 0"):
-        wilson_interval(0, 0)
-    with pytest.raises(ValueError, match="successes must be in 0..3"):
-        wilson_interval(4, 3)
-
-
 def test_importing_the_harness_does_not_import_torch():
     code = (
         "import sys, edgeflow.evaluation; assert 'torch' not in sys.modules and 'lerobot' not in sys.modules"

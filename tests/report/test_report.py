@@ -9,12 +9,12 @@ from pathlib import Path
 import pytest
 
 from edgeflow.core.artifacts import read_json, write_json
+from edgeflow.evaluation.stats import two_sided_z, wilson_interval
 from edgeflow.report.build import build_report
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import EMPTY
 from edgeflow.report.render import to_html, to_markdown
 from edgeflow.report.sources import RunLinker, discover, link_outputs
-from edgeflow.report.stats import mcnemar_exact, wilson_interval
 
 from .conftest import camera_runs, loss_history, trial_outcomes, write_camera, write_eval
 
@@ -56,7 +56,7 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
     for key in keys - {"int4", "export", "lerobot_client"}:
         assert report.table(key).filled, key
     assert report.table("lerobot_client").missing == ["eval (eval.lerobot_client_episodes)"]
-    lo8, hi8 = wilson_interval(7, 10)
+    lo8, hi8 = wilson_interval(7, 10, two_sided_z(CFG.alpha))
     chunking = report.table("chunking")
     assert chunking.columns == ["policy", "n_action_steps 100"]
     assert chunking.row("engine int8")[1] == f"7/10 [{100 * lo8:.0f}–{100 * hi8:.0f} %] (duty 0.01, held 0)"
@@ -109,7 +109,7 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
 
     trials = report.table("trials")
     assert trials.row("engine_int8")[1:4] == ["10", "7", "70 %"]
-    lo, hi = wilson_interval(7, 10)
+    lo, hi = wilson_interval(7, 10, two_sided_z(CFG.alpha))
     assert trials.row("engine_int8")[4] == f"[{100 * lo:.0f} %, {100 * hi:.0f} %]"
     assert trials.row("engine_int8")[5].startswith("1 / 0, p = 1")
     assert trials.row("diffusion_torch_fp32")[7] == "0/10 at 200k steps"
@@ -273,14 +273,6 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
         and "): 96;" in cov["evidence"]
         and "Conv 20, Gemm 50 (of 166 layers in build-engine@fp16's" in cov["evidence"]
     )
-
-
-def test_wilson_and_mcnemar_match_known_values() -> None:
-    lo, hi = wilson_interval(19, 20)
-    assert lo == pytest.approx(0.7639, abs=1e-3) and hi == pytest.approx(0.9911, abs=1e-3)
-    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(0, 10)[1] == pytest.approx(0.2775, abs=1e-3)
-    assert mcnemar_exact(0, 5) == pytest.approx(0.0625)
-    assert mcnemar_exact(3, 3) == 1.0
 
 
 def test_cli_builds_a_report_from_any_artifacts_root(tmp_path: Path, capsys) -> None:

@@ -26,7 +26,7 @@ Design:
 - **Why not** ``edgeflow.evaluation.evaluate_policy``: that harness runs lockstep (the world waits
   for every inference), which is the right tool for checkpoint selection but cannot show what a
   late chunk does to a real-time loop; here the trials run on the deployment loop itself. The
-  Wilson interval is the harness's own (``edgeflow.evaluation.stats.wilson_interval``).
+  Wilson interval and the McNemar test are the harness's own (``edgeflow.evaluation.stats``).
 
 Outputs (``artifacts/eval/``): ``trials.jsonl`` / ``trials.csv`` (one row per trial, in run
 order: condition, trial, seed, success, steps, stop reason, overruns, worst lateness, achieved
@@ -51,11 +51,11 @@ from typing import Any
 
 from edgeflow.control.config import ControlConfig
 from edgeflow.control.failures import FAILURE_MODES, classify_trial, failure_counts
-from edgeflow.control.stats import interleaved_schedule, mcnemar_exact
+from edgeflow.control.stats import interleaved_schedule
 from edgeflow.core.config import require_positive
 from edgeflow.core.errors import ConfigError, EdgeflowError
 from edgeflow.core.sections import BaseConfig, PathsConfig, TaskConfig
-from edgeflow.evaluation.stats import wilson_interval
+from edgeflow.evaluation.stats import mcnemar_exact, paired_table, wilson_interval
 from edgeflow.remote.config import DeviceConfig
 from edgeflow.sim.config import RenderConfig
 
@@ -409,7 +409,8 @@ def summarize(records: list[dict[str, Any]], cfg: EvalConfig) -> dict[str, Any]:
         m = min(len(by_cond[a]), len(by_cond[b]))
         sa = [r["success"] for r in sorted(by_cond[a], key=lambda r: r["trial"])[:m]]
         sb = [r["success"] for r in sorted(by_cond[b], key=lambda r: r["trial"])[:m]]
-        paired.append({"a": a, "b": b, **mcnemar_exact(sa, sb)})
+        table = paired_table(sa, sb)
+        paired.append({"a": a, "b": b, **table, "p_value": mcnemar_exact(table["only_a"], table["only_b"])})
     return {"conditions": conditions, "paired_mcnemar": paired}
 
 

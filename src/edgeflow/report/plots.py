@@ -13,11 +13,11 @@ from typing import Any
 import numpy as np
 
 from edgeflow.core.optional import require
+from edgeflow.evaluation.stats import two_sided_z, wilson_interval
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import Plot
 from edgeflow.report.series import cpu_per_core, latency_samples, loss_curve
 from edgeflow.report.sources import PipelineOutputs
-from edgeflow.report.stats import wilson_interval
 from edgeflow.report.tables import PRECISIONS, _order, conditions, feasibility_rows, fidelity_rows
 
 _COLORS = {
@@ -135,7 +135,7 @@ def success_plot(outs: PipelineOutputs, cfg: ReportConfig) -> Plot:
         rates, lo, hi = [], [], []
         for n in names:
             c = conds[n]
-            a, b = wilson_interval(c.successes or 0, c.trials or 0, cfg.alpha)
+            a, b = wilson_interval(c.successes or 0, c.trials, two_sided_z(cfg.alpha))
             rates.append(100 * (c.rate or 0.0))
             lo.append(max(0.0, 100 * (c.rate or 0.0) - 100 * a))
             hi.append(max(0.0, 100 * b - 100 * (c.rate or 0.0)))

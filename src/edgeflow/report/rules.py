@@ -26,10 +26,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from edgeflow.evaluation.stats import two_sided_z, wilson_interval
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import EMPTY, Cell, Table, cell
 from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, lookup
-from edgeflow.report.stats import wilson_interval
 from edgeflow.report.tables import (
     PRECISIONS,
     bench_rows,
@@ -250,7 +250,7 @@ def recommend(outs: PipelineOutputs, cfg: ReportConfig) -> list[Choice]:
     succ_rule = "closed-loop success of the chosen condition, Wilson interval"
     if cond_name and conds[cond_name].trials:
         c = conds[cond_name]
-        lo, hi = wilson_interval(c.successes or 0, c.trials, cfg.alpha)
+        lo, hi = wilson_interval(c.successes or 0, c.trials, two_sided_z(cfg.alpha))
         success = Choice(
             "task success",
             f"{c.successes}/{c.trials} ({100 * c.rate:.0f} %)",

@@ -123,7 +123,7 @@ def plot_series(outs: Any, alpha: float = 0.05) -> dict[str, list[dict[str, Any]
     ``deviation.csv`` (action dimension × engine, max % of range). Loss curves are the training
     stage's own ``loss.csv`` and are not copied.
     """
-    from edgeflow.report.stats import wilson_interval
+    from edgeflow.evaluation.stats import two_sided_z, wilson_interval
     from edgeflow.report.tables import conditions, feasibility_rows, fidelity_rows
 
     out: dict[str, list[dict[str, Any]]] = {}
@@ -146,7 +146,7 @@ def plot_series(outs: Any, alpha: float = 0.05) -> dict[str, list[dict[str, Any]
     succ = []
     for name, c in conditions(outs).items():
         if c.trials:
-            lo, hi = wilson_interval(c.successes or 0, c.trials, alpha)
+            lo, hi = wilson_interval(c.successes or 0, c.trials, two_sided_z(alpha))
             succ.append(
                 {
                     "condition": name,

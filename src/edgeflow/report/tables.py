@@ -11,12 +11,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from edgeflow.evaluation.stats import mcnemar_exact, paired_table, two_sided_z, wilson_interval
 from edgeflow.report import seed
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import EMPTY, Cell, Table, cell, num, text
 from edgeflow.report.series import trial_records
 from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, lookup
-from edgeflow.report.stats import mcnemar_exact, paired_counts, wilson_interval
 
 PRECISIONS = ("fp32", "fp16", "bf16", "int8")
 
@@ -373,7 +373,8 @@ def mcnemar_vs(ref: Condition, cand: Condition) -> tuple[int, int, int, float] |
     common = sorted(set(ref.by_seed) & set(cand.by_seed))
     if not common:
         return None
-    b, c = paired_counts([ref.by_seed[s] for s in common], [cand.by_seed[s] for s in common])
+    table = paired_table([ref.by_seed[s] for s in common], [cand.by_seed[s] for s in common])
+    b, c = table["only_a"], table["only_b"]
     return len(common), b, c, mcnemar_exact(b, c)
 
 
@@ -399,7 +400,7 @@ def trials_table(outs: PipelineOutputs, cfg: ReportConfig) -> Table:
     ref = conds.get(cfg.reference_condition)
     for name, c in conds.items():
         if c.trials:
-            lo, hi = wilson_interval(c.successes or 0, c.trials, cfg.alpha)
+            lo, hi = wilson_interval(c.successes or 0, c.trials, two_sided_z(cfg.alpha))
             wil = cell(f"[{100 * lo:.0f} %, {100 * hi:.0f} %]", "{}", c.src)
         else:
             wil = Cell(EMPTY)
