@@ -55,6 +55,7 @@ from edgeflow.control.stats import interleaved_schedule
 from edgeflow.core.config import require_positive
 from edgeflow.core.errors import ConfigError, EdgeflowError
 from edgeflow.core.sections import BaseConfig, PathsConfig, TaskConfig
+from edgeflow.evaluation.harness import write_video
 from edgeflow.evaluation.stats import mcnemar_exact, paired_table, wilson_interval
 from edgeflow.remote.config import DeviceConfig
 from edgeflow.sim.config import RenderConfig
@@ -295,16 +296,6 @@ class TrialRunner:
         for loop in self.loops.values():
             loop.close()
         self.robot.close()
-
-
-def write_video(path: str | os.PathLike[str], frames: list[Any], fps: int) -> Path:
-    """Frames (uint8 HWC) as an H.264 mp4 (imageio + its ffmpeg)."""
-    import imageio.v2 as imageio
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    imageio.mimwrite(str(path), frames, fps=fps, codec="libx264", macro_block_size=1, quality=7)
-    return path
 
 
 _WORKER: dict[str, TrialRunner] = {}
