@@ -22,7 +22,8 @@ STAGES = ("build-engine", "benchmark")
 
 UPSTREAM = """
 from pathlib import Path
-from edgeflow.bench.acceptance import ModelSize, build_all
+from edgeflow.bench.acceptance import build_all
+from edgeflow.export.sizes import ModelSize
 art = Path("artifacts")
 build_all(art / ".upstream", ModelSize(24, 32, 32, 64, 5, 14), frames=3, calib_samples=2, seed=0,
           layout={"checkpoint": art / "train" / "act" / "pretrained_model", "export": art / "export-onnx",

@@ -18,44 +18,15 @@ import logging
 import os
 import tempfile
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from edgeflow.core.artifacts import sha256_file, write_json
+from edgeflow.export.sizes import CAMERAS, SIZES, ModelSize
 
 log = logging.getLogger(__name__)
-
-CAMERAS = ("top", "left_wrist", "right_wrist")
-
-
-@dataclass(frozen=True)
-class ModelSize:
-    # Image height and width in pixels (every camera).
-    height_px: int
-    width_px: int
-    # Transformer width.
-    dim_model: int
-    # Feed-forward width.
-    dim_feedforward: int
-    # Actions per chunk.
-    chunk_size: int
-    # Joint-state and action dimension (14: the ALOHA sim).
-    state_dim: int = 14
-    # Transformer encoder layers (ACT's default: 4).
-    n_encoder_layers: int = 4
-    # Camera names (each height_px × width_px).
-    cameras: tuple[str, ...] = CAMERAS
-
-
-SIZES = {
-    # The seed's ACT (shared/MEASURED.md: 51.6 M parameters with the VAE encoder).
-    "paper": ModelSize(480, 640, 512, 3200, 100),
-    # The default profile's size, for a quick check of the whole command.
-    "small": ModelSize(96, 128, 256, 1024, 100),
-}
 
 TARGETS = {
     # issue 15: the best INT8 engine ≥ 10× eager FP32 (the seed's Jetson INT8 was 9.0×) …
@@ -155,12 +126,8 @@ def build_all(
             action_dim=size.state_dim,
             seed=seed,
             stats=stats,
-            chunk_size=size.chunk_size,
-            n_action_steps=size.chunk_size,
-            dim_model=size.dim_model,
-            dim_feedforward=size.dim_feedforward,
-            n_encoder_layers=size.n_encoder_layers,
             vision_backbone="resnet18",
+            **size.act_config(),
         )
     ck = load_checkpoint(ck_dir)
     timings["checkpoint_s"] = time.perf_counter() - t0

@@ -88,7 +88,8 @@ def _standin_engines(
         return {
             "fp32": path
         }, "standin: small ONNX MLP (edgeflow.control.policies.build_mlp_policy_onnx), fp32 only"
-    from edgeflow.bench.acceptance import ModelSize, build_all
+    from edgeflow.bench.acceptance import build_all
+    from edgeflow.export.sizes import ModelSize
 
     size = ModelSize(task.image_height_px, task.image_width_px, 256, 1024, chunk, task.state_dim)
     if not all((work / "engines" / p / "engine.json").is_file() for p in precisions):

@@ -4,8 +4,9 @@ random-weight ACT, and record sizes, build time, build memory, layer-report coun
     python -m edgeflow.export.bench_engines --size paper --out artifacts/bench   # -> engines.json
 
 ``paper``: 3 cameras 3x480x640, 14-dim state/action, chunk 100, ResNet18, dim_model 512, 4 encoder
-layers, 1 decoder layer. Calibration is MinMax on ``--calib-samples`` synthetic observations (a
-handful keeps RAM sane; never paper-size entropy: shared/MEASURED.md measured a 24 GB peak).
+layers, 1 decoder layer; ``small``, ``tiny``: :data:`edgeflow.export.sizes.SIZES`. Calibration is
+MinMax on ``--calib-samples`` synthetic observations (a handful keeps RAM sane; never paper-size
+entropy: shared/MEASURED.md measured a 24 GB peak).
 Deviations are measured on ``--frames`` other synthetic observations, per action dimension, as a
 fraction of the (synthetic) action range.
 """
@@ -22,39 +23,9 @@ from typing import Any
 import numpy as np
 
 from edgeflow.core.artifacts import sha256_file, write_json
+from edgeflow.export.sizes import SIZES
 
 log = logging.getLogger(__name__)
-
-SIZES: dict[str, dict[str, Any]] = {
-    "paper": {
-        "cameras": ["top", "left_wrist", "right_wrist"],
-        "height_px": 480,
-        "width_px": 640,
-        "config": dict(
-            chunk_size=100,
-            n_action_steps=100,
-            dim_model=512,
-            n_heads=8,
-            dim_feedforward=3200,
-            n_encoder_layers=4,
-            n_decoder_layers=1,
-        ),
-    },
-    "small": {
-        "cameras": ["top"],
-        "height_px": 96,
-        "width_px": 128,
-        "config": dict(
-            chunk_size=20,
-            n_action_steps=20,
-            dim_model=256,
-            n_heads=8,
-            dim_feedforward=1024,
-            n_encoder_layers=2,
-            n_decoder_layers=1,
-        ),
-    },
-}
 
 
 def _obs(rng: np.random.Generator, cams: list[str], h: int, w: int, stats: dict) -> dict[str, np.ndarray]:
@@ -82,19 +53,19 @@ def run_engines_bench(
     from edgeflow.export.stage import policy_summary
 
     spec = SIZES[size]
-    cams, h, w = spec["cameras"], spec["height_px"], spec["width_px"]
+    cams, h, w = list(spec.cameras), spec.height_px, spec.width_px
     tmp = Path(work_dir) if work_dir else Path(tempfile.mkdtemp(prefix="edgeflow-bench-engines-"))
     tmp.mkdir(parents=True, exist_ok=True)
-    stats = synthetic_stats(14, 14, cams)
+    stats = synthetic_stats(spec.state_dim, spec.state_dim, cams)
     make_random_checkpoint(
         tmp / "ck",
         cameras=cams,
         height_px=h,
         width_px=w,
-        state_dim=14,
-        action_dim=14,
+        state_dim=spec.state_dim,
+        action_dim=spec.state_dim,
         stats=stats,
-        **spec["config"],
+        **spec.act_config(),
     )
     ck = load_checkpoint(tmp / "ck")
     info = export_act(ck, tmp / "model.onnx")
@@ -139,7 +110,7 @@ def run_engines_bench(
         "size": size,
         "cameras": cams,
         "image_hw": [h, w],
-        "config": spec["config"],
+        "config": spec.act_config(),
         "params": info["params"],
         "checkpoint_mb": ckpt_bytes / 1e6,
         "onnx_mb": info["onnx_bytes"] / 1e6,

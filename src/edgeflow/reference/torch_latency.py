@@ -260,8 +260,8 @@ def main(argv: list[str] | None = None) -> int:
 
     with tempfile.TemporaryDirectory(prefix="edgeflow-latency-") as tmp:
         if a.random:
-            from edgeflow.export.bench_engines import SIZES
             from edgeflow.export.checkpoint import make_random_checkpoint, synthetic_stats
+            from edgeflow.export.sizes import SIZES
 
             cams = RANDOM_GEOMETRY[a.random]
             a.checkpoint = str(
@@ -273,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
                     state_dim=14,
                     action_dim=14,
                     stats=synthetic_stats(14, 14, cams),
-                    **SIZES["paper"]["config"],
+                    **SIZES["paper"].act_config(),
                 )
             )
         ck = load_checkpoint(a.checkpoint)
