@@ -1,5 +1,6 @@
 # One GStreamer pipeline per camera ending in appsink (max-buffers=2 drop=true), latest-frame hand-off.
-# Fields: edgeflow.sensing.config.CameraConfig. The camera-bench matrix overrides backend per item.
+# Fields: edgeflow.sensing.config.CameraConfig, whose defaults are these (tests/sensing/test_config.py).
+# legacy.yaml takes every setting from here. The camera-bench matrix overrides backend per item.
 backend: gstreamer
 # Where frames come from: http_mjpeg (a URL; the bench serves paced MJPEG on 127.0.0.1), v4l2 (USB
 # camera), jetson_nvmm (nvv4l2camerasrc into NVMM), jetson_mjpeg (v4l2src + hardware JPEG decode), test.

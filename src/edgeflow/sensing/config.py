@@ -2,6 +2,10 @@
 
 Field names follow edgeflow's units-in-names rule; the camera objects expose LeRobot's ``fps``,
 ``width`` and ``height`` attributes, so they drop into code written against LeRobot's ``Camera``.
+
+The pipeline's values are ``conf/camera/gstreamer.yaml``'s (``legacy.yaml`` inherits them); the
+defaults below are the same values, typed, for code that builds a camera outside the pipeline, and
+tests/sensing/test_config.py fails when the two differ.
 """
 
 from __future__ import annotations

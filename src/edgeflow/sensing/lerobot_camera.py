@@ -32,23 +32,24 @@ from edgeflow.sensing.registry import make_camera  # noqa: E402
 
 @dataclass(kw_only=True)
 class _EdgeflowCameraConfigBase(LeRobotCameraConfig):
+    # Defaults are edgeflow's CameraConfig's, except the source: a LeRobot robot's camera is a USB one.
     # Device path (/dev/video0) or URL (source=http_mjpeg).
-    device: str = ""
+    device: str = CameraConfig.device
     # Where frames come from: http_mjpeg, v4l2, jetson_nvmm, jetson_mjpeg, test (gstreamer only).
     source: str = "v4l2"
     # What a USB camera sends: mjpeg or yuyv.
-    pixel_format: str = "mjpeg"
+    pixel_format: str = CameraConfig.pixel_format
     # Channel order handed out.
-    color_mode: str = "rgb"
+    color_mode: str = CameraConfig.color_mode
     # A frame older than this at hand-off is flagged stale (ms).
-    stale_after_ms: float = 250.0
+    stale_after_ms: float = CameraConfig.stale_after_ms
     # The reader reports a stall after this long without a frame (ms).
-    stall_timeout_ms: float = 1000.0
+    stall_timeout_ms: float = CameraConfig.stall_timeout_ms
     # Opening the source and its first frame may take this long (ms).
-    connect_timeout_ms: float = 5000.0
+    connect_timeout_ms: float = CameraConfig.connect_timeout_ms
     # Reconnect attempts after a disconnect, and the pause between them (ms).
-    reconnect_attempts: int = 3
-    reconnect_interval_ms: float = 500.0
+    reconnect_attempts: int = CameraConfig.reconnect_attempts
+    reconnect_interval_ms: float = CameraConfig.reconnect_interval_ms
 
     backend = ""
 
