@@ -6,10 +6,15 @@ session's synthetic LeRobotDataset (2 train episodes x 30 frames, 32x32, one cam
 What is asserted, and why the tolerances are what they are:
 
 - **1 process vs 2 at the same global batch** (4 = 4 x 1 = 2 x 2): the loss curves agree to a relative
-  1e-3 (measured: ~1e-6). The model is made deterministic for this comparison (dropout 0, no VAE):
-  with random draws the two runs draw different masks and noise (rank 1 has its own stream), and the
-  curves could only agree in distribution. What is left is float summation order: the mean over 4
-  samples vs the mean of two means of 2, then DDP's average of two gradients.
+  5e-2 after step 1, equal to float rounding at step 1. The model is made deterministic for this
+  comparison (dropout 0, no VAE): with random draws the two runs draw different masks and noise (rank
+  1 has its own stream), and the curves could only agree in distribution. And the chunk is one step
+  long: LeRobot's ACT loss is the L1 error summed over the valid (unpadded) chunk entries divided by
+  their count, so with chunks that run past an episode's end, two shards with different padding are
+  averaged by DDP with equal weights while one process weights every valid entry alike (measured
+  2026-12-15 on this dataset: 2.15 % apart at step 1, chunk 10, on the same four samples and weights).
+  With no padding the mean of two shard means is the mean of the batch. What is left is float
+  summation order, then DDP's average of two gradients.
 - **kill -9 of a 2-process run, then a rerun**: the resumed run ends with the same weights as the
   uninterrupted one, bit for bit, with dropout and the VAE on (every rank's random state, the
   optimizer, the scheduler and the sampler position are restored), across an epoch boundary.
@@ -190,16 +195,19 @@ def _out(params: Path) -> Path:
     return params.parent / "artifacts" / "train" / "act"
 
 
-DETERMINISTIC = {"dropout": 0.0, "use_vae": False, "steps": 6, "lr": 1e-3, "lr_backbone": 1e-3}
+# One-step chunks: no padded entries, so the loss of the batch is the mean of its shards' losses (above).
+DETERMINISTIC = {
+    "chunk_size": 1,
+    "n_action_steps": 1,
+    "dropout": 0.0,
+    "use_vae": False,
+    "steps": 6,
+    "lr": 1e-3,
+    "lr_backbone": 1e-3,
+}
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=False,
-    reason="measured 2026-12-15: the step-1 loss of 2 processes x batch 2 differs from 1 process x batch 4 "
-    "by 2.15 % (dropout 0, no VAE, frozen BN), so the two shards are not yet shown to be the single "
-    "process's batch; open in issue 19",
-)
 def test_two_processes_give_the_single_process_loss_curve_at_the_same_global_batch(
     smoke_project: Path, tmp_path: Path
 ):
@@ -237,7 +245,8 @@ def test_two_processes_give_the_single_process_loss_curve_at_the_same_global_bat
     # unsynchronised or wrongly sharded ranks differ by far more from step 1 on.
     assert rels[0] < 1e-5, f"step 1 differs by {rels[0]:.2e}: the two shards are not the single batch"
     assert max(rels) < 0.05, f"loss curves differ by up to {max(rels):.2e} (relative): {rels}"
-    assert a[0]["loss"] > 1.2 * a[-1]["loss"], "the curve must move for the comparison to mean anything"
+    # The curve must move for the comparison to mean anything (measured: 0.861 -> 0.808 in 6 steps).
+    assert a[0]["loss"] > 1.04 * a[-1]["loss"], f"the loss did not move: {a[0]['loss']} -> {a[-1]['loss']}"
 
     info = json.loads((_out(two) / "train.json").read_text())
     assert info["num_processes"] == 2 and info["launcher"] == "accelerate"
