@@ -16,5 +16,6 @@ train:
   num_workers: 6
   torch_threads: 0
   checkpoint_every_steps: 2000
-  # the lease's budget; the run finalizes at whatever step it reached
-  max_wall_s: 1020
+  # the lease's budget; the run finalizes at whatever step it reached. The 2026-12-15 H100 run: 540 s
+  # (ACT 12,891 steps beside Diffusion Policy's 13,396), then ACT resumed for 260 s more to 19,426
+  max_wall_s: 540
