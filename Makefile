@@ -45,10 +45,10 @@ ui: setup ## start the MLflow UI on the local store; open the link it prints (th
 	@$(BIN)/mlflow ui --backend-store-uri sqlite:///$(abspath mlflow.db) --host 127.0.0.1 --port 5000
 
 lint: setup ## ruff check and format check
-	@$(BIN)/ruff check src stages tests && $(BIN)/ruff format --check src stages tests
+	@$(BIN)/ruff check src tests && $(BIN)/ruff format --check src tests
 
 format: setup ## apply ruff's formatting and autofixes
-	@$(BIN)/ruff format src stages tests && $(BIN)/ruff check --fix src stages tests
+	@$(BIN)/ruff format src tests && $(BIN)/ruff check --fix src tests
 
 clean: ## remove artifacts, the MLflow store and DVC's run cache (keeps .venv)
 	rm -rf artifacts mlflow.db mlartifacts .dvc/cache .dvc/tmp

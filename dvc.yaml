@@ -1,9 +1,9 @@
 stages:
   collect:
     # Demonstrations (scripted expert in the sim, or SO-101 teleop) -> a LeRobotDataset.
-    cmd: python stages/collect.py
+    cmd: python -m edgeflow.data.stages.collect
     deps:
-      - stages/collect.py
+      - src/edgeflow/data/stages/collect.py
       - src/edgeflow/core
       - src/edgeflow/sim
       - src/edgeflow/data
@@ -16,9 +16,9 @@ stages:
       - artifacts/collect
   dataset:
     # Validation, seeded train/held-out split by episode, per-dimension stats, dataset card.
-    cmd: python stages/dataset.py
+    cmd: python -m edgeflow.data.stages.dataset
     deps:
-      - stages/dataset.py
+      - src/edgeflow/data/stages/dataset.py
       - src/edgeflow/core
       - src/edgeflow/sim
       - src/edgeflow/data
@@ -35,9 +35,9 @@ stages:
     # Resumable checkpoints live in train.checkpoints_dir, outside this out (DVC deletes outs first).
     matrix:
       policy: [act, diffusion]
-    cmd: python stages/train.py ${item.policy}
+    cmd: python -m edgeflow.training.stages.train ${item.policy}
     deps:
-      - stages/train.py
+      - src/edgeflow/training/stages/train.py
       - src/edgeflow/core
       - src/edgeflow/training
       - artifacts/collect/dataset
@@ -53,9 +53,9 @@ stages:
       - artifacts/train/${item.policy}
   select:
     # Held-out closed-loop success, loss flatness and inference memory of each policy -> selected.json.
-    cmd: python stages/select.py
+    cmd: python -m edgeflow.training.stages.select
     deps:
-      - stages/select.py
+      - src/edgeflow/training/stages/select.py
       - src/edgeflow/core
       - src/edgeflow/training
       - src/edgeflow/evaluation
@@ -71,9 +71,9 @@ stages:
       - artifacts/select
   export-onnx:
     # The selected policy's inference graph (no VAE encoder), opset 17, parity vs PyTorch on held-out frames.
-    cmd: python stages/export_onnx.py
+    cmd: python -m edgeflow.export.stages.export_onnx
     deps:
-      - stages/export_onnx.py
+      - src/edgeflow/export/stages/export_onnx.py
       - src/edgeflow/core
       - src/edgeflow/export
       - src/edgeflow/engines
@@ -91,9 +91,9 @@ stages:
       - artifacts/export-onnx
   calibrate:
     # ~100 stratified training observations, preprocessed as the engine does, and the INT8 ranges.
-    cmd: python stages/calibrate.py
+    cmd: python -m edgeflow.export.stages.calibrate
     deps:
-      - stages/calibrate.py
+      - src/edgeflow/export/stages/calibrate.py
       - src/edgeflow/core
       - src/edgeflow/export
       - src/edgeflow/engines
@@ -110,10 +110,10 @@ stages:
     # Device-bound: one engine folder per precision (model + engine.json + layers.json); int8 reads calibrate.
     matrix:
       precision: [fp32, fp16, bf16, int8]
-    cmd: python stages/build_engine.py ${item.precision}
+    cmd: python -m edgeflow.engines.stages.build_engine ${item.precision}
     deps:
       - src/edgeflow/remote
-      - stages/build_engine.py
+      - src/edgeflow/engines/stages/build_engine.py
       - src/edgeflow/core
       - src/edgeflow/engines
       - artifacts/export-onnx
@@ -129,10 +129,10 @@ stages:
     # Device-bound (no upstream data): capture cost of each backend on the seed's 3 x 640x480 @ 10 fps.
     matrix:
       backend: [legacy, gstreamer]
-    cmd: python stages/camera_bench.py ${item.backend}
+    cmd: python -m edgeflow.sensing.stages.camera_bench ${item.backend}
     deps:
       - src/edgeflow/remote
-      - stages/camera_bench.py
+      - src/edgeflow/sensing/stages/camera_bench.py
       - src/edgeflow/core
       - src/edgeflow/sensing
     params:
@@ -144,9 +144,9 @@ stages:
     outs:
       - artifacts/camera-bench/${item.backend}
   fidelity-golden:
-    cmd: python stages/fidelity_golden.py
+    cmd: python -m edgeflow.bench.stages.fidelity_golden
     deps:
-      - stages/fidelity_golden.py
+      - src/edgeflow/bench/stages/fidelity_golden.py
       - src/edgeflow/core
       - src/edgeflow/bench
       - src/edgeflow/export
@@ -164,10 +164,10 @@ stages:
   fidelity:
     matrix:
       precision: [fp32, fp16, bf16, int8]
-    cmd: python stages/fidelity.py ${item.precision}
+    cmd: python -m edgeflow.bench.stages.fidelity ${item.precision}
     deps:
       - src/edgeflow/remote
-      - stages/fidelity.py
+      - src/edgeflow/bench/stages/fidelity.py
       - src/edgeflow/core
       - src/edgeflow/bench
       - src/edgeflow/engines
@@ -183,10 +183,10 @@ stages:
   benchmark:
     matrix:
       precision: [fp32, fp16, bf16, int8]
-    cmd: python stages/benchmark.py ${item.precision}
+    cmd: python -m edgeflow.bench.stages.benchmark ${item.precision}
     deps:
       - src/edgeflow/remote
-      - stages/benchmark.py
+      - src/edgeflow/bench/stages/benchmark.py
       - src/edgeflow/core
       - src/edgeflow/bench
       - src/edgeflow/engines
@@ -203,9 +203,9 @@ stages:
     outs:
       - artifacts/benchmark/${item.precision}
   feasibility:
-    cmd: python stages/feasibility.py
+    cmd: python -m edgeflow.bench.stages.feasibility
     deps:
-      - stages/feasibility.py
+      - src/edgeflow/bench/stages/feasibility.py
       - src/edgeflow/core
       - src/edgeflow/bench
       - artifacts/benchmark/fp32
@@ -221,10 +221,10 @@ stages:
   eval:
     # One stage for all conditions: they run interleaved (randomized blocks) from the same initial
     # states, which separate matrix items could not do (see edgeflow.control.trials).
-    cmd: python stages/eval.py
+    cmd: python -m edgeflow.control.stages.eval
     deps:
       - src/edgeflow/remote
-      - stages/eval.py
+      - src/edgeflow/control/stages/eval.py
       - src/edgeflow/core
       - src/edgeflow/control
       - src/edgeflow/sim
@@ -252,9 +252,9 @@ stages:
     # never models or data. Its deps are each stage output's manifest.json, which holds the sha256 of
     # every file that stage wrote: one dep per output, so `dvc exp show` lists 20 report deps, not 52.
     # Outputs of stages not in this file are read if present (see edgeflow.report.stage).
-    cmd: python stages/report.py
+    cmd: python -m edgeflow.report.stages.report
     deps:
-      - stages/report.py
+      - src/edgeflow/report/stages/report.py
       - src/edgeflow/core
       - src/edgeflow/report
       - src/edgeflow/control/failures.py

@@ -36,9 +36,9 @@ def mlflow_uri(_mlflow_store: str) -> str:
 
 
 def copy_project(dest: Path) -> Path:
-    """A copy of the project's pipeline definition (conf, stages, dvc.yaml, params.yaml) as a fresh
+    """A copy of the project's pipeline definition (conf, src, dvc.yaml, params.yaml) as a fresh
     git + DVC repo, for tests that run real `dvc repro` / `dvc exp run`."""
-    for name in ("conf", "stages", "src", "dvc.yaml", "params.yaml", ".dvcignore", "pyproject.toml"):
+    for name in ("conf", "src", "dvc.yaml", "params.yaml", ".dvcignore", "pyproject.toml"):
         src = REPO / name
         if src.is_dir():
             shutil.copytree(src, dest / name, ignore=shutil.ignore_patterns("__pycache__"))

@@ -59,7 +59,7 @@ PY
   train)
     shift
     for pol in "$@"; do
-      setsid nohup $PY stages/train.py "$pol" --params "$PARAMS" > "$L/logs/$pol.log" 2>&1 < /dev/null &
+      setsid nohup $PY -m edgeflow.training.stages.train "$pol" --params "$PARAMS" > "$L/logs/$pol.log" 2>&1 < /dev/null &
       echo "$!" > "$L/logs/$pol.pid"; echo "started train@$pol (pid $!)"
     done ;;
   watch)

@@ -12,11 +12,20 @@ from tests.conftest import run_cmd
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["stages/fidelity.py", "fp32"], "run 'dvc repro fidelity-golden' first"),
-        (["stages/benchmark.py", "int8"], "no golden inputs; run 'dvc repro fidelity-golden' first"),
-        (["stages/fidelity.py", "int4"], "precision='int4' is not valid; valid: fp32, fp16, bf16, int8"),
-        (["stages/feasibility.py"], "no benchmark.json; run 'dvc repro benchmark' first"),
-        (["stages/fidelity_golden.py"], "export.json: missing; run the upstream stages first"),
+        (["-m", "edgeflow.bench.stages.fidelity", "fp32"], "run 'dvc repro fidelity-golden' first"),
+        (
+            ["-m", "edgeflow.bench.stages.benchmark", "int8"],
+            "no golden inputs; run 'dvc repro fidelity-golden' first",
+        ),
+        (
+            ["-m", "edgeflow.bench.stages.fidelity", "int4"],
+            "precision='int4' is not valid; valid: fp32, fp16, bf16, int8",
+        ),
+        (["-m", "edgeflow.bench.stages.feasibility"], "no benchmark.json; run 'dvc repro benchmark' first"),
+        (
+            ["-m", "edgeflow.bench.stages.fidelity_golden"],
+            "export.json: missing; run the upstream stages first",
+        ),
     ],
 )
 def test_missing_inputs_fail_with_one_line_and_write_nothing(project, argv, message):

@@ -139,7 +139,8 @@ def test_a_candidate_that_cannot_load_fails_instead_of_being_skipped(golden, tmp
 def test_device_half_imports_without_torch_lerobot_or_mlflow():
     code = (
         "import sys\n"
-        "import edgeflow.bench.stages, edgeflow.bench.fidelity, edgeflow.bench.timing, edgeflow.bench.inference\n"
+        "import edgeflow.bench.stages.fidelity, edgeflow.bench.stages.benchmark, edgeflow.bench.stages.feasibility\n"
+        "import edgeflow.bench.fidelity, edgeflow.bench.timing, edgeflow.bench.inference\n"
         "import edgeflow.bench.feasibility, edgeflow.bench.flops, edgeflow.bench.peak, edgeflow.engines\n"
         "bad = [m for m in ('torch', 'lerobot', 'mlflow') if m in sys.modules]\n"
         "assert not bad, bad\n"
@@ -153,5 +154,5 @@ def test_device_half_is_python_310_syntax():
 
     import edgeflow.bench
 
-    for f in Path(edgeflow.bench.__file__).parent.glob("*.py"):
+    for f in Path(edgeflow.bench.__file__).parent.rglob("*.py"):
         ast.parse(f.read_text(), feature_version=(3, 10))

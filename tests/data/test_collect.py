@@ -114,7 +114,7 @@ def _set(keys: str, value):
 def test_bad_params_exit_2_with_one_line_and_no_output(tmp_path, edit, message):
     params = _smoke_params(tmp_path, edit)
     proc = subprocess.run(
-        [sys.executable, str(REPO / "stages/collect.py"), "--params", str(params)],
+        [sys.executable, "-m", "edgeflow.data.stages.collect", "--params", str(params)],
         capture_output=True,
         text=True,
         cwd=tmp_path,

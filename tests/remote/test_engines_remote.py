@@ -33,14 +33,7 @@ build_all(art / ".upstream", ModelSize(24, 32, 32, 64, 5, 14), frames=3, calib_s
 
 
 def _project(tmp_path: Path) -> Path:
-    if not (REPO / "stages" / "build_engine.py").exists() or not (REPO / "stages" / "benchmark.py").exists():
-        pytest.skip("build-engine / benchmark stages are not in this checkout yet")
     proj = copy_project(tmp_path / "proj")
-    # Only the scripts of the stages run here: a stages/<name>.py named like a stdlib module (select.py)
-    # would shadow it for every script in the folder.
-    for script in (proj / "stages").glob("*.py"):
-        if script.stem not in ("build_engine", "benchmark"):
-            script.unlink()
     real = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
     stages = {}
     for name in STAGES:

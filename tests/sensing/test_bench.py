@@ -85,7 +85,7 @@ def _params(tmp_path: Path, *overrides: str) -> Path:
 def test_stage_with_unknown_backend_exits_2_with_one_line_and_writes_nothing(tmp_path):
     params = _params(tmp_path)
     proc = run_cmd(
-        [sys.executable, str(REPO / "stages/camera_bench.py"), "--params", str(params), "picamera"],
+        [sys.executable, "-m", "edgeflow.sensing.stages.camera_bench", "--params", str(params), "picamera"],
         cwd=tmp_path,
         check=False,
         timeout=120,
@@ -123,7 +123,7 @@ def test_stage_end_to_end_and_the_comparison_table(tmp_path):
         "camera_bench.sample_interval_ms=250",
     )
     run_cmd(
-        [sys.executable, str(REPO / "stages/camera_bench.py"), "--params", str(params), "gstreamer"],
+        [sys.executable, "-m", "edgeflow.sensing.stages.camera_bench", "--params", str(params), "gstreamer"],
         cwd=tmp_path,
         timeout=180,
         env={"EDGEFLOW_TRACKING": "0"},

@@ -118,8 +118,14 @@ def test_world_size_must_match_train_num_processes_in_one_line():
     assert not needs_relaunch("accelerate", 1, World())  # one process: no launcher needed
     assert not needs_relaunch("accelerate", 2, World(size=2))  # already a rank
     assert not needs_relaunch("none", 2, World())
-    cmd = accelerate_launch_command(3, "cpu", ["stages/train.py", "act"], Path("/tmp/a.yaml"))
-    assert cmd[1:3] == ["-m", "accelerate.commands.launch"] and cmd[-2:] == ["stages/train.py", "act"]
+    cmd = accelerate_launch_command(
+        3, "cpu", ["-m", "edgeflow.training.stages.train", "act"], Path("/tmp/a.yaml")
+    )
+    assert cmd[1:3] == ["-m", "accelerate.commands.launch"] and cmd[-3:] == [
+        "-m",
+        "edgeflow.training.stages.train",
+        "act",
+    ]
     assert cmd[cmd.index("--num_processes") + 1] == "3" and "--cpu" not in cmd
 
 

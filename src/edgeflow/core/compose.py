@@ -69,9 +69,9 @@ def validate_params(params: dict[str, Any], dvc_yaml: str | os.PathLike[str] | N
         dvc_yaml: the pipeline whose outputs ``paths.artifacts`` must match (None: skip that check).
     """
     from edgeflow.core.config import load_stage_config
-    from edgeflow.pipeline import STAGE_CONFIGS, stage_config_class
+    from edgeflow.pipeline import STAGES, stage_config_class
 
-    for stage in STAGE_CONFIGS:
+    for stage in STAGES:
         try:
             load_stage_config(stage_config_class(stage), params)
         except ConfigError as exc:

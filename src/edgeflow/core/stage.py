@@ -1,22 +1,30 @@
-"""The frame every DVC stage entry point shares: typed config in, one atomic output folder out,
-one MLflow run recorded.
+"""The frame every DVC stage shares: typed config in, one atomic output folder out, one MLflow run
+recorded.
 
-A stage script (``stages/<name>.py``) is about this much::
+Two levels. A stage module (``edgeflow.<area>.stages.<stage>``, see ``edgeflow.pipeline``) is::
 
     from edgeflow.core.stage import stage_main
-    from edgeflow.data.collect import CollectStageConfig, collect_stage
+    from edgeflow.data.collect import collect_stage as run
+    from edgeflow.data.config import CollectStageConfig as Config
 
-    if __name__ == "__main__":
-        stage_main("collect", CollectStageConfig, collect_stage)
+    STAGE = "collect"
 
-and ``collect_stage(cfg, ctx)`` writes only into ``ctx.out_dir`` (a temporary sibling of the real
-output, renamed into place on success) and reports metrics through ``ctx.tracker``.
+    def main() -> None:
+        stage_main(STAGE, Config, run)
+
+:func:`stage_main` parses ``--params`` (and the matrix item), loads ``Config`` and calls
+``run(cfg, args)``. ``run`` decides the output folder and the inputs it records (they depend on the
+matrix item), then calls :func:`run_stage` with a ``body(cfg, ctx)``; ``body`` writes only into
+``ctx.out_dir`` (a temporary sibling of the real output, renamed into place when it returns) and
+reports metrics through ``ctx.tracker``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
+import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,7 +60,11 @@ def run_stage(
     inputs: Mapping[str, str | os.PathLike[str]] | None = None,
     experiment: str = "edgeflow",
 ) -> Path:
-    """Run ``body(cfg, ctx)`` inside an atomic output folder and an MLflow run; returns ``out_dir``."""
+    """Run ``body(cfg, ctx)`` inside an atomic output folder and an MLflow run; returns ``out_dir``.
+
+    ``ctx`` is a :class:`StageContext`: ``stage``, ``out_dir`` (temporary, renamed to ``out_dir`` on
+    success), ``tracker`` and ``final_dir``. On any exception nothing is published and the run is FAILED.
+    """
     from edgeflow.tracking import stage_run
     from edgeflow.tracking.models import log_stage_models
 
@@ -82,16 +94,16 @@ def stage_main(
     item_arg: str | None = None,
     device_bound: bool | None = None,
 ) -> None:
-    """Entry point for ``stages/<name>.py``: parse ``--params`` (and a matrix item), load the typed
-    config, call ``fn(cfg, args)``, and turn EdgeflowErrors into one line and exit code 2.
+    """Entry point of a stage module: parse ``--params`` (and the matrix item ``item_arg``), load the
+    typed config, call ``fn(cfg, args)``, and turn EdgeflowErrors into one line and exit code 2.
 
-    A device-bound stage (``device_bound``, default: listed in ``edgeflow.pipeline.DEVICE_STAGES``)
-    runs on the device instead when ``device.kind`` is remote (``edgeflow.remote.dispatch``)."""
+    A device-bound stage (``device_bound``; default: its config reads the ``device`` section) runs on
+    the device instead when ``device.kind`` is remote (``edgeflow.remote.dispatch``)."""
+    if device_bound is None:
+        device_bound = reads_device(cfg_cls)
 
     def _main() -> None:
-        p = argparse.ArgumentParser(
-            prog=f"stages/{stage.replace('-', '_')}.py", description=f"DVC stage {stage}"
-        )
+        p = argparse.ArgumentParser(prog=_prog(stage), description=f"DVC stage {stage}")
         p.add_argument("--params", default=PARAMS_FILE, help="params file (default: params.yaml)")
         if item_arg:
             p.add_argument(item_arg, help=f"matrix item of {stage}")
@@ -106,7 +118,7 @@ def stage_main(
 
             allow_unverified_everywhere()
         cfg = load_stage_config(cfg_cls, args.params)
-        if device_bound if device_bound is not None else _is_device_stage(stage):
+        if device_bound:
             from edgeflow.remote.dispatch import maybe_run_on_device
 
             if maybe_run_on_device(stage, cfg, args):
@@ -116,9 +128,28 @@ def stage_main(
     run_main(_main, prog=stage)
 
 
-def _is_device_stage(stage: str) -> bool:
-    try:
-        from edgeflow.pipeline import DEVICE_STAGES
-    except ImportError:
-        return False
-    return stage.split("@")[0] in DEVICE_STAGES
+def reads_device(cfg_cls: type) -> bool:
+    """Whether a stage config reads the ``device`` section, which makes its stage device-bound."""
+    return "device" in {f.name for f in dataclasses.fields(cfg_cls)}
+
+
+def main_module() -> str | None:
+    """The module this process runs as ``python -m <module>``, None for a script."""
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    return spec.name if spec is not None and spec.name and spec.name != "__main__" else None
+
+
+def launch_argv() -> list[str]:
+    """This process's command line after the interpreter, to start it again (``accelerate launch``
+    takes it as is): ``["-m", module, *args]`` for a stage module, ``sys.argv`` for a script. A module
+    must not be run by its path: its folder would go first on ``sys.path``."""
+    module = main_module()
+    return ["-m", module, *sys.argv[1:]] if module else list(sys.argv)
+
+
+def _prog(stage: str) -> str:
+    """How this process was started, for usage lines: ``python -m <module>`` or the script's path."""
+    module = main_module()
+    if module:
+        return f"python -m {module}"
+    return sys.argv[0] if sys.argv and sys.argv[0] else stage

@@ -1,7 +1,7 @@
 """Device-bound stages on a remote device over SSH (the system OpenSSH client).
 
 With ``device=jetson`` (or any ``device.kind: ssh`` whose ``device.host`` is an alias from
-``~/.ssh/config``), a device-bound stage (``edgeflow.pipeline.DEVICE_STAGES``: build-engine, fidelity,
+``~/.ssh/config``), a device-bound stage (one whose config reads ``device``: build-engine, fidelity,
 benchmark, eval, camera-bench) run by ``dvc repro`` sends its inputs to the device, runs the same
 stage code there with the same resolved params, streams the device's log with a ``[device] `` prefix,
 brings the outputs back, verifies them against the device's manifest (sha256) and promotes them

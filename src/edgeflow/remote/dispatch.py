@@ -5,10 +5,10 @@
 
 1. reads the stage's ``deps`` and ``outs`` from ``dvc.yaml`` (DVC's own parser: matrix items and
    ``${}`` resolved);
-2. sends the run's tree — ``params.yaml``, the stage script, the ``edgeflow`` package this process
-   runs, and the data deps — into the device's content store (blobs the device holds are skipped by
+2. sends the run's tree — ``params.yaml``, the ``edgeflow`` package this process runs (which holds
+   the stage modules), the stage script when the stage is one, and the data deps — into the device's content store (blobs the device holds are skipped by
    sha256; a partial blob resumes at its size);
-3. runs the same stage script there with the device venv's Python, ``EDGEFLOW_ON_DEVICE=1`` (so it
+3. runs the same stage there (``python -m <module>``, or the same script) with the device venv's Python, ``EDGEFLOW_ON_DEVICE=1`` (so it
    runs in place) and ``EDGEFLOW_TRACKING=0``, under a supervisor that outlives a dropped connection,
    and streams its log here with a ``[device] `` prefix;
 4. fetches each out into a temporary sibling (``artifacts/.tmp-<name>-remote-<pid>``), checks every
@@ -47,6 +47,7 @@ from edgeflow.core.artifacts import (
 )
 from edgeflow.core.config import from_dict, read_params, to_dict
 from edgeflow.core.errors import ConfigError, DataError, disk_full_error
+from edgeflow.core.stage import main_module
 from edgeflow.remote.config import DeviceConfig
 from edgeflow.remote.session import DeviceSession, LogTail, blob_index
 from edgeflow.remote.ssh import RemoteStageError
@@ -112,7 +113,7 @@ def find_stage(stage: str, argv: list[str], root: Path) -> StageSpec:
         raise ConfigError(f"stage {stage!r} is not in dvc.yaml; stages: add it before running it on a device")
     if len(found) > 1:
         asked = [a for a in argv[1:] if a != "--allow-unverified"]
-        mine = [s for s in found if shlex.split(s.cmd or "")[2:] == asked]
+        mine = [s for s in found if command_args(s.cmd or "") == asked]
         if len(mine) != 1:
             raise ConfigError(
                 f"cannot tell which of {', '.join(s.addressing for s in found)} this is "
@@ -128,6 +129,23 @@ def find_stage(stage: str, argv: list[str], root: Path) -> StageSpec:
     )
 
 
+def command_args(cmd: str) -> list[str]:
+    """The arguments a stage command gives its stage: what follows ``python -m <module>`` or
+    ``python <script>``."""
+    words = shlex.split(cmd)
+    return words[3:] if words[1:2] == ["-m"] else words[2:]
+
+
+def entry_point(argv: list[str], root: Path) -> tuple[list[str], Path | None]:
+    """How the device starts this same stage: ``["-m", module]`` when this process runs a module
+    (the module travels with the package), else ``[script]`` and the script to send."""
+    module = main_module()
+    if module:
+        return ["-m", module], None
+    script = _inside(argv[0], root)
+    return [script.relative_to(root.resolve()).as_posix()], script
+
+
 def _inside(path: str, root: Path) -> Path:
     p = (root / path).resolve()
     if not p.is_relative_to(root.resolve()):
@@ -135,19 +153,23 @@ def _inside(path: str, root: Path) -> Path:
     return p
 
 
-def build_tree(spec: StageSpec, script: Path, params_path: Path, root: Path) -> dict[str, Path | bytes]:
+def build_tree(
+    spec: StageSpec, script: Path | None, params_path: Path, root: Path
+) -> dict[str, Path | bytes]:
     """Run-relative path → local file (data) or bytes (code, params) of everything the device needs.
 
     Code and params are read once, here: what the device runs is this snapshot even if someone edits
     the checkout meanwhile.
     """
     tree: dict[str, Path | bytes] = {"params.yaml": params_path.read_bytes()}
-    # The code: the edgeflow package this very process runs (whatever dvc.yaml lists of it), and the script.
+    # The code: the edgeflow package this very process runs (whatever dvc.yaml lists of it), and the
+    # script when the stage is one (a stage module is part of the package).
     pkg = Path(edgeflow.__file__).resolve().parent
     for p in sorted(pkg.rglob("*")):
         if p.is_file() and "__pycache__" not in p.parts and p.suffix not in (".pyc", ".pyo"):
             tree[f"src/edgeflow/{p.relative_to(pkg).as_posix()}"] = p.read_bytes()
-    tree[script.relative_to(root.resolve()).as_posix()] = script.read_bytes()
+    if script is not None:
+        tree[script.relative_to(root.resolve()).as_posix()] = script.read_bytes()
     outs = [_inside(o, root) for o in spec.outs]
     for dep in spec.deps:
         if dep.startswith("src/") or dep == "params.yaml":
@@ -187,7 +209,7 @@ def _run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: P
     from edgeflow.tracking.models import log_stage_models
 
     root = Path.cwd()
-    script = _inside(argv[0], root)
+    entry, script = entry_point(argv, root)
     spec = find_stage(stage, argv, root)
     params = to_dict(cfg)
     paths = params.get("paths", {})
@@ -215,7 +237,7 @@ def _run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: P
             env.update({k: os.environ[k] for k in _FORWARD_ENV if k in os.environ})
             remote_argv = [
                 device.venv_python,
-                script.relative_to(root.resolve()).as_posix(),
+                *entry,
                 "--params",
                 "params.yaml",
                 *_item_args(argv),
@@ -299,7 +321,7 @@ def _run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: P
 
 
 def _item_args(argv: list[str]) -> list[str]:
-    """The stage script's own arguments minus ``--params`` (the device gets params.yaml at its root)."""
+    """The stage's own arguments minus ``--params`` (the device gets params.yaml at its root)."""
     out, skip = [], False
     for a in argv[1:]:
         if skip:

@@ -3,7 +3,7 @@
 Usage (DVC runs it last; it also runs by hand on whatever has been produced so far)::
 
     dvc repro report                 # rebuild what the report depends on, then the report
-    python stages/report.py          # the report alone, on the outputs already under artifacts/
+    python -m edgeflow.report.stages.report   # the report alone, on the outputs already under artifacts/
 
 Outputs in ``artifacts/report/``: ``report.md`` (plots as ``plots/*.png`` beside it), one
 self-contained ``report.html`` (plots embedded as base64 PNG), ``recommendation.json`` (the derived
@@ -28,7 +28,7 @@ exist in ``dvc.yaml`` (``tests/report`` checks both directions); every stage alw
 any change to a file it wrote (also one it writes only sometimes, such as camera-bench's per-core
 trace ``cpu_per_core.csv``) changes it and so reruns the report. What the
 report can read beyond its deps — outputs of stages this ``dvc.yaml`` does not define, or that did
-not run (``python stages/report.py`` on a partial tree) — it reads if present and lists as missing
+not run (``python -m edgeflow.report.stages.report`` on a partial tree) — it reads if present and lists as missing
 otherwise; nothing a stage did not produce is filled in from elsewhere.
 """
 

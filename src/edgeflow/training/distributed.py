@@ -2,8 +2,8 @@
 
 One training run is ``train.num_processes`` processes (one per GPU; on a CPU, processes over gloo):
 
-- **Launch.** Either someone else starts the ranks (``accelerate launch --num_processes N stages/train.py
-  act``, or ``srun``/``torchrun`` on a cluster) and ``train.launcher`` is ``none``, or
+- **Launch.** Either someone else starts the ranks (``accelerate launch --num_processes N -m
+  edgeflow.training.stages.train act``, or ``srun``/``torchrun`` on a cluster) and ``train.launcher`` is ``none``, or
   ``train.launcher: accelerate`` and the stage relaunches itself under ``accelerate launch`` on this
   machine (:func:`relaunch`). Either way the launch's world size must equal ``train.num_processes``
   (:func:`check_world`): params.yaml, which DVC tracks, says how the policy was trained.
@@ -87,7 +87,7 @@ def check_world(num_processes: int, launcher: str, world: World, policy: str) ->
         raise ConfigError(
             f"train.num_processes={num_processes} but train@{policy} runs as a single process; set "
             "train.launcher=accelerate (the stage then starts the processes), or start it with "
-            f"'accelerate launch --num_processes {num_processes} stages/train.py {policy}'"
+            f"'accelerate launch --num_processes {num_processes} -m edgeflow.training.stages.train {policy}'"
         )
     raise ConfigError(
         f"train@{policy} was launched with {world.size} processes but train.num_processes={num_processes}; "

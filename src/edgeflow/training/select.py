@@ -423,7 +423,7 @@ def select_body(cfg: SelectStageConfig, ctx: StageContext) -> None:
 
 
 def select_stage(cfg: SelectStageConfig, args: argparse.Namespace) -> None:
-    """Stage entry (``python stages/select.py``)."""
+    """Stage body (``python -m edgeflow.training.stages.select``)."""
     inputs = {name: str(cfg.paths.stage_dir("train", name)) for name in cfg.select.policies}
     run_stage(
         "select",

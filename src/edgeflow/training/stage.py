@@ -16,14 +16,13 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 from dataclasses import dataclass
 
 from edgeflow.core.artifacts import write_json
 from edgeflow.core.config import read_params
 from edgeflow.core.errors import EdgeflowError
 from edgeflow.core.sections import BaseConfig, PathsConfig
-from edgeflow.core.stage import StageContext, run_stage
+from edgeflow.core.stage import StageContext, launch_argv, run_stage
 from edgeflow.training.config import PolicyConfig, TrainConfig, TrainStageConfig, policy_config
 
 log = logging.getLogger(__name__)
@@ -131,7 +130,7 @@ class TrainLaunchError(EdgeflowError):
 
 
 def train_stage(cfg: TrainStageConfig, args: argparse.Namespace) -> None:
-    """Stage entry (``python stages/train.py <policy>``): reads ``policy.<policy>`` besides cfg's sections."""
+    """Stage body (``python -m edgeflow.training.stages.train <policy>``): reads ``policy.<policy>`` besides cfg's sections."""
     from edgeflow.training.distributed import check_world, launch_world, needs_relaunch, relaunch
 
     policy = policy_config(args.policy, read_params(args.params))
@@ -141,7 +140,7 @@ def train_stage(cfg: TrainStageConfig, args: argparse.Namespace) -> None:
         code = relaunch(
             cfg.train.num_processes,
             cfg.train.device,
-            list(sys.argv),
+            launch_argv(),
             threads_per_process=cfg.train.torch_threads,
             policy=policy.name,
         )

@@ -1,136 +1,24 @@
-"""Stage bodies of ``fidelity@precision``, ``benchmark@precision`` and ``feasibility``.
+"""DVC stage ``feasibility``: control-loop verdicts per (precision, n_action_steps) from every engine's
+measured latencies, and the deployed point's (artifacts/feasibility/).
 
-Device-bound: importing this module (and running ``fidelity``/``benchmark`` with an engine) needs
-numpy and an engine runtime only — no torch, lerobot or mlflow (the PyTorch baseline runs in a
-worker process of its own, and only when ``benchmark.baseline=pytorch``).
+    python -m edgeflow.bench.stages.feasibility [--params params.yaml]
 """
 
 from __future__ import annotations
 
-import logging
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from edgeflow.bench.config import (
-    PRECISIONS,
-    BenchmarkStageConfig,
-    FeasibilityStageConfig,
-    FidelityStageConfig,
-    check_precision,
-)
+from edgeflow.bench.config import PRECISIONS
+from edgeflow.bench.config import FeasibilityStageConfig as Config
 from edgeflow.core.artifacts import read_json, write_json
 from edgeflow.core.errors import DataError
+from edgeflow.core.stage import stage_main
 
-log = logging.getLogger(__name__)
+STAGE = "feasibility"
 
 VERDICT_CODES = {"feasible": 2, "needs quantization": 1, "infeasible": 0}
-
-
-def _engine_dir(cfg: Any, precision: str) -> Path:
-    return cfg.paths.stage_dir("build-engine", precision)
-
-
-def fidelity_stage(cfg: FidelityStageConfig, args: Any) -> None:
-    """``fidelity@<precision>``: the engine against the golden FP32 reference."""
-    from edgeflow.bench.fidelity import engine_fidelity, load_golden, markdown_fidelity
-    from edgeflow.core.stage import run_stage
-
-    precision = check_precision(args.precision)
-    engine_dir = _engine_dir(cfg, precision)
-    golden_dir = cfg.paths.stage_dir("fidelity-golden")
-    golden = load_golden(golden_dir)
-
-    def body(cfg: FidelityStageConfig, ctx: Any) -> None:
-        from edgeflow.engines import load_engine_policy
-
-        policy = load_engine_policy(engine_dir, threads=cfg.fidelity.threads or None)
-        rep = engine_fidelity(policy, golden, cfg.fidelity.max_dim_deviation_pct)
-        rep.update(precision=precision, backend=policy.manifest["backend"], engine=str(engine_dir))
-        write_json(ctx.out_dir / "fidelity.json", rep)
-        (ctx.out_dir / "fidelity.md").write_text(markdown_fidelity({f"{rep['backend']} {precision}": rep}))
-        scalars = {
-            k: rep[k]
-            for k in (
-                "max_abs_diff",
-                "mean_abs_diff",
-                "avg_dim_max_pct",
-                "avg_dim_mean_pct",
-                "worst_dim",
-                "worst_dim_max_pct",
-                "frames",
-            )
-        }
-        scalars["within_tolerance"] = int(rep["within_tolerance"])
-        ctx.tracker.log_metrics({"fidelity": scalars})
-        ctx.tracker.log_artifact(ctx.out_dir / "fidelity.md")
-        log.info(
-            "fidelity %s: worst dim %d at %.3g %% of range (%s)",
-            precision,
-            rep["worst_dim"],
-            rep["worst_dim_max_pct"],
-            "within tolerance" if rep["within_tolerance"] else "OUT of tolerance",
-        )
-
-    run_stage(
-        f"fidelity@{precision}",
-        cfg,
-        body,
-        out_dir=cfg.paths.stage_dir("fidelity", precision),
-        inputs={"engine": engine_dir, "golden": golden_dir},
-        experiment=cfg.base.experiment,
-    )
-
-
-def benchmark_stage(cfg: BenchmarkStageConfig, args: Any) -> None:
-    """``benchmark@<precision>``: the engine and the eager baseline, measured in the same run."""
-    from edgeflow.bench.fidelity import GOLDEN_JSON
-    from edgeflow.bench.inference import benchmark_engines, headline, markdown_benchmark
-    from edgeflow.core.stage import run_stage
-
-    precision = check_precision(args.precision)
-    engine_dir = _engine_dir(cfg, precision)
-    golden_dir = cfg.paths.stage_dir("fidelity-golden")
-    if not (golden_dir / GOLDEN_JSON).is_file():
-        raise DataError(f"{golden_dir}: no golden inputs; run 'dvc repro fidelity-golden' first")
-    checkpoint = read_json(golden_dir / GOLDEN_JSON).get("checkpoint")
-
-    def body(cfg: BenchmarkStageConfig, ctx: Any) -> None:
-        name = f"engine_{precision}"
-        engines = {name: engine_dir}
-        if cfg.benchmark.with_fp32_engine and precision != "fp32":
-            engines["engine_fp32"] = _engine_dir(cfg, "fp32")
-        source = cfg.paths.stage_dir("export-onnx", "model.onnx")
-        report = benchmark_engines(
-            engines, golden_dir, cfg.benchmark, checkpoint, source_onnx=source if source.is_file() else None
-        )
-        report["precision"] = precision
-        write_json(ctx.out_dir / "benchmark.json", report)
-        (ctx.out_dir / "benchmark.md").write_text(markdown_benchmark(report))
-        head = headline(report)
-        metrics: dict[str, Any] = {"engine": head[name]}
-        if "pytorch_fp32" in head:
-            metrics["eager"] = head["pytorch_fp32"]
-        if "engine_fp32" in head and name != "engine_fp32":
-            metrics["fp32_engine"] = head["engine_fp32"]
-        eff = report["effects"]
-        if "compilation_speedup" in eff:
-            metrics["compilation_speedup"] = eff["compilation_speedup"]["mean"]
-        if name in eff.get("precision_speedup_vs_fp32_engine", {}):
-            metrics["precision_speedup"] = eff["precision_speedup_vs_fp32_engine"][name]["mean"]
-        metrics["machine_loadavg_1m"] = report["machine_load_before"]["loadavg_1m"]
-        ctx.tracker.log_metrics({"benchmark": metrics})
-        ctx.tracker.log_artifact(ctx.out_dir / "benchmark.md")
-
-    run_stage(
-        f"benchmark@{precision}",
-        cfg,
-        body,
-        out_dir=cfg.paths.stage_dir("benchmark", precision),
-        inputs={"engine": engine_dir, "golden": golden_dir},
-        experiment=cfg.base.experiment,
-    )
 
 
 def engine_latencies(benchmark_json: dict[str, Any]) -> tuple[np.ndarray, int]:
@@ -139,7 +27,7 @@ def engine_latencies(benchmark_json: dict[str, Any]) -> tuple[np.ndarray, int]:
     return np.concatenate([np.asarray(x) for x in res["latencies_ms"]]), int(res["output_shape"][0])
 
 
-def feasibility_stage(cfg: FeasibilityStageConfig, args: Any) -> None:
+def run(cfg: Config, args: Any) -> None:
     """``feasibility``: verdicts per (precision, n_action_steps) from every benchmark@p."""
     from edgeflow.bench.feasibility import feasibility_point, feasibility_table, markdown_table
     from edgeflow.core.stage import run_stage
@@ -160,7 +48,7 @@ def feasibility_stage(cfg: FeasibilityStageConfig, args: Any) -> None:
             "build and benchmark that engine first"
         )
 
-    def body(cfg: FeasibilityStageConfig, ctx: Any) -> None:
+    def body(cfg: Config, ctx: Any) -> None:
         lat, chunks = {}, {}
         for p, rep in reports.items():
             lat[p], chunks[p] = engine_latencies(rep)
@@ -256,3 +144,11 @@ def feasibility_stage(cfg: FeasibilityStageConfig, args: Any) -> None:
         inputs=inputs,
         experiment=cfg.base.experiment,
     )
+
+
+def main() -> None:
+    stage_main(STAGE, Config, run)
+
+
+if __name__ == "__main__":
+    main()

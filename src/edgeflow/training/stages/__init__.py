@@ -1,0 +1,1 @@
+"""DVC stages of the training area, one module per stage (the stage table: ``edgeflow.pipeline``)."""
