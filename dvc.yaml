@@ -77,6 +77,8 @@ stages:
       - src/edgeflow/core
       - src/edgeflow/export
       - src/edgeflow/engines
+      - src/edgeflow/data
+      - src/edgeflow/sim
       - artifacts/select/selected.json
       - artifacts/train/act/pretrained_model
       - artifacts/train/diffusion/pretrained_model
@@ -97,6 +99,8 @@ stages:
       - src/edgeflow/core
       - src/edgeflow/export
       - src/edgeflow/engines
+      - src/edgeflow/data
+      - src/edgeflow/sim
       - artifacts/export-onnx
       - artifacts/collect/dataset
       - artifacts/dataset/split.json
@@ -151,6 +155,10 @@ stages:
       - src/edgeflow/bench
       - src/edgeflow/export
       - src/edgeflow/engines
+      - src/edgeflow/data
+      - src/edgeflow/sim
+      - src/edgeflow/remote/__init__.py
+      - src/edgeflow/remote/config.py
       - artifacts/export-onnx/export.json
       - artifacts/collect/dataset
       - artifacts/dataset/split.json
@@ -208,6 +216,8 @@ stages:
       - src/edgeflow/bench/stages/feasibility.py
       - src/edgeflow/core
       - src/edgeflow/bench
+      - src/edgeflow/remote/__init__.py
+      - src/edgeflow/remote/config.py
       - artifacts/benchmark/fp32
       - artifacts/benchmark/fp16
       - artifacts/benchmark/bf16
@@ -257,8 +267,12 @@ stages:
       - src/edgeflow/report/stages/report.py
       - src/edgeflow/core
       - src/edgeflow/report
+      - src/edgeflow/control/__init__.py
+      - src/edgeflow/control/config.py
       - src/edgeflow/control/failures.py
-      - src/edgeflow/evaluation/stats.py
+      - src/edgeflow/engines
+      - src/edgeflow/evaluation
+      - src/edgeflow/sim
       - ${paths.artifacts}/collect/manifest.json
       - ${paths.artifacts}/dataset/manifest.json
       - ${paths.artifacts}/train/act/manifest.json

@@ -92,3 +92,85 @@ def test_remote_dispatch_reads_a_stage_commands_arguments_in_both_forms():
         "a",
         "b",
     ]  # a script (the remote tests' stage)
+
+
+# --- deps name what a stage runs ------------------------------------------------------------------
+
+SRC = REPO / "src"
+# Records what ran, so it is in no stage's deps on purpose (DEVELOPING.md "Adding a stage").
+NOT_A_DEP = "edgeflow.tracking"
+# Workers loaded by name ("module:function"), which an import statement does not show.
+_BY_NAME = re.compile(r"[\"'](edgeflow(?:\.\w+)+):\w+[\"']")
+
+
+def _module_file(module: str) -> Path | None:
+    p = SRC.joinpath(*module.split("."))
+    for f in (p / "__init__.py", p.with_suffix(".py")):
+        if f.is_file():
+            return f
+    return None
+
+
+def _imports(f: Path, module: str) -> set[str]:
+    import ast
+
+    text = f.read_text()
+    package = module if f.name == "__init__.py" else module.rpartition(".")[0]
+    found = set(_BY_NAME.findall(text))
+    for node in ast.walk(ast.parse(text)):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*parts, base] if base else parts)
+            found.add(base)
+            found |= {f"{base}.{a.name}" for a in node.names if _module_file(f"{base}.{a.name}")}
+    return {m for m in found if m.startswith("edgeflow.")}
+
+
+def _code_of(stage: str) -> set[str]:
+    """Every edgeflow source file a stage can run: its module and, transitively, what it imports
+    (at module load or inside functions). The frame imports edgeflow.remote only for device-bound
+    stages; the package root holds only the version."""
+    device = reads_device(stage_config_class(stage))
+    seen: set[str] = set()
+    todo = [STAGES[stage]]
+    while todo:
+        m = todo.pop()
+        if m in seen or m.startswith(NOT_A_DEP) or _module_file(m) is None:
+            continue
+        seen.add(m)
+        parts = m.split(".")
+        todo += [".".join(parts[:i]) for i in range(2, len(parts))]
+        for imp in _imports(_module_file(m), m):
+            if m == "edgeflow.core.stage" and imp.startswith("edgeflow.remote") and not device:
+                continue
+            todo.append(imp)
+    return {_module_file(m).relative_to(REPO).as_posix() for m in seen}
+
+
+@pytest.mark.parametrize("name", sorted(DVC))
+def test_code_deps_are_what_the_stage_runs(name):
+    deps = [d for d in DVC[name]["deps"] if d.startswith("src/")]
+    for d in deps:
+        assert (REPO / d).exists(), f"dvc.yaml stage {name}: dep {d} does not exist"
+    module_file = "src/" + STAGES[name].replace(".", "/") + ".py"
+    assert module_file in deps, f"dvc.yaml stage {name}: deps must list its module {module_file}"
+    code = _code_of(name)
+
+    def under(f: str, d: str) -> bool:
+        return f == d or f.startswith(d + "/")
+
+    missing = sorted(f for f in code if not any(under(f, d) for d in deps))
+    assert not missing, f"dvc.yaml stage {name}: deps miss code it runs: {missing}"
+    unused = [d for d in deps if not any(under(f, d) for f in code)]
+    assert not unused, f"dvc.yaml stage {name}: deps list code it never runs: {unused}"
+
+
+def test_no_stage_depends_on_the_cli_or_the_config_composer():
+    for name, stage in DVC.items():
+        bad = [d for d in stage["deps"] if d.startswith(("src/edgeflow/params", "src/edgeflow/cli"))]
+        assert not bad and "src/edgeflow" not in stage["deps"], f"{name}: {bad}"
+        assert not (REPO / "src/edgeflow/core/compose.py").exists()

@@ -21,7 +21,7 @@ COMMAND_MODULES = [
     "edgeflow.data.bench",
     # "bench train" and "bench eval" under the data area's "bench" verb.
     "edgeflow.training.bench",
-    "edgeflow.core.cli_config",
+    "edgeflow.params.cli",
     "edgeflow.remote.cli",
     "edgeflow.control.deploy",
     # Adds "control" under an existing "bench" verb (or creates it): keep it after other bench modules.

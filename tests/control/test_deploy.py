@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from edgeflow.core.artifacts import write_json
-from edgeflow.core.compose import compose_params
+from edgeflow.params.compose import compose_params
 
 from .conftest import DIM
 

@@ -280,7 +280,7 @@ def deploy_dir(tmp_path, onnx_policy_path):
     import yaml
 
     from edgeflow.core.artifacts import stage_output, write_json
-    from edgeflow.core.compose import compose_params
+    from edgeflow.params.compose import compose_params
 
     from .test_deploy import REPO
 

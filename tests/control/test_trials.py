@@ -16,8 +16,8 @@ from edgeflow.control.policies import build_mlp_policy_onnx
 from edgeflow.control.stats import interleaved_schedule
 from edgeflow.control.trials import EvalStageConfig, eval_stage
 from edgeflow.core.artifacts import read_json, verify_manifest, write_json
-from edgeflow.core.compose import compose_params
 from edgeflow.core.config import load_stage_config
+from edgeflow.params.compose import compose_params
 
 from .conftest import DIM
 

@@ -13,12 +13,12 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from edgeflow.core.compose import compose_params
 from edgeflow.core.config import load_stage_config
 from edgeflow.core.errors import DataError
 from edgeflow.data.collect import collect_sim, collect_stage
 from edgeflow.data.config import CollectStageConfig
 from edgeflow.data.teleop import HardwareMissingError, build_record_config
+from edgeflow.params.compose import compose_params
 
 from .conftest import collect_cfg
 

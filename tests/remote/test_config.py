@@ -18,7 +18,7 @@ from tests.remote.conftest import HOSTILE
 
 @pytest.mark.parametrize("option", ["local", "jetson"])
 def test_conf_device_options_compose_and_validate(option, tmp_path):
-    from edgeflow.core.compose import write_params
+    from edgeflow.params.compose import write_params
 
     out = tmp_path / "params.yaml"
     write_params(str(out), [f"device={option}"])

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from edgeflow.core.compose import compose_params
 from edgeflow.core.config import from_dict, load_stage_config
 from edgeflow.core.errors import ConfigError
+from edgeflow.params.compose import compose_params
 from edgeflow.sensing import CameraConfig, CameraError, make_camera
 from edgeflow.sensing.bench import (
     CameraBenchConfig,

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from edgeflow.core.compose import compose_params
 from edgeflow.core.config import from_dict
+from edgeflow.params.compose import compose_params
 from edgeflow.sensing.config import CameraConfig
 
 REPO = Path(__file__).resolve().parents[2]

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from edgeflow.core.compose import compose_params
+from edgeflow.params.compose import compose_params
 
 REPO = Path(__file__).resolve().parents[2]
 TEST_OVERRIDES = (

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 import yaml
 
-from edgeflow.core.compose import compose_params
 from edgeflow.core.config import load_stage_config
 from edgeflow.core.errors import ConfigError
+from edgeflow.params.compose import compose_params
 from edgeflow.training.config import ACTPolicyConfig, TrainStageConfig, policy_config
 from edgeflow.training.select import SelectStageConfig
 

@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from edgeflow.sensing.config import CameraConfig
 
     if args.profile:
-        from edgeflow.core.compose import compose_params
+        from edgeflow.params.compose import compose_params
 
         params = yaml.safe_load(compose_params([f"profile={args.profile}"]))
     else:

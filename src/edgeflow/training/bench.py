@@ -100,8 +100,8 @@ def bench_train(
     """Edgeflow's loop vs a bare LeRobot loop, interleaved; rates in steps/s (default-profile sizes)."""
     import yaml
 
-    from edgeflow.core.compose import compose_params
     from edgeflow.core.config import from_dict
+    from edgeflow.params.compose import compose_params
     from edgeflow.training.config import TrainConfig, policy_config
     from edgeflow.training.loop import train_policy
 
@@ -167,9 +167,9 @@ def bench_eval(episodes: int = 4, quick: bool = False, workers: tuple[int, ...] 
     """Episodes/s of the harness (free policy) at the smoke and default profile's task, per worker count."""
     import yaml
 
-    from edgeflow.core.compose import compose_params
     from edgeflow.core.config import from_dict
     from edgeflow.evaluation import evaluate_policy
+    from edgeflow.params.compose import compose_params
     from edgeflow.sim.config import RenderConfig
 
     out: dict[str, Any] = {

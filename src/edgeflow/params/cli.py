@@ -30,7 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def _compose(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from edgeflow.core.compose import compose_params, write_params
+    from edgeflow.params.compose import compose_params, write_params
 
     if args.check:
         current = Path(args.output).read_text(encoding="utf-8") if Path(args.output).exists() else ""
@@ -43,8 +43,8 @@ def _compose(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from edgeflow.core.compose import validate_params
     from edgeflow.core.config import read_params
+    from edgeflow.params.compose import validate_params
 
     validate_params(read_params(args.params))
     print(f"{args.params}: valid for every stage")

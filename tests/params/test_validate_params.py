@@ -10,8 +10,8 @@ import subprocess
 import pytest
 import yaml
 
-from edgeflow.core.compose import check_artifacts_root, compose_params, validate_params
 from edgeflow.core.errors import ConfigError
+from edgeflow.params.compose import check_artifacts_root, compose_params, validate_params
 from tests.conftest import REPO, VENV_BIN
 
 

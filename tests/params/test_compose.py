@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from edgeflow.core.compose import compose_params
 from edgeflow.core.config import load_stage_config
 from edgeflow.core.errors import ConfigError
+from edgeflow.params.compose import compose_params
 from edgeflow.pipeline import STAGES, stage_config_class
 
 REPO = Path(__file__).resolve().parents[2]
