@@ -13,12 +13,12 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from edgeflow.core.compose import compose_params
 from edgeflow.core.config import load_stage_config
 from edgeflow.core.errors import DataError
 from edgeflow.data.collect import collect_sim, collect_stage
 from edgeflow.data.config import CollectStageConfig
 from edgeflow.data.teleop import HardwareMissingError, build_record_config
+from edgeflow.params.compose import compose_params
 
 from .conftest import collect_cfg
 
@@ -114,7 +114,7 @@ def _set(keys: str, value):
 def test_bad_params_exit_2_with_one_line_and_no_output(tmp_path, edit, message):
     params = _smoke_params(tmp_path, edit)
     proc = subprocess.run(
-        [sys.executable, str(REPO / "stages/collect.py"), "--params", str(params)],
+        [sys.executable, "-m", "edgeflow.data.stages.collect", "--params", str(params)],
         capture_output=True,
         text=True,
         cwd=tmp_path,
