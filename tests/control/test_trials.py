@@ -129,7 +129,7 @@ def test_a_missing_policy_is_one_line_exit_2_and_nothing_written(smoke_params, t
     )
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(smoke_params))
     proc = subprocess.run(
-        [sys.executable, os.path.join(REPO, "stages", "eval.py"), "--params", str(tmp_path / "params.yaml")],
+        [sys.executable, "-m", "edgeflow.control.stages.eval", "--params", str(tmp_path / "params.yaml")],
         capture_output=True,
         text=True,
         timeout=120,

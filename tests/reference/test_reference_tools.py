@@ -271,3 +271,31 @@ def test_publish_copies_the_small_outputs_with_hashes_and_refuses_a_tree_without
         == sha256_file(root / "eval" / "summary.json")
     )
     assert json.loads((out / "published.json").read_text())["files"] == index["files"]
+
+
+def test_a_checkpoint_trained_on_a_gpu_loads_on_this_cpu_for_export_and_eval(tmp_path):
+    """A GPU run's preprocessor names "cuda" in its device step (the leased H100's ACT did): export and
+    the PyTorch eval condition load it on the CPU all the same, and it predicts."""
+    import numpy as np
+
+    from edgeflow.export.checkpoint import PREPROCESSOR_FILE, load_checkpoint
+    from edgeflow.training.policy import load_torch_policy
+
+    ck_dir = _tiny_act(tmp_path / "ck", 24, 32)
+    pre_json = ck_dir / PREPROCESSOR_FILE
+    spec = json.loads(pre_json.read_text())
+    steps = [s for s in spec["steps"] if s.get("registry_name") == "device_processor"]
+    assert steps, "LeRobot's preprocessor has a device step"
+    for s in steps:
+        s["config"]["device"] = "cuda"
+    pre_json.write_text(json.dumps(spec))
+
+    ck = load_checkpoint(ck_dir)
+    assert next(ck.policy.parameters()).device.type == "cpu"
+    policy = load_torch_policy(ck_dir, device="cpu", allow_unverified=True)
+    obs = {
+        "observation.state": np.zeros(14, np.float32),
+        "observation.images.top": np.zeros((24, 32, 3), np.uint8),
+    }
+    chunk = policy.predict_chunk(obs)
+    assert chunk.shape == (5, 14) and np.isfinite(chunk).all()

@@ -43,7 +43,7 @@ from edgeflow.training.distributed import (
 )
 from tests.conftest import REPO, VENV_BIN
 
-STAGE = REPO / "stages" / "train.py"
+STAGE_MODULE = "edgeflow.training.stages.train"
 
 
 # ---------------------------------------------------------------- sampler sharding (no processes)
@@ -180,7 +180,7 @@ def _stage(params: Path, **kw) -> subprocess.Popen | subprocess.CompletedProcess
         "PYTHONPATH": str(REPO / "src"),
         "OMP_NUM_THREADS": "1",
     }
-    argv = [sys.executable, str(STAGE), "act", "--params", str(params)]
+    argv = [sys.executable, "-m", STAGE_MODULE, "act", "--params", str(params)]
     if kw.pop("popen", False):
         return subprocess.Popen(
             argv,

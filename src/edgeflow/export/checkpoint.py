@@ -82,7 +82,10 @@ def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
         cfg = PreTrainedConfig.from_pretrained(path)
         cfg.device = "cpu"
         policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
-        pre = PolicyProcessorPipeline.from_pretrained(path, config_filename=PREPROCESSOR_FILE)
+        # A checkpoint trained on a GPU names "cuda" in its device step; this host loads it on the CPU.
+        pre = PolicyProcessorPipeline.from_pretrained(
+            path, config_filename=PREPROCESSOR_FILE, overrides={"device_processor": {"device": "cpu"}}
+        )
         post = PolicyProcessorPipeline.from_pretrained(
             path,
             config_filename=POSTPROCESSOR_FILE,
