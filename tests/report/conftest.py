@@ -14,13 +14,16 @@ import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pytest
 
 from edgeflow.core.artifacts import write_json
 from edgeflow.core.sections import BaseConfig, PathsConfig
+
+if TYPE_CHECKING:
+    from edgeflow.bench.results import BenchmarkResult, CandidateResult
 
 EXPERIMENT = "report-tests"
 
@@ -204,60 +207,70 @@ def latencies(mean_ms: float, repeats: int = 3, n: int = 40, seed: int = 0) -> l
     return [list(mean_ms * (1 + 0.05 * rng.standard_normal(n)).clip(0.5)) for _ in range(repeats)]
 
 
-def _result(lat: list[list[float]], size: int, backend: str, precision: str) -> dict[str, Any]:
+def _result(name: str, lat: list[list[float]], size: int, backend: str, precision: str) -> CandidateResult:
+    from edgeflow.bench.results import CandidateResult
     from edgeflow.bench.stats import interval95, latency_summary
 
     reps = [np.asarray(x) for x in lat]
-    return {
-        "summary": latency_summary(np.concatenate(reps)),
-        "repeats": [latency_summary(x) for x in reps],
-        "mean_ms_95": interval95([x.mean() for x in reps]),
-        "p50_ms_95": interval95([float(np.median(x)) for x in reps]),
-        "latencies_ms": lat,
-        "output_shape": [10, 14],
-        "golden_sha256": "0" * 64,
-        "file_size_bytes": size,
-        "baseline_rss_mb": 100.0,
-        "loaded_rss_mb": 200.0,
-        "peak_rss_mb": 250.0,
-        "runtime_memory_mb": 150.0,
-        "torch_threads": None,
-        "backend": backend,
-        "precision": precision,
-        "peak_gflops": 100.0,
-    }
+    return CandidateResult(
+        name=name,
+        summary=latency_summary(np.concatenate(reps)),
+        latencies_ms=lat,
+        output_shape=[10, 14],
+        backend=backend,
+        precision=precision,
+        file_size_bytes=size,
+        peak_rss_mb=250.0,
+        mean_ms_95=interval95([x.mean() for x in reps]),
+        p50_ms_95=interval95([float(np.median(x)) for x in reps]),
+        extra={
+            "repeats": [latency_summary(x) for x in reps],
+            "golden_sha256": "0" * 64,
+            "baseline_rss_mb": 100.0,
+            "loaded_rss_mb": 200.0,
+            "runtime_memory_mb": 150.0,
+            "torch_threads": None,
+            "peak_gflops": 100.0,
+        },
+    )
 
 
-def write_benchmark(root: Path, precision: str, mean_ms: float | None = None) -> Path:
-    from edgeflow.bench.inference import headline
+def benchmark_result(precision: str, mean_ms: float | None = None) -> BenchmarkResult:
+    """A benchmark@<precision> result: the engine and the eager baseline, with their speed-ups."""
+    from dataclasses import replace
+
+    from edgeflow.bench.results import BenchmarkResult
     from edgeflow.bench.timing import speedups
 
     mean_ms = mean_ms or LATENCY_MS[precision]
     sizes = {"fp32": 40 << 20, "fp16": 20 << 20, "int8": 11 << 20}
-
-    def body(out: Path, tracker: Any) -> None:
-        results = {
-            f"engine_{precision}": _result(latencies(mean_ms), sizes[precision], "onnxruntime", precision),
-            "pytorch_fp32": _result(latencies(EAGER_MS, seed=1), 60 << 20, "pytorch", "fp32"),
-        }
-        for name, sp in speedups(results, "pytorch_fp32").items():
-            results[name]["speedup_vs_eager"] = sp
-        report = {
+    engine = f"engine_{precision}"
+    results = {
+        engine: _result(engine, latencies(mean_ms), sizes[precision], "onnxruntime", precision),
+        "pytorch_fp32": _result("pytorch_fp32", latencies(EAGER_MS, seed=1), 60 << 20, "pytorch", "fp32"),
+    }
+    sp = speedups({n: r.to_json() for n, r in results.items()}, "pytorch_fp32")
+    results = {n: replace(r, speedup_vs_eager=sp.get(n)) for n, r in results.items()}
+    return BenchmarkResult(
+        precision=precision,
+        baseline="pytorch_fp32",
+        results=results,
+        protocol={"warmup_iters": 5, "min_duration_s": 0.5, "min_iters": 40, "repeats": 3, "threads": 2},
+        extra={
             "golden_sha256": "0" * 64,
-            "protocol": {
-                "warmup_iters": 5,
-                "min_duration_s": 0.5,
-                "min_iters": 40,
-                "repeats": 3,
-                "threads": 2,
-            },
-            "baseline": "pytorch_fp32",
-            "results": results,
-            "precision": precision,
             "machine_load_before": {"loadavg_1m": 1.0},
             "machine_load_after": {"loadavg_1m": 1.0},
-        }
-        write_json(out / "benchmark.json", report)
+        },
+    )
+
+
+def write_benchmark(root: Path, precision: str, mean_ms: float | None = None) -> Path:
+    from edgeflow.bench.inference import headline
+    from edgeflow.bench.results import BENCHMARK_JSON
+
+    def body(out: Path, tracker: Any) -> None:
+        report = benchmark_result(precision, mean_ms).to_json()
+        write_json(out / BENCHMARK_JSON, report)
         head = headline(report)
         tracker.log_metrics(
             {"benchmark": {"engine": head[f"engine_{precision}"], "eager": head["pytorch_fp32"]}}
@@ -267,19 +280,31 @@ def write_benchmark(root: Path, precision: str, mean_ms: float | None = None) ->
 
 
 def write_fidelity(root: Path, precision: str, scale: float) -> Path:
+    from dataclasses import replace
+
     from edgeflow.bench.fidelity import deviation_report
+    from edgeflow.bench.results import FIDELITY_JSON, FidelityResult
 
     def body(out: Path, tracker: Any) -> None:
         rng = np.random.default_rng(3)
         ref = rng.uniform(-1, 1, (6, 10, 14)).astype(np.float32)
         cand = ref + scale * rng.standard_normal(ref.shape).astype(np.float32)
-        rep = deviation_report(ref, cand, [-1.0] * 14, [1.0] * 14)
-        rep.update(
-            precision=precision, backend="onnxruntime", within_tolerance=rep["worst_dim_max_pct"] <= 5.0
+        rep = FidelityResult.from_json(deviation_report(ref, cand, [-1.0] * 14, [1.0] * 14))
+        rep = replace(
+            rep,
+            precision=precision,
+            backend="onnxruntime",
+            within_tolerance=bool(rep.worst_dim_max_pct is not None and rep.worst_dim_max_pct <= 5.0),
         )
-        write_json(out / "fidelity.json", rep)
+        write_json(out / FIDELITY_JSON, rep.to_json())
         tracker.log_metrics(
-            {"fidelity": {k: rep[k] for k in ("max_abs_diff", "worst_dim_max_pct", "frames")}}
+            {
+                "fidelity": {
+                    k: v
+                    for k, v in rep.scalars().items()
+                    if k in ("max_abs_diff", "worst_dim_max_pct", "frames")
+                }
+            }
         )
 
     return _stage(root, "fidelity", precision, body)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from edgeflow.bench.results import BenchmarkResult, FidelityResult
 from edgeflow.core.artifacts import read_json, write_json
 from edgeflow.evaluation.stats import two_sided_z, wilson_interval
 from edgeflow.report.build import build_report
@@ -63,8 +64,8 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
     outcomes = report.table("outcomes")
     assert outcomes.row("engine_int8")[1:] == ["7", "0", "0", "2", "1", "0"]  # success … timeout
     fs = report.table("fidelity_success")
-    fid8 = read_json(smoke_artifacts / "fidelity/int8/fidelity.json")
-    assert fs.row("int8")[1] == f"{fid8['worst_dim_max_pct']:.3g}" and fs.row("int8")[3].startswith("7/10 [")
+    fid8 = FidelityResult.from_json(read_json(smoke_artifacts / "fidelity/int8/fidelity.json"))
+    assert fs.row("int8")[1] == f"{fid8.worst_dim_max_pct:.3g}" and fs.row("int8")[3].startswith("7/10 [")
     assert {"collect", "dataset", "export-onnx", "calibrate"} <= set(report.missing)
     assert "train@act" not in report.missing
 
@@ -85,11 +86,11 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
     assert row[4:6] == ["98", "77"]  # the seed's legacy → GStreamer figures beside ours
 
     inf = report.table("inference")
-    bench = read_json(smoke_artifacts / "benchmark/int8/benchmark.json")["results"]["engine_int8"]
+    bench = BenchmarkResult.from_json(read_json(smoke_artifacts / "benchmark/int8/benchmark.json")).engine
     int8 = inf.row("onnxruntime int8")
-    assert int8[1] == f"{bench['summary']['n']:.0f}"
-    assert int8[2].startswith(f"{bench['mean_ms_95']['mean']:.3g} ± ")
-    assert int8[6].startswith(f"{bench['speedup_vs_eager']['mean']:.2f}×")
+    assert int8[1] == f"{bench.summary['n']:.0f}"
+    assert bench.mean_ms_95 is not None and int8[2].startswith(f"{bench.mean_ms_95['mean']:.3g} ± ")
+    assert bench.speedup_vs_eager is not None and int8[6].startswith(f"{bench.speedup_vs_eager['mean']:.2f}×")
     assert inf.row("PyTorch eager fp32")[6] == "1.00×"
 
     assert report.table("layers").row("all transformer layers")[1:4] == ["145", "0", EMPTY]
@@ -104,8 +105,8 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
     )
     assert report.table("export").missing == ["export-onnx"]
 
-    fid = read_json(smoke_artifacts / "fidelity/int8/fidelity.json")
-    assert report.table("fidelity").row("int8")[7] == f"{fid['worst_dim_max_pct']:.3g}"
+    fid = FidelityResult.from_json(read_json(smoke_artifacts / "fidelity/int8/fidelity.json"))
+    assert report.table("fidelity").row("int8")[7] == f"{fid.worst_dim_max_pct:.3g}"
 
     trials = report.table("trials")
     assert trials.row("engine_int8")[1:4] == ["10", "7", "70 %"]

@@ -12,6 +12,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from edgeflow.bench.results import FidelityResult
 from edgeflow.control.failures import FAILURE_MODES
 from edgeflow.report.model import EMPTY, Cell, Table, cell, num
 from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float
@@ -129,7 +130,7 @@ def outcomes_table(outs: PipelineOutputs) -> Table:
 
 
 def fidelity_success_table(
-    outs: PipelineOutputs, fidelity: Mapping[str, tuple[StageOutput, Mapping[str, Any]]]
+    outs: PipelineOutputs, fidelity: Mapping[str, tuple[StageOutput, FidelityResult]]
 ) -> Table:
     """Per engine precision: deviation from FP32 on held-out frames beside closed-loop success."""
     o, summary = _eval(outs)
@@ -155,8 +156,8 @@ def fidelity_success_table(
         row = grid.get(f"engine {precision}", {})
         cells: list[Cell | str] = [
             precision,
-            num(rep.get("worst_dim_max_pct"), "{:.3g}", fo),
-            num(rep.get("avg_dim_mean_pct"), "{:.3g}", fo),
+            num(rep.worst_dim_max_pct, "{:.3g}", fo),
+            num(rep.avg_dim_mean_pct, "{:.3g}", fo),
         ]
         for c in cols:
             cells.append(cell(_success(row[c][1]), "{}", o) if c in row else Cell(EMPTY))

@@ -160,16 +160,16 @@ def success_plot(outs: PipelineOutputs, cfg: ReportConfig) -> Plot:
 
 
 def deviation_plot(outs: PipelineOutputs, cfg: ReportConfig) -> Plot:
-    rows = {n: r for n, (_, r) in fidelity_rows(outs).items() if isinstance(r.get("per_dim_max_pct"), list)}
+    rows = {n: r for n, (_, r) in fidelity_rows(outs).items() if r.per_dim_max_pct is not None}
     if not rows:
         return Plot("deviation", "Per-dimension deviation vs FP32", None, missing=["fidelity"])
-    dims = max(len(r["per_dim_max_pct"]) for r in rows.values())
+    dims = max(len(r.per_dim_max_pct or []) for r in rows.values())
 
     def draw(ax: Any) -> None:
         width = 0.8 / len(rows)
         xs = np.arange(dims)
         for i, (name, r) in enumerate(rows.items()):
-            v = np.asarray(r["per_dim_max_pct"], dtype=float)
+            v = np.asarray(r.per_dim_max_pct, dtype=float)
             ax.bar(
                 xs[: v.size] + (i - (len(rows) - 1) / 2) * width,
                 v,
@@ -178,8 +178,8 @@ def deviation_plot(outs: PipelineOutputs, cfg: ReportConfig) -> Plot:
                 color=_color(name),
                 alpha=0.85,
             )
-            if isinstance(r.get("per_dim_mean_pct"), list):
-                m = np.asarray(r["per_dim_mean_pct"], dtype=float)
+            if r.per_dim_mean_pct is not None:
+                m = np.asarray(r.per_dim_mean_pct, dtype=float)
                 ax.scatter(
                     xs[: m.size] + (i - (len(rows) - 1) / 2) * width,
                     m,

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from edgeflow.evaluation.stats import two_sided_z, wilson_interval
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import EMPTY, Cell, Table, cell
-from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, lookup
+from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float
 from edgeflow.report.tables import (
     PRECISIONS,
     bench_rows,
@@ -174,7 +174,7 @@ def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, 
                 reasons.append(f"{p}: " + "; ".join(why))
                 continue
         f = next((r for k, (_, r) in fid.items() if _precision_of(k) == p), None)
-        dev = as_float(lookup(f, "worst_dim_max_pct")) if f is not None else (0.0 if p == "fp32" else None)
+        dev = as_float(f.worst_dim_max_pct) if f is not None else (0.0 if p == "fp32" else None)
         if dev is None:
             reasons.append(f"{p}: no fidelity measured")
             continue

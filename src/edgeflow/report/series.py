@@ -54,11 +54,13 @@ def loss_curve(o: StageOutput) -> tuple[np.ndarray, np.ndarray] | None:
 def latency_samples(o: StageOutput) -> np.ndarray | None:
     """Per-call latencies (ms) of a benchmark: a CSV with a ``latency_ms`` column, or a JSON list
     (or ``{"latencies_ms": […]}``) in a file whose name starts with ``latenc``."""
-    rep = o.json.get("benchmark.json")
-    if isinstance(rep, Mapping):  # edgeflow.bench.inference: results.<engine>.latencies_ms = [[run 1], …]
-        engines = [r for n, r in rep.get("results", {}).items() if n != rep.get("baseline")]
-        if engines and engines[0].get("latencies_ms"):
-            x = _floats(v for run in engines[0]["latencies_ms"] for v in run)
+    from edgeflow.report.tables import benchmark_result
+
+    rep = benchmark_result(o)
+    if rep is not None:  # benchmark.json: results.<engine>.latencies_ms = [[run 1], …]
+        engines = [r for n, r in rep.results.items() if n != rep.baseline]
+        if engines and engines[0].latencies_ms:
+            x = _floats(v for run in engines[0].latencies_ms for v in run)
             return x[np.isfinite(x)]
     for rows in o.csv.values():
         if rows and "latency_ms" in rows[0]:
@@ -158,11 +160,7 @@ def plot_series(outs: Any, alpha: float = 0.05) -> dict[str, list[dict[str, Any]
             )
     if succ:
         out["success.csv"] = succ
-    fid = {
-        n: r["per_dim_max_pct"]
-        for n, (_, r) in fidelity_rows(outs).items()
-        if isinstance(r.get("per_dim_max_pct"), list)
-    }
+    fid = {n: r.per_dim_max_pct for n, (_, r) in fidelity_rows(outs).items() if r.per_dim_max_pct is not None}
     if fid:
         dims = max(len(v) for v in fid.values())
         out["deviation.csv"] = [

@@ -11,6 +11,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from edgeflow.bench.results import (
+    BENCHMARK_JSON,
+    FIDELITY_JSON,
+    BenchmarkResult,
+    CandidateResult,
+    FidelityResult,
+)
 from edgeflow.evaluation.stats import mcnemar_exact, paired_table, two_sided_z, wilson_interval
 from edgeflow.report import seed
 from edgeflow.report.config import ReportConfig
@@ -40,13 +47,13 @@ def _pm(value: Any, fmt: str = "{:.3g}") -> str | None:
         return None
     s = fmt.format(mean)
     if isinstance(value, Mapping):
-        spread = as_float(lookup(value, "half_width", "ci95_half_width"))
+        spread = as_float(value.get("half_width"))
         label = "95 % CI"
         lo, hi = as_float(value.get("lo")), as_float(value.get("hi"))
         if spread is None and lo is not None and hi is not None:
             return f"{s} [{fmt.format(lo)}, {fmt.format(hi)}]"
         if spread is None:
-            spread, label = as_float(lookup(value, "std", "spread")), "sd"
+            spread, label = as_float(value.get("std")), "sd"
         if spread is not None and spread > 0:
             s += f" ± {fmt.format(spread)} ({label})"
     return s
@@ -450,20 +457,65 @@ def _seed_trials(condition: str, reference: str) -> str:
 # ---- inference performance -----------------------------------------------------------------------------
 
 
+def benchmark_result(o: StageOutput | None) -> BenchmarkResult | None:
+    """The typed ``benchmark.json`` of a benchmark output (None when it wrote none)."""
+    rep = o.json.get(BENCHMARK_JSON) if o is not None else None
+    if o is None or rep is None:
+        return None
+    return BenchmarkResult.from_json(rep, str(o.folder / BENCHMARK_JSON))
+
+
+def fidelity_result(o: StageOutput) -> FidelityResult:
+    """The typed ``fidelity.json`` of a fidelity output; an older run's metrics when it wrote none."""
+    rep = o.json.get(FIDELITY_JSON)
+    if rep is not None:
+        return FidelityResult.from_json(rep, str(o.folder / FIDELITY_JSON))
+    return FidelityResult.from_metrics(_metric_root(o))
+
+
 @dataclass
 class BenchRow:
-    """One candidate of a benchmark@<precision> run (``benchmark.json``'s ``results`` entry)."""
+    """One candidate of a benchmark@<precision> run: its ``benchmark.json`` result, or the headline
+    metrics of an older benchmark that wrote no benchmark.json."""
 
     name: str
     src: StageOutput
-    result: Mapping[str, Any]
+    summary: Mapping[str, Any]
+    backend: str = ""
+    size_mb: float | None = None
+    # Speed-up over the eager baseline of the same run ({mean, lo, hi …} or a number).
+    speedup: Any = None
+    # The mean latency with its 95 % interval over repeats when measured, else the pooled mean.
+    mean_stat: Any = None
+    peak_rss_mb: Any = None
 
-    @property
-    def summary(self) -> Mapping[str, Any]:
-        return self.result.get("summary", {})
+    @classmethod
+    def of(cls, name: str, src: StageOutput, r: CandidateResult) -> BenchRow:
+        m95 = r.mean_ms_95
+        size = as_float(r.file_size_bytes)
+        return cls(
+            name,
+            src,
+            r.summary,
+            r.backend,
+            size_mb=size / 2**20 if size is not None else None,
+            speedup=r.speedup_vs_eager,
+            mean_stat=m95
+            if m95 is not None and as_float(m95.get("mean")) is not None
+            else r.summary.get("mean_ms"),
+            peak_rss_mb=r.peak_rss_mb,
+        )
 
-    def latencies(self) -> list[float]:
-        return [x for run in self.result.get("latencies_ms", []) for x in run]
+    @classmethod
+    def of_headline(cls, name: str, src: StageOutput, head: Mapping[str, Any]) -> BenchRow:
+        return cls(
+            name,
+            src,
+            head,
+            size_mb=as_float(head.get("file_size_mb")),
+            speedup=head.get("speedup_vs_eager"),
+            mean_stat=head.get("mean_ms"),
+        )
 
 
 def bench_rows(outs: PipelineOutputs) -> tuple[dict[str, BenchRow], dict[str, BenchRow]]:
@@ -471,32 +523,20 @@ def bench_rows(outs: PipelineOutputs) -> tuple[dict[str, BenchRow], dict[str, Be
     engines: dict[str, BenchRow] = {}
     eager: dict[str, BenchRow] = {}
     for item, o in outs.items("benchmark").items():
-        rep = o.json.get("benchmark.json") or {}
-        results = rep.get("results", {})
-        for name, r in results.items():
-            if name == rep.get("baseline") or r.get("backend") == "pytorch":
-                eager[item] = BenchRow("PyTorch eager fp32", o, r)
-            else:
-                engines[item] = BenchRow(name, o, r)
-        if not results:  # an older benchmark without benchmark.json: the headline metrics only
+        rep = benchmark_result(o)
+        if rep is not None:
+            for name, r in rep.results.items():
+                if name == rep.baseline or r.is_eager:
+                    eager[item] = BenchRow.of("PyTorch eager fp32", o, r)
+                else:
+                    engines[item] = BenchRow.of(name, o, r)
+        else:  # an older benchmark without benchmark.json: the headline metrics only
             m = _metric_root(o)
             if isinstance(m.get("engine"), Mapping):
-                engines[item] = BenchRow(item, o, {"summary": m["engine"], "headline": m["engine"]})
+                engines[item] = BenchRow.of_headline(item, o, m["engine"])
             if isinstance(m.get("eager"), Mapping):
-                eager[item] = BenchRow(
-                    "PyTorch eager fp32", o, {"summary": m["eager"], "headline": m["eager"]}
-                )
+                eager[item] = BenchRow.of_headline("PyTorch eager fp32", o, m["eager"])
     return {k: engines[k] for k in _order(list(engines))}, eager
-
-
-def _size_mb(r: BenchRow) -> float | None:
-    b = as_float(r.result.get("file_size_bytes"))
-    return b / 2**20 if b is not None else as_float(lookup(r.result, "headline.file_size_mb"))
-
-
-def _speedup(r: BenchRow) -> Any:
-    sp = r.result.get("speedup_vs_eager")
-    return sp if sp is not None else lookup(r.result, "headline.speedup_vs_eager")
 
 
 def inference_table(outs: PipelineOutputs) -> Table:
@@ -531,24 +571,24 @@ def inference_table(outs: PipelineOutputs) -> Table:
         t.add(
             base.name,
             num(s.get("n"), "{:.0f}", base.src),
-            spread_cell(_mean_stat(base), base.src),
+            spread_cell(base.mean_stat, base.src),
             num(s.get("p95_ms"), "{:.3g}", base.src),
             num(s.get("max_ms"), "{:.3g}", base.src),
             num(s.get("throughput_per_s"), "{:.3g}", base.src),
             Cell("1.00×"),
             EMPTY,
             EMPTY,
-            num(_size_mb(base), "{:.1f}", base.src),
+            num(base.size_mb, "{:.1f}", base.src),
             EMPTY,
-            num(base.result.get("peak_rss_mb"), "{:.0f}", base.src),
+            num(base.peak_rss_mb, "{:.0f}", base.src),
             "1×",
         )
     ref = engines.get("fp32")
     for prec, r in engines.items():
         s = r.summary
         mean = as_float(s.get("mean_ms"))
-        sp = as_float(_speedup(r))
-        sp_ref = as_float(_speedup(ref)) if ref else None
+        sp = as_float(r.speedup)
+        sp_ref = as_float(ref.speedup) if ref else None
         # Against fp32: ratio of the two speed-ups over their own run's eager baseline (cancels the
         # machine-load drift between the two runs); the plain ratio of means when no baseline ran.
         if sp is not None and sp_ref:
@@ -556,25 +596,25 @@ def inference_table(outs: PipelineOutputs) -> Table:
         else:
             ref_mean = as_float(ref.summary.get("mean_ms")) if ref else None
             vs32 = ref_mean / mean if ref_mean and mean else None
-        size, ref_size = _size_mb(r), _size_mb(ref) if ref else None
+        size, ref_size = r.size_mb, ref.size_mb if ref else None
         t.add(
-            f"{r.result.get('backend', '')} {prec}".strip(),
+            f"{r.backend} {prec}".strip(),
             num(s.get("n"), "{:.0f}", r.src),
-            spread_cell(_mean_stat(r), r.src),
+            spread_cell(r.mean_stat, r.src),
             num(s.get("p95_ms"), "{:.3g}", r.src),
             num(s.get("max_ms"), "{:.3g}", r.src),
             num(s.get("throughput_per_s"), "{:.3g}", r.src),
-            spread_cell(_speedup(r), r.src, "{:.2f}×"),
+            spread_cell(r.speedup, r.src, "{:.2f}×"),
             num(vs32, "{:.2f}×", r.src),
             num(100 * (1 - 1 / vs32) if vs32 else None, "{:.0f} %", r.src),
             num(size, "{:.1f}", r.src),
             num(100 * (1 - size / ref_size) if size and ref_size else None, "{:.0f} %", r.src),
-            num(r.result.get("peak_rss_mb"), "{:.0f}", r.src),
+            num(r.peak_rss_mb, "{:.0f}", r.src),
             f"{seed.SPEEDUP_VS_EAGER[prec]:g}×" if prec in seed.SPEEDUP_VS_EAGER else EMPTY,
         )
-    proto = next(
-        (o.json.get("benchmark.json", {}).get("protocol") for o in outs.items("benchmark").values()), None
-    )
+    first = next(iter(outs.items("benchmark").values()), None)
+    first_rep = benchmark_result(first)
+    proto = first_rep.protocol if first_rep is not None else None
     if proto:
         t.notes.append(
             f"Protocol: {proto.get('warmup_iters')} warm-up calls, ≥ {proto.get('min_duration_s')} s and "
@@ -591,14 +631,6 @@ def inference_table(outs: PipelineOutputs) -> Table:
     )
     t.notes.append("Seed: TensorRT on the Jetson; only its speed-up ratios are comparable across machines.")
     return t
-
-
-def _mean_stat(r: BenchRow) -> Any:
-    """The mean latency with its 95 % interval over repeats when measured (``mean_ms_95``)."""
-    m95 = r.result.get("mean_ms_95")
-    if isinstance(m95, Mapping) and as_float(m95.get("mean")) is not None:
-        return m95
-    return r.summary.get("mean_ms")
 
 
 # ---- layer-level INT8 outcome --------------------------------------------------------------------------
@@ -713,13 +745,9 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
 # ---- action-output deviation ---------------------------------------------------------------------------
 
 
-def fidelity_rows(outs: PipelineOutputs) -> dict[str, tuple[StageOutput, Mapping[str, Any]]]:
+def fidelity_rows(outs: PipelineOutputs) -> dict[str, tuple[StageOutput, FidelityResult]]:
     """precision → (output, deviation report) for every fidelity output."""
-    rows = {}
-    for name, o in outs.items("fidelity").items():
-        m = _metric_root(o)
-        rep = next((v for v in o.json.values() if isinstance(v, Mapping) and "per_dim_max_pct" in v), None)
-        rows[name] = (o, rep or m)
+    rows = {name: (o, fidelity_result(o)) for name, o in outs.items("fidelity").items()}
     return {k: rows[k] for k in _order(list(rows))}
 
 
@@ -745,15 +773,15 @@ def fidelity_table(outs: PipelineOutputs, cfg: ReportConfig) -> Table:
     if not rows:
         t.missing.append("fidelity")
     for name, (o, r) in rows.items():
-        worst = as_float(lookup(r, "worst_dim_max_pct"))
+        worst = as_float(r.worst_dim_max_pct)
         t.add(
             name,
-            num(lookup(r, "frames"), "{:.0f}", o),
-            num(lookup(r, "max_abs_diff"), "{:.3g}", o),
-            num(lookup(r, "mean_abs_diff"), "{:.3g}", o),
-            num(lookup(r, "avg_dim_max_pct"), "{:.3g}", o),
-            num(lookup(r, "avg_dim_mean_pct"), "{:.3g}", o),
-            num(lookup(r, "worst_dim"), "{:.0f}", o),
+            num(r.frames, "{:.0f}", o),
+            num(r.max_abs_diff, "{:.3g}", o),
+            num(r.mean_abs_diff, "{:.3g}", o),
+            num(r.avg_dim_max_pct, "{:.3g}", o),
+            num(r.avg_dim_mean_pct, "{:.3g}", o),
+            num(r.worst_dim, "{:.0f}", o),
             num(worst, "{:.3g}", o),
             text(None if worst is None else ("yes" if worst <= cfg.max_dim_deviation_pct else "no")),
             EMPTY,

@@ -24,6 +24,7 @@ def run(cfg: Config, args: Any) -> None:
     """``benchmark@<precision>``: the engine and the eager baseline, measured in the same run."""
     from edgeflow.bench.fidelity import GOLDEN_JSON
     from edgeflow.bench.inference import benchmark_engines, headline, markdown_benchmark
+    from edgeflow.bench.results import BENCHMARK_JSON, BenchmarkResult
     from edgeflow.core.stage import run_stage
 
     precision = check_precision(args.precision)
@@ -43,7 +44,8 @@ def run(cfg: Config, args: Any) -> None:
             engines, golden_dir, cfg.benchmark, checkpoint, source_onnx=source if source.is_file() else None
         )
         report["precision"] = precision
-        write_json(ctx.out_dir / "benchmark.json", report)
+        result = BenchmarkResult.from_json(report, f"benchmark@{precision}")
+        write_json(ctx.out_dir / BENCHMARK_JSON, result.to_json())
         (ctx.out_dir / "benchmark.md").write_text(markdown_benchmark(report))
         head = headline(report)
         metrics: dict[str, Any] = {"engine": head[name]}

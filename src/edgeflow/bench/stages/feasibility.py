@@ -12,6 +12,7 @@ import numpy as np
 
 from edgeflow.bench.config import PRECISIONS
 from edgeflow.bench.config import FeasibilityStageConfig as Config
+from edgeflow.bench.results import BENCHMARK_JSON, BenchmarkResult
 from edgeflow.core.artifacts import read_json, write_json
 from edgeflow.core.errors import DataError
 from edgeflow.core.stage import stage_main
@@ -21,10 +22,9 @@ STAGE = "feasibility"
 VERDICT_CODES = {"feasible": 2, "needs quantization": 1, "infeasible": 0}
 
 
-def engine_latencies(benchmark_json: dict[str, Any]) -> tuple[np.ndarray, int]:
-    """All measured latencies (ms) of the engine in a benchmark@p report, and its chunk size."""
-    res = benchmark_json["results"][f"engine_{benchmark_json['precision']}"]
-    return np.concatenate([np.asarray(x) for x in res["latencies_ms"]]), int(res["output_shape"][0])
+def engine_latencies(bench: BenchmarkResult) -> tuple[np.ndarray, int]:
+    """All measured latencies (ms) of the engine in a benchmark@p result, and its chunk size."""
+    return bench.engine.latencies(), bench.engine.chunk_size
 
 
 def run(cfg: Config, args: Any) -> None:
@@ -33,11 +33,11 @@ def run(cfg: Config, args: Any) -> None:
     from edgeflow.core.stage import run_stage
 
     f = cfg.feasibility
-    reports = {}
+    reports: dict[str, BenchmarkResult] = {}
     for p in PRECISIONS:
-        path = cfg.paths.stage_dir("benchmark", p, "benchmark.json")
+        path = cfg.paths.stage_dir("benchmark", p, BENCHMARK_JSON)
         if path.is_file():
-            reports[p] = read_json(path)
+            reports[p] = BenchmarkResult.from_json(read_json(path), str(path))
     if not reports:
         raise DataError(
             f"{cfg.paths.stage_dir('benchmark')}: no benchmark.json; run 'dvc repro benchmark' first"
@@ -76,9 +76,9 @@ def run(cfg: Config, args: Any) -> None:
         deployed = next(r for r in deployed_rows if r["precision"] == f.precision)
         eager = {}
         for p, rep in reports.items():
-            base = rep["results"].get("pytorch_fp32")
+            base = rep.results.get("pytorch_fp32")
             if base:
-                x = np.concatenate([np.asarray(v) for v in base["latencies_ms"]])
+                x = base.latencies()
                 eager[p] = [
                     {
                         "n_action_steps": n,

@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 def run(cfg: Config, args: Any) -> None:
     """``fidelity@<precision>``: the engine against the golden FP32 reference."""
     from edgeflow.bench.fidelity import engine_fidelity, load_golden, markdown_fidelity
+    from edgeflow.bench.results import FIDELITY_JSON, FidelityResult
     from edgeflow.core.stage import run_stage
 
     precision = check_precision(args.precision)
@@ -37,7 +38,9 @@ def run(cfg: Config, args: Any) -> None:
         policy = load_engine_policy(engine_dir, threads=cfg.fidelity.threads or None)
         rep = engine_fidelity(policy, golden, cfg.fidelity.max_dim_deviation_pct)
         rep.update(precision=precision, backend=policy.manifest["backend"], engine=str(engine_dir))
-        write_json(ctx.out_dir / "fidelity.json", rep)
+        write_json(
+            ctx.out_dir / FIDELITY_JSON, FidelityResult.from_json(rep, f"fidelity@{precision}").to_json()
+        )
         (ctx.out_dir / "fidelity.md").write_text(markdown_fidelity({f"{rep['backend']} {precision}": rep}))
         scalars = {
             k: rep[k]
