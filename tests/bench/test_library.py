@@ -103,6 +103,12 @@ def test_fidelity_of_real_engines_against_golden(engines, golden):
     assert 0 < reps["fp16"]["max_abs_diff"] < reps["int8"]["max_abs_diff"]
     assert all(r["output_shape"] == [tiny.CHUNK, tiny.ADIM] for r in reps.values())
     assert len(reps["int8"]["per_dim_max_pct"]) == tiny.ADIM
+    # What the fidelity stage writes: the report as a typed result, unchanged by the round trip.
+    from edgeflow.bench.results import FidelityResult
+
+    for p, r in reps.items():
+        r.update(precision=p, backend="onnxruntime", engine=str(engines[p]))
+        assert FidelityResult.from_json(r, f"fidelity@{p}").to_json() == r
 
 
 def test_timing_protocol_measures_each_engine_in_its_own_process(engines, golden):
@@ -126,6 +132,12 @@ def test_timing_protocol_measures_each_engine_in_its_own_process(engines, golden
     assert all(res[p]["peak_rss_mb"] < parent_peak_mb for p in ("fp32", "int8")), (parent_peak_mb, res)
     sp = speedups(res, "fp32")
     assert set(sp) == {"int8"} and sp["int8"]["mean"] > 0
+    # The measured values are what benchmark.json's typed candidate reads, unchanged by the round trip.
+    from edgeflow.bench.results import CandidateResult
+
+    for p in ("fp32", "int8"):
+        raw = {**res[p], "backend": "onnxruntime", "precision": p}
+        assert CandidateResult.from_json(p, raw).to_json() == raw
 
 
 def test_a_candidate_that_cannot_load_fails_instead_of_being_skipped(golden, tmp_path):

@@ -1,0 +1,141 @@
+"""benchmark.json and fidelity.json as typed results: exact round trips, older layouts, one-line errors."""
+
+from __future__ import annotations
+
+import copy
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from edgeflow.bench.fidelity import deviation_report
+from edgeflow.bench.results import BenchmarkResult, FidelityResult
+from edgeflow.bench.stages.feasibility import engine_latencies
+from edgeflow.core.artifacts import write_json
+from edgeflow.core.errors import DataError
+from tests.conftest import run_cmd
+from tests.report.conftest import benchmark_result
+
+
+def _stage_layout(precision: str = "int8") -> dict:
+    """benchmark.json as the benchmark stage writes it (keys the dataclass does not type included)."""
+    rep = benchmark_result(precision).to_json()
+    rep.update(
+        effects={"compilation_speedup": {"mean": 2.0}}, peak={"fp32": {"peak_gflops": 100.0}}, flops={}
+    )
+    eng = rep["results"][f"engine_{precision}"]
+    eng.update(factory="edgeflow.engines:load_engine_policy", flops=None, achieved_gflops=None)
+    return rep
+
+
+def test_benchmark_json_round_trips_exactly() -> None:
+    rep = _stage_layout()
+    again = BenchmarkResult.from_json(copy.deepcopy(rep)).to_json()
+    assert json.dumps(again, sort_keys=True) == json.dumps(rep, sort_keys=True)
+    # An optional typed key written as null stays null.
+    rep["results"]["engine_int8"]["peak_rss_mb"] = None
+    assert BenchmarkResult.from_json(rep).to_json() == rep
+
+
+def test_benchmark_result_reads_its_engine_and_baseline() -> None:
+    res = BenchmarkResult.from_json(_stage_layout("fp16"))
+    assert res.engine.name == "engine_fp16" and res.eager is not None and res.eager.name == "pytorch_fp32"
+    assert list(res.engines()) == ["engine_fp16"]
+    lat, chunk = engine_latencies(res)
+    assert chunk == 10 and lat.size == sum(len(x) for x in res.engine.latencies_ms)
+    assert np.isclose(lat.mean(), res.engine.summary["mean_ms"])
+
+
+def test_older_interval_key_is_read_as_half_width() -> None:
+    rep = _stage_layout()
+    sp = rep["results"]["engine_int8"]["speedup_vs_eager"]
+    sp["ci95_half_width"] = sp.pop("half_width")
+    res = BenchmarkResult.from_json(rep)
+    assert res.engine.speedup_vs_eager is not None
+    assert res.engine.speedup_vs_eager["half_width"] == sp["ci95_half_width"]
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda r: r.pop("precision"), "b.json: no 'precision'"),
+        (lambda r: r["results"].pop("engine_int8"), "b.json: no 'results.engine_int8'"),
+        (lambda r: r.update(baseline="torch"), "b.json: 'baseline' names 'torch'"),
+        (
+            lambda r: r["results"]["engine_int8"].pop("latencies_ms"),
+            "b.json: results.engine_int8: no 'latencies_ms'",
+        ),
+        (
+            lambda r: r["results"]["engine_int8"].update(summary=[1]),
+            "b.json: results.engine_int8: 'summary' is list, not an object",
+        ),
+        (
+            lambda r: r["results"]["engine_int8"].update(output_shape=[]),
+            "results.engine_int8: 'output_shape' must be a non-empty list",
+        ),
+    ],
+)
+def test_bad_benchmark_json_is_one_line_naming_file_and_key(edit, message) -> None:
+    rep = _stage_layout()
+    edit(rep)
+    with pytest.raises(DataError) as exc:
+        BenchmarkResult.from_json(rep, "b.json")
+    assert message in str(exc.value) and "\n" not in str(exc.value)
+
+
+def _fidelity() -> dict:
+    rng = np.random.default_rng(0)
+    ref = rng.uniform(-1, 1, (3, 4, 2))
+    rep = deviation_report(ref, ref + 1e-3, [-1.0, -1.0], [1.0, 1.0])
+    rep.update(golden_sha256="0" * 64, max_dim_deviation_pct_allowed=5.0, within_tolerance=True)
+    rep.update(precision="int8", backend="onnxruntime", engine="artifacts/build-engine/int8")
+    return rep
+
+
+def test_fidelity_json_round_trips_exactly() -> None:
+    rep = _fidelity()
+    res = FidelityResult.from_json(copy.deepcopy(rep))
+    assert res.to_json() == rep and res.worst_dim_max_pct == rep["worst_dim_max_pct"]
+    assert list(res.scalars()) == [
+        "frames",
+        "max_abs_diff",
+        "mean_abs_diff",
+        "avg_dim_max_pct",
+        "avg_dim_mean_pct",
+        "worst_dim",
+        "worst_dim_max_pct",
+    ]
+
+
+def test_bad_fidelity_json_is_one_line_naming_file_and_key() -> None:
+    rep = _fidelity()
+    del rep["worst_dim_max_pct"]
+    with pytest.raises(DataError, match=r"^f.json: no 'worst_dim_max_pct'"):
+        FidelityResult.from_json(rep, "f.json")
+    rep = _fidelity()
+    rep["per_dim_max_pct"] = 3.0
+    with pytest.raises(DataError, match="'per_dim_max_pct' is float, not a list"):
+        FidelityResult.from_json(rep, "f.json")
+
+
+def test_feasibility_stage_reads_benchmark_results(project) -> None:
+    art = project / "artifacts" / "benchmark"
+    for p in ("fp32", "int8"):
+        write_json(art / p / "benchmark.json", benchmark_result(p).to_json())
+    env = {"EDGEFLOW_TRACKING": "0"}
+    py = [sys.executable, "-m", "edgeflow.bench.stages.feasibility"]
+    run_cmd(py, cwd=project, env=env)  # params.yaml: feasibility.precision = int8
+    feas = json.loads((project / "artifacts" / "feasibility" / "feasibility.json").read_text())
+    assert {r["precision"] for r in feas["rows"]} == {"fp32", "int8"} and feas["deployed"][
+        "precision"
+    ] == "int8"
+    assert set(feas["pytorch_eager_fp32_measured_with"]) == {"fp32", "int8"}
+
+    bad = benchmark_result("int8").to_json()
+    del bad["results"]["engine_int8"]["latencies_ms"]
+    write_json(art / "int8" / "benchmark.json", bad)
+    proc = run_cmd(py, cwd=project, check=False, env=env)
+    lines = [ln for ln in proc.stderr.splitlines() if "error:" in ln]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert "int8/benchmark.json: results.engine_int8: no 'latencies_ms'" in lines[0]
