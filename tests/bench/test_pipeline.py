@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from edgeflow.bench.results import BenchmarkResult, FidelityResult
 from tests.conftest import REPO, run_cmd
 
 MINE = ("fidelity-golden", "fidelity", "benchmark", "feasibility")
@@ -71,6 +72,11 @@ def test_stages_and_a_2x2_sweep_that_never_retrains(project, tmp_path, mlflow_ur
         fid = json.loads((art / "fidelity" / p / "fidelity.json").read_text())
         assert fid["frames"] == 4 and fid["output_shape"] == [10, 14] and len(fid["per_dim_max_pct"]) == 14
         bench = json.loads((art / "benchmark" / p / "benchmark.json").read_text())
+        # The files the stages wrote read back as their typed results, unchanged.
+        assert (
+            BenchmarkResult.from_json(bench).to_json() == bench
+            and FidelityResult.from_json(fid).to_json() == fid
+        )
         res = bench["results"]
         # fp16/int8 also time the fp32 engine in the same run: compilation vs precision effect.
         assert set(res) == {"pytorch_fp32", f"engine_{p}"} | ({"engine_fp32"} if p != "fp32" else set())
