@@ -7,13 +7,12 @@ is then reported missing with the reason, never drawn from something else.
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Iterable, Mapping
 from typing import Any
 
 import numpy as np
 
-from edgeflow.report.sources import StageOutput, as_float, lookup
+from edgeflow.report.sources import StageOutput, as_float, benchmark_result, lookup
 
 
 def _floats(values: Iterable[Any]) -> np.ndarray:
@@ -54,8 +53,6 @@ def loss_curve(o: StageOutput) -> tuple[np.ndarray, np.ndarray] | None:
 def latency_samples(o: StageOutput) -> np.ndarray | None:
     """Per-call latencies (ms) of a benchmark: a CSV with a ``latency_ms`` column, or a JSON list
     (or ``{"latencies_ms": […]}``) in a file whose name starts with ``latenc``."""
-    from edgeflow.report.tables import benchmark_result
-
     rep = benchmark_result(o)
     if rep is not None:  # benchmark.json: results.<engine>.latencies_ms = [[run 1], …]
         engines = [r for n, r in rep.results.items() if n != rep.baseline]
@@ -110,72 +107,3 @@ def trial_records(o: StageOutput) -> list[dict[str, Any]]:
         if isinstance(recs, list) and recs and isinstance(recs[0], Mapping) and "success" in recs[0]:
             return [dict(r, success=bool(r["success"])) for r in recs]
     return []
-
-
-# ---- tidy series the report writes for `dvc plots` ------------------------------------------------------
-
-CDF_POINTS = 200
-
-
-def plot_series(outs: Any, alpha: float = 0.05) -> dict[str, list[dict[str, Any]]]:
-    """CSV rows (file name → rows) of the curves the report draws, for ``dvc plots diff``.
-
-    ``duty_cycle.csv`` (n_action_steps × precision), ``latency_cdf_<engine>.csv`` (at most
-    :data:`CDF_POINTS` quantiles), ``success.csv`` (condition, rate, Wilson bounds) and
-    ``deviation.csv`` (action dimension × engine, max % of range). Loss curves are the training
-    stage's own ``loss.csv`` and are not copied.
-    """
-    from edgeflow.evaluation.stats import two_sided_z, wilson_interval
-    from edgeflow.report.tables import conditions, feasibility_rows, fidelity_rows
-
-    out: dict[str, list[dict[str, Any]]] = {}
-    _, rows, _ = feasibility_rows(outs)
-    if rows:
-        by_n: dict[int, dict[str, Any]] = {}
-        for r in rows:
-            by_n.setdefault(int(r["n_action_steps"]), {"n_action_steps": int(r["n_action_steps"])})[
-                r["precision"]
-            ] = round(float(r["duty_cycle"]), 6)
-        out["duty_cycle.csv"] = [by_n[n] for n in sorted(by_n)]
-    for name, o in outs.items("benchmark").items():
-        x = latency_samples(o)
-        if x is not None and x.size:
-            q = np.linspace(0.0, 1.0, min(CDF_POINTS, x.size))
-            out[f"latency_cdf_{name}.csv"] = [
-                {"latency_ms": round(float(v), 4), "fraction": round(float(f), 4)}
-                for v, f in zip(np.quantile(x, q), q, strict=True)
-            ]
-    succ = []
-    for name, c in conditions(outs).items():
-        if c.trials:
-            lo, hi = wilson_interval(c.successes or 0, c.trials, two_sided_z(alpha))
-            succ.append(
-                {
-                    "condition": name,
-                    "success_pct": round(100 * (c.rate or 0.0), 2),
-                    "wilson_lo_pct": round(100 * lo, 2),
-                    "wilson_hi_pct": round(100 * hi, 2),
-                    "trials": c.trials,
-                }
-            )
-    if succ:
-        out["success.csv"] = succ
-    fid = {n: r.per_dim_max_pct for n, (_, r) in fidelity_rows(outs).items() if r.per_dim_max_pct is not None}
-    if fid:
-        dims = max(len(v) for v in fid.values())
-        out["deviation.csv"] = [
-            {"dim": d, **{n: round(float(v[d]), 6) for n, v in fid.items() if d < len(v)}}
-            for d in range(dims)
-        ]
-    return out
-
-
-def write_csv(path: Any, rows: list[dict[str, Any]]) -> None:
-    """Rows (dicts) as CSV with the union of their keys as header, in first-seen order."""
-    cols: list[str] = []
-    for r in rows:
-        cols += [k for k in r if k not in cols]
-    with open(path, "w", encoding="utf-8", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=cols)
-        w.writeheader()
-        w.writerows(rows)

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from edgeflow.bench.results import BENCHMARK_JSON, FIDELITY_JSON, BenchmarkResult, FidelityResult
 from edgeflow.core.errors import DataError
 from edgeflow.tracking.run import ui_url
 
@@ -251,6 +252,34 @@ def link_outputs(outputs: PipelineOutputs, linker: RunLinker) -> None:
         o.url = linker.url(o.run_id)
         if o.stage == "eval":
             o.children = linker.children(o.run_id)
+
+
+# ---- the typed results of the producing areas ------------------------------------------------------
+
+
+def metric_root(o: StageOutput) -> Mapping[str, Any]:
+    """A stage's metrics below its own namespace (``{"camera_bench": {...}}`` → ``{...}``)."""
+    m = o.metrics
+    for ns in (o.stage.replace("-", "_"), o.stage):
+        if isinstance(m.get(ns), Mapping) and len(m) == 1:
+            return m[ns]
+    return m
+
+
+def benchmark_result(o: StageOutput | None) -> BenchmarkResult | None:
+    """The typed ``benchmark.json`` of a benchmark output (None when it wrote none)."""
+    rep = o.json.get(BENCHMARK_JSON) if o is not None else None
+    if o is None or rep is None:
+        return None
+    return BenchmarkResult.from_json(rep, str(o.folder / BENCHMARK_JSON))
+
+
+def fidelity_result(o: StageOutput) -> FidelityResult:
+    """The typed ``fidelity.json`` of a fidelity output; an older run's metrics when it wrote none."""
+    rep = o.json.get(FIDELITY_JSON)
+    if rep is not None:
+        return FidelityResult.from_json(rep, str(o.folder / FIDELITY_JSON))
+    return FidelityResult.from_metrics(metric_root(o))
 
 
 # ---- reading values out of nested metrics ----------------------------------------------------------

@@ -43,10 +43,10 @@ from edgeflow.core.artifacts import write_json
 from edgeflow.core.stage import StageContext, run_stage
 from edgeflow.report.build import build_report
 from edgeflow.report.config import ReportStageConfig
+from edgeflow.report.dvc_plots import plot_series, write_csv
 from edgeflow.report.registry import register_recommended
 from edgeflow.report.render import to_html, to_markdown
 from edgeflow.report.rules import recommend
-from edgeflow.report.series import plot_series, write_csv
 from edgeflow.report.sources import PipelineOutputs, RunLinker, discover, link_outputs
 
 log = logging.getLogger(__name__)

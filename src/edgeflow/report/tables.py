@@ -12,9 +12,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from edgeflow.bench.results import (
-    BENCHMARK_JSON,
-    FIDELITY_JSON,
-    BenchmarkResult,
     CandidateResult,
     FidelityResult,
 )
@@ -23,7 +20,15 @@ from edgeflow.report import seed
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import EMPTY, Cell, Table, cell, num, text
 from edgeflow.report.series import trial_records
-from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, lookup
+from edgeflow.report.sources import (
+    PipelineOutputs,
+    StageOutput,
+    as_float,
+    benchmark_result,
+    fidelity_result,
+    lookup,
+    metric_root,
+)
 
 PRECISIONS = ("fp32", "fp16", "bf16", "int8")
 
@@ -129,8 +134,8 @@ def system_table(outs: PipelineOutputs, tags: Mapping[str, str]) -> Table:
     )
     dataset = outs.get("dataset")
     split = (dataset.json.get("split.json") if dataset else None) or {}
-    dm = _metric_root(dataset) if dataset else {}
-    cm = _metric_root(collect) if collect else {}
+    dm = metric_root(dataset) if dataset else {}
+    cm = metric_root(collect) if collect else {}
     parts = []
     episodes = as_float(dm.get("episodes", cm.get("episodes")))
     if episodes is not None:
@@ -205,15 +210,6 @@ CAMERA_ROWS: tuple[tuple[str, str, str, float, str | None], ...] = (
 )
 
 
-def _metric_root(o: StageOutput) -> Mapping[str, Any]:
-    """A stage's metrics below its own namespace (``{"camera_bench": {...}}`` → ``{...}``)."""
-    m = o.metrics
-    for ns in (o.stage.replace("-", "_"), o.stage):
-        if isinstance(m.get(ns), Mapping) and len(m) == 1:
-            return m[ns]
-    return m
-
-
 def _flat_stats(node: Mapping[str, Any], prefix: str = "") -> dict[str, Mapping[str, Any]]:
     """``{"handoff_ms": {"p95": {"mean": …}}}`` → ``{"handoff_ms.p95": {"mean": …}}``."""
     out: dict[str, Mapping[str, Any]] = {}
@@ -234,7 +230,7 @@ def camera_summary(o: StageOutput | None) -> dict[str, Mapping[str, Any]]:
     runs = o.json.get("runs.json")
     if isinstance(runs, Mapping) and isinstance(runs.get("summary"), Mapping):
         return dict(runs["summary"])
-    return _flat_stats(_metric_root(o))
+    return _flat_stats(metric_root(o))
 
 
 def camera_stat(o: StageOutput | None, key: str, scale: float = 1.0) -> dict[str, float] | None:
@@ -457,22 +453,6 @@ def _seed_trials(condition: str, reference: str) -> str:
 # ---- inference performance -----------------------------------------------------------------------------
 
 
-def benchmark_result(o: StageOutput | None) -> BenchmarkResult | None:
-    """The typed ``benchmark.json`` of a benchmark output (None when it wrote none)."""
-    rep = o.json.get(BENCHMARK_JSON) if o is not None else None
-    if o is None or rep is None:
-        return None
-    return BenchmarkResult.from_json(rep, str(o.folder / BENCHMARK_JSON))
-
-
-def fidelity_result(o: StageOutput) -> FidelityResult:
-    """The typed ``fidelity.json`` of a fidelity output; an older run's metrics when it wrote none."""
-    rep = o.json.get(FIDELITY_JSON)
-    if rep is not None:
-        return FidelityResult.from_json(rep, str(o.folder / FIDELITY_JSON))
-    return FidelityResult.from_metrics(_metric_root(o))
-
-
 @dataclass
 class BenchRow:
     """One candidate of a benchmark@<precision> run: its ``benchmark.json`` result, or the headline
@@ -531,7 +511,7 @@ def bench_rows(outs: PipelineOutputs) -> tuple[dict[str, BenchRow], dict[str, Be
                 else:
                     engines[item] = BenchRow.of(name, o, r)
         else:  # an older benchmark without benchmark.json: the headline metrics only
-            m = _metric_root(o)
+            m = metric_root(o)
             if isinstance(m.get("engine"), Mapping):
                 engines[item] = BenchRow.of_headline(item, o, m["engine"])
             if isinstance(m.get("eager"), Mapping):
@@ -999,7 +979,7 @@ def export_table(outs: PipelineOutputs) -> Table:
     if o is None:
         t.missing.append("export-onnx")
         return t
-    m = _metric_root(o)
+    m = metric_root(o)
     t.add("parameters, whole checkpoint", num(m.get("params_total"), "{:,.0f}", o), f"{seed.PARAMETERS:,}")
     t.add(
         "parameters, VAE encoder (training only, excluded)",
@@ -1044,7 +1024,7 @@ def build_table(outs: PipelineOutputs) -> Table:
         t.missing.append("build-engine")
     for name in _order(list(engines)):
         o = engines[name]
-        m = _metric_root(o)
+        m = metric_root(o)
         backend = lookup(o.json.get("engine.json"), "backend") or ""
         layers = (
             f"{m['int8_layers']:.0f} / {m['layers_total']:.0f}"
