@@ -267,6 +267,8 @@ stages:
       - src/edgeflow/report/stages/report.py
       - src/edgeflow/core
       - src/edgeflow/report
+      - src/edgeflow/bench/__init__.py
+      - src/edgeflow/bench/results.py
       - src/edgeflow/control/__init__.py
       - src/edgeflow/control/config.py
       - src/edgeflow/control/failures.py
