@@ -139,3 +139,44 @@ def test_feasibility_stage_reads_benchmark_results(project) -> None:
     lines = [ln for ln in proc.stderr.splitlines() if "error:" in ln]
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr
     assert "int8/benchmark.json: results.engine_int8: no 'latencies_ms'" in lines[0]
+
+
+def test_benchmark_stage_writes_a_benchmark_result(tmp_path) -> None:
+    """The benchmark stage (no eager baseline, a tiny protocol) writes a benchmark.json that reads back
+    as its typed result unchanged, and the feasibility stage's reader takes it."""
+    import argparse
+    import shutil
+
+    from edgeflow.bench.config import BenchmarkSectionConfig, BenchmarkStageConfig, PeakConfig
+    from edgeflow.bench.stages.benchmark import run as benchmark_stage
+    from edgeflow.core.artifacts import read_json, stage_output
+    from edgeflow.core.sections import BaseConfig, PathsConfig
+    from edgeflow.remote.config import DeviceConfig
+    from tests.bench import tiny
+
+    root = tmp_path / "artifacts"
+    for p, d in tiny.make_engines(tmp_path / "built", precisions=("fp32", "int8")).items():
+        with stage_output(root / "build-engine" / p, stage=f"build-engine@{p}") as tmp:
+            shutil.copytree(d, tmp, dirs_exist_ok=True)
+    tiny.make_golden(root / "fidelity-golden", root / "build-engine" / "fp32")
+    cfg = BenchmarkStageConfig(
+        base=BaseConfig(profile="smoke"),
+        paths=PathsConfig(artifacts=str(root)),
+        benchmark=BenchmarkSectionConfig(
+            baseline="none",
+            warmup_iters=1,
+            min_duration_s=0.05,
+            min_iters=3,
+            repeats=2,
+            threads=1,
+            peak=PeakConfig(sizes=[64], min_duration_s=0.05),
+        ),
+        device=DeviceConfig(),
+    )
+    benchmark_stage(cfg, argparse.Namespace(precision="int8"))
+    raw = read_json(root / "benchmark" / "int8" / "benchmark.json")
+    res = BenchmarkResult.from_json(raw)
+    assert res.to_json() == raw and res.baseline is None and res.eager is None
+    assert set(res.results) == {"engine_int8", "engine_fp32"} and "effects" in res.extra
+    lat, chunk = engine_latencies(res)
+    assert chunk == tiny.CHUNK and lat.size >= 6
