@@ -6,10 +6,13 @@ pipeline run by `dvc queue start -j 1` and by `-j 2` from the same baseline.
 2. For each worker count (``--jobs``, default 2 then 1, so the warmer second pass goes to -j 1): DVC's
    run cache is emptied (otherwise the second sweep would restore every point from the first), the four
    points are queued with Hydra's sweep syntax (``-S precision=fp32,int8 -S
-   control.n_action_steps=1,10``) and ``dvc queue start -j N`` runs them; wall time from start to the
-   last point finished.
+   control.n_action_steps=1,N``, N the longest chunk every evaluated policy of the profile can
+   execute: 4 on smoke) and ``dvc queue start -j N`` runs them; wall time from start to the last
+   point finished.
 3. Every point's params and metrics from ``dvc exp show --json``, and the stages each point ran (its
    queue log), compared across worker counts: equal metrics, and each differing one with both values.
+   A point that failed is recorded with its error and the log's tail; then no speed-up is computed and
+   the script exits 1 (a failed point finishes fast and would flatter either worker count).
 
     .venv/bin/python scripts/bench_sweep.py --out artifacts/bench/sweep.json
     .venv/bin/python scripts/bench_sweep.py --jobs 2 1 --work-dir /tmp/sweep --keep
@@ -35,6 +38,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
@@ -45,7 +50,7 @@ from edgeflow.core.logging import setup_logging  # noqa: E402
 
 log = logging.getLogger("bench_sweep")
 BIN = Path(sys.executable).parent
-SWEEP = ["-S", "precision=fp32,int8", "-S", "control.n_action_steps=1,10"]
+PRECISIONS = "fp32,int8"
 GIT_ENV = {
     "GIT_AUTHOR_NAME": "bench",
     "GIT_AUTHOR_EMAIL": "bench@localhost",
@@ -72,8 +77,20 @@ def flatten(d: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix[:-1]: d}
 
 
+def longest_common_chunk(params: dict[str, Any]) -> int:
+    """The largest ``control.n_action_steps`` every policy the eval stage runs accepts: ACT's chunk and
+    Diffusion Policy's executed horizon (``n_action_steps``), from the composed ``params.yaml``."""
+    pol = params["policy"]
+    return int(min(pol["act"]["chunk_size"], pol["diffusion"]["n_action_steps"]))
+
+
+def sweep_args(params: dict[str, Any]) -> list[str]:
+    return ["-S", f"precision={PRECISIONS}", "-S", f"control.n_action_steps=1,{longest_common_chunk(params)}"]
+
+
 def points_of(show: list[dict]) -> dict[str, dict[str, Any]]:
-    """Sweep point (precision, n_action_steps) → its flattened metrics, from ``dvc exp show --json``."""
+    """Sweep point (precision, n_action_steps) → its flattened metrics, from ``dvc exp show --json``;
+    a failed point has ``error`` set."""
     out: dict[str, dict[str, Any]] = {}
     for rev in show:
         for exp in rev.get("experiments") or []:
@@ -84,15 +101,20 @@ def points_of(show: list[dict]) -> dict[str, dict[str, Any]]:
             for path, m in (data.get("metrics") or {}).items():
                 for k, v in flatten(m.get("data") or {}).items():
                     metrics[f"{path}:{k}"] = v
-            out[key] = {"name": exp["revs"][0].get("name"), "metrics": metrics}
+            error = exp["revs"][0].get("error")
+            out[key] = {
+                "name": exp["revs"][0].get("name"),
+                "error": (error or {}).get("msg") if error else None,
+                "metrics": metrics,
+            }
     return out
 
 
-def run_sweep(proj: Path, env: dict, jobs: int) -> dict[str, Any]:
+def run_sweep(proj: Path, env: dict, jobs: int, sweep: list[str]) -> dict[str, Any]:
     shutil.rmtree(proj / ".dvc" / "cache" / "runs", ignore_errors=True)
     sh([str(BIN / "dvc"), "exp", "remove", "--all-commits"], proj, env, check=False)
     sh(
-        [str(BIN / "dvc"), "exp", "run", "--queue", "-S", f"profile={env['BENCH_PROFILE']}", *SWEEP],
+        [str(BIN / "dvc"), "exp", "run", "--queue", "-S", f"profile={env['BENCH_PROFILE']}", *sweep],
         proj,
         env,
     )
@@ -112,12 +134,15 @@ def run_sweep(proj: Path, env: dict, jobs: int) -> dict[str, Any]:
     for p in points.values():
         logs = sh([str(BIN / "dvc"), "queue", "logs", p["name"]], proj, env, check=False)
         p["stages_ran"] = sorted(set(re.findall(r"Running stage '([^']+)'", logs)))
+        if p["error"]:
+            p["log_tail"] = logs.strip().splitlines()[-5:]
+            log.error("-j %d: point %s failed: %s", jobs, p["name"], " | ".join(p["log_tail"][-2:]))
     log.info("-j %d: %.1f s for %d points", jobs, wall, len(points))
     return {
         "jobs": jobs,
         "wall_s": wall,
         "status": status,
-        "failed": status.count("Failed"),
+        "failed": sorted(k for k, p in points.items() if p["error"]),
         "loadavg_start": load0,
         "loadavg_end": load1,
         "points": points,
@@ -179,24 +204,31 @@ def main() -> None:
     sh(["git", "commit", "-qm", "baseline"], proj, env)
     log.info("baseline dvc repro: %.1f s", baseline_s)
 
-    sweeps = {str(j): run_sweep(proj, env, j) for j in args.jobs}
+    sweep = sweep_args(yaml.safe_load((proj / "params.yaml").read_text()))
+    log.info("sweep: %s", " ".join(sweep))
+    sweeps = {str(j): run_sweep(proj, env, j, sweep) for j in args.jobs}
+    failed = {j: s["failed"] for j, s in sweeps.items() if s["failed"]}
     result: dict[str, Any] = {
         "benchmark": "sweep",
         "profile": args.profile,
         "pipeline": args.pipeline,
-        "sweep": " ".join(SWEEP),
+        "sweep": " ".join(sweep),
         "baseline_repro_s": baseline_s,
         "sweeps": sweeps,
         "host": host_info(),
         "versions": package_versions(),
     }
-    if "1" in sweeps and "2" in sweeps:
+    if failed:
+        result["failed_points"] = failed
+    elif "1" in sweeps and "2" in sweeps:
         result["speedup_j2_vs_j1"] = sweeps["1"]["wall_s"] / sweeps["2"]["wall_s"]
         result["same_results"] = compare(sweeps["1"]["points"], sweeps["2"]["points"])
     write_json(Path(args.out), result)
     print(args.out)
     if not args.keep and not args.work_dir:
         shutil.rmtree(work, ignore_errors=True)
+    if failed:
+        sys.exit(f"bench_sweep: sweep points failed ({failed}); see {args.out} for their logs")
 
 
 if __name__ == "__main__":
