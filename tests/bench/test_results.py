@@ -1,4 +1,4 @@
-"""benchmark.json and fidelity.json as typed results: exact round trips, older layouts, one-line errors."""
+"""benchmark.json, fidelity.json and feasibility.json as typed results: exact round trips, older layouts, one-line errors."""
 
 from __future__ import annotations
 
@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from edgeflow.bench.fidelity import deviation_report
-from edgeflow.bench.results import BenchmarkResult, FidelityResult
+from edgeflow.bench.results import BenchmarkResult, FeasibilityResult, FidelityResult
 from edgeflow.bench.stages.feasibility import engine_latencies
 from edgeflow.core.artifacts import write_json
 from edgeflow.core.errors import DataError
 from tests.conftest import run_cmd
-from tests.report.conftest import benchmark_result
+from tests.report.conftest import benchmark_result, feasibility_result
 
 
 def _stage_layout(precision: str = "int8") -> dict:
@@ -119,6 +119,46 @@ def test_bad_fidelity_json_is_one_line_naming_file_and_key() -> None:
         FidelityResult.from_json(rep, "f.json")
 
 
+def _feasibility() -> dict:
+    """feasibility.json as the feasibility stage writes it (the eager baseline's points included)."""
+    rep = feasibility_result().to_json()
+    point = {k: v for k, v in rep["rows"][0].items() if k not in ("precision", "verdict")}
+    rep.update(
+        budget_fraction=1.0, deployed=dict(rep["rows"][-1]), temporal_ensembling_affordable_with=["int8"]
+    )
+    rep["pytorch_eager_fp32_measured_with"] = {"int8": [point]}
+    return rep
+
+
+def test_feasibility_json_round_trips_exactly() -> None:
+    rep = _feasibility()
+    res = FeasibilityResult.from_json(copy.deepcopy(rep))
+    assert json.dumps(res.to_json(), sort_keys=True) == json.dumps(rep, sort_keys=True)
+    assert res.deployed is not None and res.deployed.precision == rep["rows"][-1]["precision"]
+    assert [r.verdict for r in res.rows] == [r["verdict"] for r in rep["rows"]]
+    # The report fixture's layout (no deployed point) reads too.
+    small = feasibility_result().to_json()
+    assert FeasibilityResult.from_json(copy.deepcopy(small)).to_json() == small
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda r: r.pop("rows"), "f.json: no 'rows'"),
+        (lambda r: r.update(control_rate_hz="50"), "f.json: 'control_rate_hz' is str"),
+        (lambda r: r["rows"][1].pop("verdict"), "f.json: rows[1]: no 'verdict'"),
+        (lambda r: r["rows"][0].update(n_action_steps=1.5), "f.json: rows[0]: 'n_action_steps' is float"),
+        (lambda r: r["deployed"].update(sustainable=1), "f.json: deployed: 'sustainable' is int"),
+    ],
+)
+def test_bad_feasibility_json_is_one_line_naming_file_and_key(edit, message) -> None:
+    rep = _feasibility()
+    edit(rep)
+    with pytest.raises(DataError) as exc:
+        FeasibilityResult.from_json(rep, "f.json")
+    assert message in str(exc.value) and "\n" not in str(exc.value)
+
+
 def test_feasibility_stage_reads_benchmark_results(project) -> None:
     art = project / "artifacts" / "benchmark"
     for p in ("fp32", "int8"):
@@ -127,10 +167,11 @@ def test_feasibility_stage_reads_benchmark_results(project) -> None:
     py = [sys.executable, "-m", "edgeflow.bench.stages.feasibility"]
     run_cmd(py, cwd=project, env=env)  # params.yaml: feasibility.precision = int8
     feas = json.loads((project / "artifacts" / "feasibility" / "feasibility.json").read_text())
-    assert {r["precision"] for r in feas["rows"]} == {"fp32", "int8"} and feas["deployed"][
-        "precision"
-    ] == "int8"
-    assert set(feas["pytorch_eager_fp32_measured_with"]) == {"fp32", "int8"}
+    res = FeasibilityResult.from_json(copy.deepcopy(feas))
+    assert res.to_json() == feas
+    assert {r.precision for r in res.rows} == {"fp32", "int8"}
+    assert res.deployed is not None and res.deployed.precision == "int8"
+    assert set(res.extra["pytorch_eager_fp32_measured_with"]) == {"fp32", "int8"}
 
     bad = benchmark_result("int8").to_json()
     del bad["results"]["engine_int8"]["latencies_ms"]

@@ -23,7 +23,7 @@ from edgeflow.core.artifacts import write_json
 from edgeflow.core.sections import BaseConfig, PathsConfig
 
 if TYPE_CHECKING:
-    from edgeflow.bench.results import BenchmarkResult, CandidateResult
+    from edgeflow.bench.results import BenchmarkResult, CandidateResult, FeasibilityResult
 
 EXPERIMENT = "report-tests"
 
@@ -310,20 +310,31 @@ def write_fidelity(root: Path, precision: str, scale: float) -> Path:
     return _stage(root, "fidelity", precision, body)
 
 
-def write_feasibility(root: Path) -> Path:
+def feasibility_result() -> FeasibilityResult:
+    """The feasibility stage's verdicts over the smoke engines' latencies at 50 Hz, n = 1, 10, 100."""
     from edgeflow.bench.feasibility import feasibility_table
+    from edgeflow.bench.results import FeasibilityResult, FeasibilityRow
+
+    lat = {p: np.concatenate(latencies(m)) for p, m in LATENCY_MS.items()}
+    rows = feasibility_table(lat, control_rate_hz=50.0, n_action_steps_grid=[1, 10, 100])
+    return FeasibilityResult(
+        control_rate_hz=50.0,
+        execution="blocking",
+        max_miss_fraction=0.01,
+        rows=[FeasibilityRow.from_json(r, "feasibility_table") for r in rows],
+    )
+
+
+def write_feasibility(root: Path) -> Path:
+    from edgeflow.bench.results import FEASIBILITY_JSON
 
     def body(out: Path, tracker: Any) -> None:
-        lat = {p: np.concatenate(latencies(m)) for p, m in LATENCY_MS.items()}
-        rows = feasibility_table(lat, control_rate_hz=50.0, n_action_steps_grid=[1, 10, 100])
-        write_json(
-            out / "feasibility.json",
-            {"control_rate_hz": 50.0, "execution": "blocking", "max_miss_fraction": 0.01, "rows": rows},
-        )
+        result = feasibility_result()
+        write_json(out / FEASIBILITY_JSON, result.to_json())
         tracker.log_metrics(
             {
                 "feasibility": {
-                    r["precision"]: {f"n{r['n_action_steps']}": {"duty_cycle": r["duty_cycle"]}} for r in rows
+                    r.precision: {f"n{r.n_action_steps}": {"duty_cycle": r.duty_cycle}} for r in result.rows
                 }
             }
         )

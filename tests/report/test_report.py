@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from edgeflow.bench.results import BenchmarkResult, FidelityResult
+from edgeflow.bench.results import BenchmarkResult, FeasibilityResult, FidelityResult
 from edgeflow.core.artifacts import read_json, write_json
 from edgeflow.evaluation.stats import two_sided_z, wilson_interval
 from edgeflow.report.build import build_report
@@ -117,8 +117,8 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
 
     feas = report.table("feasibility")
     verdicts = {(r[0].text, r[1].text): r[6].text for r in feas.rows}
-    rows = read_json(smoke_artifacts / "feasibility/feasibility.json")["rows"]
-    assert verdicts == {(r["precision"], str(r["n_action_steps"])): r["verdict"] for r in rows}
+    rows = FeasibilityResult.from_json(read_json(smoke_artifacts / "feasibility/feasibility.json")).rows
+    assert verdicts == {(r.precision, str(r.n_action_steps)): r.verdict for r in rows}
 
 
 def test_changing_a_metric_changes_the_table(smoke_artifacts: Path) -> None:

@@ -336,3 +336,125 @@ class FidelityResult:
             return v if isinstance(v, _NUM) and not isinstance(v, bool) else None
 
         return cls(**{k: number(k) for k in FIDELITY_SCALARS})
+
+
+# ---- feasibility.json ----------------------------------------------------------------------------------
+
+FEASIBILITY_JSON = "feasibility.json"
+
+# A grid point's numbers (edgeflow.bench.feasibility.feasibility_point), in the order they are written.
+_POINT_NUMBERS = ("duty_cycle", "missed_fraction", "worst_overrun_ms", "max_rate_hz")
+
+
+@dataclass(frozen=True)
+class FeasibilityRow:
+    """One (precision, n_action_steps) point of the feasibility grid, with its verdict
+    (a row of :func:`edgeflow.bench.feasibility.feasibility_table`)."""
+
+    precision: str
+    n_action_steps: int
+    # Mean inference latency / (n_action_steps × control period): above 1 the loop cannot keep up.
+    duty_cycle: float
+    # Share of control steps whose deadline is missed.
+    missed_fraction: float
+    # How late the slowest inference was past its deadline (negative: its headroom), ms.
+    worst_overrun_ms: float
+    # Highest control rate this engine sustains at this n_action_steps, Hz.
+    max_rate_hz: float
+    sustainable: bool
+    # "feasible", "needs quantization" or "infeasible".
+    verdict: str
+    # deadline_ms, late_inference_fraction, as written.
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    _TYPED = ("precision", "n_action_steps", *_POINT_NUMBERS, "sustainable", "verdict")
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            **self.extra,
+            "precision": self.precision,
+            "n_action_steps": self.n_action_steps,
+            **{k: getattr(self, k) for k in _POINT_NUMBERS},
+            "sustainable": self.sustainable,
+            "verdict": self.verdict,
+        }
+
+    @classmethod
+    def from_json(cls, data: Any, where: str) -> FeasibilityRow:
+        if not isinstance(data, Mapping):
+            raise DataError(f"{where} is {type(data).__name__}, not an object")
+        return cls(
+            precision=_need(data, "precision", str, where),
+            n_action_steps=_need(data, "n_action_steps", int, where),
+            **{k: _need(data, k, _NUM, where) for k in _POINT_NUMBERS},
+            sustainable=_need(data, "sustainable", bool, where),
+            verdict=_need(data, "verdict", str, where),
+            extra=_extra(data, cls._TYPED, ()),
+        )
+
+
+@dataclass(frozen=True)
+class FeasibilityResult:
+    """The ``feasibility`` stage's verdicts: every (precision, n_action_steps) from the benchmarks'
+    latencies at one control rate, and the deployed point's."""
+
+    control_rate_hz: float
+    # "blocking" or "pipelined" (edgeflow.bench.feasibility).
+    execution: str
+    # Tolerated share of missed control steps.
+    max_miss_fraction: float
+    rows: list[FeasibilityRow]
+    # With blocking execution, the share of a period the asking tick waits.
+    budget_fraction: float | None = None
+    # The deployed (feasibility.precision, n_action_steps) point.
+    deployed: FeasibilityRow | None = None
+    # Precisions sustainable at n_action_steps = 1.
+    temporal_ensembling_affordable_with: list[str] | None = None
+    # pytorch_eager_fp32_measured_with (the eager baseline's points per benchmark run), as written.
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    SCHEMA_VERSION = SCHEMA_VERSION
+    _TYPED = (
+        "control_rate_hz",
+        "execution",
+        "max_miss_fraction",
+        "rows",
+        "budget_fraction",
+        "deployed",
+        "temporal_ensembling_affordable_with",
+    )
+    _OPTIONAL = ("budget_fraction", "deployed", "temporal_ensembling_affordable_with")
+
+    def to_json(self) -> dict[str, Any]:
+        te = self.temporal_ensembling_affordable_with
+        return _put(
+            {
+                **self.extra,
+                "control_rate_hz": self.control_rate_hz,
+                "execution": self.execution,
+                "max_miss_fraction": self.max_miss_fraction,
+                "rows": [r.to_json() for r in self.rows],
+            },
+            budget_fraction=self.budget_fraction,
+            deployed=None if self.deployed is None else self.deployed.to_json(),
+            temporal_ensembling_affordable_with=None if te is None else list(te),
+        )
+
+    @classmethod
+    def from_json(cls, data: Any, source: str = FEASIBILITY_JSON) -> FeasibilityResult:
+        """Read a feasibility.json dict; a bad layout is a one-line DataError naming ``source`` and the key."""
+        if not isinstance(data, Mapping):
+            raise DataError(f"{source}: not a JSON object")
+        rows = _need(data, "rows", list, source)
+        deployed = data.get("deployed")
+        te = _maybe(data, "temporal_ensembling_affordable_with", list, source)
+        return cls(
+            control_rate_hz=_need(data, "control_rate_hz", _NUM, source),
+            execution=_need(data, "execution", str, source),
+            max_miss_fraction=_need(data, "max_miss_fraction", _NUM, source),
+            rows=[FeasibilityRow.from_json(r, f"{source}: rows[{i}]") for i, r in enumerate(rows)],
+            budget_fraction=_maybe(data, "budget_fraction", _NUM, source),
+            deployed=None if deployed is None else FeasibilityRow.from_json(deployed, f"{source}: deployed"),
+            temporal_ensembling_affordable_with=te,
+            extra=_extra(data, cls._TYPED, cls._OPTIONAL),
+        )

@@ -12,7 +12,13 @@ import numpy as np
 
 from edgeflow.bench.config import PRECISIONS
 from edgeflow.bench.config import FeasibilityStageConfig as Config
-from edgeflow.bench.results import BENCHMARK_JSON, BenchmarkResult
+from edgeflow.bench.results import (
+    BENCHMARK_JSON,
+    FEASIBILITY_JSON,
+    BenchmarkResult,
+    FeasibilityResult,
+    FeasibilityRow,
+)
 from edgeflow.core.artifacts import read_json, write_json
 from edgeflow.core.errors import DataError
 from edgeflow.core.stage import stage_main
@@ -95,17 +101,17 @@ def run(cfg: Config, args: Any) -> None:
                 ]
         from edgeflow.bench.feasibility import temporal_ensembling_precisions
 
-        out = {
-            "control_rate_hz": f.control_rate_hz,
-            "budget_fraction": f.budget_fraction,
-            "execution": f.execution,
-            "max_miss_fraction": f.max_miss_fraction,
-            "rows": rows,
-            "deployed": deployed,
-            "temporal_ensembling_affordable_with": temporal_ensembling_precisions(rows),
-            "pytorch_eager_fp32_measured_with": eager,
-        }
-        write_json(ctx.out_dir / "feasibility.json", out)
+        result = FeasibilityResult(
+            control_rate_hz=f.control_rate_hz,
+            execution=f.execution,
+            max_miss_fraction=f.max_miss_fraction,
+            rows=[FeasibilityRow.from_json(r, "feasibility_table") for r in rows],
+            budget_fraction=f.budget_fraction,
+            deployed=FeasibilityRow.from_json(deployed, "feasibility_table"),
+            temporal_ensembling_affordable_with=temporal_ensembling_precisions(rows),
+            extra={"pytorch_eager_fp32_measured_with": eager},
+        )
+        write_json(ctx.out_dir / FEASIBILITY_JSON, result.to_json())
         md = markdown_table(rows, f.control_rate_hz, f.execution)
         md += (
             f"\nDeployed point: {f.precision}, n_action_steps = {n_dep}: **{deployed['verdict']}** "
@@ -133,7 +139,7 @@ def run(cfg: Config, args: Any) -> None:
         ctx.tracker.log_metrics({"feasibility": metrics})
         ctx.tracker.set_tags({"feasibility.deployed": f"{f.precision} n={n_dep}: {deployed['verdict']}"})
         ctx.tracker.log_artifact(ctx.out_dir / "feasibility.md")
-        ctx.tracker.log_artifact(ctx.out_dir / "feasibility.json")
+        ctx.tracker.log_artifact(ctx.out_dir / FEASIBILITY_JSON)
 
     inputs = {f"benchmark_{p}": cfg.paths.stage_dir("benchmark", p) for p in reports}
     run_stage(
