@@ -177,6 +177,7 @@ stages:
       - src/edgeflow/remote
       - src/edgeflow/bench/stages/fidelity.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/bench
       - src/edgeflow/engines
       - artifacts/fidelity-golden
@@ -196,6 +197,7 @@ stages:
       - src/edgeflow/remote
       - src/edgeflow/bench/stages/benchmark.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/bench
       - src/edgeflow/engines
       - src/edgeflow/export
@@ -215,6 +217,7 @@ stages:
     deps:
       - src/edgeflow/bench/stages/feasibility.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/bench
       - src/edgeflow/remote/__init__.py
       - src/edgeflow/remote/config.py
@@ -236,6 +239,7 @@ stages:
       - src/edgeflow/remote
       - src/edgeflow/control/stages/eval.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/control
       - src/edgeflow/sim
       - src/edgeflow/evaluation
@@ -266,6 +270,7 @@ stages:
     deps:
       - src/edgeflow/report/stages/report.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/report
       - src/edgeflow/bench/__init__.py
       - src/edgeflow/bench/results.py

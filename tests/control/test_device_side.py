@@ -24,6 +24,7 @@ MODULES = [
     "edgeflow.control.policies",
     "edgeflow.control.deploy",
     "edgeflow.control.trials",
+    "edgeflow.control.results",
     "edgeflow.control.bench",
     "edgeflow.control.stats",
     "edgeflow.cli",

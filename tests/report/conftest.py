@@ -516,8 +516,7 @@ def write_eval(root: Path, outcomes: dict[str, list[bool]] | None = None) -> Pat
         tracker.log_metrics(
             {
                 "eval": {
-                    c: {"successes": s["successes"], "trials": s["trials"]}
-                    for c, s in summary["conditions"].items()
+                    c: {"successes": s.successes, "trials": s.trials} for c, s in summary.conditions.items()
                 }
             }
         )

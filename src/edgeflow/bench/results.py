@@ -21,37 +21,17 @@ from typing import Any
 import numpy as np
 
 from edgeflow.core.errors import DataError
+from edgeflow.results import NUMBER as _NUM
+from edgeflow.results import extra as _extra
+from edgeflow.results import maybe as _maybe
+from edgeflow.results import need as _need
+from edgeflow.results import put as _put
 
 # Version of the benchmark.json / fidelity.json layouts these classes read and write.
 SCHEMA_VERSION = 1
 
 BENCHMARK_JSON = "benchmark.json"
 FIDELITY_JSON = "fidelity.json"
-
-
-def _need(data: Mapping[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
-    if key not in data:
-        raise DataError(f"{where}: no {key!r}; rerun the stage that wrote it")
-    v = data[key]
-    kinds = kind if isinstance(kind, tuple) else (kind,)
-    if not isinstance(v, kinds) or (isinstance(v, bool) and bool not in kinds):
-        raise DataError(f"{where}: {key!r} is {type(v).__name__}, not {_kind_name(kind)}")
-    return v
-
-
-def _maybe(data: Mapping[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
-    """``data[key]`` when present and not null, else None."""
-    if data.get(key) is None:
-        return None
-    return _need(data, key, kind, where)
-
-
-def _kind_name(kind: type | tuple[type, ...]) -> str:
-    kinds = kind if isinstance(kind, tuple) else (kind,)
-    return " or ".join(
-        {"Mapping": "an object", "list": "a list", "str": "a string"}.get(k.__name__, k.__name__)
-        for k in kinds
-    )
 
 
 def _interval(value: Any) -> Any:
@@ -63,19 +43,7 @@ def _interval(value: Any) -> Any:
     return value
 
 
-def _extra(data: Mapping[str, Any], typed: tuple[str, ...], optional: tuple[str, ...]) -> dict[str, Any]:
-    """The keys not typed, plus optional typed keys written as null (so ``to_json`` gives them back)."""
-    return {k: v for k, v in data.items() if k not in typed or (k in optional and v is None)}
-
-
-def _put(out: dict[str, Any], **values: Any) -> dict[str, Any]:
-    out.update({k: v for k, v in values.items() if v is not None})
-    return out
-
-
 # ---- benchmark.json ------------------------------------------------------------------------------------
-
-_NUM = (int, float)
 
 
 @dataclass(frozen=True)

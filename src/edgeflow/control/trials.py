@@ -43,7 +43,6 @@ import logging
 import os
 import re
 import time
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from itertools import combinations
 from pathlib import Path
@@ -51,6 +50,7 @@ from typing import Any
 
 from edgeflow.control.config import ControlConfig
 from edgeflow.control.failures import FAILURE_MODES, classify_trial, failure_counts
+from edgeflow.control.results import SUMMARY_JSON, TRIALS_CSV, ConditionSummary, EvalSummary, LoopSetting
 from edgeflow.control.stats import interleaved_schedule
 from edgeflow.core.config import require_positive
 from edgeflow.core.errors import ConfigError, EdgeflowError
@@ -361,7 +361,7 @@ def _median(xs: list[float]) -> float | None:
     return sorted(xs)[len(xs) // 2] if xs else None
 
 
-def summarize(records: list[dict[str, Any]], cfg: EvalConfig) -> dict[str, Any]:
+def summarize(records: list[dict[str, Any]], cfg: EvalConfig) -> EvalSummary:
     """Per condition: success rate with Wilson 95 % interval and loop timing; paired McNemar tests."""
     by_cond: dict[str, list[dict[str, Any]]] = {c: [] for c in cfg.trials}
     for r in records:
@@ -372,29 +372,32 @@ def summarize(records: list[dict[str, Any]], cfg: EvalConfig) -> dict[str, Any]:
         n, k = len(rs), sum(r["success"] for r in rs)
         lo, hi = wilson_interval(k, n)
         p50 = [r["inference_ms_p50"] for r in rs if r["inference_ms_p50"] is not None]
-        conditions[cond] = {
-            "policy": cfg.conditions[cond].policy,
-            "trials": n,
-            "successes": k,
-            "success_rate": k / n if n else 0.0,
-            "ci95_low": lo,
-            "ci95_high": hi,
-            "seeds": [r["seed"] for r in rs],
-            "overruns": sum(r["overruns"] for r in rs),
-            "trials_with_overruns": sum(1 for r in rs if r["overruns"]),
-            "worst_lateness_ms": max(r["worst_lateness_ms"] for r in rs),
-            "achieved_rate_hz_mean": sum(r["achieved_rate_hz"] for r in rs) / n if n else 0.0,
-            "achieved_rate_hz_min": min(r["achieved_rate_hz"] for r in rs),
-            "inference_ms_p50": sorted(p50)[len(p50) // 2] if p50 else None,
-            "inference_ms_max": max((r["inference_ms_max"] or 0.0) for r in rs),
-            "late_chunks": sum(r["late_chunks"] for r in rs),
-            "held_steps": sum(r["held_steps"] for r in rs),
-            "steps_mean": sum(r["steps"] for r in rs) / n if n else 0.0,
-            "n_action_steps": rs[0]["n_action_steps"] if rs else None,
-            "ensemble": rs[0]["ensemble"] if rs else None,
-            "duty_cycle_p50": _median([r["duty_cycle"] for r in rs if r["duty_cycle"] is not None]),
-            "outcomes": failure_counts([r["outcome"] for r in rs]),
-        }
+        seeds = [r["seed"] for r in rs]
+        conditions[cond] = ConditionSummary(
+            policy=cfg.conditions[cond].policy,
+            trials=n,
+            successes=k,
+            success_rate=k / n if n else 0.0,
+            ci95_low=lo,
+            ci95_high=hi,
+            achieved_rate_hz_mean=sum(r["achieved_rate_hz"] for r in rs) / n if n else 0.0,
+            overruns=sum(r["overruns"] for r in rs),
+            held_steps=sum(r["held_steps"] for r in rs),
+            n_action_steps=rs[0]["n_action_steps"] if rs else None,
+            ensemble=rs[0]["ensemble"] if rs else None,
+            duty_cycle_p50=_median([r["duty_cycle"] for r in rs if r["duty_cycle"] is not None]),
+            outcomes=failure_counts([r["outcome"] for r in rs]),
+            extra={
+                "seeds": seeds,
+                "trials_with_overruns": sum(1 for r in rs if r["overruns"]),
+                "worst_lateness_ms": max(r["worst_lateness_ms"] for r in rs),
+                "achieved_rate_hz_min": min(r["achieved_rate_hz"] for r in rs),
+                "inference_ms_p50": sorted(p50)[len(p50) // 2] if p50 else None,
+                "inference_ms_max": max((r["inference_ms_max"] or 0.0) for r in rs),
+                "late_chunks": sum(r["late_chunks"] for r in rs),
+                "steps_mean": sum(r["steps"] for r in rs) / n if n else 0.0,
+            },
+        )
     paired = []
     for a, b in combinations(list(by_cond), 2):
         m = min(len(by_cond[a]), len(by_cond[b]))
@@ -402,7 +405,7 @@ def summarize(records: list[dict[str, Any]], cfg: EvalConfig) -> dict[str, Any]:
         sb = [r["success"] for r in sorted(by_cond[b], key=lambda r: r["trial"])[:m]]
         table = paired_table(sa, sb)
         paired.append({"a": a, "b": b, **table, "p_value": mcnemar_exact(table["only_a"], table["only_b"])})
-    return {"conditions": conditions, "paired_mcnemar": paired}
+    return EvalSummary(conditions=conditions, paired_mcnemar=paired)
 
 
 _CSV_COLUMNS = (
@@ -434,8 +437,9 @@ _CSV_COLUMNS = (
 )
 
 
-def trial_table_md(summary: Mapping[str, Any], control: ControlConfig) -> str:
+def trial_table_md(result: EvalSummary, control: ControlConfig) -> str:
     """The per-condition table with intervals and the paired tests, as Markdown."""
+    summary = result.to_json()
     mode = (
         f"temporal ensembling (coeff {control.temporal_ensemble_coeff})"
         if control.ensembling
@@ -482,31 +486,32 @@ def trial_table_md(summary: Mapping[str, Any], control: ControlConfig) -> str:
 
 
 def write_outputs(
-    out_dir: Path, records: list[dict[str, Any]], summary: dict[str, Any], control: ControlConfig
+    out_dir: Path, records: list[dict[str, Any]], summary: EvalSummary, control: ControlConfig
 ) -> None:
     from edgeflow.core.artifacts import write_json
 
     with open(out_dir / "trials.jsonl", "w", encoding="utf-8") as f:
         for r in records:
             f.write(json.dumps(r, sort_keys=True) + "\n")
-    with open(out_dir / "trials.csv", "w", encoding="utf-8", newline="") as f:
+    with open(out_dir / TRIALS_CSV, "w", encoding="utf-8", newline="") as f:
         w = csv.DictWriter(f, fieldnames=_CSV_COLUMNS)
         w.writeheader()
         for r in records:
             w.writerow({k: r[k] for k in _CSV_COLUMNS})
-    for cond, s in summary["conditions"].items():
+    for cond, s in summary.conditions.items():
         d = out_dir / cond
         d.mkdir(parents=True, exist_ok=True)
         with open(d / "trials.jsonl", "w", encoding="utf-8") as f:
             for r in records:
                 if r["condition"] == cond:
                     f.write(json.dumps(r, sort_keys=True) + "\n")
-        write_json(d / "summary.json", s)
-    write_json(out_dir / "summary.json", summary)
+        write_json(d / SUMMARY_JSON, s.to_json())
+    write_json(out_dir / SUMMARY_JSON, summary.to_json())
     (out_dir / "table.md").write_text(trial_table_md(summary, control), encoding="utf-8")
 
 
-def _condition_metrics(s: Mapping[str, Any]) -> dict[str, float]:
+def _condition_metrics(cond: ConditionSummary) -> dict[str, float]:
+    s = cond.to_json()
     keys = (
         "trials",
         "successes",
@@ -528,7 +533,7 @@ def _condition_metrics(s: Mapping[str, Any]) -> dict[str, float]:
 
 
 def log_condition_runs(
-    cfg: EvalStageConfig, parent_run_id: str | None, out_dir: Path, summary: Mapping[str, Any]
+    cfg: EvalStageConfig, parent_run_id: str | None, out_dir: Path, summary: EvalSummary
 ) -> None:
     """One MLflow run per condition (``eval@<condition>``, child of the stage's run)."""
     if parent_run_id is None:
@@ -541,7 +546,7 @@ def log_condition_runs(
     client = MlflowClient(default_tracking_uri())
     exp = client.get_experiment_by_name(cfg.base.experiment)
     now_ms = int(time.time() * 1000)
-    for cond, s in summary["conditions"].items():
+    for cond, s in summary.conditions.items():
         run = client.create_run(
             exp.experiment_id,
             run_name=f"eval@{cond}",
@@ -551,14 +556,14 @@ def log_condition_runs(
                 "condition": cond,
                 "mlflow.parentRunId": parent_run_id,
                 "git_commit": git_commit(),
-                "policy": s["policy"],
+                "policy": s.policy,
             },
         )
         rid = run.info.run_id
         metrics = [Metric(f"eval.{k}", float(v), now_ms, 0) for k, v in _condition_metrics(s).items()]
         params = [
-            Param("policy", s["policy"]),
-            Param("trials", str(s["trials"])),
+            Param("policy", s.policy),
+            Param("trials", str(s.trials)),
             Param("rate_hz", str(cfg.control.rate_hz)),
             Param("n_action_steps", str(cfg.eval.conditions[cond].control(cfg.control).n_action_steps)),
             Param(
@@ -567,13 +572,13 @@ def log_condition_runs(
             ),
         ]
         client.log_batch(rid, metrics=metrics, params=params)
-        client.log_artifact(rid, str(out_dir / cond / "summary.json"))
+        client.log_artifact(rid, str(out_dir / cond / SUMMARY_JSON))
         for video in sorted((out_dir / cond / "videos").glob("*.mp4")):
             client.log_artifact(rid, str(video), artifact_path="videos")
         client.set_terminated(rid)
 
 
-def eval_conditions(cfg: EvalStageConfig, out_dir: Path, tracker: Any = None) -> dict[str, Any]:
+def eval_conditions(cfg: EvalStageConfig, out_dir: Path, tracker: Any = None) -> EvalSummary:
     """Run every condition's trials interleaved; write the outputs into ``out_dir``; returns the summary."""
     from edgeflow.control.policies import policy_kind
     from edgeflow.control.safety import load_limits
@@ -603,34 +608,36 @@ def eval_conditions(cfg: EvalStageConfig, out_dir: Path, tracker: Any = None) ->
         cfg.control.rate_hz,
     )
     records = run_trials(cfg.task, cfg.control, cfg.eval, specs)
-    summary = summarize(records, cfg.eval)
-    summary["schedule"] = [[s.condition, s.trial] for s in specs]
-    summary["control"] = {
-        "rate_hz": cfg.control.rate_hz,
-        "n_action_steps": cfg.control.n_action_steps,
-        "temporal_ensemble_coeff": cfg.control.temporal_ensemble_coeff,
-        "on_late": cfg.control.on_late,
-    }
+    summary = dataclasses.replace(
+        summarize(records, cfg.eval),
+        schedule=[[s.condition, s.trial] for s in specs],
+        control=LoopSetting(
+            rate_hz=cfg.control.rate_hz,
+            n_action_steps=cfg.control.n_action_steps,
+            temporal_ensemble_coeff=cfg.control.temporal_ensemble_coeff,
+            on_late=cfg.control.on_late,
+        ),
+    )
     if cfg.eval.lerobot_client_episodes:
-        summary["lerobot_client"] = lerobot_client_check(cfg, summary, out_dir)
+        summary = dataclasses.replace(summary, lerobot_client=lerobot_client_check(cfg, summary, out_dir))
     write_outputs(out_dir, records, summary, cfg.control)
     if tracker is not None:
-        tracker.log_metrics({"eval": {c: _condition_metrics(s) for c, s in summary["conditions"].items()}})
+        tracker.log_metrics({"eval": {c: _condition_metrics(s) for c, s in summary.conditions.items()}})
         log_condition_runs(cfg, tracker.run_id, out_dir, summary)
         tracker.log_artifact(out_dir / "table.md")
     log.info("eval:\n%s", trial_table_md(summary, cfg.control))
     return summary
 
 
-def lerobot_client_check(cfg: EvalStageConfig, summary: Mapping[str, Any], out_dir: Path) -> dict[str, Any]:
+def lerobot_client_check(cfg: EvalStageConfig, summary: EvalSummary, out_dir: Path) -> dict[str, Any]:
     """LeRobot's own eval_policy on the same seeds as one condition's trials; whether its success rate
     lies inside that condition's Wilson interval (and ours inside its)."""
     from edgeflow.core.artifacts import write_json
     from edgeflow.reference.lerobot_eval import lerobot_evaluate
 
     name = cfg.eval.lerobot_client_condition
-    ours = summary["conditions"].get(name)
-    if ours is None:
+    cond = summary.conditions.get(name)
+    if cond is None:
         raise ConfigError(f"eval.lerobot_client_condition: {name} ran no trials; give it trials")
     res = lerobot_evaluate(
         cfg.eval.conditions[name].policy,
@@ -640,6 +647,7 @@ def lerobot_client_check(cfg: EvalStageConfig, summary: Mapping[str, Any], out_d
         cfg.eval.first_seed,
     )
     res["condition"] = name
+    ours = cond.to_json()
     res["ours"] = {k: ours[k] for k in ("trials", "successes", "success_rate", "ci95_low", "ci95_high")}
     res["inside_our_interval"] = ours["ci95_low"] <= res["success_rate"] <= ours["ci95_high"]
     res["ours_inside_theirs"] = res["ci95_low"] <= ours["success_rate"] <= res["ci95_high"]
