@@ -138,6 +138,7 @@ stages:
       - src/edgeflow/remote
       - src/edgeflow/sensing/stages/camera_bench.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/sensing
     params:
       - base

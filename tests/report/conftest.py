@@ -98,13 +98,14 @@ def camera_runs(backend: str, runs: int = 3) -> list[dict[str, float]]:
 
 def write_camera(root: Path, backend: str, runs: list[dict[str, float]] | None = None) -> Path:
     from edgeflow.sensing.bench import across_runs
+    from edgeflow.sensing.results import RUNS_JSON, CameraBenchResult
 
     runs = runs or camera_runs(backend)
 
     def body(out: Path, tracker: Any) -> None:
-        result = {
-            "backend": backend,
-            "setup": {
+        result = CameraBenchResult(
+            backend=backend,
+            setup={
                 "backend": backend,
                 "cameras": 3,
                 "width_px": 640,
@@ -113,10 +114,10 @@ def write_camera(root: Path, backend: str, runs: list[dict[str, float]] | None =
                 "frames_per_run": 1800,
                 "runs": len(runs),
             },
-            "runs": runs,
-            "summary": across_runs(runs),
-        }
-        write_json(out / "runs.json", result)
+            runs=runs,
+            summary=across_runs(runs),
+        )
+        write_json(out / RUNS_JSON, result.to_json())
         with open(out / "cpu_per_core.csv", "w", newline="", encoding="utf-8") as f:  # the stage's trace
             samples = camera_samples(backend)
             f.write("t_s,cpu0,cpu1,ram_used_mb,rss_mb,process_cpu_pct\n")
@@ -125,7 +126,7 @@ def write_camera(root: Path, backend: str, runs: list[dict[str, float]] | None =
                     f"{smp.t_s - samples[0].t_s:.3f},{smp.cpu_pct[0]},{smp.cpu_pct[1]},{smp.ram_used_mb},"
                     f"{smp.rss_mb},{smp.process_cpu_pct}\n"
                 )
-        tracker.log_metrics({"camera_bench": result["summary"]})
+        tracker.log_metrics({"camera_bench": result.summary})
 
     return _stage(root, "camera-bench", backend, body)
 

@@ -21,6 +21,7 @@ from edgeflow.sensing.bench import (
     run_camera_bench,
 )
 from edgeflow.sensing.gstreamer import pipeline_description
+from edgeflow.sensing.results import CameraBenchResult
 from tests.conftest import REPO, run_cmd
 from tests.sensing.conftest import needs_gi
 
@@ -144,6 +145,10 @@ def test_stage_end_to_end_and_the_comparison_table(tmp_path):
     assert 0 < metrics["frame_age_ms"]["mean"]["mean"] < 250
     # The blocking read waits for the next frame: about one period.
     assert 50 < metrics["pipeline_latency_ms"]["mean"]["mean"] < 200
+    runs_json = json.loads((out / "runs.json").read_text())
+    result = CameraBenchResult.from_json(runs_json)
+    assert result.to_json() == runs_json and result.backend == "gstreamer" and len(result.runs or []) == 2
+    assert result.summary == CameraBenchResult.from_metrics({"camera_bench": metrics}).summary
     header = (out / "cpu_per_core.csv").read_text().splitlines()[0]
     assert header.startswith("t_s,cpu0,cpu1")
 

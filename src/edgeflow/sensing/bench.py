@@ -47,6 +47,7 @@ from edgeflow.sensing.camera import CameraError, CameraStatus, ThreadedCamera
 from edgeflow.sensing.config import CameraConfig
 from edgeflow.sensing.monitor import ResourceSampler, summarize_samples
 from edgeflow.sensing.registry import CAMERAS, make_camera
+from edgeflow.sensing.results import RUNS_JSON, CameraBenchResult
 from edgeflow.sensing.source import SourceInfo, decode_frame_index, paced_sources
 
 log = logging.getLogger(__name__)
@@ -467,19 +468,7 @@ def _summary(metrics: Mapping[str, Any]) -> dict[str, Mapping[str, float]]:
     metrics.json (``{"camera_bench": {"handoff_ms": {"p95": {"mean": …}}}}``)."""
     if "summary" in metrics:
         return dict(metrics["summary"])
-    root = metrics.get("camera_bench", metrics)
-    out: dict[str, Mapping[str, float]] = {}
-
-    def walk(node: Mapping[str, Any], prefix: str) -> None:
-        if "mean" in node and not isinstance(node["mean"], Mapping):
-            out[prefix] = node
-            return
-        for k, v in node.items():
-            if isinstance(v, Mapping):
-                walk(v, f"{prefix}.{k}" if prefix else k)
-
-    walk(root, "")
-    return out
+    return dict(CameraBenchResult.from_metrics(metrics).summary)
 
 
 def _fmt(stat: Mapping[str, float] | None, unit: str, decimals: int, runs: int) -> str:
@@ -571,18 +560,25 @@ def camera_bench_stage(cfg: CameraBenchStageConfig, args: Any) -> None:
     def body(cfg: CameraBenchStageConfig, ctx: Any) -> None:
         import csv
 
-        result = run_camera_bench(camera, cfg.camera_bench)
-        trace = result.pop("resource_trace_run1")
-        write_json(ctx.out_dir / "runs.json", result)
+        raw = run_camera_bench(camera, cfg.camera_bench)
+        trace = raw.pop("resource_trace_run1")
+        result = CameraBenchResult(
+            summary=raw.pop("summary"),
+            backend=raw.pop("backend"),
+            setup=raw.pop("setup"),
+            runs=raw.pop("runs"),
+            extra=raw,
+        )
+        write_json(ctx.out_dir / RUNS_JSON, result.to_json())
         if trace:
             # Per-core CPU over the first run (for the report's plot): t_s, cpu0, cpu1, …
             with open(ctx.out_dir / "cpu_per_core.csv", "w", newline="", encoding="utf-8") as f:
                 w = csv.DictWriter(f, fieldnames=list(trace[0]))
                 w.writeheader()
                 w.writerows(trace)
-        for i, run in enumerate(result["runs"]):
+        for i, run in enumerate(result.runs or []):
             ctx.tracker.log_metrics({"camera_bench": run}, step=i)
-        ctx.tracker.log_metrics({"camera_bench": result["summary"]})
+        ctx.tracker.log_metrics({"camera_bench": result.summary})
 
     run_stage(
         f"{STAGE}@{backend}",
