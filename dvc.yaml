@@ -278,6 +278,15 @@ stages:
       - src/edgeflow/control/__init__.py
       - src/edgeflow/control/config.py
       - src/edgeflow/control/failures.py
+      - src/edgeflow/control/results.py
+      - src/edgeflow/sensing/__init__.py
+      - src/edgeflow/sensing/camera.py
+      - src/edgeflow/sensing/config.py
+      - src/edgeflow/sensing/gstreamer.py
+      - src/edgeflow/sensing/legacy.py
+      - src/edgeflow/sensing/lerobot_camera.py
+      - src/edgeflow/sensing/registry.py
+      - src/edgeflow/sensing/results.py
       - src/edgeflow/engines
       - src/edgeflow/evaluation
       - src/edgeflow/sim

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -16,6 +17,7 @@ from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import EMPTY
 from edgeflow.report.render import to_html, to_markdown
 from edgeflow.report.sources import RunLinker, discover, link_outputs
+from edgeflow.sensing.results import RUNS_JSON, CameraBenchResult
 
 from .conftest import camera_runs, loss_history, trial_outcomes, write_camera, write_eval
 
@@ -127,9 +129,10 @@ def test_changing_a_metric_changes_the_table(smoke_artifacts: Path) -> None:
     m = read_json(path)
     m["camera_bench"]["cpu_single_core_pct"]["peak"]["mean"] = 99.5
     # camera-bench writes the same summary into runs.json (the report prefers it): change both.
-    runs_json = read_json(path.with_name("runs.json"))
-    runs_json["summary"]["cpu_single_core_pct.peak"]["mean"] = 99.5
-    write_json(path.with_name("runs.json"), runs_json)
+    runs = CameraBenchResult.from_json(read_json(path.with_name(RUNS_JSON)))
+    peak = {**runs.summary["cpu_single_core_pct.peak"], "mean": 99.5}
+    runs = replace(runs, summary={**runs.summary, "cpu_single_core_pct.peak": peak})
+    write_json(path.with_name(RUNS_JSON), runs.to_json())
     write_json(path, m)
     after, _ = _report(smoke_artifacts)
     label = "peak single-core CPU (%)"
@@ -292,3 +295,15 @@ def test_cli_builds_a_report_from_any_artifacts_root(tmp_path: Path, capsys) -> 
         "Missing: camera-bench@gstreamer" in md
         and "| peak single-core CPU (%) | [96.0](http://127.0.0.1:5000/#/experiments/" in md
     )
+
+
+def test_a_bad_result_file_is_one_line_naming_the_file_and_the_key(smoke_artifacts: Path) -> None:
+    from edgeflow.core.errors import DataError
+
+    path = smoke_artifacts / "feasibility" / "feasibility.json"
+    res = FeasibilityResult.from_json(read_json(path)).to_json()
+    del res["rows"][0]["verdict"]
+    write_json(path, res)
+    with pytest.raises(DataError) as exc:
+        _report(smoke_artifacts)
+    assert str(exc.value).startswith(f"{path}: rows[0]: no 'verdict'") and "\n" not in str(exc.value)

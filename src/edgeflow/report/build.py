@@ -24,21 +24,18 @@ from edgeflow.report.plots import (
     success_plot,
 )
 from edgeflow.report.rules import recommend, recommendation_table
+from edgeflow.report.sections.build import build_table
+from edgeflow.report.sections.camera import camera_table
+from edgeflow.report.sections.convergence import convergence_table
+from edgeflow.report.sections.export import export_table
+from edgeflow.report.sections.feasibility import feasibility_table
+from edgeflow.report.sections.fidelity import fidelity_rows, fidelity_table
+from edgeflow.report.sections.inference import inference_table
+from edgeflow.report.sections.layers import layers_table
+from edgeflow.report.sections.select import select_table
+from edgeflow.report.sections.system import system_table
+from edgeflow.report.sections.trials import trials_table
 from edgeflow.report.sources import PipelineOutputs, RunLinker
-from edgeflow.report.tables import (
-    build_table,
-    camera_table,
-    convergence_table,
-    export_table,
-    feasibility_table,
-    fidelity_rows,
-    fidelity_table,
-    inference_table,
-    layers_table,
-    select_table,
-    system_table,
-    trials_table,
-)
 
 log = logging.getLogger(__name__)
 

@@ -14,18 +14,18 @@ from typing import Any
 
 from edgeflow.bench.results import FidelityResult
 from edgeflow.control.failures import FAILURE_MODES
+from edgeflow.control.results import ConditionSummary, EvalSummary
 from edgeflow.report.model import EMPTY, Cell, Table, cell, num
-from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float
+from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, eval_summary
 
 # Column order of the chunking grid: what the loop does per chunk.
 CHUNKINGS = ("ensemble", 1, 10, 25, 50, 100)
 
 
-def _eval(outs: PipelineOutputs) -> tuple[StageOutput | None, Mapping[str, Any]]:
+def _eval(outs: PipelineOutputs) -> tuple[StageOutput | None, EvalSummary]:
     o = outs.get("eval")
-    if o is None:
-        return None, {}
-    return o, o.json.get("summary.json") or {}
+    summary = eval_summary(o)
+    return o, summary if summary is not None else EvalSummary(conditions={})
 
 
 def policy_label(policy: str) -> str:
@@ -38,24 +38,21 @@ def policy_label(policy: str) -> str:
     return p.name
 
 
-def chunking_key(s: Mapping[str, Any]) -> Any:
-    return "ensemble" if s.get("ensemble") else s.get("n_action_steps")
+def chunking_key(s: ConditionSummary) -> Any:
+    return "ensemble" if s.ensemble else s.n_action_steps
 
 
-def _grid(summary: Mapping[str, Any]) -> dict[str, dict[Any, tuple[str, Mapping[str, Any]]]]:
-    grid: dict[str, dict[Any, tuple[str, Mapping[str, Any]]]] = {}
-    for name, s in (summary.get("conditions") or {}).items():
-        grid.setdefault(policy_label(s.get("policy", name)), {})[chunking_key(s)] = (name, s)
+def _grid(summary: EvalSummary) -> dict[str, dict[Any, tuple[str, ConditionSummary]]]:
+    grid: dict[str, dict[Any, tuple[str, ConditionSummary]]] = {}
+    for name, s in summary.conditions.items():
+        grid.setdefault(policy_label(s.policy), {})[chunking_key(s)] = (name, s)
     return grid
 
 
-def _success(s: Mapping[str, Any]) -> str:
-    k, n = s.get("successes"), s.get("trials")
-    lo, hi = as_float(s.get("ci95_low")), as_float(s.get("ci95_high"))
-    if n is None or k is None:
-        return EMPTY
+def _success(s: ConditionSummary) -> str:
+    lo, hi = as_float(s.ci95_low), as_float(s.ci95_high)
     ci = f" [{100 * lo:.0f}–{100 * hi:.0f} %]" if lo is not None and hi is not None else ""
-    return f"{k}/{n}{ci}"
+    return f"{s.successes}/{s.trials}{ci}"
 
 
 def chunking_table(outs: PipelineOutputs) -> Table:
@@ -63,7 +60,6 @@ def chunking_table(outs: PipelineOutputs) -> Table:
     o, summary = _eval(outs)
     grid = _grid(summary)
     cols = [c for c in CHUNKINGS if any(c in row for row in grid.values())]
-    control = summary.get("control") or {}
     t = Table(
         "chunking",
         "Precision × n_action_steps in real time: task success and duty cycle",
@@ -82,8 +78,8 @@ def chunking_table(outs: PipelineOutputs) -> Table:
                 cells.append(Cell(EMPTY))
                 continue
             name, s = row[c]
-            duty = as_float(s.get("duty_cycle_p50"))
-            held = s.get("held_steps")
+            duty = as_float(s.duty_cycle_p50)
+            held = s.held_steps
             extra = [
                 f"duty {duty:.2f}" if duty is not None else None,
                 f"held {held}" if held is not None else None,
@@ -93,7 +89,7 @@ def chunking_table(outs: PipelineOutputs) -> Table:
             )
             cells.append(cell(_success(s) + " (" + ", ".join(x for x in extra if x) + ")", "{}", src))
         t.add(*cells)
-    rate = control.get("rate_hz")
+    rate = summary.control.rate_hz if summary.control is not None else None
     t.notes.append(
         f"Each cell: successes/trials [Wilson 95 %] of paired trials on the real-time loop at {rate:g} Hz "
         "(the simulator advances one recorded frame per command, so a late chunk costs what it costs on "
@@ -115,8 +111,8 @@ def outcomes_table(outs: PipelineOutputs) -> Table:
     if o is None:
         t.missing.append("eval")
         return t
-    for name, s in (summary.get("conditions") or {}).items():
-        counts = s.get("outcomes")
+    for name, s in summary.conditions.items():
+        counts = s.outcomes
         if not counts:
             continue
         t.add(name, *[num(counts.get(m, 0), "{:.0f}", o) for m in FAILURE_MODES])
@@ -177,7 +173,7 @@ def lerobot_client_table(outs: PipelineOutputs) -> Table:
         "LeRobot as a client: its own evaluation of the trained checkpoint",
         ["evaluator", "episodes", "successes", "success rate", "Wilson 95 %", "seeds"],
     )
-    lr = summary.get("lerobot_client")
+    lr = summary.lerobot_client
     if o is None or not lr:
         t.missing.append("eval (eval.lerobot_client_episodes)")
         return t

@@ -1,5 +1,5 @@
 """The tidy CSV series the report stage writes for ``dvc plots``: the curves the report draws, from the
-same rows its tables use (:mod:`edgeflow.report.tables`) and the samples :mod:`edgeflow.report.series`
+same rows its tables use (:mod:`edgeflow.report.sections`) and the samples :mod:`edgeflow.report.series`
 reads.
 """
 
@@ -11,8 +11,10 @@ from typing import Any
 import numpy as np
 
 from edgeflow.evaluation.stats import two_sided_z, wilson_interval
+from edgeflow.report.sections.feasibility import feasibility
+from edgeflow.report.sections.fidelity import fidelity_rows
+from edgeflow.report.sections.trials import conditions
 from edgeflow.report.series import latency_samples
-from edgeflow.report.tables import conditions, feasibility_rows, fidelity_rows
 
 CDF_POINTS = 200
 
@@ -26,13 +28,13 @@ def plot_series(outs: Any, alpha: float = 0.05) -> dict[str, list[dict[str, Any]
     stage's own ``loss.csv`` and are not copied.
     """
     out: dict[str, list[dict[str, Any]]] = {}
-    _, rows, _ = feasibility_rows(outs)
-    if rows:
+    _, feas = feasibility(outs)
+    if feas is not None and feas.rows:
         by_n: dict[int, dict[str, Any]] = {}
-        for r in rows:
-            by_n.setdefault(int(r["n_action_steps"]), {"n_action_steps": int(r["n_action_steps"])})[
-                r["precision"]
-            ] = round(float(r["duty_cycle"]), 6)
+        for r in feas.rows:
+            by_n.setdefault(r.n_action_steps, {"n_action_steps": r.n_action_steps})[r.precision] = round(
+                float(r.duty_cycle), 6
+            )
         out["duty_cycle.csv"] = [by_n[n] for n in sorted(by_n)]
     for name, o in outs.items("benchmark").items():
         x = latency_samples(o)

@@ -25,7 +25,7 @@ import numpy as np
 
 from edgeflow.core.optional import is_available
 from edgeflow.report.model import Table, text
-from edgeflow.report.sources import PipelineOutputs, lookup
+from edgeflow.report.sources import PipelineOutputs
 
 log = logging.getLogger(__name__)
 
@@ -132,13 +132,15 @@ def _op_counts(outs: PipelineOutputs) -> tuple[str, dict[str, int]] | None:
     for prec in ("fp16", "int8", "fp32"):
         o = next((engines[k] for k in engines if k == prec or k.endswith(prec)), None)
         layers = o.json.get("layers.json") if o else None
-        rows = lookup(layers, "layers", "nodes") if isinstance(layers, Mapping) else layers
+        # edgeflow.engines.layers' per-node list ({name, op_type, component, precision});
+        # OpenVINO's report has none (its runtime_layers are the compiled graph's).
+        rows = layers.get("layers") if isinstance(layers, Mapping) else None
         if not isinstance(rows, list) or not rows:
             continue
         counts: dict[str, int] = {}
         for r in rows:
             if isinstance(r, Mapping):
-                op = str(r.get("op_type") or r.get("op") or r.get("type") or "?")
+                op = str(r.get("op_type") or "?")
                 counts[op] = counts.get(op, 0) + 1
         return o.name, counts
     return None

@@ -16,9 +16,12 @@ from edgeflow.core.optional import require
 from edgeflow.evaluation.stats import two_sided_z, wilson_interval
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import Plot
+from edgeflow.report.sections.common import PRECISIONS, order
+from edgeflow.report.sections.feasibility import feasibility
+from edgeflow.report.sections.fidelity import fidelity_rows
+from edgeflow.report.sections.trials import conditions
 from edgeflow.report.series import cpu_per_core, latency_samples, loss_curve
 from edgeflow.report.sources import PipelineOutputs
-from edgeflow.report.tables import PRECISIONS, _order, conditions, feasibility_rows, fidelity_rows
 
 _COLORS = {
     "fp32": "#1f77b4",
@@ -100,7 +103,7 @@ def latency_plot(outs: PipelineOutputs, cfg: ReportConfig) -> Plot:
         )
 
     def draw(ax: Any) -> None:
-        for name in _order(list(samples)):
+        for name in order(list(samples)):
             x = np.sort(samples[name])
             ax.step(
                 x,
@@ -215,21 +218,22 @@ def deviation_plot(outs: PipelineOutputs, cfg: ReportConfig) -> Plot:
 
 
 def duty_plot(outs: PipelineOutputs, cfg: ReportConfig) -> Plot:
-    _, rows, ctx = feasibility_rows(outs)
-    if not rows:
+    _, feas = feasibility(outs)
+    rows = feas.rows if feas is not None else []
+    if feas is None or not rows:
         return Plot("duty", "Inference duty cycle vs n_action_steps", None, missing=["feasibility"])
-    precs = [q for q in PRECISIONS if any(r["precision"] == q for r in rows)]
-    ns = sorted({int(r["n_action_steps"]) for r in rows})
+    precs = [q for q in PRECISIONS if any(r.precision == q for r in rows)]
+    ns = sorted({r.n_action_steps for r in rows})
     plt = _plt()
     from matplotlib.ticker import NullFormatter
 
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10.0, 3.6))
     for p in precs:
-        pts = sorted((int(r["n_action_steps"]), r) for r in rows if r["precision"] == p)
-        ax.plot([n for n, _ in pts], [float(r["duty_cycle"]) for _, r in pts], "o-", label=p, color=_color(p))
+        pts = sorted(((r.n_action_steps, r) for r in rows if r.precision == p), key=lambda x: x[0])
+        ax.plot([n for n, _ in pts], [float(r.duty_cycle) for _, r in pts], "o-", label=p, color=_color(p))
         ax2.plot(
             [n for n, _ in pts],
-            [100 * float(r["missed_fraction"]) for _, r in pts],
+            [100 * float(r.missed_fraction) for _, r in pts],
             "o-",
             label=p,
             color=_color(p),
@@ -238,7 +242,7 @@ def duty_plot(outs: PipelineOutputs, cfg: ReportConfig) -> Plot:
     ax.set_yscale("log")
     ax.set_ylabel("inference duty cycle")
     ax2.set_ylabel("control steps missing their deadline (%)")
-    mm = ctx.get("max_miss_fraction")
+    mm = feas.max_miss_fraction
     if isinstance(mm, (int, float)):
         ax2.axhline(100 * mm, ls="--", color="red", lw=1, label=f"tolerated {100 * mm:g} %")
     for a in (ax, ax2):
@@ -249,7 +253,7 @@ def duty_plot(outs: PipelineOutputs, cfg: ReportConfig) -> Plot:
         a.grid(alpha=0.3, which="both")
         a.legend(fontsize=8)
     fig.tight_layout()
-    rate = ctx.get("control_rate_hz")
+    rate = feas.control_rate_hz
     return Plot(
         "duty",
         "Inference duty cycle vs n_action_steps",
@@ -257,7 +261,7 @@ def duty_plot(outs: PipelineOutputs, cfg: ReportConfig) -> Plot:
         "Left: mean inference latency / (n_action_steps × control period)"
         + (f" at {rate:g} Hz" if isinstance(rate, (int, float)) else "")
         + " — above 1 the loop cannot keep up. Right: share of control steps whose deadline is missed "
-        f"({ctx.get('execution', '?')} execution) — a duty cycle well below 1 can still miss deadlines when each "
+        f"({feas.execution} execution) — a duty cycle well below 1 can still miss deadlines when each "
         "inference blocks its step.",
     )
 

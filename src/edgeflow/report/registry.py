@@ -13,7 +13,7 @@ from typing import Any
 
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.rules import Choice
-from edgeflow.report.sources import PipelineOutputs, as_float, lookup
+from edgeflow.report.sources import PipelineOutputs, as_float, dotted
 
 log = logging.getLogger(__name__)
 
@@ -29,11 +29,11 @@ def version_tags(outs: PipelineOutputs, choices: list[Choice], precision: str) -
         "precision": precision,
         "backend": str(meta.get("backend", "")),
         "fidelity_worst_dim_max_pct": as_float(
-            lookup(fid.metrics if fid else None, "fidelity.worst_dim_max_pct")
+            dotted(fid.metrics if fid else None, "fidelity.worst_dim_max_pct")
         ),
-        "latency_p50_ms": as_float(lookup(bench.metrics if bench else None, "benchmark.engine.p50_ms")),
+        "latency_p50_ms": as_float(dotted(bench.metrics if bench else None, "benchmark.engine.p50_ms")),
         "speedup_vs_eager": as_float(
-            lookup(bench.metrics if bench else None, "benchmark.engine.speedup_vs_eager")
+            dotted(bench.metrics if bench else None, "benchmark.engine.speedup_vs_eager")
         ),
         "success": by_item["task success"].value if "task success" in by_item else None,
         "n_action_steps": by_item["n_action_steps"].value if "n_action_steps" in by_item else None,

@@ -29,17 +29,14 @@ from dataclasses import dataclass, field
 from edgeflow.evaluation.stats import two_sided_z, wilson_interval
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import EMPTY, Cell, Table, cell
-from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float
-from edgeflow.report.tables import (
-    PRECISIONS,
-    bench_rows,
-    camera_stat,
-    conditions,
-    feasibility_rows,
-    fidelity_rows,
-    mcnemar_vs,
-    select_table,
-)
+from edgeflow.report.sections.camera import camera_stat
+from edgeflow.report.sections.common import PRECISIONS, precision_of
+from edgeflow.report.sections.feasibility import feasibility
+from edgeflow.report.sections.fidelity import fidelity_rows
+from edgeflow.report.sections.inference import bench_rows
+from edgeflow.report.sections.select import select_table, selected
+from edgeflow.report.sections.trials import conditions, mcnemar_vs
+from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, eval_summary
 
 
 @dataclass
@@ -112,19 +109,13 @@ def choose_policy(outs: PipelineOutputs) -> Choice:
         return Choice("policy", None, rule, "select has not run", missing=table.missing)
     if not chosen:
         return Choice("policy", None, rule, "select found no qualifying policy", src=outs.get("select"))
-    sel = outs.get("select").json.get("selected.json", {})
+    _, sel = selected(outs)
     row = next((r for r in table.rows if r[0].text.startswith(chosen)), None)
     basis = sel.get("message", "selected.json")
     if row:
         basis += f"; held-out success {row[2].text}; inference memory {row[4].text} MiB"
     value = chosen if sel.get("qualified", True) else f"{chosen} (fallback: not qualified)"
     return Choice("policy", value, rule, basis, src=outs.get("select"))
-
-
-def _precision_of(name: str) -> str | None:
-    return next(
-        (p for p in PRECISIONS if name == p or name.endswith(f"-{p}") or name.endswith(f"_{p}")), None
-    )
 
 
 def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, Choice, str | None]:
@@ -135,7 +126,8 @@ def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, 
         f"than {cfg.reference_condition}'s (exact McNemar, alpha = {cfg.alpha:g}) and whose worst "
         f"per-dimension deviation is ≤ {cfg.max_dim_deviation_pct:g} % of range"
     )
-    fo, rows, _ = feasibility_rows(outs)
+    fo, feas = feasibility(outs)
+    rows = feas.rows if feas is not None else []
     conds = conditions(outs)
     fid = fidelity_rows(outs)
     benches = outs.items("benchmark")
@@ -152,7 +144,7 @@ def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, 
     cond_of: dict[str, str] = {}
     for p in PRECISIONS:
         # The engine's own condition (engine_int8), not a PyTorch one that happens to be fp32.
-        names = [n for n in conds if _precision_of(n) == p and "torch" not in n and "diffusion" not in n]
+        names = [n for n in conds if precision_of(n) == p and "torch" not in n and "diffusion" not in n]
         name = names[0] if names else None
         if name is None:
             reasons.append(f"{p}: no eval condition")
@@ -173,7 +165,7 @@ def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, 
             if worse:
                 reasons.append(f"{p}: " + "; ".join(why))
                 continue
-        f = next((r for k, (_, r) in fid.items() if _precision_of(k) == p), None)
+        f = next((r for k, (_, r) in fid.items() if precision_of(k) == p), None)
         dev = as_float(f.worst_dim_max_pct) if f is not None else (0.0 if p == "fp32" else None)
         if dev is None:
             reasons.append(f"{p}: no fidelity measured")
@@ -188,11 +180,9 @@ def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, 
         v = as_float(r.summary.get("mean_ms"))
         if v is not None:
             lat[p] = (v, r.src)
-    for n in sorted({int(r["n_action_steps"]) for r in rows}):
-        feas = [
-            r["precision"] for r in rows if int(r["n_action_steps"]) == n and r.get("verdict") == "feasible"
-        ]
-        pool = [p for p in feas if p in admissible and p in lat]
+    for n in sorted({r.n_action_steps for r in rows}):
+        feasible = [r.precision for r in rows if r.n_action_steps == n and r.verdict == "feasible"]
+        pool = [p for p in feasible if p in admissible and p in lat]
         if pool:
             pick = min(pool, key=lambda p: lat[p][0])
             basis_n = f"feasible and admissible at n = {n}: {', '.join(pool)}"
@@ -232,12 +222,16 @@ def recommend(outs: PipelineOutputs, cfg: ReportConfig) -> list[Choice]:
             src=c.src,
         )
     elif prec.value and n_choice.value:
-        fo, rows, _ = feasibility_rows(outs)
+        fo, feas = feasibility(outs)
         r = next(
-            (r for r in rows if r["precision"] == prec.value and str(r["n_action_steps"]) == n_choice.value),
+            (
+                r
+                for r in (feas.rows if feas is not None else [])
+                if r.precision == prec.value and str(r.n_action_steps) == n_choice.value
+            ),
             None,
         )
-        mr = as_float(r.get("max_rate_hz")) if r else None
+        mr = as_float(r.max_rate_hz) if r else None
         rate = Choice(
             "achieved control rate",
             None if mr is None else f"≤ {mr:.3g} Hz (predicted)",
@@ -268,15 +262,15 @@ def recommend(outs: PipelineOutputs, cfg: ReportConfig) -> list[Choice]:
 
 def _eval_setting_note(outs: PipelineOutputs, chosen_n: str | None) -> str:
     """Under which loop setting eval measured the success, and whether it is the recommended one."""
-    ev = outs.get("eval")
-    ctl = (ev.json.get("summary.json") or {}).get("control") if ev else None
-    if not isinstance(ctl, dict):
+    summary = eval_summary(outs.get("eval"))
+    ctl = summary.control if summary is not None else None
+    if ctl is None:
         return ""
-    n = ctl.get("n_action_steps")
+    n = ctl.n_action_steps
     n_text = "the policy's own n_action_steps" if n is None else f"n_action_steps = {n}"
-    note = f"; measured at {ctl.get('rate_hz', '?')} Hz with {n_text}"
-    if ctl.get("temporal_ensemble_coeff") is not None:
-        note += f", temporal ensembling {ctl['temporal_ensemble_coeff']}"
+    note = f"; measured at {ctl.rate_hz} Hz with {n_text}"
+    if ctl.temporal_ensemble_coeff is not None:
+        note += f", temporal ensembling {ctl.temporal_ensemble_coeff}"
     if chosen_n is not None and n is not None and str(n) != chosen_n:
         note += f" — not the recommended n_action_steps = {chosen_n}: rerun eval with control.n_action_steps={chosen_n}"
     return note

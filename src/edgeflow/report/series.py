@@ -1,8 +1,9 @@
 """Curves and samples the plots draw, read from the stages' small CSV/JSON outputs.
 
-Each reader looks for the series by its columns (``step`` + a ``loss`` column; a latency column; one
-CPU column per core), not by a fixed file name, and returns None when the stage wrote none: a plot
-is then reported missing with the reason, never drawn from something else.
+Each reader looks for the series by its columns (``step`` + a ``loss`` column; one CPU column per
+core), not by a fixed file name, or in the stage's typed result (a benchmark's latencies), and returns
+None when the stage wrote none: a plot is then reported missing with the reason, never drawn from
+something else.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from edgeflow.report.sources import StageOutput, as_float, benchmark_result, lookup
+from edgeflow.report.sources import StageOutput, as_float, benchmark_result
 
 
 def _floats(values: Iterable[Any]) -> np.ndarray:
@@ -51,27 +52,16 @@ def loss_curve(o: StageOutput) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def latency_samples(o: StageOutput) -> np.ndarray | None:
-    """Per-call latencies (ms) of a benchmark: a CSV with a ``latency_ms`` column, or a JSON list
-    (or ``{"latencies_ms": […]}``) in a file whose name starts with ``latenc``."""
+    """Per-call latencies (ms) of a benchmark's engine, every repeat (``benchmark.json``'s
+    ``results.<engine>.latencies_ms``); None when the output has no benchmark.json."""
     rep = benchmark_result(o)
-    if rep is not None:  # benchmark.json: results.<engine>.latencies_ms = [[run 1], …]
-        engines = [r for n, r in rep.results.items() if n != rep.baseline]
-        if engines and engines[0].latencies_ms:
-            x = _floats(v for run in engines[0].latencies_ms for v in run)
-            return x[np.isfinite(x)]
-    for rows in o.csv.values():
-        if rows and "latency_ms" in rows[0]:
-            x = _floats(r["latency_ms"] for r in rows)
-            return x[np.isfinite(x)]
-    data = _json_series(o, ("latenc",))
-    if isinstance(data, Mapping):
-        data = lookup(data, "latencies_ms", "latency_ms", "samples_ms")
-    if isinstance(data, list) and data:
-        if isinstance(data[0], list):  # one list per repeated run
-            data = [v for run in data for v in run]
-        x = _floats(data)
-        return x[np.isfinite(x)]
-    return None
+    if rep is None:
+        return None
+    engines = [r for n, r in rep.results.items() if n != rep.baseline]
+    if not engines or not engines[0].latencies_ms:
+        return None
+    x = _floats(v for run in engines[0].latencies_ms for v in run)
+    return x[np.isfinite(x)]
 
 
 def cpu_per_core(o: StageOutput) -> tuple[np.ndarray, dict[str, np.ndarray]] | None:
@@ -95,15 +85,3 @@ def cpu_per_core(o: StageOutput) -> tuple[np.ndarray, dict[str, np.ndarray]] | N
                 return t - np.nanmin(t), {c: _floats(rows[i][c] for i in idx) for c in cores}
             return t - np.nanmin(t), {c: _floats(r[c] for r in rows) for c in cores}
     return None
-
-
-def trial_records(o: StageOutput) -> list[dict[str, Any]]:
-    """Per-trial records (``seed``, ``success``, optionally ``condition``) from a CSV or JSON list."""
-    for rows in o.csv.values():
-        if rows and "success" in rows[0]:
-            return [dict(r, success=str(r["success"]).strip().lower() in ("1", "true", "yes")) for r in rows]
-    for data in o.json.values():
-        recs = data.get("trials") if isinstance(data, Mapping) else data
-        if isinstance(recs, list) and recs and isinstance(recs[0], Mapping) and "success" in recs[0]:
-            return [dict(r, success=bool(r["success"])) for r in recs]
-    return []

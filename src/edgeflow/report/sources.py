@@ -23,8 +23,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from edgeflow.bench.results import BENCHMARK_JSON, FIDELITY_JSON, BenchmarkResult, FidelityResult
+from edgeflow.bench.results import (
+    BENCHMARK_JSON,
+    FEASIBILITY_JSON,
+    FIDELITY_JSON,
+    BenchmarkResult,
+    FeasibilityResult,
+    FidelityResult,
+)
+from edgeflow.control.results import SUMMARY_JSON, TRIALS_CSV, EvalSummary, TrialRecord
 from edgeflow.core.errors import DataError
+from edgeflow.sensing.results import RUNS_JSON, CameraBenchResult
 from edgeflow.tracking.run import ui_url
 
 log = logging.getLogger(__name__)
@@ -282,37 +291,59 @@ def fidelity_result(o: StageOutput) -> FidelityResult:
     return FidelityResult.from_metrics(metric_root(o))
 
 
+def feasibility_result(o: StageOutput | None) -> FeasibilityResult | None:
+    """The typed ``feasibility.json`` of the feasibility output (None when it wrote none)."""
+    rep = o.json.get(FEASIBILITY_JSON) if o is not None else None
+    if o is None or rep is None:
+        return None
+    return FeasibilityResult.from_json(rep, str(o.folder / FEASIBILITY_JSON))
+
+
+def eval_summary(o: StageOutput | None) -> EvalSummary | None:
+    """The typed ``summary.json`` of an eval output (None when it wrote none)."""
+    rep = o.json.get(SUMMARY_JSON) if o is not None else None
+    if o is None or rep is None:
+        return None
+    return EvalSummary.from_json(rep, str(o.folder / SUMMARY_JSON))
+
+
+def trial_records(o: StageOutput) -> list[TrialRecord]:
+    """The per-trial records of an eval output's ``trials.csv`` ([] when it wrote none); a file
+    without a ``condition`` column (an older ``eval@<condition>`` output) is that item's."""
+    source = str(o.folder / TRIALS_CSV)
+    return [TrialRecord.from_row(r, source, o.item or "eval") for r in o.csv.get(TRIALS_CSV, [])]
+
+
+def camera_result(o: StageOutput | None) -> CameraBenchResult | None:
+    """The typed ``runs.json`` of a camera-bench output; an older run's metrics.json when it wrote
+    none (:meth:`CameraBenchResult.from_metrics`)."""
+    if o is None:
+        return None
+    rep = o.json.get(RUNS_JSON)
+    if rep is not None:
+        return CameraBenchResult.from_json(rep, str(o.folder / RUNS_JSON))
+    return CameraBenchResult.from_metrics(o.metrics)
+
+
 # ---- reading values out of nested metrics ----------------------------------------------------------
 
 
-def lookup(data: Mapping[str, Any] | None, *keys: str, default: Any = None) -> Any:
-    """The first of ``keys`` (dotted paths) present in ``data``; ``default`` when none is.
-
-    Candidate keys let the report read a value whichever way a stage nests it (``latency.mean_ms``
-    or ``mean_ms``) without guessing silently: the order is the preference.
-    """
-    if not data:
-        return default
-    for key in keys:
-        node: Any = data
-        for part in key.split("."):
-            if isinstance(node, Mapping) and part in node:
-                node = node[part]
-            else:
-                node = _MISSING
-                break
-        if node is not _MISSING:
-            return node
-    return default
-
-
-_MISSING = object()
+def dotted(data: Mapping[str, Any] | None, path: str, default: Any = None) -> Any:
+    """The value at dotted ``path`` (``base.seed``) in nested ``data``; ``default`` when absent."""
+    node: Any = data
+    for part in path.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            return default
+        node = node[part]
+    return node
 
 
 def as_float(value: Any) -> float | None:
-    """A finite float from a metric value (a number, a numeric string, or ``{"mean": …}``)."""
+    """A finite float from a metric value: a number, a numeric string, an interval or across-run
+    statistic (``{"mean": …}``), or a nested metric that is also a parent (``{"_": …}``, see
+    ``edgeflow.tracking.run._nest``)."""
     if isinstance(value, Mapping):
-        value = lookup(value, "mean", "value", "_")
+        value = value["mean"] if "mean" in value else value.get("_")
     if isinstance(value, bool) or value is None:
         return None
     try:

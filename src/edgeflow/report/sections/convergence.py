@@ -1,0 +1,63 @@
+"""ACT vs Diffusion Policy at their own budgets (each train@<policy>'s ``train.json`` and select's
+held-out closed-loop success)."""
+
+from __future__ import annotations
+
+from edgeflow.report import seed
+from edgeflow.report.model import EMPTY, Table, cell, num, text
+from edgeflow.report.sections.common import yes_no
+from edgeflow.report.sections.select import selected
+from edgeflow.report.sources import PipelineOutputs, dotted
+
+
+def convergence_table(outs: PipelineOutputs) -> Table:
+    """ACT vs Diffusion Policy at their own budgets (``train.json`` of each train@<policy>, and
+    select's held-out closed-loop success)."""
+    trains = outs.items("train")
+    so, sel = selected(outs)
+    cands = sel.get("candidates") or {}
+    t = Table(
+        "convergence",
+        "ACT vs Diffusion Policy at their own budgets",
+        [
+            "policy",
+            "budget (steps)",
+            "steps run",
+            "final loss",
+            "loss flattened",
+            "steps/s",
+            "device",
+            "parameters",
+            "held-out success at budget",
+            "seed",
+        ],
+    )
+    t.missing += [f"train@{p}" for p in ("act", "diffusion") if p not in trains]
+    for name in sorted(set(trains) | set(cands)):
+        o = trains.get(name)
+        info = (o.json.get("train.json") if o else None) or {}
+        c = cands.get(name, {})
+        budget = dotted(o.params if o else {}, "policy.steps")
+        s = seed.TRIALS.get(name)
+        succ = (
+            f"{c['successes']}/{c['episodes']} ({100 * c['success_rate']:.0f} %)"
+            if c.get("success_rate") is not None
+            else None
+        )
+        t.add(
+            name,
+            num(budget, "{:.0f}", o),
+            num(info.get("steps"), "{:.0f}", o),
+            num(info.get("final_loss"), "{:.4g}", o),
+            text(yes_no(c.get("loss_flattened"))),
+            num(info.get("steps_per_s"), "{:.3g}", o),
+            text(info.get("device")),
+            num(info.get("n_parameters"), "{:,.0f}", o),
+            cell(succ, "{}", so),
+            f"{s['successes']}/{s['trials']} at {s['budget_steps'] // 1000}k steps" if s else EMPTY,
+        )
+    t.notes.append(
+        "Each policy trains at its own budget (the seed: ACT 100k steps, Diffusion Policy 200k). Held-out "
+        "success is select's closed-loop evaluation on seeds used neither by collect nor by eval."
+    )
+    return t
