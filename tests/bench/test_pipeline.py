@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from edgeflow.bench.results import BenchmarkResult, FidelityResult
+from edgeflow.bench.results import BenchmarkResult, FeasibilityResult, FidelityResult
 from tests.conftest import REPO, run_cmd
 
 MINE = ("fidelity-golden", "fidelity", "benchmark", "feasibility")
@@ -92,13 +92,18 @@ def test_stages_and_a_2x2_sweep_that_never_retrains(project, tmp_path, mlflow_ur
         ).is_file()
     # fp32 against the FP32 reference: only ORT-vs-PyTorch rounding.
     assert json.loads((art / "fidelity" / "fp32" / "fidelity.json").read_text())["worst_dim_max_pct"] < 1e-2
-    feas = json.loads((art / "feasibility" / "feasibility.json").read_text())
-    assert len(feas["rows"]) == 4 * 5 and {r["verdict"] for r in feas["rows"]} <= {
+    data = json.loads((art / "feasibility" / "feasibility.json").read_text())
+    feas = FeasibilityResult.from_json(data)
+    assert feas.to_json() == data
+    assert len(feas.rows) == 4 * 5 and {r.verdict for r in feas.rows} <= {
         "feasible",
         "needs quantization",
         "infeasible",
     }
-    assert feas["deployed"]["precision"] == "int8" and feas["deployed"]["n_action_steps"] == 10
+    assert feas.deployed is not None and (feas.deployed.precision, feas.deployed.n_action_steps) == (
+        "int8",
+        10,
+    )
     assert "| int8 | 1 |" in (art / "feasibility" / "feasibility.md").read_text()
     assert train_log.read_text().count("train ran") == 1
 

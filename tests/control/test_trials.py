@@ -13,6 +13,7 @@ import pytest
 import yaml
 
 from edgeflow.control.policies import build_mlp_policy_onnx
+from edgeflow.control.results import ConditionSummary, EvalSummary
 from edgeflow.control.stats import interleaved_schedule
 from edgeflow.control.trials import EvalStageConfig, eval_stage
 from edgeflow.core.artifacts import read_json, verify_manifest, write_json
@@ -86,19 +87,22 @@ def test_eval_stage_on_the_smoke_profile_writes_the_trial_table_with_intervals(
         assert 0 < t["duty_cycle"] < 1
         # a random MLP never lifts the cube: the privileged state says so
         assert (t["outcome"], t["max_reward"]) == ("never_grasped", 0.0) and abs(t["final_lift_m"]) < 0.01
-    summary = read_json(out / "summary.json")
-    a = summary["conditions"]["mlp_a"]
-    assert (a["trials"], a["successes"], a["ci95_low"]) == (3, 0, 0.0) and a["ci95_high"] == pytest.approx(
+    data = read_json(out / "summary.json")
+    summary = EvalSummary.from_json(data)
+    assert summary.to_json() == data and summary.control is not None and summary.control.rate_hz == 20.0
+    a = summary.conditions["mlp_a"]
+    assert (a.trials, a.successes, a.ci95_low) == (3, 0, 0.0) and a.ci95_high == pytest.approx(
         0.5615, abs=1e-3
     )
-    (pair,) = summary["paired_mcnemar"]
+    assert ConditionSummary.from_json(read_json(out / "mlp_a" / "summary.json")) == a
+    (pair,) = summary.paired_mcnemar
     assert (pair["a"], pair["b"], pair["pairs"], pair["p_value"]) == ("mlp_a", "mlp_b", 2, 1.0)
     table = (out / "table.md").read_text()
     assert (
         "| mlp_a | 10 | 3 | 0 | 0.00 | [0.00, 0.56] |" in table
         and "| mlp_b | 5 | 2 | 0 | 0.00 | [0.00, 0.66] |" in table
     )
-    assert a["outcomes"]["never_grasped"] == 3 and sum(a["outcomes"].values()) == 3
+    assert a.outcomes is not None and a.outcomes["never_grasped"] == 3 and sum(a.outcomes.values()) == 3
     assert "| mlp_a | 0 | 0 | 0 | 3 | 0 | 0 |" in table  # success … timeout columns
     assert (out / "mlp_a" / "summary.json").is_file() and len(
         (out / "mlp_b" / "trials.jsonl").read_text().splitlines()
@@ -118,8 +122,8 @@ def test_eval_stage_on_the_smoke_profile_writes_the_trial_table_with_intervals(
     )
     assert sorted(r.info.run_name for r in runs) == ["eval@mlp_a", "eval@mlp_b"]
     assert {r.data.metrics["eval.ci95_high"] for r in runs} == {
-        a["ci95_high"],
-        summary["conditions"]["mlp_b"]["ci95_high"],
+        a.ci95_high,
+        summary.conditions["mlp_b"].ci95_high,
     }
 
 
