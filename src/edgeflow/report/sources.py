@@ -10,6 +10,12 @@ a dataset or a video.
 Matrix items are discovered on disk (any sub-folder holding ``metrics.json`` or ``manifest.json``),
 so a new precision or eval condition shows up without a code change; :data:`EXPECTED` names what a
 full pipeline produces, so what did not run is listed as missing instead of silently absent.
+
+A stage's result files are read as its area's typed result (``benchmark_result``,
+``fidelity_result``, ``feasibility_result``, ``eval_summary``, ``trial_records``, ``camera_result``:
+:mod:`edgeflow.bench.results`, :mod:`edgeflow.control.results`, :mod:`edgeflow.sensing.results`), so
+a bad layout stops the report with one line naming the file and the key, and the report's sections
+(:mod:`edgeflow.report.sections`) only render.
 """
 
 from __future__ import annotations
