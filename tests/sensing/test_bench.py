@@ -148,7 +148,11 @@ def test_stage_end_to_end_and_the_comparison_table(tmp_path):
     runs_json = json.loads((out / "runs.json").read_text())
     result = CameraBenchResult.from_json(runs_json)
     assert result.to_json() == runs_json and result.backend == "gstreamer" and len(result.runs or []) == 2
-    assert result.summary == CameraBenchResult.from_metrics({"camera_bench": metrics}).summary
+    # An older run read from metrics.json alone gives the same across-run means.
+    older = CameraBenchResult.from_metrics({"camera_bench": metrics})
+    assert {k: v["mean"] for k, v in older.summary.items()} == {
+        k: v["mean"] for k, v in result.summary.items()
+    }
     header = (out / "cpu_per_core.csv").read_text().splitlines()[0]
     assert header.startswith("t_s,cpu0,cpu1")
 
