@@ -138,6 +138,7 @@ stages:
       - src/edgeflow/remote
       - src/edgeflow/sensing/stages/camera_bench.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/sensing
     params:
       - base
@@ -177,6 +178,7 @@ stages:
       - src/edgeflow/remote
       - src/edgeflow/bench/stages/fidelity.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/bench
       - src/edgeflow/engines
       - artifacts/fidelity-golden
@@ -196,6 +198,7 @@ stages:
       - src/edgeflow/remote
       - src/edgeflow/bench/stages/benchmark.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/bench
       - src/edgeflow/engines
       - src/edgeflow/export
@@ -215,6 +218,7 @@ stages:
     deps:
       - src/edgeflow/bench/stages/feasibility.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/bench
       - src/edgeflow/remote/__init__.py
       - src/edgeflow/remote/config.py
@@ -236,6 +240,7 @@ stages:
       - src/edgeflow/remote
       - src/edgeflow/control/stages/eval.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/control
       - src/edgeflow/sim
       - src/edgeflow/evaluation
@@ -266,12 +271,22 @@ stages:
     deps:
       - src/edgeflow/report/stages/report.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/report
       - src/edgeflow/bench/__init__.py
       - src/edgeflow/bench/results.py
       - src/edgeflow/control/__init__.py
       - src/edgeflow/control/config.py
       - src/edgeflow/control/failures.py
+      - src/edgeflow/control/results.py
+      - src/edgeflow/sensing/__init__.py
+      - src/edgeflow/sensing/camera.py
+      - src/edgeflow/sensing/config.py
+      - src/edgeflow/sensing/gstreamer.py
+      - src/edgeflow/sensing/legacy.py
+      - src/edgeflow/sensing/lerobot_camera.py
+      - src/edgeflow/sensing/registry.py
+      - src/edgeflow/sensing/results.py
       - src/edgeflow/engines
       - src/edgeflow/evaluation
       - src/edgeflow/sim

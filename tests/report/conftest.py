@@ -23,7 +23,7 @@ from edgeflow.core.artifacts import write_json
 from edgeflow.core.sections import BaseConfig, PathsConfig
 
 if TYPE_CHECKING:
-    from edgeflow.bench.results import BenchmarkResult, CandidateResult
+    from edgeflow.bench.results import BenchmarkResult, CandidateResult, FeasibilityResult
 
 EXPERIMENT = "report-tests"
 
@@ -98,13 +98,14 @@ def camera_runs(backend: str, runs: int = 3) -> list[dict[str, float]]:
 
 def write_camera(root: Path, backend: str, runs: list[dict[str, float]] | None = None) -> Path:
     from edgeflow.sensing.bench import across_runs
+    from edgeflow.sensing.results import RUNS_JSON, CameraBenchResult
 
     runs = runs or camera_runs(backend)
 
     def body(out: Path, tracker: Any) -> None:
-        result = {
-            "backend": backend,
-            "setup": {
+        result = CameraBenchResult(
+            backend=backend,
+            setup={
                 "backend": backend,
                 "cameras": 3,
                 "width_px": 640,
@@ -113,10 +114,10 @@ def write_camera(root: Path, backend: str, runs: list[dict[str, float]] | None =
                 "frames_per_run": 1800,
                 "runs": len(runs),
             },
-            "runs": runs,
-            "summary": across_runs(runs),
-        }
-        write_json(out / "runs.json", result)
+            runs=runs,
+            summary=across_runs(runs),
+        )
+        write_json(out / RUNS_JSON, result.to_json())
         with open(out / "cpu_per_core.csv", "w", newline="", encoding="utf-8") as f:  # the stage's trace
             samples = camera_samples(backend)
             f.write("t_s,cpu0,cpu1,ram_used_mb,rss_mb,process_cpu_pct\n")
@@ -125,7 +126,7 @@ def write_camera(root: Path, backend: str, runs: list[dict[str, float]] | None =
                     f"{smp.t_s - samples[0].t_s:.3f},{smp.cpu_pct[0]},{smp.cpu_pct[1]},{smp.ram_used_mb},"
                     f"{smp.rss_mb},{smp.process_cpu_pct}\n"
                 )
-        tracker.log_metrics({"camera_bench": result["summary"]})
+        tracker.log_metrics({"camera_bench": result.summary})
 
     return _stage(root, "camera-bench", backend, body)
 
@@ -310,20 +311,31 @@ def write_fidelity(root: Path, precision: str, scale: float) -> Path:
     return _stage(root, "fidelity", precision, body)
 
 
-def write_feasibility(root: Path) -> Path:
+def feasibility_result() -> FeasibilityResult:
+    """The feasibility stage's verdicts over the smoke engines' latencies at 50 Hz, n = 1, 10, 100."""
     from edgeflow.bench.feasibility import feasibility_table
+    from edgeflow.bench.results import FeasibilityResult, FeasibilityRow
+
+    lat = {p: np.concatenate(latencies(m)) for p, m in LATENCY_MS.items()}
+    rows = feasibility_table(lat, control_rate_hz=50.0, n_action_steps_grid=[1, 10, 100])
+    return FeasibilityResult(
+        control_rate_hz=50.0,
+        execution="blocking",
+        max_miss_fraction=0.01,
+        rows=[FeasibilityRow.from_json(r, "feasibility_table") for r in rows],
+    )
+
+
+def write_feasibility(root: Path) -> Path:
+    from edgeflow.bench.results import FEASIBILITY_JSON
 
     def body(out: Path, tracker: Any) -> None:
-        lat = {p: np.concatenate(latencies(m)) for p, m in LATENCY_MS.items()}
-        rows = feasibility_table(lat, control_rate_hz=50.0, n_action_steps_grid=[1, 10, 100])
-        write_json(
-            out / "feasibility.json",
-            {"control_rate_hz": 50.0, "execution": "blocking", "max_miss_fraction": 0.01, "rows": rows},
-        )
+        result = feasibility_result()
+        write_json(out / FEASIBILITY_JSON, result.to_json())
         tracker.log_metrics(
             {
                 "feasibility": {
-                    r["precision"]: {f"n{r['n_action_steps']}": {"duty_cycle": r["duty_cycle"]}} for r in rows
+                    r.precision: {f"n{r.n_action_steps}": {"duty_cycle": r.duty_cycle}} for r in result.rows
                 }
             }
         )
@@ -505,8 +517,7 @@ def write_eval(root: Path, outcomes: dict[str, list[bool]] | None = None) -> Pat
         tracker.log_metrics(
             {
                 "eval": {
-                    c: {"successes": s["successes"], "trials": s["trials"]}
-                    for c, s in summary["conditions"].items()
+                    c: {"successes": s.successes, "trials": s.trials} for c, s in summary.conditions.items()
                 }
             }
         )

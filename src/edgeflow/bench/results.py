@@ -21,37 +21,17 @@ from typing import Any
 import numpy as np
 
 from edgeflow.core.errors import DataError
+from edgeflow.results import NUMBER as _NUM
+from edgeflow.results import extra as _extra
+from edgeflow.results import maybe as _maybe
+from edgeflow.results import need as _need
+from edgeflow.results import put as _put
 
 # Version of the benchmark.json / fidelity.json layouts these classes read and write.
 SCHEMA_VERSION = 1
 
 BENCHMARK_JSON = "benchmark.json"
 FIDELITY_JSON = "fidelity.json"
-
-
-def _need(data: Mapping[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
-    if key not in data:
-        raise DataError(f"{where}: no {key!r}; rerun the stage that wrote it")
-    v = data[key]
-    kinds = kind if isinstance(kind, tuple) else (kind,)
-    if not isinstance(v, kinds) or (isinstance(v, bool) and bool not in kinds):
-        raise DataError(f"{where}: {key!r} is {type(v).__name__}, not {_kind_name(kind)}")
-    return v
-
-
-def _maybe(data: Mapping[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
-    """``data[key]`` when present and not null, else None."""
-    if data.get(key) is None:
-        return None
-    return _need(data, key, kind, where)
-
-
-def _kind_name(kind: type | tuple[type, ...]) -> str:
-    kinds = kind if isinstance(kind, tuple) else (kind,)
-    return " or ".join(
-        {"Mapping": "an object", "list": "a list", "str": "a string"}.get(k.__name__, k.__name__)
-        for k in kinds
-    )
 
 
 def _interval(value: Any) -> Any:
@@ -63,19 +43,7 @@ def _interval(value: Any) -> Any:
     return value
 
 
-def _extra(data: Mapping[str, Any], typed: tuple[str, ...], optional: tuple[str, ...]) -> dict[str, Any]:
-    """The keys not typed, plus optional typed keys written as null (so ``to_json`` gives them back)."""
-    return {k: v for k, v in data.items() if k not in typed or (k in optional and v is None)}
-
-
-def _put(out: dict[str, Any], **values: Any) -> dict[str, Any]:
-    out.update({k: v for k, v in values.items() if v is not None})
-    return out
-
-
 # ---- benchmark.json ------------------------------------------------------------------------------------
-
-_NUM = (int, float)
 
 
 @dataclass(frozen=True)
@@ -336,3 +304,125 @@ class FidelityResult:
             return v if isinstance(v, _NUM) and not isinstance(v, bool) else None
 
         return cls(**{k: number(k) for k in FIDELITY_SCALARS})
+
+
+# ---- feasibility.json ----------------------------------------------------------------------------------
+
+FEASIBILITY_JSON = "feasibility.json"
+
+# A grid point's numbers (edgeflow.bench.feasibility.feasibility_point), in the order they are written.
+_POINT_NUMBERS = ("duty_cycle", "missed_fraction", "worst_overrun_ms", "max_rate_hz")
+
+
+@dataclass(frozen=True)
+class FeasibilityRow:
+    """One (precision, n_action_steps) point of the feasibility grid, with its verdict
+    (a row of :func:`edgeflow.bench.feasibility.feasibility_table`)."""
+
+    precision: str
+    n_action_steps: int
+    # Mean inference latency / (n_action_steps × control period): above 1 the loop cannot keep up.
+    duty_cycle: float
+    # Share of control steps whose deadline is missed.
+    missed_fraction: float
+    # How late the slowest inference was past its deadline (negative: its headroom), ms.
+    worst_overrun_ms: float
+    # Highest control rate this engine sustains at this n_action_steps, Hz.
+    max_rate_hz: float
+    sustainable: bool
+    # "feasible", "needs quantization" or "infeasible".
+    verdict: str
+    # deadline_ms, late_inference_fraction, as written.
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    _TYPED = ("precision", "n_action_steps", *_POINT_NUMBERS, "sustainable", "verdict")
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            **self.extra,
+            "precision": self.precision,
+            "n_action_steps": self.n_action_steps,
+            **{k: getattr(self, k) for k in _POINT_NUMBERS},
+            "sustainable": self.sustainable,
+            "verdict": self.verdict,
+        }
+
+    @classmethod
+    def from_json(cls, data: Any, where: str) -> FeasibilityRow:
+        if not isinstance(data, Mapping):
+            raise DataError(f"{where} is {type(data).__name__}, not an object")
+        return cls(
+            precision=_need(data, "precision", str, where),
+            n_action_steps=_need(data, "n_action_steps", int, where),
+            **{k: _need(data, k, _NUM, where) for k in _POINT_NUMBERS},
+            sustainable=_need(data, "sustainable", bool, where),
+            verdict=_need(data, "verdict", str, where),
+            extra=_extra(data, cls._TYPED, ()),
+        )
+
+
+@dataclass(frozen=True)
+class FeasibilityResult:
+    """The ``feasibility`` stage's verdicts: every (precision, n_action_steps) from the benchmarks'
+    latencies at one control rate, and the deployed point's."""
+
+    control_rate_hz: float
+    # "blocking" or "pipelined" (edgeflow.bench.feasibility).
+    execution: str
+    # Tolerated share of missed control steps.
+    max_miss_fraction: float
+    rows: list[FeasibilityRow]
+    # With blocking execution, the share of a period the asking tick waits.
+    budget_fraction: float | None = None
+    # The deployed (feasibility.precision, n_action_steps) point.
+    deployed: FeasibilityRow | None = None
+    # Precisions sustainable at n_action_steps = 1.
+    temporal_ensembling_affordable_with: list[str] | None = None
+    # pytorch_eager_fp32_measured_with (the eager baseline's points per benchmark run), as written.
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    SCHEMA_VERSION = SCHEMA_VERSION
+    _TYPED = (
+        "control_rate_hz",
+        "execution",
+        "max_miss_fraction",
+        "rows",
+        "budget_fraction",
+        "deployed",
+        "temporal_ensembling_affordable_with",
+    )
+    _OPTIONAL = ("budget_fraction", "deployed", "temporal_ensembling_affordable_with")
+
+    def to_json(self) -> dict[str, Any]:
+        te = self.temporal_ensembling_affordable_with
+        return _put(
+            {
+                **self.extra,
+                "control_rate_hz": self.control_rate_hz,
+                "execution": self.execution,
+                "max_miss_fraction": self.max_miss_fraction,
+                "rows": [r.to_json() for r in self.rows],
+            },
+            budget_fraction=self.budget_fraction,
+            deployed=None if self.deployed is None else self.deployed.to_json(),
+            temporal_ensembling_affordable_with=None if te is None else list(te),
+        )
+
+    @classmethod
+    def from_json(cls, data: Any, source: str = FEASIBILITY_JSON) -> FeasibilityResult:
+        """Read a feasibility.json dict; a bad layout is a one-line DataError naming ``source`` and the key."""
+        if not isinstance(data, Mapping):
+            raise DataError(f"{source}: not a JSON object")
+        rows = _need(data, "rows", list, source)
+        deployed = data.get("deployed")
+        te = _maybe(data, "temporal_ensembling_affordable_with", list, source)
+        return cls(
+            control_rate_hz=_need(data, "control_rate_hz", _NUM, source),
+            execution=_need(data, "execution", str, source),
+            max_miss_fraction=_need(data, "max_miss_fraction", _NUM, source),
+            rows=[FeasibilityRow.from_json(r, f"{source}: rows[{i}]") for i, r in enumerate(rows)],
+            budget_fraction=_maybe(data, "budget_fraction", _NUM, source),
+            deployed=None if deployed is None else FeasibilityRow.from_json(deployed, f"{source}: deployed"),
+            temporal_ensembling_affordable_with=te,
+            extra=_extra(data, cls._TYPED, cls._OPTIONAL),
+        )
