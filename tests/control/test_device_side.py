@@ -54,9 +54,14 @@ if __name__ == "__main__":
     lim = limits_from_stats({"action": {"min": [-1] * 6, "max": [1] * 6}}, cfg.safety)
     with ControlLoop(load_policy(path), cfg, SafetyFilter(lim)) as loop:
         res = loop.run_episode(Integrator(), max_steps=15, seed=0)
+    # The lockstep loop (the evaluation harness's runner): one on-time inference per tick.
+    with ControlLoop.lockstep(load_policy(path), rate_hz=50, n_action_steps=1, temporal_ensemble_coeff=0.01) as loop:
+        lock = loop.run_episode(Integrator(), max_steps=15, seed=0)
     print(json.dumps({"python": sys.version_info[:2], "heavy": sorted(m for m in ("torch", "lerobot", "mlflow")
                       if m in sys.modules), "steps": res.n_steps, "reason": res.stop_reason,
-                      "inferences": res.summary()["inferences"]}))
+                      "inferences": res.summary()["inferences"],
+                      "lockstep": [lock.n_steps, lock.stop_reason, lock.summary()["inferences"],
+                                   lock.summary()["overruns"]]}))
 """
 
 
@@ -92,3 +97,4 @@ def test_the_loop_runs_on_the_devices_python_310(tmp_path):
         "reason": "max_steps",
     }
     assert 5 <= out["inferences"] <= 15  # one per tick unless the shared machine made one late
+    assert out["lockstep"] == [15, "max_steps", 15, 0]

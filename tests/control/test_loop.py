@@ -198,3 +198,42 @@ def test_a_policy_with_history_sees_every_observation_but_never_during_an_infere
     assert observed == policy.observed and policy.overlaps == 0
     # every tick either queried or observed, except the ones while the stalled inference ran
     assert observed + queried + 5 >= 20 and observed + queried < 20
+
+
+def test_lockstep_ticks_are_all_on_time_and_inference_costs_them_nothing(onnx_policy, sim_robot):
+    """The evaluation harness's mode: a stalled inference (0.3 s = 3 periods) is still back in the
+    tick that asked, every tick is on time on the lockstep clock, and the commands are the chunks'
+    own rows (no safety filter): LeRobot's synchronous queue."""
+    policy = HistoryPolicy(onnx_policy, fault_call=2, stall_s=0.3)
+    robot = RecordingRobot(sim_robot)
+    with ControlLoop.lockstep(policy, rate_hz=RATE_HZ, n_action_steps=5) as loop:
+        res = loop.run_episode(robot, max_steps=12, seed=0)
+        compute_s = list(loop.worker.compute_s)
+    assert res.stop_reason == "max_steps" and res.n_steps == 12
+    assert [s.t_sched_s for s in res.steps] == pytest.approx([k * PERIOD_S for k in range(12)])
+    assert all(s.t_start_s == s.t_act_s == s.t_sched_s for s in res.steps)
+    assert all(s.lateness_ms == pytest.approx(-PERIOD_S * 1e3) for s in res.steps)
+    assert [s.tick for s in res.steps if s.requested] == [0, 5, 10]
+    assert {s.source for s in res.steps} == {"chunk"}
+    assert all(d == 0 for s in res.steps for d in s.chunk_delay_ticks)
+    assert policy.observed == sum(s.observed for s in res.steps) == 9  # every tick not queried
+    assert len(compute_s) == 3 and compute_s[1] >= 0.3  # the wall time is still measured
+    expected = np.concatenate([c[:5] for c in policy.chunks])[:12]
+    assert np.array_equal(np.stack(robot.commands), expected)  # bit for bit
+    assert res.summary()["overruns"] == 0 and res.summary()["held_steps"] == 0
+
+
+def test_lockstep_stops_on_nan_raises_the_policys_error_and_real_time_needs_a_filter(onnx_policy, sim_robot):
+    policy = FaultPolicy(onnx_policy, fault_call=2, nan=True)
+    robot = RecordingRobot(sim_robot)
+    with ControlLoop.lockstep(policy, rate_hz=RATE_HZ, n_action_steps=4) as loop:
+        res = loop.run_episode(robot, max_steps=12, seed=0)
+    assert res.stop_reason == "non_finite_action" and len(robot.commands) == 4 and robot.held == 1
+    failing = FaultPolicy(onnx_policy, fault_call=2, fail=True)
+    with (
+        ControlLoop.lockstep(failing, rate_hz=RATE_HZ) as loop,
+        pytest.raises(RuntimeError, match="engine lost its device"),
+    ):
+        loop.run_episode(robot, max_steps=CHUNK + 5, seed=0)
+    with pytest.raises(ConfigError, match="needs a safety filter"):
+        ControlLoop(onnx_policy, ControlConfig(rate_hz=RATE_HZ), None)

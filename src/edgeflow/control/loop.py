@@ -19,8 +19,21 @@ achieved rate and inference time come from the loop's own clock; fault tests ass
 Ctrl-C, a stop event, a stale camera, a robot I/O error, a non-finite measured state or a
 non-finite action end the episode with a safe hold and a ``stop_reason``; whatever its source
 (policy, ensemble, hold, the measured state), every command that reaches ``robot.act`` is finite
-and inside the joint limits. With fast inference the actions are exactly those of LeRobot's synchronous
+and (in real time, behind the filter) inside the joint limits. With fast inference the actions are exactly those of LeRobot's synchronous
 ``select_action`` (queue or ``ACTTemporalEnsembler``).
+
+**Lockstep** (``ControlLoop.lockstep``): the same ticks on a :class:`LockstepClock`, a simulated clock
+that moves only from one tick's start to the next, with :class:`LockstepInference` calling the
+policy in the loop's own thread. Inference takes no time on that clock, every chunk is back in the
+tick that asked for it and every tick is on time, so no fallback (tail, hold) ever runs and the
+actions are exactly the synchronous ones above: LeRobot's ``select_action`` with the world waiting
+for every inference. This is how :mod:`edgeflow.evaluation` (checkpoint selection) runs its
+episodes: one episode runner, real-time or lockstep. A lockstep loop takes no safety filter: it
+measures the policy itself, as LeRobot's evaluation does, and a filter would change the actions it
+is judged by (the real-time loop keeps its filter, which is part of what deployment runs). Camera
+freshness is not checked in lockstep (the simulator renders each frame in ``act``; its stamps are
+on the wall clock, not the lockstep one), and a policy that raises ends the episode with its own
+exception instead of an ``inference_error`` stop (evaluation wants the traceback).
 
 Device side: numpy and the standard library only.
 """
@@ -43,7 +56,13 @@ import numpy as np
 from edgeflow.control.config import ControlConfig
 from edgeflow.control.ensemble import TemporalEnsembler
 from edgeflow.control.robots.base import CameraStaleError, Robot, RobotObservation, now_s
-from edgeflow.control.safety import SafetyFilter, UnsafeActionError, UnsafeStateError
+from edgeflow.control.safety import (
+    SafeCommand,
+    SafetyFilter,
+    UnsafeActionError,
+    UnsafeStateError,
+    check_finite_state,
+)
 from edgeflow.core.errors import ConfigError, EdgeflowError
 from edgeflow.core.policy import STATE_KEY, ChunkPolicy, Observation
 
@@ -174,6 +193,85 @@ class InferenceWorker:
             self._results.put(res)
 
 
+class WallClock:
+    """Real time: :data:`now_s`, and waiting for a tick's start sleeps."""
+
+    # Camera frames are stamped on this clock (robots use now_s), so their age can be checked.
+    realtime = True
+
+    def now(self) -> float:
+        return now_s()
+
+    def sleep_until(self, t: float) -> None:
+        dt = t - now_s()
+        if dt > 0:
+            time.sleep(dt)
+
+
+class LockstepClock:
+    """Simulated time: stands still while a tick works (inference, the robot's step take no time)
+    and jumps to the next tick's start when the loop waits for it."""
+
+    realtime = False
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, t: float) -> None:
+        self.t = max(self.t, t)
+
+
+class LockstepInference:
+    """:class:`InferenceWorker`'s interface, run in the caller's thread: ``submit`` computes the chunk
+    at once (zero time on ``clock``), the tick that asked gets it back, nothing is ever busy.
+
+    A policy that raises propagates its exception out of ``submit``. The wall time of every
+    ``predict_chunk`` since the last :meth:`drain` is kept in :attr:`compute_s` (the lockstep clock
+    charges inference nothing, but an evaluation still reports what it cost).
+    """
+
+    # Never: a job is done by the time submit returns.
+    busy = False
+
+    def __init__(self, policy: ChunkPolicy, clock: LockstepClock) -> None:
+        self.policy = policy
+        self.clock = clock
+        self._observe = getattr(policy, "observe", None)
+        self._results: deque[InferenceResult] = deque()
+        self.compute_s: list[float] = []
+
+    @property
+    def wants_every_observation(self) -> bool:
+        return self._observe is not None
+
+    def submit(self, tick: int, obs: Observation) -> bool:
+        t_wall = time.perf_counter()
+        chunk = np.asarray(self.policy.predict_chunk(obs), dtype=np.float32)
+        self.compute_s.append(time.perf_counter() - t_wall)
+        t = self.clock.now()
+        self._results.append(InferenceResult(tick, chunk, t, t))
+        return True
+
+    def observe(self, obs: Observation) -> bool:
+        if self._observe is None:
+            return False
+        self._observe(obs)
+        return True
+
+    def get(self, timeout_s: float | None) -> InferenceResult | None:
+        return self._results.popleft() if self._results else None
+
+    def drain(self, timeout_s: float) -> None:
+        self._results.clear()
+        self.compute_s = []
+
+    def close(self) -> None:
+        pass
+
+
 @dataclass
 class StepRecord:
     """What happened in one tick (times in seconds since the episode's first scheduled tick)."""
@@ -287,10 +385,20 @@ class EpisodeResult:
 class ControlLoop:
     """Runs episodes of one policy on robots at a fixed rate (see the module docstring)."""
 
-    def __init__(self, policy: ChunkPolicy, cfg: ControlConfig, safety: SafetyFilter) -> None:
+    def __init__(
+        self,
+        policy: ChunkPolicy,
+        cfg: ControlConfig,
+        safety: SafetyFilter | None,
+        *,
+        clock: WallClock | LockstepClock | None = None,
+    ) -> None:
+        """A real-time loop (``clock`` None: the wall clock, inference on a worker thread, ``safety``
+        required), or a lockstep one (``clock`` a :class:`LockstepClock`; see :meth:`lockstep`)."""
         self.policy = policy
         self.cfg = cfg
         self.safety = safety
+        self.clock = clock if clock is not None else WallClock()
         self.chunk_size = int(policy.chunk_size)
         self.action_dim = int(policy.action_dim)
         self.n_action_steps = cfg.n_action_steps or self.chunk_size
@@ -299,12 +407,35 @@ class ControlLoop:
                 f"control.n_action_steps={self.n_action_steps} exceeds the policy's chunk "
                 f"size {self.chunk_size}; valid: 1..{self.chunk_size}"
             )
-        if int(policy.action_dim) != safety.limits.dim:
+        if safety is None and self.clock.realtime:
+            raise ConfigError("the real-time control loop needs a safety filter")
+        if safety is not None and int(policy.action_dim) != safety.limits.dim:
             raise ConfigError(
                 f"the policy acts on {policy.action_dim} joints but the dataset limits have "
                 f"{safety.limits.dim}; use the statistics of the dataset it was trained on"
             )
-        self.worker = InferenceWorker(policy)
+        self.worker: InferenceWorker | LockstepInference = (
+            InferenceWorker(policy)
+            if isinstance(self.clock, WallClock)
+            else LockstepInference(policy, self.clock)
+        )
+
+    @classmethod
+    def lockstep(
+        cls,
+        policy: ChunkPolicy,
+        *,
+        rate_hz: float,
+        n_action_steps: int | None = None,
+        temporal_ensemble_coeff: float | None = None,
+    ) -> ControlLoop:
+        """A loop on a :class:`LockstepClock` without a safety filter (see the module docstring):
+        the synchronous semantics, for evaluation in the simulator. ``rate_hz`` only sets the
+        simulated timestamps (one tick per period)."""
+        cfg = ControlConfig(
+            rate_hz=rate_hz, n_action_steps=n_action_steps, temporal_ensemble_coeff=temporal_ensemble_coeff
+        )
+        return cls(policy, cfg, None, clock=LockstepClock())
 
     def close(self) -> None:
         self.worker.close()
@@ -334,6 +465,9 @@ class ControlLoop:
             on_step: called after every tick (status line, logs); must be quick.
         """
         cfg = self.cfg
+        clock = self.clock
+        now = clock.now
+        apply_safety = self.safety.apply if self.safety is not None else unfiltered
         period = cfg.period_s
         self.worker.drain(cfg.inference_drain_timeout_s)
         self.policy.reset()
@@ -344,7 +478,10 @@ class ControlLoop:
         first: RobotObservation | None = None
         try:
             first = robot.observe()
-            self.safety.reset(first.obs.get(STATE_KEY))
+            if self.safety is not None:
+                self.safety.reset(first.obs.get(STATE_KEY))
+            elif first.obs.get(STATE_KEY) is not None:
+                check_finite_state(first.obs[STATE_KEY])
         except CameraStaleError as exc:
             early = ("camera_stale", str(exc))
         except UnsafeStateError as exc:
@@ -358,12 +495,12 @@ class ControlLoop:
         )
         action_queue: deque[np.ndarray] = deque()
         tail: deque[np.ndarray] = deque()
-        last_cmd = self.safety.last_command
+        last_cmd = self.safety.last_command if self.safety is not None else None
         pending_tick: int | None = None  # the tick of the job the worker holds
         steps: list[StepRecord] = []
         stop_reason, detail, success, t_fault = "max_steps", "", False, None
         started_unix = time.time()
-        t0 = now_s()
+        t0 = now()
         next_t = t0
         obs_cache: RobotObservation | None = first
 
@@ -377,11 +514,9 @@ class ControlLoop:
         try:
             while tick < max_steps:
                 # ---- wait for the tick's start (absolute schedule; re-anchor after an overrun) ----
-                now = now_s()
-                if now < next_t:
-                    time.sleep(next_t - now)
+                clock.sleep_until(next_t)
                 t_sched = next_t
-                t_start = now_s()
+                t_start = now()
                 rec = StepRecord(
                     tick=tick,
                     t_sched_s=rel(t_sched),
@@ -397,23 +532,23 @@ class ControlLoop:
                 try:
                     ro = obs_cache if obs_cache is not None else robot.observe()
                 except CameraStaleError as exc:
-                    stop_reason, detail, t_fault = "camera_stale", str(exc), rel(now_s())
+                    stop_reason, detail, t_fault = "camera_stale", str(exc), rel(now())
                     steps.append(rec)
                     break
                 except Exception as exc:  # an unplugged device, a bus error: stop and hold
-                    stop_reason, detail, t_fault = "robot_error", f"{type(exc).__name__}: {exc}", rel(now_s())
+                    stop_reason, detail, t_fault = "robot_error", f"{type(exc).__name__}: {exc}", rel(now())
                     steps.append(rec)
                     break
                 obs_cache = None
                 state = ro.obs.get(STATE_KEY)
                 # A sum is NaN/Inf when any joint is (and costs half of isfinite().all() per tick).
                 if state is not None and not math.isfinite(state.sum()):
-                    stop_reason, t_fault = "non_finite_state", rel(now_s())
+                    stop_reason, t_fault = "non_finite_state", rel(now())
                     detail = f"the robot's measured state is not finite (joints {np.flatnonzero(~np.isfinite(state)).tolist()})"
                     steps.append(rec)
                     break
-                t_obs = now_s()
-                if ro.frame_time_s:
+                if ro.frame_time_s and clock.realtime:
+                    t_obs = now_s()
                     oldest_cam, oldest = min(ro.frame_time_s.items(), key=lambda kv: kv[1])
                     age = t_obs - oldest
                     if age > cfg.camera_timeout_s:
@@ -435,7 +570,7 @@ class ControlLoop:
                 results: list[InferenceResult] = []
                 while True:
                     waiting_for_this_tick = pending_tick == tick
-                    timeout = wait_until - now_s() if waiting_for_this_tick else 0
+                    timeout = wait_until - now() if waiting_for_this_tick else 0
                     res = self.worker.get(timeout)
                     if res is None:
                         break
@@ -492,19 +627,19 @@ class ControlLoop:
                     action = last_cmd if last_cmd is not None else ro.obs[STATE_KEY]
                 # ---- act ----
                 try:
-                    cmd = self.safety.apply(action, source)
+                    cmd = apply_safety(action, source)
                 except UnsafeActionError as exc:  # defence in depth: chunks and states are checked above
-                    stop_reason, detail, t_fault = "non_finite_action", str(exc), rel(now_s())
+                    stop_reason, detail, t_fault = "non_finite_action", str(exc), rel(now())
                     steps.append(rec)
                     break
-                t_act = now_s()
+                t_act = now()
                 try:
                     out = robot.act(cmd.action)
                 except Exception as exc:  # the command may not have arrived: stop and hold
-                    stop_reason, detail, t_fault = "robot_error", f"{type(exc).__name__}: {exc}", rel(now_s())
+                    stop_reason, detail, t_fault = "robot_error", f"{type(exc).__name__}: {exc}", rel(now())
                     steps.append(rec)
                     break
-                t_done = now_s()
+                t_done = now()
                 rec.act_ms = (t_done - t_act) * 1e3
                 last_cmd = cmd.action
                 rec.t_act_s = rel(t_act)
@@ -527,8 +662,8 @@ class ControlLoop:
                     stop_reason = "robot_done"
                     break
                 next_t = t_sched + period
-                if now_s() > next_t:  # overran: start the next tick now, do not burst to catch up
-                    next_t = now_s()
+                if now() > next_t:  # overran: start the next tick now, do not burst to catch up
+                    next_t = now()
         except KeyboardInterrupt:
             stop_reason, detail = "interrupted", "Ctrl-C"
         except Exception:  # a robot or bug error: hold first, then let it propagate
@@ -536,7 +671,7 @@ class ControlLoop:
                 robot.hold()
             finally:
                 raise
-        t_stop = now_s()
+        t_stop = now()
         try:
             robot.hold()
         except Exception as exc:  # a hold that fails is logged; the caller still gets the record
@@ -556,6 +691,18 @@ class ControlLoop:
         if stop_reason in FAULT_REASONS:
             log.warning("episode (seed %s) stopped: %s: %s", seed, stop_reason, detail)
         return result
+
+
+def unfiltered(action: np.ndarray, source: str = "policy") -> SafeCommand:
+    """The command for ``action`` when no safety filter applies (lockstep): the action itself, as
+    float32 (the dtype chunks and ensembles already have, so no value changes); UnsafeActionError on
+    NaN/Inf, as the filter would."""
+    a = np.asarray(action, dtype=np.float32)
+    if not math.isfinite(float(np.sum(a, dtype=np.float64))):
+        raise UnsafeActionError(
+            f"{source} produced a non-finite action (joints {np.flatnonzero(~np.isfinite(a)).tolist()})"
+        )
+    return SafeCommand(action=a, clamped_joints=0, rate_limited_joints=0)
 
 
 def finite_or_none(x: float | None) -> float | None:
