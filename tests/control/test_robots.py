@@ -84,3 +84,26 @@ def test_so101_rejects_a_task_that_is_not_the_pair_and_unknown_options():
         make_robot("so101", so101_task(), {"speed": "1"})
     with pytest.raises(ConfigError, match="left_follower_port: missing"):
         make_robot("so101", so101_task(left_follower_port=""))
+
+
+@pytest.mark.sim
+def test_sim_target_drives_a_given_env_and_films_cameras_side_by_side():
+    """The evaluation harness's use: the target around its own env (left open), all cameras in one frame."""
+    from edgeflow.control.robots.sim import SimRobot
+    from edgeflow.sim import make_sim_env
+
+    task = small_task(cameras=["top", "left_wrist"], image_height_px=24, image_width_px=32)
+    with make_sim_env(task) as env:
+        robot = SimRobot(task, record_camera=["left_wrist", "top"], env=env)
+        robot.recording = True
+        robot.start_episode(1)
+        first = robot.observe().obs
+        out = robot.act(first["observation.state"])
+        assert robot.env is env and not out.done and len(robot.rewards) == 1
+        assert len(robot.frames) == 2 and robot.frames[0].shape == (24, 64, 3)
+        assert np.array_equal(robot.frames[0][:, :32], first["observation.images.left_wrist"])
+        assert np.array_equal(robot.frames[0][:, 32:], first["observation.images.top"])
+        robot.close()
+        env.step(first["observation.state"])  # still open: its owner closes it
+    with pytest.raises(ConfigError, match="video camera 'front'"):
+        SimRobot(task, record_camera=["top", "front"], env=None)

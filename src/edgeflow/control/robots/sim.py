@@ -5,12 +5,13 @@ physics underneath); the control loop paces the commands at its own rate in wall
 inference latency counts in control periods exactly as on the robot, while the simulated world
 advances one recorded frame per command (the policy was trained on frames at ``record_fps``).
 Frames are rendered synchronously in ``act``, so they are always fresh; the camera-timeout path is
-exercised by the SO-101 target and by the fault tests.
+exercised by the SO-101 target and by the fault tests. The lockstep loop that
+:mod:`edgeflow.evaluation` runs drives the same target around the harness's own env (``env=``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -22,23 +23,45 @@ from edgeflow.core.sections import TaskConfig
 
 
 class SimRobot:
-    """gym-aloha as a robot target; optionally keeps one camera's frames for a video."""
+    """gym-aloha as a robot target; optionally keeps camera frames for a video.
+
+    Args:
+        task: the task section (env id, cameras, image size, rates).
+        render: the simulator's render quality (``env`` None only).
+        record_camera: camera whose frames :attr:`frames` keeps while :attr:`recording` is set, or a
+            list of cameras kept side by side in one frame (same height, in the list's order).
+        env: an existing :class:`edgeflow.sim.SimEnv` of ``task`` to drive instead of building
+            one; its owner closes it (``close`` leaves it open).
+    """
 
     name = "sim"
 
-    def __init__(self, task: TaskConfig, render: Any = None, record_camera: str | None = None) -> None:
-        from edgeflow.sim import make_sim_env
-
-        if record_camera is not None and record_camera not in task.cameras:
-            raise ConfigError(
-                f"video camera '{record_camera}' is not one of the task's cameras: {', '.join(task.cameras)}"
-            )
+    def __init__(
+        self,
+        task: TaskConfig,
+        render: Any = None,
+        record_camera: str | Sequence[str] | None = None,
+        *,
+        env: Any = None,
+    ) -> None:
+        cameras = [record_camera] if isinstance(record_camera, str) else list(record_camera or [])
+        for cam in cameras:
+            if cam not in task.cameras:
+                raise ConfigError(
+                    f"video camera '{cam}' is not one of the task's cameras: {', '.join(task.cameras)}"
+                )
         self.task = task
-        self.env = make_sim_env(task, render)
+        self._owns_env = env is None
+        if env is None:
+            from edgeflow.sim import make_sim_env
+
+            env = make_sim_env(task, render)
+        self.env = env
         self.state_dim = task.state_dim
         self.action_dim = task.action_dim
         self.cameras = list(task.cameras)
         self.record_camera = record_camera
+        self._record_keys = [IMAGE_PREFIX + c for c in cameras]
         self.recording = False
         self.frames: list[np.ndarray] = []
         self._obs: Observation | None = None
@@ -72,8 +95,9 @@ class SimRobot:
         return float(pose[2]) if pose.size >= 3 else 0.0
 
     def _keep_frame(self) -> None:
-        if self.recording and self.record_camera and self._obs is not None:
-            self.frames.append(self._obs[IMAGE_PREFIX + self.record_camera])
+        if self.recording and self._record_keys and self._obs is not None:
+            images = [self._obs[k] for k in self._record_keys]
+            self.frames.append(images[0] if len(images) == 1 else np.concatenate(images, axis=1))
 
     def observe(self) -> RobotObservation:
         if self._obs is None:
@@ -99,4 +123,5 @@ class SimRobot:
         pass
 
     def close(self) -> None:
-        self.env.close()
+        if self._owns_env:
+            self.env.close()
