@@ -60,6 +60,13 @@ stages:
       - src/edgeflow/training
       - src/edgeflow/evaluation
       - src/edgeflow/sim
+      # the harness runs its episodes on the control loop (lockstep) and the sim target
+      - src/edgeflow/control/__init__.py
+      - src/edgeflow/control/config.py
+      - src/edgeflow/control/ensemble.py
+      - src/edgeflow/control/loop.py
+      - src/edgeflow/control/robots
+      - src/edgeflow/control/safety.py
       - artifacts/train/act
       - artifacts/train/diffusion
     params:
@@ -275,6 +282,11 @@ stages:
       - src/edgeflow/engines
       - src/edgeflow/evaluation
       - src/edgeflow/sim
+      # edgeflow.evaluation's harness (imported with its stats) runs on the control loop
+      - src/edgeflow/control/ensemble.py
+      - src/edgeflow/control/loop.py
+      - src/edgeflow/control/robots
+      - src/edgeflow/control/safety.py
       - ${paths.artifacts}/collect/manifest.json
       - ${paths.artifacts}/dataset/manifest.json
       - ${paths.artifacts}/train/act/manifest.json

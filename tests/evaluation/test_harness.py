@@ -63,6 +63,116 @@ class ReplayPolicy:
         return chunk.astype(np.float32)
 
 
+class ObservingPolicy:
+    """Chunks that depend on the state, the image and every observation fed to ``observe`` (a
+    history, like Diffusion Policy's), so any change in when it is queried or fed shows in the actions."""
+
+    chunk_size = 6
+    action_dim = 14
+    n_action_steps = 4
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.memory, self.queries, self.observed = 0.0, 0, 0
+
+    def predict_chunk(self, obs):
+        self.queries += 1
+        img = float(obs["observation.images.top"].mean()) / 255.0
+        phase = np.arange(1, self.chunk_size + 1)[:, None] * (img + self.memory + np.arange(self.action_dim))
+        return (obs["observation.state"].astype(np.float64) + 0.05 * np.sin(phase)).astype(np.float32)
+
+    def observe(self, obs) -> None:
+        self.observed += 1
+        self.memory += 0.01 * float(obs["observation.state"].sum())
+
+
+class RecordingEnv:
+    """A SimEnv that keeps every action it is stepped with (as the float64 it applies)."""
+
+    def __init__(self, env) -> None:
+        self.env, self.actions = env, []
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def step(self, action):
+        self.actions.append(np.asarray(action, dtype=np.float64).copy())
+        return self.env.step(action)
+
+
+def _pre_loop_run_episode(env, policy, seed, n_exec):
+    """The harness's own per-step loop before it ran on the control loop (commit 18bdc0b), kept as
+    the reference the lockstep loop must reproduce bit for bit."""
+    observe = getattr(policy, "observe", None)
+    obs = env.reset(seed=seed)
+    policy.reset()
+    queue: list[np.ndarray] = []
+    ret, max_reward, steps, inferences = 0.0, 0.0, 0, 0
+    success = False
+    while True:
+        if not queue:
+            chunk = np.asarray(policy.predict_chunk(obs), dtype=np.float32)
+            inferences += 1
+            queue = list(chunk[:n_exec])
+        elif observe is not None:
+            observe(obs)
+        obs, reward, terminated, truncated, info = env.step(queue.pop(0))
+        steps += 1
+        ret += float(reward)
+        max_reward = max(max_reward, float(reward))
+        success = success or bool(info.get("is_success", False))
+        if terminated or truncated or success:
+            break
+    return success, ret, max_reward, steps, inferences
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("n_exec", [1, 4, 6])
+def test_lockstep_loop_reproduces_the_pre_loop_harness_bit_for_bit(n_exec):
+    from edgeflow.evaluation import run_episode
+    from edgeflow.sim import make_sim_env
+
+    policy = ObservingPolicy()
+    with make_sim_env(_task(), RenderConfig()) as sim:
+        env = RecordingEnv(sim)
+        for seed in (0, 5):
+            env.actions = []
+            old = _pre_loop_run_episode(env, policy, seed, n_exec)
+            old_actions, old_observed = np.stack(env.actions), policy.observed
+            env.actions = []
+            rec = run_episode(env, policy, seed, n_exec)
+            assert (rec.success, rec.episode_return, rec.max_reward, rec.steps, rec.inferences) == old
+            assert policy.observed == old_observed == rec.steps - rec.inferences
+            assert np.array_equal(np.stack(env.actions), old_actions)  # bitwise
+    assert len(old_actions) == 20 and np.ptp(old_actions, axis=0).max() > 0.01  # the arms moved
+
+
+@pytest.mark.sim
+def test_temporal_ensembling_sends_lerobots_ensembled_actions():
+    from edgeflow.evaluation import run_episode
+    from edgeflow.sim import make_sim_env
+    from tests.control.test_ensemble import lerobot_ensemble
+
+    class Recorded(ObservingPolicy):
+        def predict_chunk(self, obs):
+            chunk = super().predict_chunk(obs)
+            self.chunks.append(chunk)
+            return chunk
+
+    policy = Recorded()
+    policy.chunks = []
+    with make_sim_env(_task(), RenderConfig()) as sim:
+        env = RecordingEnv(sim)
+        rec = run_episode(env, policy, 2, 1, temporal_ensemble_coeff=0.01)
+    assert rec.steps == rec.inferences == len(policy.chunks) == 20 and policy.observed == 0
+    expected = lerobot_ensemble(policy.chunks, 0.01).astype(np.float64)
+    np.testing.assert_allclose(np.stack(env.actions), expected, rtol=1e-6, atol=1e-6)
+    with pytest.raises(ConfigError, match="needs n_action_steps=1"):
+        evaluate_policy(HoldPolicy, _task(), None, [0], temporal_ensemble_coeff=0.01, progress=False)
+
+
 def test_importing_the_harness_does_not_import_torch():
     code = (
         "import sys, edgeflow.evaluation; assert 'torch' not in sys.modules and 'lerobot' not in sys.modules"

@@ -1,7 +1,8 @@
 """Device-side control: the fixed-rate loop, its safety filter, robot targets, ``edgeflow deploy``.
 
 - :mod:`edgeflow.control.loop`: :class:`~edgeflow.control.loop.ControlLoop` (observe → infer on a
-  worker thread → act, deadline accounting, safe stops).
+  worker thread → act, deadline accounting, safe stops), also in lockstep on a simulated clock
+  (``ControlLoop.lockstep``), which is how :mod:`edgeflow.evaluation` runs its episodes.
 - :mod:`edgeflow.control.ensemble`: ACT temporal ensembling (LeRobot's arithmetic, numpy).
 - :mod:`edgeflow.control.safety`: joint limits from the dataset, per-step change limit.
 - :mod:`edgeflow.control.robots`: the ``sim`` and ``so101`` targets behind one interface.

@@ -23,10 +23,11 @@ Design:
   (0: one per two CPU cores). Each worker's loop keeps its own real-time rate; on a small machine
   parallel workers compete for the CPU, which shows up as overruns in the trial records.
 - **Success** is the task's criterion (gym-aloha's max reward reached, ``task.success_reward``).
-- **Why not** ``edgeflow.evaluation.evaluate_policy``: that harness runs lockstep (the world waits
-  for every inference), which is the right tool for checkpoint selection but cannot show what a
-  late chunk does to a real-time loop; here the trials run on the deployment loop itself. The
-  Wilson interval and the McNemar test are the harness's own (``edgeflow.evaluation.stats``).
+- **Why not** ``edgeflow.evaluation.evaluate_policy``: that harness runs the same loop in lockstep
+  (a simulated clock: the world waits for every inference, no safety filter), which is the right
+  tool for checkpoint selection but cannot show what a late chunk does to a real-time loop; here
+  the trials run the loop in real time with the deployment's filter. The Wilson interval and the
+  McNemar test are the harness's own (``edgeflow.evaluation.stats``).
 
 Outputs (``artifacts/eval/``): ``trials.jsonl`` / ``trials.csv`` (one row per trial, in run
 order: condition, trial, seed, success, steps, stop reason, overruns, worst lateness, achieved

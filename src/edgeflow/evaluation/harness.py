@@ -6,6 +6,15 @@ met (``info["is_success"]``: the episode reached gym-aloha's max reward) or the 
 runs out. Per episode: seed, success, return, max reward, steps, inference count and latency.
 Aggregate: success rate with a Wilson 95 % interval.
 
+The episodes run on the control loop itself (:class:`edgeflow.control.loop.ControlLoop`, driving the
+sim as the eval stage's :class:`~edgeflow.control.robots.sim.SimRobot`), in lockstep: a simulated
+clock on which inference takes no time, so every chunk is used in the tick that asked for it and
+the world waits for every inference (LeRobot's synchronous ``select_action``; optionally with its
+temporal ensembling). No safety filter applies: checkpoint selection judges the policy's own
+actions, bit for bit what it returned (the eval stage runs the same loop in real time, with the
+deployment's filter). A fault the real-time loop would stop on (a chunk of the wrong shape, NaN or
+Inf in it) raises here, as does the policy's own exception.
+
 Policies come from a *factory* (a picklable zero-argument callable, e.g.
 ``functools.partial(load_torch_policy, dir)`` or ``partial(load_engine_policy, folder)``), so worker
 processes build their own; with ``workers > 1`` episodes run in a spawn-started process pool (one
@@ -31,8 +40,10 @@ from typing import Any
 
 import numpy as np
 
+from edgeflow.control.loop import FAULT_REASONS, ControlLoop
+from edgeflow.control.robots.sim import SimRobot
 from edgeflow.core.errors import ConfigError
-from edgeflow.core.policy import ChunkPolicy, image_keys
+from edgeflow.core.policy import ChunkPolicy
 from edgeflow.core.sections import TaskConfig
 from edgeflow.evaluation.stats import wilson_interval
 from edgeflow.sim.config import RenderConfig
@@ -126,7 +137,13 @@ class EvalResult:
         return {**self.summary(), "episodes": [asdict(e) for e in self.episodes], **self.extra}
 
 
-def _executed_steps(policy: ChunkPolicy, n_action_steps: int | None) -> int:
+def _executed_steps(
+    policy: ChunkPolicy, n_action_steps: int | None, temporal_ensemble_coeff: float | None = None
+) -> int:
+    if temporal_ensemble_coeff is not None and n_action_steps != 1:
+        raise ConfigError(
+            f"temporal_ensemble_coeff needs n_action_steps=1 (inference every step), got {n_action_steps}"
+        )
     n = (
         n_action_steps
         if n_action_steps is not None
@@ -135,11 +152,6 @@ def _executed_steps(policy: ChunkPolicy, n_action_steps: int | None) -> int:
     if not 1 <= n <= policy.chunk_size:
         raise ConfigError(f"n_action_steps={n} must be in 1..{policy.chunk_size} (the policy's chunk size)")
     return n
-
-
-def _video_frame(obs: dict[str, np.ndarray]) -> np.ndarray:
-    """All camera images side by side (same height), HWC uint8."""
-    return np.concatenate([obs[k] for k in image_keys(obs)], axis=1)
 
 
 def write_video(path: str | os.PathLike[str], frames: Sequence[np.ndarray], fps: int) -> Path:
@@ -172,52 +184,48 @@ def run_episode(
     n_action_steps: int | None = None,
     video_path: str | os.PathLike[str] | None = None,
     video_fps: int = 10,
+    *,
+    temporal_ensemble_coeff: float | None = None,
 ) -> EpisodeRecord:
-    """One closed-loop episode of ``policy`` in ``env`` (a :class:`edgeflow.sim.SimEnv`) from ``seed``."""
-    n_exec = _executed_steps(policy, n_action_steps)
-    observe = getattr(policy, "observe", None)
+    """One closed-loop episode of ``policy`` in ``env`` (a :class:`edgeflow.sim.SimEnv`) from ``seed``.
+
+    ``temporal_ensemble_coeff``: ACT's temporal ensembling (infer every step, average the
+    overlapping chunks; needs ``n_action_steps=1``), None: LeRobot's action queue.
+    """
+    n_exec = _executed_steps(policy, n_action_steps, temporal_ensemble_coeff)
+    if int(policy.action_dim) != env.action_dim:
+        raise ValueError(f"the policy acts on {policy.action_dim} joints, the simulator on {env.action_dim}")
     t0 = time.perf_counter()
-    obs = env.reset(seed=seed)
-    policy.reset()
-    frames = [_video_frame(obs)] if video_path else []
-    queue: list[np.ndarray] = []
-    ret, max_reward, steps, inferences, infer_s = 0.0, 0.0, 0, 0, 0.0
-    success = False
-    while True:
-        if not queue:
-            t = time.perf_counter()
-            chunk = np.asarray(policy.predict_chunk(obs), dtype=np.float32)
-            infer_s += time.perf_counter() - t
-            inferences += 1
-            if chunk.ndim != 2 or chunk.shape[1] != env.action_dim or chunk.shape[0] < n_exec:
-                raise ValueError(
-                    f"policy returned a chunk of shape {chunk.shape}; expected "
-                    f"[>= {n_exec}, {env.action_dim}]"
-                )
-            queue = list(chunk[:n_exec])
-        elif observe is not None:
-            observe(obs)
-        obs, reward, terminated, truncated, info = env.step(queue.pop(0))
-        steps += 1
-        ret += float(reward)
-        max_reward = max(max_reward, float(reward))
-        success = success or bool(info.get("is_success", False))
-        if video_path:
-            frames.append(_video_frame(obs))
-        if terminated or truncated or success:
-            break
+    task = env.task
+    robot = SimRobot(task, record_camera=sorted(task.cameras), env=env)
+    robot.recording = bool(video_path)
+    with ControlLoop.lockstep(
+        policy,
+        rate_hz=task.record_fps,
+        n_action_steps=n_exec,
+        temporal_ensemble_coeff=temporal_ensemble_coeff,
+    ) as loop:
+        res = loop.run_episode(robot, max_steps=env.max_steps, seed=seed)
+        compute_s = list(loop.worker.compute_s)
+    if res.stop_reason == "interrupted":
+        raise KeyboardInterrupt
+    if res.stop_reason in FAULT_REASONS:
+        raise ValueError(f"episode of seed {seed} stopped: {res.stop_reason}: {res.detail}")
+    ret = 0.0
+    for r in robot.rewards:  # one addition per step, in order (Python 3.12's sum() would compensate)
+        ret += r
     video = ""
     if video_path:
-        write_video(video_path, frames, video_fps)
+        write_video(video_path, robot.frames, video_fps)
         video = Path(video_path).name
     return EpisodeRecord(
         seed=int(seed),
-        success=success,
+        success=res.success,
         episode_return=ret,
-        max_reward=max_reward,
-        steps=steps,
-        inferences=inferences,
-        inference_mean_ms=1000 * infer_s / max(1, inferences),
+        max_reward=max([0.0, *robot.rewards]),
+        steps=res.n_steps,
+        inferences=len(compute_s),
+        inference_mean_ms=1000 * sum(compute_s) / max(1, len(compute_s)),
         wall_s=time.perf_counter() - t0,
         video=video,
     )
@@ -240,11 +248,24 @@ def _worker_init(factory: PolicyFactory, task: TaskConfig, render: RenderConfig,
 
 
 def _worker_episode(
-    seed: int, n_action_steps: int | None, video_path: str | None, video_fps: int
+    seed: int,
+    n_action_steps: int | None,
+    video_path: str | None,
+    video_fps: int,
+    temporal_ensemble_coeff: float | None = None,
 ) -> tuple[EpisodeRecord, int]:
     policy = _WORKER["policy"]
-    n_exec = _executed_steps(policy, n_action_steps)
-    return run_episode(_WORKER["env"], policy, seed, n_exec, video_path, video_fps), n_exec
+    n_exec = _executed_steps(policy, n_action_steps, temporal_ensemble_coeff)
+    record = run_episode(
+        _WORKER["env"],
+        policy,
+        seed,
+        n_exec,
+        video_path,
+        video_fps,
+        temporal_ensemble_coeff=temporal_ensemble_coeff,
+    )
+    return record, n_exec
 
 
 def evaluate_policy(
@@ -258,6 +279,7 @@ def evaluate_policy(
     video_dir: str | os.PathLike[str] | None = None,
     n_videos: int = 0,
     progress: bool = True,
+    temporal_ensemble_coeff: float | None = None,
 ) -> EvalResult:
     """Run ``len(seeds)`` closed-loop episodes and aggregate them.
 
@@ -272,6 +294,8 @@ def evaluate_policy(
         video_dir: where episode videos go (``episode_<seed>.mp4``).
         n_videos: record the first this many episodes.
         progress: tqdm bar over episodes.
+        temporal_ensemble_coeff: ACT's temporal ensembling (needs ``n_action_steps=1``); None: the
+            action queue. Recorded in the result's extra fields when set.
     """
     from tqdm import tqdm
 
@@ -296,10 +320,20 @@ def evaluate_policy(
             from edgeflow.sim import make_sim_env
 
             policy = policy_factory()
-            n_exec = _executed_steps(policy, n_action_steps)
+            n_exec = _executed_steps(policy, n_action_steps, temporal_ensemble_coeff)
             with make_sim_env(task, render) as env:
                 for s in seeds:
-                    records.append(run_episode(env, policy, s, n_exec, videos.get(s), fps))
+                    records.append(
+                        run_episode(
+                            env,
+                            policy,
+                            s,
+                            n_exec,
+                            videos.get(s),
+                            fps,
+                            temporal_ensemble_coeff=temporal_ensemble_coeff,
+                        )
+                    )
                     bar.update(1)
                     bar.set_postfix(
                         success=f"{sum(r.success for r in records)}/{len(records)}", refresh=False
@@ -312,7 +346,12 @@ def evaluate_policy(
                 initializer=_worker_init,
                 initargs=(policy_factory, task, render, threads),
             ) as pool:
-                futures = [pool.submit(_worker_episode, s, n_action_steps, videos.get(s), fps) for s in seeds]
+                futures = [
+                    pool.submit(
+                        _worker_episode, s, n_action_steps, videos.get(s), fps, temporal_ensemble_coeff
+                    )
+                    for s in seeds
+                ]
                 for f in futures:
                     record, n_exec = f.result()
                     records.append(record)
@@ -322,6 +361,8 @@ def evaluate_policy(
     result = EvalResult(
         episodes=records, n_action_steps=n_exec, wall_s=time.perf_counter() - t0, workers=workers
     )
+    if temporal_ensemble_coeff is not None:
+        result.extra["temporal_ensemble_coeff"] = temporal_ensemble_coeff
     low, high = result.success_ci95
     log.info(
         "evaluated %d episodes: success %d/%d (%.0f %%, 95 %% CI %.0f–%.0f %%), %.2f episodes/s",
