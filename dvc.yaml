@@ -4,6 +4,7 @@ stages:
     cmd: python -m edgeflow.data.stages.collect
     deps:
       - src/edgeflow/data/stages/collect.py
+      - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/sim
       - src/edgeflow/data
@@ -19,6 +20,7 @@ stages:
     cmd: python -m edgeflow.data.stages.dataset
     deps:
       - src/edgeflow/data/stages/dataset.py
+      - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/sim
       - src/edgeflow/data
@@ -38,6 +40,7 @@ stages:
     cmd: python -m edgeflow.training.stages.train ${item.policy}
     deps:
       - src/edgeflow/training/stages/train.py
+      - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/training
       - artifacts/collect/dataset
@@ -56,6 +59,7 @@ stages:
     cmd: python -m edgeflow.training.stages.select
     deps:
       - src/edgeflow/training/stages/select.py
+      - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/training
       - src/edgeflow/evaluation
@@ -81,6 +85,7 @@ stages:
     cmd: python -m edgeflow.export.stages.export_onnx
     deps:
       - src/edgeflow/export/stages/export_onnx.py
+      - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/export
       - src/edgeflow/engines
@@ -103,6 +108,7 @@ stages:
     cmd: python -m edgeflow.export.stages.calibrate
     deps:
       - src/edgeflow/export/stages/calibrate.py
+      - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/export
       - src/edgeflow/engines
@@ -125,6 +131,7 @@ stages:
     deps:
       - src/edgeflow/remote
       - src/edgeflow/engines/stages/build_engine.py
+      - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/engines
       - artifacts/export-onnx
@@ -144,6 +151,7 @@ stages:
     deps:
       - src/edgeflow/remote
       - src/edgeflow/sensing/stages/camera_bench.py
+      - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/results.py
       - src/edgeflow/sensing
@@ -159,6 +167,7 @@ stages:
     cmd: python -m edgeflow.bench.stages.fidelity_golden
     deps:
       - src/edgeflow/bench/stages/fidelity_golden.py
+      - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/bench
       - src/edgeflow/export
@@ -184,6 +193,7 @@ stages:
     deps:
       - src/edgeflow/remote
       - src/edgeflow/bench/stages/fidelity.py
+      - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/results.py
       - src/edgeflow/bench
@@ -204,6 +214,7 @@ stages:
     deps:
       - src/edgeflow/remote
       - src/edgeflow/bench/stages/benchmark.py
+      - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/results.py
       - src/edgeflow/bench
@@ -224,6 +235,7 @@ stages:
     cmd: python -m edgeflow.bench.stages.feasibility
     deps:
       - src/edgeflow/bench/stages/feasibility.py
+      - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/results.py
       - src/edgeflow/bench
@@ -246,6 +258,7 @@ stages:
     deps:
       - src/edgeflow/remote
       - src/edgeflow/control/stages/eval.py
+      - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/results.py
       - src/edgeflow/control
@@ -277,6 +290,7 @@ stages:
     cmd: python -m edgeflow.report.stages.report
     deps:
       - src/edgeflow/report/stages/report.py
+      - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/results.py
       - src/edgeflow/report

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from edgeflow.core.stage import reads_device
 from edgeflow.pipeline import STAGES, device_stages, stage_config_class, stage_module
+from edgeflow.stage import reads_device
 
 REPO = Path(__file__).resolve().parents[1]
 DVC = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
@@ -145,7 +145,7 @@ def _code_of(stage: str) -> set[str]:
         parts = m.split(".")
         todo += [".".join(parts[:i]) for i in range(2, len(parts))]
         for imp in _imports(_module_file(m), m):
-            if m == "edgeflow.core.stage" and imp.startswith("edgeflow.remote") and not device:
+            if m == "edgeflow.stage" and imp.startswith("edgeflow.remote") and not device:
                 continue
             todo.append(imp)
     return {_module_file(m).relative_to(REPO).as_posix() for m in seen}

@@ -95,7 +95,7 @@ def device_env(venv: Path, repeats: int) -> dict:
     py = str(venv / "bin" / "python")
     size = sum(p.stat().st_size for p in venv.rglob("*") if p.is_file() and not p.is_symlink())
     code = (
-        "import time; t = time.perf_counter(); import edgeflow.core.stage, edgeflow.engines, onnxruntime, numpy; "
+        "import time; t = time.perf_counter(); import edgeflow.stage, edgeflow.engines, onnxruntime, numpy; "
         "print(time.perf_counter() - t)"
     )
     runtime = [float(subprocess.check_output([py, "-c", code], text=True)) for _ in range(repeats)]
@@ -119,7 +119,7 @@ def device_env(venv: Path, repeats: int) -> dict:
         "install_mb": round(size / 1e6, 1),
         "import_runtime_s_median": round(statistics.median(runtime), 3),
         "import_runtime_s_all": [round(x, 3) for x in runtime],
-        "import_modules": "edgeflow.core.stage, edgeflow.engines, onnxruntime, numpy",
+        "import_modules": "edgeflow.stage, edgeflow.engines, onnxruntime, numpy",
         "interpreter_start_s_median": round(statistics.median(bare), 3),
         "torch_absent": no_torch,
         "lerobot_absent": no_lerobot,

@@ -5,7 +5,7 @@ A stage ``<name>`` of area ``<area>`` lives in ``edgeflow.<area>.stages.<name_wi
 
 - ``STAGE``: the DVC stage name (matrix item excluded);
 - ``Config``: its typed stage config, one field per ``params.yaml`` section it reads;
-- ``run(cfg, args)``: its body (which calls ``edgeflow.core.stage.run_stage``);
+- ``run(cfg, args)``: its body (which calls ``edgeflow.stage.run_stage``);
 - ``main()``: the entry point ``dvc.yaml`` runs as ``python -m <module> [item]``.
 
 The table is read from the package's files, so a new stage is its module plus its ``dvc.yaml`` block.
@@ -20,7 +20,7 @@ import importlib
 from pathlib import Path
 from types import ModuleType
 
-from edgeflow.core.stage import reads_device
+from edgeflow.stage import reads_device
 
 _PKG = Path(__file__).resolve().parent
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from edgeflow.core.errors import DiskFullError
-from edgeflow.core.stage import run_stage
+from edgeflow.stage import run_stage
 
 
 @pytest.fixture

@@ -22,8 +22,8 @@ from pathlib import Path
 from edgeflow.core.artifacts import write_json
 from edgeflow.core.config import require_positive
 from edgeflow.core.sections import BaseConfig, PathsConfig
-from edgeflow.core.stage import StageContext, run_stage, stage_main
 from edgeflow.remote.config import DeviceConfig
+from edgeflow.stage import StageContext, run_stage, stage_main
 
 INPUT = "artifacts/echo-in/data.bin"
 

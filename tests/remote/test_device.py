@@ -30,7 +30,7 @@ def test_device_venv_is_python310_without_torch_or_lerobot(sshd, device_venv):
     for module in ("torch", "lerobot", "mlflow"):
         proc = sshd.ssh(py, "-c", f"import {module}")
         assert proc.returncode != 0 and "ModuleNotFoundError" in proc.stderr, module
-    assert sshd.ssh(py, "-c", "import onnxruntime, numpy, edgeflow.core.stage").returncode == 0
+    assert sshd.ssh(py, "-c", "import onnxruntime, numpy, edgeflow.stage").returncode == 0
 
 
 def test_device_check_reports_the_device(device_params, tmp_path):

@@ -1,6 +1,6 @@
 """A smoke pipeline's stage outputs, written in exactly the formats the stages write.
 
-Each stage output goes through the real stage frame (``edgeflow.core.stage.run_stage``: atomic
+Each stage output goes through the real stage frame (``edgeflow.stage.run_stage``: atomic
 folder, manifest.json, metrics.json, mlflow_run.json, a real MLflow run in the session's SQLite
 store), and its result files are made by the stages' own library functions wherever they are pure
 (``across_runs``, ``latency_summary``/``interval95``/``speedups``/``headline``, ``deviation_report``,
@@ -35,7 +35,7 @@ class _Cfg:
 
 
 def _stage(root: Path, stage: str, item: str | None, body: Callable[[Path, Any], None]) -> Path:
-    from edgeflow.core.stage import run_stage
+    from edgeflow.stage import run_stage
 
     name = f"{stage}@{item}" if item else stage
     cfg = _Cfg(BaseConfig(profile="smoke", seed=0, experiment=EXPERIMENT), PathsConfig(artifacts=str(root)))
@@ -401,7 +401,7 @@ def write_train(root: Path, policy: str, steps: int = 200) -> Path:
         write_json(ctx.out_dir / "train.json", summary)
         ctx.tracker.log_metrics({"train": {k: v for k, v in summary.items() if isinstance(v, (int, float))}})
 
-    from edgeflow.core.stage import run_stage
+    from edgeflow.stage import run_stage
 
     cfg = _TrainCfg(
         BaseConfig(profile="smoke", experiment=EXPERIMENT),

@@ -11,7 +11,7 @@ from mlflow.tracking import MlflowClient
 
 from edgeflow.core.artifacts import read_json, write_json
 from edgeflow.core.errors import DataError
-from edgeflow.core.stage import run_stage
+from edgeflow.stage import run_stage
 from edgeflow.tracking.models import (
     DIGEST_TAG,
     model_digest,

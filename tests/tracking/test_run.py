@@ -8,7 +8,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from edgeflow.core.artifacts import read_json
-from edgeflow.core.stage import run_stage
+from edgeflow.stage import run_stage
 from edgeflow.tracking import stage_run
 
 

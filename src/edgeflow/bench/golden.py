@@ -24,7 +24,7 @@ log = logging.getLogger(__name__)
 
 def golden_stage(cfg: FidelityGoldenStageConfig, args: Any) -> None:
     """``fidelity-golden``: write artifacts/fidelity-golden/{golden.npz, golden.json}."""
-    from edgeflow.core.stage import run_stage
+    from edgeflow.stage import run_stage
 
     paths = cfg.paths
     export_json = paths.stage_dir("export-onnx", "export.json")

@@ -667,7 +667,7 @@ def lerobot_client_check(cfg: EvalStageConfig, summary: EvalSummary, out_dir: Pa
 
 def eval_stage(cfg: EvalStageConfig, args: Any = None) -> Path:
     """DVC stage ``eval``: :func:`eval_conditions` into ``artifacts/eval`` (atomically, with a manifest)."""
-    from edgeflow.core.stage import run_stage
+    from edgeflow.stage import run_stage
 
     inputs = {f"policy.{n}": c.policy for n, c in cfg.eval.conditions.items() if c.trials}
     inputs["stats"] = cfg.control.safety.stats_path

@@ -1,4 +1,5 @@
-"""What every entry point (stage script, CLI command) shares: logging, and one-line errors."""
+"""What every entry point (stage module, CLI command) shares: logging, one-line errors, and how this
+process was started."""
 
 from __future__ import annotations
 
@@ -26,6 +27,20 @@ def run_main(fn: Callable[[], int | None], prog: str = "edgeflow") -> None:
         print(f"{prog}: interrupted", file=sys.stderr)
         sys.exit(130)
     sys.exit(code or 0)
+
+
+def main_module() -> str | None:
+    """The module this process runs as ``python -m <module>``, None for a script."""
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    return spec.name if spec is not None and spec.name and spec.name != "__main__" else None
+
+
+def launch_argv() -> list[str]:
+    """This process's command line after the interpreter, to start it again (``accelerate launch``
+    takes it as is): ``["-m", module, *args]`` for a stage module, ``sys.argv`` for a script. A module
+    must not be run by its path: its folder would go first on ``sys.path``."""
+    module = main_module()
+    return ["-m", module, *sys.argv[1:]] if module else list(sys.argv)
 
 
 BENCH_DESCRIPTION = "``edgeflow bench NAME``: benchmarks, each writing one JSON file (``<out>/<name>.json``)."

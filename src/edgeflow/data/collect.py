@@ -33,10 +33,10 @@ from edgeflow.core.config import to_dict
 from edgeflow.core.errors import DataError
 from edgeflow.core.policy import ACTION_KEY, IMAGE_PREFIX, STATE_KEY
 from edgeflow.core.sections import TaskConfig
-from edgeflow.core.stage import StageContext, run_stage
 from edgeflow.data.config import CollectStageConfig
 from edgeflow.data.features import dataset_features
 from edgeflow.sim.config import RenderConfig
+from edgeflow.stage import StageContext, run_stage
 
 log = logging.getLogger(__name__)
 

@@ -28,8 +28,8 @@ from edgeflow.core.errors import DataError
 from edgeflow.core.optional import require
 from edgeflow.core.policy import ACTION_KEY, STATE_KEY
 from edgeflow.core.sections import TaskConfig
-from edgeflow.core.stage import StageContext, run_stage
 from edgeflow.data.config import DatasetConfig, DatasetStageConfig
+from edgeflow.stage import StageContext, run_stage
 
 log = logging.getLogger(__name__)
 

@@ -354,7 +354,7 @@ def engine_dir(paths: PathsConfig, precision: str) -> Path:
 
 def build_engine_stage(cfg: BuildEngineStageConfig, args: argparse.Namespace) -> Path:
     """``build-engine@<precision>``: build into artifacts/build-engine/<precision>, record metrics."""
-    from edgeflow.core.stage import StageContext, run_stage
+    from edgeflow.stage import StageContext, run_stage
 
     precision = args.precision
     PRECISIONS.get(precision)

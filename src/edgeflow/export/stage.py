@@ -21,8 +21,8 @@ from edgeflow.core.config import require_positive
 from edgeflow.core.errors import DataError
 from edgeflow.core.policy import ACTION_KEY
 from edgeflow.core.sections import BaseConfig, PathsConfig
-from edgeflow.core.stage import StageContext, run_stage
 from edgeflow.engines.inputs import EXPORT_JSON, MODEL_ONNX, read_export_json
+from edgeflow.stage import StageContext, run_stage
 
 log = logging.getLogger(__name__)
 

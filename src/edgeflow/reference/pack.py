@@ -181,7 +181,7 @@ def adopt(
     in ``parts_dir``, as ``lease.sh pack`` writes them) as ``artifacts/train/<policy>/``."""
     from edgeflow.core.artifacts import read_json, write_json
     from edgeflow.core.config import load_stage_config, read_params
-    from edgeflow.core.stage import StageContext, run_stage
+    from edgeflow.stage import StageContext, run_stage
     from edgeflow.training.config import TrainStageConfig, policy_config
     from edgeflow.training.stage import TrainRunConfig, dataset_inputs
 

@@ -1,6 +1,6 @@
 """Run a device-bound stage on the device, so that DVC sees an ordinary local stage.
 
-``edgeflow.core.stage.stage_main`` calls :func:`maybe_run_on_device` for device-bound stages. When
+``edgeflow.stage.stage_main`` calls :func:`maybe_run_on_device` for device-bound stages. When
 ``device.kind`` is ``ssh`` it:
 
 1. reads the stage's ``deps`` and ``outs`` from ``dvc.yaml`` (DVC's own parser: matrix items and
@@ -46,8 +46,8 @@ from edgeflow.core.artifacts import (
     verify_manifest,
 )
 from edgeflow.core.config import from_dict, read_params, to_dict
+from edgeflow.core.entry import main_module
 from edgeflow.core.errors import ConfigError, DataError, disk_full_error
-from edgeflow.core.stage import main_module
 from edgeflow.remote.config import DeviceConfig
 from edgeflow.remote.session import DeviceSession, LogTail, blob_index
 from edgeflow.remote.ssh import RemoteStageError

@@ -3,7 +3,7 @@
 A stage output folder (``artifacts/<stage>/`` or ``artifacts/<stage>/<item>/`` for a DVC matrix)
 holds ``metrics.json`` (the final metrics, nested), ``manifest.json`` (files, inputs, params,
 versions, host — :mod:`edgeflow.core.artifacts`), ``mlflow_run.json`` (``{"run_id": …}``,
-:func:`edgeflow.core.stage.run_stage`) and whatever small JSON/CSV the stage writes beside them
+:func:`edgeflow.stage.run_stage`) and whatever small JSON/CSV the stage writes beside them
 (``selected.json``, loss curves, per-trial records …). The report loads only those: never a model,
 a dataset or a video.
 

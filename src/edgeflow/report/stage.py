@@ -40,7 +40,6 @@ import logging
 from pathlib import Path
 
 from edgeflow.core.artifacts import write_json
-from edgeflow.core.stage import StageContext, run_stage
 from edgeflow.report.build import build_report
 from edgeflow.report.config import ReportStageConfig
 from edgeflow.report.dvc_plots import plot_series, write_csv
@@ -48,6 +47,7 @@ from edgeflow.report.registry import register_recommended
 from edgeflow.report.render import to_html, to_markdown
 from edgeflow.report.rules import recommend
 from edgeflow.report.sources import PipelineOutputs, RunLinker, discover, link_outputs
+from edgeflow.stage import StageContext, run_stage
 
 log = logging.getLogger(__name__)
 

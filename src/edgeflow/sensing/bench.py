@@ -547,7 +547,7 @@ def camera_bench_stage(cfg: CameraBenchStageConfig, args: Any) -> None:
     """DVC stage ``camera-bench@<backend>``: writes ``artifacts/camera-bench/<backend>/``
     (metrics.json, runs.json, manifest.json) and one MLflow run."""
     from edgeflow.core.artifacts import write_json
-    from edgeflow.core.stage import run_stage
+    from edgeflow.stage import run_stage
 
     backend = args.backend
     CAMERAS.get(backend)  # unknown → one-line ConfigError listing the known ones

@@ -43,8 +43,8 @@ from edgeflow.core.artifacts import read_json, write_json
 from edgeflow.core.config import require_positive
 from edgeflow.core.errors import DataError
 from edgeflow.core.sections import BaseConfig, PathsConfig, TaskConfig
-from edgeflow.core.stage import StageContext, run_stage
 from edgeflow.sim.config import RenderConfig
+from edgeflow.stage import StageContext, run_stage
 from edgeflow.training.config import POLICY_NAMES
 
 log = logging.getLogger(__name__)

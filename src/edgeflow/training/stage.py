@@ -20,9 +20,10 @@ from dataclasses import dataclass
 
 from edgeflow.core.artifacts import write_json
 from edgeflow.core.config import read_params
+from edgeflow.core.entry import launch_argv
 from edgeflow.core.errors import EdgeflowError
 from edgeflow.core.sections import BaseConfig, PathsConfig
-from edgeflow.core.stage import StageContext, launch_argv, run_stage
+from edgeflow.stage import StageContext, run_stage
 from edgeflow.training.config import PolicyConfig, TrainConfig, TrainStageConfig, policy_config
 
 log = logging.getLogger(__name__)

@@ -15,7 +15,7 @@ from edgeflow.bench.config import BenchmarkStageConfig as Config
 from edgeflow.bench.config import check_precision
 from edgeflow.core.artifacts import read_json, write_json
 from edgeflow.core.errors import DataError
-from edgeflow.core.stage import stage_main
+from edgeflow.stage import stage_main
 
 STAGE = "benchmark"
 
@@ -25,7 +25,7 @@ def run(cfg: Config, args: Any) -> None:
     from edgeflow.bench.fidelity import GOLDEN_JSON
     from edgeflow.bench.inference import benchmark_engines, headline, markdown_benchmark
     from edgeflow.bench.results import BENCHMARK_JSON, BenchmarkResult
-    from edgeflow.core.stage import run_stage
+    from edgeflow.stage import run_stage
 
     precision = check_precision(args.precision)
     engine_dir = cfg.paths.stage_dir("build-engine", precision)

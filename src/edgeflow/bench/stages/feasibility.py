@@ -21,7 +21,7 @@ from edgeflow.bench.results import (
 )
 from edgeflow.core.artifacts import read_json, write_json
 from edgeflow.core.errors import DataError
-from edgeflow.core.stage import stage_main
+from edgeflow.stage import stage_main
 
 STAGE = "feasibility"
 
@@ -36,7 +36,7 @@ def engine_latencies(bench: BenchmarkResult) -> tuple[np.ndarray, int]:
 def run(cfg: Config, args: Any) -> None:
     """``feasibility``: verdicts per (precision, n_action_steps) from every benchmark@p."""
     from edgeflow.bench.feasibility import feasibility_point, feasibility_table, markdown_table
-    from edgeflow.core.stage import run_stage
+    from edgeflow.stage import run_stage
 
     f = cfg.feasibility
     reports: dict[str, BenchmarkResult] = {}

@@ -14,7 +14,7 @@ from typing import Any
 from edgeflow.bench.config import FidelityStageConfig as Config
 from edgeflow.bench.config import check_precision
 from edgeflow.core.artifacts import write_json
-from edgeflow.core.stage import stage_main
+from edgeflow.stage import stage_main
 
 STAGE = "fidelity"
 
@@ -25,7 +25,7 @@ def run(cfg: Config, args: Any) -> None:
     """``fidelity@<precision>``: the engine against the golden FP32 reference."""
     from edgeflow.bench.fidelity import engine_fidelity, load_golden, markdown_fidelity
     from edgeflow.bench.results import FIDELITY_JSON, FidelityResult
-    from edgeflow.core.stage import run_stage
+    from edgeflow.stage import run_stage
 
     precision = check_precision(args.precision)
     engine_dir = cfg.paths.stage_dir("build-engine", precision)

@@ -3,14 +3,14 @@ device-side fidelity and benchmark stages (artifacts/fidelity-golden/{golden.npz
 
     python -m edgeflow.bench.stages.fidelity_golden [--params params.yaml]
 
-The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.core.stage.run_stage``).
+The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.stage.run_stage``).
 """
 
 from __future__ import annotations
 
 from edgeflow.bench.config import FidelityGoldenStageConfig as Config
 from edgeflow.bench.golden import golden_stage as run
-from edgeflow.core.stage import stage_main
+from edgeflow.stage import stage_main
 
 STAGE = "fidelity-golden"
 __all__ = ["STAGE", "Config", "main", "run"]

@@ -3,14 +3,14 @@
 
     python -m edgeflow.data.stages.collect [--params params.yaml]
 
-The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.core.stage.run_stage``).
+The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.stage.run_stage``).
 """
 
 from __future__ import annotations
 
-from edgeflow.core.stage import stage_main
 from edgeflow.data.collect import collect_stage as run
 from edgeflow.data.config import CollectStageConfig as Config
+from edgeflow.stage import stage_main
 
 STAGE = "collect"
 __all__ = ["STAGE", "Config", "main", "run"]

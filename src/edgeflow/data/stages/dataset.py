@@ -3,14 +3,14 @@
 
     python -m edgeflow.data.stages.dataset [--params params.yaml]
 
-The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.core.stage.run_stage``).
+The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.stage.run_stage``).
 """
 
 from __future__ import annotations
 
-from edgeflow.core.stage import stage_main
 from edgeflow.data.config import DatasetStageConfig as Config
 from edgeflow.data.dataset import dataset_stage as run
+from edgeflow.stage import stage_main
 
 STAGE = "dataset"
 __all__ = ["STAGE", "Config", "main", "run"]

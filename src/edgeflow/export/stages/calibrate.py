@@ -3,14 +3,14 @@ ranges (artifacts/calibrate/).
 
     python -m edgeflow.export.stages.calibrate [--params params.yaml]
 
-The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.core.stage.run_stage``).
+The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.stage.run_stage``).
 """
 
 from __future__ import annotations
 
-from edgeflow.core.stage import stage_main
 from edgeflow.export.calibrate import CalibrateStageConfig as Config
 from edgeflow.export.stage import calibrate_stage as run
+from edgeflow.stage import stage_main
 
 STAGE = "calibrate"
 __all__ = ["STAGE", "Config", "main", "run"]

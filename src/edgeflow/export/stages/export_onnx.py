@@ -2,14 +2,14 @@
 
     python -m edgeflow.export.stages.export_onnx [--params params.yaml]
 
-The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.core.stage.run_stage``).
+The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.stage.run_stage``).
 """
 
 from __future__ import annotations
 
-from edgeflow.core.stage import stage_main
 from edgeflow.export.stage import ExportOnnxStageConfig as Config
 from edgeflow.export.stage import export_onnx_stage as run
+from edgeflow.stage import stage_main
 
 STAGE = "export-onnx"
 __all__ = ["STAGE", "Config", "main", "run"]

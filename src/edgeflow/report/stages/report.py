@@ -2,14 +2,14 @@
 
     python -m edgeflow.report.stages.report [--params params.yaml]
 
-The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.core.stage.run_stage``).
+The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.stage.run_stage``).
 """
 
 from __future__ import annotations
 
-from edgeflow.core.stage import stage_main
 from edgeflow.report.config import ReportStageConfig as Config
 from edgeflow.report.stage import report_stage as run
+from edgeflow.stage import stage_main
 
 STAGE = "report"
 __all__ = ["STAGE", "Config", "main", "run"]

@@ -3,14 +3,14 @@ seed's three cameras at 640x480 and 10 fps.
 
     python -m edgeflow.sensing.stages.camera_bench {legacy,gstreamer} [--params params.yaml]
 
-The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.core.stage.run_stage``).
+The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.stage.run_stage``).
 """
 
 from __future__ import annotations
 
-from edgeflow.core.stage import stage_main
 from edgeflow.sensing.bench import CameraBenchStageConfig as Config
 from edgeflow.sensing.bench import camera_bench_stage as run
+from edgeflow.stage import stage_main
 
 STAGE = "camera-bench"
 __all__ = ["STAGE", "Config", "main", "run"]

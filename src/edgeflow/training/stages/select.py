@@ -5,12 +5,12 @@ Writes ``artifacts/select/selected.json`` (the choice and every candidate's reas
 
     python -m edgeflow.training.stages.select [--params params.yaml]
 
-The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.core.stage.run_stage``).
+The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.stage.run_stage``).
 """
 
 from __future__ import annotations
 
-from edgeflow.core.stage import stage_main
+from edgeflow.stage import stage_main
 from edgeflow.training.select import SelectStageConfig as Config
 from edgeflow.training.select import select_stage as run
 

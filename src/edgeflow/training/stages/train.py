@@ -5,12 +5,12 @@ Reads ``base``, ``paths``, ``train`` and ``policy.<policy>``; writes ``artifacts
 
     python -m edgeflow.training.stages.train {act,diffusion} [--params params.yaml]
 
-The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.core.stage.run_stage``).
+The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edgeflow.stage.run_stage``).
 """
 
 from __future__ import annotations
 
-from edgeflow.core.stage import stage_main
+from edgeflow.stage import stage_main
 from edgeflow.training.config import TrainStageConfig as Config
 from edgeflow.training.stage import train_stage as run
 

@@ -1,9 +1,12 @@
 """The frame every DVC stage shares: typed config in, one atomic output folder out, one MLflow run
 recorded.
 
+It sits above ``core``, ``tracking`` and ``remote`` (it records the run with ``edgeflow.tracking`` and
+hands device-bound stages to ``edgeflow.remote.dispatch``); ``core`` imports none of them.
+
 Two levels. A stage module (``edgeflow.<area>.stages.<stage>``, see ``edgeflow.pipeline``) is::
 
-    from edgeflow.core.stage import stage_main
+    from edgeflow.stage import stage_main
     from edgeflow.data.collect import collect_stage as run
     from edgeflow.data.config import CollectStageConfig as Config
 
@@ -32,7 +35,7 @@ from typing import Any, TypeVar
 
 from edgeflow.core.artifacts import stage_output
 from edgeflow.core.config import PARAMS_FILE, load_stage_config, to_dict
-from edgeflow.core.entry import run_main
+from edgeflow.core.entry import main_module, run_main
 
 C = TypeVar("C")
 
@@ -131,20 +134,6 @@ def stage_main(
 def reads_device(cfg_cls: type) -> bool:
     """Whether a stage config reads the ``device`` section, which makes its stage device-bound."""
     return "device" in {f.name for f in dataclasses.fields(cfg_cls)}
-
-
-def main_module() -> str | None:
-    """The module this process runs as ``python -m <module>``, None for a script."""
-    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
-    return spec.name if spec is not None and spec.name and spec.name != "__main__" else None
-
-
-def launch_argv() -> list[str]:
-    """This process's command line after the interpreter, to start it again (``accelerate launch``
-    takes it as is): ``["-m", module, *args]`` for a stage module, ``sys.argv`` for a script. A module
-    must not be run by its path: its folder would go first on ``sys.path``."""
-    module = main_module()
-    return ["-m", module, *sys.argv[1:]] if module else list(sys.argv)
 
 
 def _prog(stage: str) -> str:
