@@ -174,8 +174,6 @@ stages:
       - src/edgeflow/engines
       - src/edgeflow/data
       - src/edgeflow/sim
-      - src/edgeflow/remote/__init__.py
-      - src/edgeflow/remote/config.py
       - artifacts/export-onnx/export.json
       - artifacts/collect/dataset
       - artifacts/dataset/split.json
@@ -239,8 +237,6 @@ stages:
       - src/edgeflow/core
       - src/edgeflow/results.py
       - src/edgeflow/bench
-      - src/edgeflow/remote/__init__.py
-      - src/edgeflow/remote/config.py
       - artifacts/benchmark/fp32
       - artifacts/benchmark/fp16
       - artifacts/benchmark/bf16

@@ -191,8 +191,7 @@ def test_benchmark_stage_writes_a_benchmark_result(tmp_path) -> None:
     from edgeflow.bench.config import BenchmarkSectionConfig, BenchmarkStageConfig, PeakConfig
     from edgeflow.bench.stages.benchmark import run as benchmark_stage
     from edgeflow.core.artifacts import read_json, stage_output
-    from edgeflow.core.sections import BaseConfig, PathsConfig
-    from edgeflow.remote.config import DeviceConfig
+    from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
     from tests.bench import tiny
 
     root = tmp_path / "artifacts"

@@ -92,8 +92,7 @@ def test_a_checkpoint_is_checked_against_its_train_stage_manifest(tmp_path):
 def test_fidelity_refuses_a_changed_engine_and_keeps_its_previous_output(artifacts):
     from edgeflow.bench.config import FidelitySectionConfig, FidelityStageConfig
     from edgeflow.bench.stages.fidelity import run as fidelity_stage
-    from edgeflow.core.sections import BaseConfig, PathsConfig
-    from edgeflow.remote.config import DeviceConfig
+    from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
 
     cfg = FidelityStageConfig(
         base=BaseConfig(profile="smoke"),

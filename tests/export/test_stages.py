@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 
 from edgeflow.core.errors import DataError
-from edgeflow.core.sections import BaseConfig, PathsConfig
+from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
 from edgeflow.export.calibrate import CalibrateConfig, CalibrateStageConfig
 from edgeflow.export.frames import stratified_indices
 from edgeflow.export.stage import ExportOnnxConfig, ExportOnnxStageConfig, calibrate_stage, export_onnx_stage
-from edgeflow.remote.config import DeviceConfig
 
 pytestmark = pytest.mark.slow
 

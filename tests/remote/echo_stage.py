@@ -21,8 +21,7 @@ from pathlib import Path
 
 from edgeflow.core.artifacts import write_json
 from edgeflow.core.config import require_positive
-from edgeflow.core.sections import BaseConfig, PathsConfig
-from edgeflow.remote.config import DeviceConfig
+from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
 from edgeflow.stage import StageContext, run_stage, stage_main
 
 INPUT = "artifacts/echo-in/data.bin"

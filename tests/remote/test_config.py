@@ -10,7 +10,7 @@ import yaml
 
 from edgeflow.core.config import from_dict, load_stage_config
 from edgeflow.core.errors import ConfigError
-from edgeflow.remote.config import DeviceConfig
+from edgeflow.core.sections import DeviceConfig
 from edgeflow.remote.ssh import DeviceError, HostKeyError, SshClient, TransientSshError, classify_ssh_failure
 from tests.conftest import REPO
 from tests.remote.conftest import HOSTILE

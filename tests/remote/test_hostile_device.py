@@ -18,8 +18,8 @@ import pytest
 from edgeflow.core.artifacts import MANIFEST
 from edgeflow.core.config import from_dict
 from edgeflow.core.errors import DiskFullError, EdgeflowError
+from edgeflow.core.sections import DeviceConfig
 from edgeflow.remote import ssh as ssh_module
-from edgeflow.remote.config import DeviceConfig
 from edgeflow.remote.dispatch import StageSpec, _fetch_verified
 from edgeflow.remote.session import DeviceSession, ProtocolError, receive_files
 from tests.conftest import VENV_BIN

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from edgeflow.remote.config import DeviceConfig
+from edgeflow.core.sections import DeviceConfig
 from edgeflow.remote.pool import LOCK_DIR_ENV, holder, lock_path
 from edgeflow.remote.testing import LoopbackSshd
 from tests.remote.conftest import EchoProject, device_section

@@ -9,7 +9,7 @@ import subprocess
 
 import pytest
 
-from edgeflow.remote.config import DeviceConfig
+from edgeflow.core.sections import DeviceConfig
 from edgeflow.remote.ssh import DeviceError, SshClient, private_socket_dir, remote_word
 
 

@@ -9,8 +9,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from edgeflow.core.config import require_positive, validate_choice
-from edgeflow.core.sections import BaseConfig, PathsConfig
-from edgeflow.remote.config import DeviceConfig
+from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
 
 PrecisionName = Literal["fp32", "fp16", "bf16", "int8"]
 PRECISIONS: tuple[str, ...] = ("fp32", "fp16", "bf16", "int8")

@@ -55,10 +55,9 @@ from edgeflow.control.results import SUMMARY_JSON, TRIALS_CSV, ConditionSummary,
 from edgeflow.control.stats import interleaved_schedule
 from edgeflow.core.config import require_positive
 from edgeflow.core.errors import ConfigError, EdgeflowError
-from edgeflow.core.sections import BaseConfig, PathsConfig, TaskConfig
+from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig, TaskConfig
 from edgeflow.evaluation.harness import write_video
 from edgeflow.evaluation.stats import mcnemar_exact, paired_table, wilson_interval
-from edgeflow.remote.config import DeviceConfig
 from edgeflow.sim.config import RenderConfig
 
 log = logging.getLogger(__name__)

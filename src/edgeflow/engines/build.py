@@ -20,11 +20,10 @@ from typing import Any, Literal
 from edgeflow.core.artifacts import package_versions, read_json, sha256_file, write_json
 from edgeflow.core.errors import ConfigError, DataError
 from edgeflow.core.registry import Registry
-from edgeflow.core.sections import BaseConfig, PathsConfig
+from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
 from edgeflow.engines.build_openvino import OpenVINOConfig
 from edgeflow.engines.manifest import ENGINE_MANIFEST, SCHEMA_VERSION
 from edgeflow.engines.memory import MemorySampler
-from edgeflow.remote.config import DeviceConfig
 
 log = logging.getLogger(__name__)
 

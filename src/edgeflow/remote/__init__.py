@@ -27,9 +27,10 @@ Set up once::
 On the device, runs live in ``<workdir>/runs/<stage>-<time>-<id>/`` (the last ``keep_runs`` per stage
 are kept, with ``stage.log``), blobs in ``<workdir>/store/<sha256>``, the venv in ``<workdir>/venv``.
 
-Modules: ``config`` (the ``device`` section), ``ssh`` (client, error classes, retries), ``agent``
-(the device half: one standard-library file sent with every call), ``session`` (the protocol's host
-half), ``dispatch`` (the stage hook), ``provision`` (check/setup), ``testing`` (a loopback sshd).
-Device-safe at import: ``config`` and ``agent``; the host half imports only the standard library,
-edgeflow.core and, lazily, DVC and MLflow.
+The ``device`` section it reads is a shared section, ``edgeflow.core.sections.DeviceConfig``.
+Modules: ``ssh`` (client, error classes, retries), ``ssh_config`` (what a ``device.ssh_config`` file
+may hold), ``agent`` (the device half: one standard-library file sent with every call), ``session``
+(the protocol's host half), ``dispatch`` (the stage hook), ``pool`` (one stage per device),
+``provision`` (check/setup), ``testing`` (a loopback sshd). Device-safe at import: ``agent``; the
+host half imports only the standard library, edgeflow.core and, lazily, DVC and MLflow.
 """

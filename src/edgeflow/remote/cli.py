@@ -56,7 +56,7 @@ def _device(args: argparse.Namespace):
 
     from edgeflow.core.config import from_dict, read_params
     from edgeflow.core.errors import ConfigError
-    from edgeflow.remote.config import DeviceConfig
+    from edgeflow.core.sections import DeviceConfig
 
     section = (
         read_params(args.params).get("device", {}) if Path(args.params).exists() or not args.host else {}

@@ -48,7 +48,7 @@ from edgeflow.core.artifacts import (
 from edgeflow.core.config import from_dict, read_params, to_dict
 from edgeflow.core.entry import main_module
 from edgeflow.core.errors import ConfigError, DataError, disk_full_error
-from edgeflow.remote.config import DeviceConfig
+from edgeflow.core.sections import DeviceConfig
 from edgeflow.remote.session import DeviceSession, LogTail, blob_index
 from edgeflow.remote.ssh import RemoteStageError
 from edgeflow.remote.untrusted import check_listing, check_remote_manifest, safe_member

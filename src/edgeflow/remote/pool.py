@@ -31,7 +31,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from edgeflow.core.errors import EdgeflowError
-from edgeflow.remote.config import DeviceConfig
+from edgeflow.core.sections import DeviceConfig
 
 log = logging.getLogger("edgeflow.remote")
 

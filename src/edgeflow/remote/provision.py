@@ -14,7 +14,7 @@ from typing import Any
 
 import edgeflow
 from edgeflow.core.artifacts import sha256_file
-from edgeflow.remote.config import DeviceConfig
+from edgeflow.core.sections import DeviceConfig
 from edgeflow.remote.session import AgentError, AgentStream, DeviceSession, LogTail
 from edgeflow.remote.ssh import DeviceError
 

@@ -20,7 +20,7 @@ from typing import Any
 
 from edgeflow.core.artifacts import sha256_file
 from edgeflow.core.errors import disk_full_error
-from edgeflow.remote.config import DeviceConfig
+from edgeflow.core.sections import DeviceConfig
 from edgeflow.remote.ssh import DeviceError, SshClient, TransientSshError, classify_ssh_failure
 
 log = logging.getLogger("edgeflow.remote")

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import IO, TypeVar
 
 from edgeflow.core.errors import EdgeflowError
-from edgeflow.remote.config import DeviceConfig
+from edgeflow.core.sections import DeviceConfig
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -115,7 +115,7 @@ class SshClient:
         if not self.ssh:
             raise DeviceError("the OpenSSH client (`ssh`) is not installed: apt-get install openssh-client")
         if device.ssh_config:
-            from edgeflow.remote.config import check_ssh_config_file
+            from edgeflow.remote.ssh_config import check_ssh_config_file
 
             try:
                 check_ssh_config_file(device.ssh_config)

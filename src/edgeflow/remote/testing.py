@@ -184,7 +184,7 @@ def make_device_venv(dest: Path, python: str, wheelhouse: Path, workdir: Path | 
     import json
     import tempfile
 
-    from edgeflow.remote.config import DeviceConfig
+    from edgeflow.core.sections import DeviceConfig
     from edgeflow.remote.provision import setup_device
 
     dest = Path(dest).resolve()

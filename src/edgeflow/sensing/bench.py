@@ -41,8 +41,7 @@ import numpy as np
 
 from edgeflow.core.config import require_positive, validate_choice
 from edgeflow.core.errors import EdgeflowError
-from edgeflow.core.sections import BaseConfig, PathsConfig
-from edgeflow.remote.config import DeviceConfig
+from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
 from edgeflow.sensing.camera import CameraError, CameraStatus, ThreadedCamera
 from edgeflow.sensing.config import CameraConfig
 from edgeflow.sensing.monitor import ResourceSampler, summarize_samples

@@ -1,0 +1,103 @@
+"""What a ``-F`` file given as ``device.ssh_config`` may hold: :func:`check_ssh_config_file`, which the
+SSH client runs before it passes the file to ``ssh``.
+
+Host side, standard library only. The ``device`` section itself is ``edgeflow.core.sections.DeviceConfig``.
+"""
+
+from __future__ import annotations
+
+import re
+
+from edgeflow.core.sections import SSH_OPTIONS_ALLOWED
+
+# What a `-F` file given as device.ssh_config may hold besides those: host selection, known_hosts
+# files (never /dev/null), and settings that keep host keys checked and auth by key.
+SSH_CONFIG_FILE_ALLOWED = (
+    *SSH_OPTIONS_ALLOWED,
+    "CheckHostIP",
+    "ControlMaster",
+    "GlobalKnownHostsFile",
+    "HashKnownHosts",
+    "Host",
+    "HostName",
+    "Match",
+    "ProxyJump",
+    "UserKnownHostsFile",
+)
+# Settings allowed in a -F file with these values only (the safe ones).
+_SAFE_VALUES = {
+    "stricthostkeychecking": {"yes", "accept-new", "ask"},
+    "batchmode": {"yes"},
+    "passwordauthentication": {"no"},
+    "kbdinteractiveauthentication": {"no"},
+    "pubkeyauthentication": {"yes"},
+    "preferredauthentications": {"publickey"},
+}
+# `Match` criteria that only select; `exec` runs a command and is refused.
+_MATCH_CRITERIA = {"all", "canonical", "final", "host", "originalhost", "user", "localuser", "localnetwork"}
+
+
+def _config_words(line: str) -> list[str]:
+    """ssh_config's tokenizing, enough to check it: ``Key value…`` or ``Key=value``, quotes kept whole."""
+    import shlex
+
+    line = line.strip()
+    m = re.match(r"^([A-Za-z][A-Za-z0-9]*)\s*(?:=\s*|\s+)(.*)$", line)
+    if not m:
+        return [line]
+    try:
+        rest = shlex.split(m.group(2), comments=True)
+    except ValueError:
+        rest = [m.group(2)]
+    return [m.group(1), *rest]
+
+
+def _null_file(value: str) -> bool:
+    import os
+
+    v = value.strip().strip('"')
+    return v.lower() == "none" or os.path.realpath(os.path.expanduser(v)) == os.devnull
+
+
+def check_ssh_config_file(path: str) -> None:
+    """Raise ValueError naming the first setting of the ``-F`` file ``path`` edgeflow does not allow
+    (commands it would run, known_hosts switched off, host-key checking or key auth weakened)."""
+    import os
+
+    p = os.path.expanduser(path)
+    try:
+        with open(p, encoding="utf-8") as f:
+            lines = f.read().splitlines()
+    except OSError as exc:
+        raise ValueError(
+            f"ssh_config: cannot read {path} ({exc.strerror}); fix the path or leave it empty"
+        ) from None
+    allowed = {k.lower() for k in SSH_CONFIG_FILE_ALLOWED} | set(_SAFE_VALUES)
+    for n, raw in enumerate(lines, 1):
+        if not raw.strip() or raw.strip().startswith("#"):
+            continue
+        words = _config_words(raw)
+        key = words[0].lower()
+        where = f"ssh_config: {path} line {n}"
+        if key not in allowed:
+            raise ValueError(
+                f"{where}: {words[0]} is refused (it could run commands or weaken host-key checking); "
+                "put it in your own ~/.ssh/config and leave device.ssh_config empty"
+            )
+        values = [w.lower() for w in words[1:]]
+        if key in _SAFE_VALUES and not (values and values[0] in _SAFE_VALUES[key]):
+            raise ValueError(
+                f"{where}: {words[0]} {' '.join(words[1:])} weakens host-key checking or key "
+                f"authentication; valid: {', '.join(sorted(_SAFE_VALUES[key]))}"
+            )
+        if key in ("userknownhostsfile", "globalknownhostsfile") and any(_null_file(v) for v in words[1:]):
+            raise ValueError(
+                f"{where}: {words[0]} {' '.join(words[1:])} switches host-key checking off; name a real "
+                "known_hosts file (ssh-keyscan the device, then check the fingerprint)"
+            )
+        if key == "match":
+            bad = [w for w in values if not w.startswith("!") and w in ("exec",)]
+            if bad or not values or values[0].lstrip("!") not in _MATCH_CRITERIA:
+                raise ValueError(
+                    f"{where}: Match {' '.join(words[1:])} is refused (Match exec runs a command)"
+                )
