@@ -34,6 +34,16 @@ def test_each_stage_module_is_its_home(name):
     assert callable(mod.run) and callable(mod.main)
 
 
+def test_no_two_stages_share_a_body_module():
+    # One home per stage: a stage's body (`run`) is in its stage module or in one area module of its
+    # own, never in a module that holds another stage's body too.
+    homes: dict[str, list[str]] = {}
+    for name in STAGES:
+        homes.setdefault(stage_module(name).run.__module__, []).append(name)
+    shared = {m: names for m, names in homes.items() if len(names) > 1}
+    assert not shared, f"stage bodies sharing a module: {shared}"
+
+
 @pytest.mark.parametrize("name", sorted(DVC))
 def test_dvc_yaml_runs_the_stage_module(name):
     stage = DVC[name]

@@ -45,7 +45,7 @@ import time, torch, numpy
 t = time.time()
 import lerobot.policies.act.modeling_act, lerobot.policies.diffusion.modeling_diffusion  # noqa: F401
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: F401
-import edgeflow.training.stage  # noqa: F401
+import edgeflow.training.train  # noqa: F401
 print("torch", torch.__version__, "numpy", numpy.__version__, "cuda", torch.cuda.is_available(),
       torch.cuda.get_device_name(0) if torch.cuda.is_available() else "", f"imports {time.time() - t:.1f}s")
 PY

@@ -23,9 +23,8 @@ ACT_SMALL = dict(
 def export_small_act(root: Path, cameras=("top",), seed: int = 0) -> tuple[Path, dict]:
     """Random small ACT → root/model.onnx; returns (path, export.json-like dict)."""
     from edgeflow.core.artifacts import sha256_file
-    from edgeflow.export.checkpoint import load_checkpoint, make_random_checkpoint
+    from edgeflow.export.checkpoint import load_checkpoint, make_random_checkpoint, policy_summary
     from edgeflow.export.onnx_export import export_act
-    from edgeflow.export.stage import policy_summary
 
     make_random_checkpoint(
         root / "ck",

@@ -10,9 +10,9 @@ import pytest
 
 from edgeflow.core.errors import DataError
 from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
-from edgeflow.export.calibrate import CalibrateConfig, CalibrateStageConfig
+from edgeflow.export.calibrate import CalibrateConfig, CalibrateStageConfig, calibrate_stage
+from edgeflow.export.export_onnx import ExportOnnxConfig, ExportOnnxStageConfig, export_onnx_stage
 from edgeflow.export.frames import stratified_indices
-from edgeflow.export.stage import ExportOnnxConfig, ExportOnnxStageConfig, calibrate_stage, export_onnx_stage
 
 pytestmark = pytest.mark.slow
 

@@ -67,7 +67,7 @@ def trained(smoke_project: Path) -> Path:
     """Both policies trained by the real train stage (smoke sizes); returns the artifacts folder."""
     from edgeflow.core.config import load_stage_config
     from edgeflow.training.config import TrainStageConfig
-    from edgeflow.training.stage import train_stage
+    from edgeflow.training.train import train_stage
 
     params = smoke_project / "params.yaml"
     cfg = load_stage_config(TrainStageConfig, params)

@@ -198,7 +198,7 @@ def test_max_wall_s_stops_early_with_a_complete_output_and_says_so(smoke_project
 
     from edgeflow.core.config import load_stage_config
     from edgeflow.training.config import TrainStageConfig
-    from edgeflow.training.stage import train_stage
+    from edgeflow.training.train import train_stage
 
     params = yaml.safe_load((smoke_project / "params.yaml").read_text())
     params["train"] = {**params["train"], "max_wall_s": 1e-6, "checkpoints_dir": str(tmp_path / "ckpt")}

@@ -107,9 +107,13 @@ def build_all(
     from edgeflow.engines.memory import MemorySampler
     from edgeflow.engines.policy import preprocess
     from edgeflow.export.calibrate import CalibrateConfig, compute_ranges, save_calibration_set
-    from edgeflow.export.checkpoint import load_checkpoint, make_random_checkpoint, synthetic_stats
+    from edgeflow.export.checkpoint import (
+        load_checkpoint,
+        make_random_checkpoint,
+        policy_summary,
+        synthetic_stats,
+    )
     from edgeflow.export.onnx_export import export_act
-    from edgeflow.export.stage import policy_summary
 
     timings: dict[str, float] = {}
     ck_dir = where["checkpoint"]

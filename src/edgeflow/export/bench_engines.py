@@ -48,9 +48,13 @@ def run_engines_bench(
     from edgeflow.engines.build import BuildEngineConfig, build_engine
     from edgeflow.engines.policy import preprocess
     from edgeflow.export.calibrate import CalibrateConfig, compute_ranges, save_calibration_set
-    from edgeflow.export.checkpoint import load_checkpoint, make_random_checkpoint, synthetic_stats
+    from edgeflow.export.checkpoint import (
+        load_checkpoint,
+        make_random_checkpoint,
+        policy_summary,
+        synthetic_stats,
+    )
     from edgeflow.export.onnx_export import deviation_metrics, export_act, torch_reference_chunk
-    from edgeflow.export.stage import policy_summary
 
     spec = SIZES[size]
     cams, h, w = list(spec.cameras), spec.height_px, spec.width_px

@@ -19,6 +19,7 @@ sample it is given at once (24 GB peaks on the paper-size model).
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import logging
 import os
@@ -35,7 +36,15 @@ from edgeflow.core.artifacts import read_json, sha256_file, write_json
 from edgeflow.core.config import require_positive
 from edgeflow.core.optional import require
 from edgeflow.core.sections import BaseConfig, PathsConfig
-from edgeflow.engines.inputs import CALIB_JSON, CALIB_SET
+from edgeflow.engines.inputs import (
+    CALIB_JSON,
+    CALIB_SET,
+    CALIB_TABLE,
+    EXPORT_JSON,
+    MODEL_ONNX,
+    read_export_json,
+)
+from edgeflow.stage import StageContext, run_stage
 
 log = logging.getLogger(__name__)
 
@@ -171,3 +180,79 @@ def compute_ranges(
 
 def read_table(path: str | os.PathLike[str]) -> dict[str, Any]:
     return read_json(path)
+
+
+# ------------------------------------------------------------------------------------ the stage
+
+
+def calibrate_stage(cfg: CalibrateStageConfig, args: argparse.Namespace | None = None) -> Path:
+    """``calibrate``: stratified training observations, preprocessed as the engine does, and INT8 ranges."""
+    paths = cfg.paths
+    export_dir = paths.stage_dir("export-onnx")
+    spec = read_export_json(export_dir)
+    inputs = {
+        "export": export_dir / EXPORT_JSON,
+        "onnx": export_dir / MODEL_ONNX,
+        "split": paths.stage_dir("dataset") / "split.json",
+    }
+
+    def body(c: CalibrateStageConfig, ctx: StageContext) -> None:
+        from edgeflow.engines.memory import MemorySampler
+        from edgeflow.engines.policy import preprocess
+        from edgeflow.export.frames import read_split, sample_observations
+
+        cc = c.calibrate
+        split = read_split(paths.stage_dir("dataset") / "split.json")
+        keys = [i["name"] for i in spec["inputs"]]
+        obs = sample_observations(
+            paths.stage_dir("collect") / "dataset",
+            split["train_episodes"],
+            cc.samples,
+            c.base.seed + 29,
+            keys,
+        )
+        feeds = [preprocess(o, spec["inputs"], spec["normalization"]) for _, _, o in obs]
+        arrays = {k: np.concatenate([f[k] for f in feeds], 0) for k in keys}
+        info = save_calibration_set(
+            ctx.out_dir,
+            arrays,
+            [(e, f) for e, f, _ in obs],
+            {
+                "seed": c.base.seed + 29,
+                "episodes_pool": split["train_episodes"],
+                "episodes_used": sorted({e for e, _, _ in obs}),
+                "source_onnx_sha256": spec["onnx_sha256"],
+                "normalization_from": "export-onnx/export.json",
+            },
+        )
+        with MemorySampler() as mem:
+            table = compute_ranges(export_dir / MODEL_ONNX, arrays, cc, ctx.out_dir / CALIB_TABLE)
+        info.update(
+            {
+                "method": cc.method,
+                "op_types": list(cc.op_types),
+                "table": table,
+                "table_sha256": sha256_file(ctx.out_dir / CALIB_TABLE),
+                "memory": mem.result.as_metrics(),
+            }
+        )
+        write_json(ctx.out_dir / "calibration.json", info)
+        ctx.tracker.log_metrics(
+            {
+                "calibrate": {
+                    "samples": info["samples"],
+                    "episodes": len(info["episodes_used"]),
+                    "tensors": table["tensors"],
+                    **mem.result.as_metrics(),
+                }
+            }
+        )
+
+    return run_stage(
+        "calibrate",
+        cfg,
+        body,
+        out_dir=paths.stage_dir("calibrate"),
+        inputs=inputs,
+        experiment=cfg.base.experiment,
+    )

@@ -65,6 +65,19 @@ class Checkpoint:
         return out
 
 
+def policy_summary(ck: Checkpoint) -> dict[str, Any]:
+    """The policy's shape as export.json records it: type, chunk, action/state dims, cameras."""
+    cfg = ck.policy.config
+    return {
+        "type": cfg.type,
+        "chunk_size": int(cfg.chunk_size),
+        "action_dim": int(cfg.action_feature.shape[0]),
+        "n_action_steps": int(cfg.n_action_steps),
+        "cameras": list(cfg.image_features),
+        "state_dim": int(cfg.robot_state_feature.shape[0]) if cfg.robot_state_feature else 0,
+    }
+
+
 def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
     """Load policy and processors from a ``pretrained_model/`` folder (one-line error if it is not one)."""
     path = Path(path)

@@ -183,7 +183,7 @@ def adopt(
     from edgeflow.core.config import load_stage_config, read_params
     from edgeflow.stage import StageContext, run_stage
     from edgeflow.training.config import TrainStageConfig, policy_config
-    from edgeflow.training.stage import TrainRunConfig, dataset_inputs
+    from edgeflow.training.train import TrainRunConfig, dataset_inputs
 
     parts_dir = Path(parts_dir)
     train_json, loss_csv = parts_dir / f"{policy}.train.json", parts_dir / f"{policy}.loss.csv"

@@ -9,7 +9,7 @@ The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edg
 from __future__ import annotations
 
 from edgeflow.export.calibrate import CalibrateStageConfig as Config
-from edgeflow.export.stage import calibrate_stage as run
+from edgeflow.export.calibrate import calibrate_stage as run
 from edgeflow.stage import stage_main
 
 STAGE = "calibrate"

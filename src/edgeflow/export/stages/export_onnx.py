@@ -7,8 +7,8 @@ The stage's config is ``Config``; ``run(cfg, args)`` is its body (it calls ``edg
 
 from __future__ import annotations
 
-from edgeflow.export.stage import ExportOnnxStageConfig as Config
-from edgeflow.export.stage import export_onnx_stage as run
+from edgeflow.export.export_onnx import ExportOnnxStageConfig as Config
+from edgeflow.export.export_onnx import export_onnx_stage as run
 from edgeflow.stage import stage_main
 
 STAGE = "export-onnx"

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from edgeflow.stage import stage_main
 from edgeflow.training.config import TrainStageConfig as Config
-from edgeflow.training.stage import train_stage as run
+from edgeflow.training.train import train_stage as run
 
 STAGE = "train"
 __all__ = ["STAGE", "Config", "main", "run"]

@@ -1,4 +1,4 @@
-"""Stage bodies of ``export-onnx`` and ``calibrate`` (host side).
+"""The ``export-onnx`` stage: its config and body (host side); the export itself is ``onnx_export``.
 
 ``artifacts/export-onnx/``: ``model.onnx`` (the selected policy's inference graph), ``export.json``
 (I/O specs, normalization, policy shape, hashes, sizes: what build-engine copies into engine.json),
@@ -9,7 +9,6 @@ Diffusion Policy checkpoint exists, ``diffusion_denoiser.onnx`` (one U-Net step)
 from __future__ import annotations
 
 import argparse
-import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -21,10 +20,8 @@ from edgeflow.core.config import require_positive
 from edgeflow.core.errors import DataError
 from edgeflow.core.policy import ACTION_KEY
 from edgeflow.core.sections import BaseConfig, PathsConfig
-from edgeflow.engines.inputs import EXPORT_JSON, MODEL_ONNX, read_export_json
+from edgeflow.engines.inputs import EXPORT_JSON, MODEL_ONNX
 from edgeflow.stage import StageContext, run_stage
-
-log = logging.getLogger(__name__)
 
 DENOISER_ONNX = "diffusion_denoiser.onnx"
 
@@ -91,18 +88,6 @@ def action_range(paths: PathsConfig, normalization: dict[str, Any]) -> np.ndarra
     return np.asarray(src["max"], np.float64) - np.asarray(src["min"], np.float64)
 
 
-def policy_summary(ck: Any) -> dict[str, Any]:
-    cfg = ck.policy.config
-    return {
-        "type": cfg.type,
-        "chunk_size": int(cfg.chunk_size),
-        "action_dim": int(cfg.action_feature.shape[0]),
-        "n_action_steps": int(cfg.n_action_steps),
-        "cameras": list(cfg.image_features),
-        "state_dim": int(cfg.robot_state_feature.shape[0]) if cfg.robot_state_feature else 0,
-    }
-
-
 def run_parity(
     ck: Any, onnx_path: Path, spec: dict[str, Any], observations: list, rng_range: np.ndarray
 ) -> dict[str, Any]:
@@ -131,7 +116,7 @@ def export_onnx_stage(cfg: ExportOnnxStageConfig, args: argparse.Namespace | Non
         raise DataError(f"{ck_dir}: no trained checkpoint for '{policy}'; run train@{policy}")
 
     def body(c: ExportOnnxStageConfig, ctx: StageContext) -> None:
-        from edgeflow.export.checkpoint import load_checkpoint
+        from edgeflow.export.checkpoint import load_checkpoint, policy_summary
         from edgeflow.export.frames import read_split, sample_observations
         from edgeflow.export.onnx_export import export_act, export_diffusion_denoiser
 
@@ -206,82 +191,6 @@ def export_onnx_stage(cfg: ExportOnnxStageConfig, args: argparse.Namespace | Non
         cfg,
         body,
         out_dir=paths.stage_dir("export-onnx"),
-        inputs=inputs,
-        experiment=cfg.base.experiment,
-    )
-
-
-def calibrate_stage(cfg: Any, args: argparse.Namespace | None = None) -> Path:
-    """``calibrate``: stratified training observations, preprocessed as the engine does, and INT8 ranges."""
-    from edgeflow.engines.inputs import CALIB_TABLE
-    from edgeflow.export.calibrate import compute_ranges, save_calibration_set
-
-    paths = cfg.paths
-    export_dir = paths.stage_dir("export-onnx")
-    spec = read_export_json(export_dir)
-    inputs = {
-        "export": export_dir / EXPORT_JSON,
-        "onnx": export_dir / MODEL_ONNX,
-        "split": paths.stage_dir("dataset") / "split.json",
-    }
-
-    def body(c: Any, ctx: StageContext) -> None:
-        from edgeflow.engines.memory import MemorySampler
-        from edgeflow.engines.policy import preprocess
-        from edgeflow.export.frames import read_split, sample_observations
-
-        cc = c.calibrate
-        split = read_split(paths.stage_dir("dataset") / "split.json")
-        keys = [i["name"] for i in spec["inputs"]]
-        obs = sample_observations(
-            paths.stage_dir("collect") / "dataset",
-            split["train_episodes"],
-            cc.samples,
-            c.base.seed + 29,
-            keys,
-        )
-        feeds = [preprocess(o, spec["inputs"], spec["normalization"]) for _, _, o in obs]
-        arrays = {k: np.concatenate([f[k] for f in feeds], 0) for k in keys}
-        info = save_calibration_set(
-            ctx.out_dir,
-            arrays,
-            [(e, f) for e, f, _ in obs],
-            {
-                "seed": c.base.seed + 29,
-                "episodes_pool": split["train_episodes"],
-                "episodes_used": sorted({e for e, _, _ in obs}),
-                "source_onnx_sha256": spec["onnx_sha256"],
-                "normalization_from": "export-onnx/export.json",
-            },
-        )
-        with MemorySampler() as mem:
-            table = compute_ranges(export_dir / MODEL_ONNX, arrays, cc, ctx.out_dir / CALIB_TABLE)
-        info.update(
-            {
-                "method": cc.method,
-                "op_types": list(cc.op_types),
-                "table": table,
-                "table_sha256": sha256_file(ctx.out_dir / CALIB_TABLE),
-                "memory": mem.result.as_metrics(),
-            }
-        )
-        write_json(ctx.out_dir / "calibration.json", info)
-        ctx.tracker.log_metrics(
-            {
-                "calibrate": {
-                    "samples": info["samples"],
-                    "episodes": len(info["episodes_used"]),
-                    "tensors": table["tensors"],
-                    **mem.result.as_metrics(),
-                }
-            }
-        )
-
-    return run_stage(
-        "calibrate",
-        cfg,
-        body,
-        out_dir=paths.stage_dir("calibrate"),
         inputs=inputs,
         experiment=cfg.base.experiment,
     )
