@@ -2,6 +2,7 @@
 
     edgeflow config compose [OVERRIDE ...]   write params.yaml from conf/ (Hydra override syntax)
     edgeflow config show SECTION             print one resolved section of params.yaml
+    edgeflow stages                          list the pipeline's stages (module, device, params, matrix)
 
 Other verbs (bench, deploy, device, …) register themselves from their area's ``cli`` module;
 ``edgeflow --help`` lists them all. The pipeline itself runs with ``dvc repro`` / ``dvc exp run``.
@@ -22,6 +23,8 @@ COMMAND_MODULES = [
     # "bench train" and "bench eval" under the data area's "bench" verb.
     "edgeflow.training.bench",
     "edgeflow.params.cli",
+    # "stages": the stage table (edgeflow.pipeline.STAGES).
+    "edgeflow.pipeline",
     "edgeflow.remote.cli",
     "edgeflow.control.deploy",
     # Adds "control" under an existing "bench" verb (or creates it): keep it after other bench modules.

@@ -38,6 +38,7 @@ EXAMPLES: dict[str, str] = {
     "model fetch": "model fetch models:/edgeflow-engine@recommended --host jetson",
     "model list": "model list --name edgeflow-engine",
     "report": "report --artifacts artifacts",
+    "stages": "stages --dvc-yaml dvc.yaml",
 }
 
 
