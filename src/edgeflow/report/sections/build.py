@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from edgeflow.report import seed
+from edgeflow.report import paper
 from edgeflow.report.model import Table, cell, num
 from edgeflow.report.sections.common import order
 from edgeflow.report.sources import PipelineOutputs, as_float, dotted, metric_root
@@ -46,7 +46,7 @@ def build_table(outs: PipelineOutputs) -> Table:
             cell(layers, "{}", o),
         )
     t.notes.append(
-        f"Seed: engine building on the 8 GB Jetson swapped {seed.BUILD_SWAP_GB:g} GB — a larger memory "
+        f"Seed: engine building on the 8 GB Jetson swapped {paper.BUILD_SWAP_GB:g} GB — a larger memory "
         "event than inference."
     )
     return t

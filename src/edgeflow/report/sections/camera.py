@@ -3,7 +3,7 @@ camera-bench output's :class:`~edgeflow.sensing.results.CameraBenchResult`."""
 
 from __future__ import annotations
 
-from edgeflow.report import seed
+from edgeflow.report import paper
 from edgeflow.report.model import EMPTY, Table
 from edgeflow.report.sections.common import spread_cell
 from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, camera_result
@@ -65,11 +65,11 @@ def camera_table(outs: PipelineOutputs) -> Table:
         ["metric", "legacy (OpenCV)", "GStreamer", "Delta", "seed legacy", "seed GStreamer", "seed Delta"],
     )
     t.missing += [f"camera-bench@{n}" for n, o in (("legacy", legacy), ("gstreamer", gst)) if o is None]
-    for label, key, fmt, scale, seed_key in CAMERA_ROWS:
+    for label, key, fmt, scale, paper_key in CAMERA_ROWS:
         a, b = camera_stat(legacy, key, scale), camera_stat(gst, key, scale)
-        if a is None and b is None and seed_key is None:
+        if a is None and b is None and paper_key is None:
             continue
-        s = seed.CAMERA.get(seed_key) if seed_key else None
+        s = paper.CAMERA.get(paper_key) if paper_key else None
         t.add(
             label,
             spread_cell(a, legacy, fmt),

@@ -3,7 +3,7 @@ held-out closed-loop success)."""
 
 from __future__ import annotations
 
-from edgeflow.report import seed
+from edgeflow.report import paper
 from edgeflow.report.model import EMPTY, Table, cell, num, text
 from edgeflow.report.sections.common import yes_no
 from edgeflow.report.sections.select import selected
@@ -38,7 +38,7 @@ def convergence_table(outs: PipelineOutputs) -> Table:
         info = (o.json.get("train.json") if o else None) or {}
         c = cands.get(name, {})
         budget = dotted(o.params if o else {}, "policy.steps")
-        s = seed.TRIALS.get(name)
+        s = paper.TRIALS.get(name)
         succ = (
             f"{c['successes']}/{c['episodes']} ({100 * c['success_rate']:.0f} %)"
             if c.get("success_rate") is not None

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from edgeflow.report import seed
+from edgeflow.report import paper
 from edgeflow.report.model import EMPTY, Table, num
 from edgeflow.report.sources import PipelineOutputs, metric_root
 
@@ -16,7 +16,7 @@ def export_table(outs: PipelineOutputs) -> Table:
         t.missing.append("export-onnx")
         return t
     m = metric_root(o)
-    t.add("parameters, whole checkpoint", num(m.get("params_total"), "{:,.0f}", o), f"{seed.PARAMETERS:,}")
+    t.add("parameters, whole checkpoint", num(m.get("params_total"), "{:,.0f}", o), f"{paper.PARAMETERS:,}")
     t.add(
         "parameters, VAE encoder (training only, excluded)",
         num(m.get("params_vae_encoder"), "{:,.0f}", o),

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from edgeflow.bench.results import CandidateResult
-from edgeflow.report import seed
+from edgeflow.report import paper
 from edgeflow.report.model import EMPTY, Cell, Table, num
 from edgeflow.report.sections.common import PRECISIONS, order, spread_cell
 from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, benchmark_result, metric_root
@@ -151,7 +151,7 @@ def inference_table(outs: PipelineOutputs) -> Table:
             num(size, "{:.1f}", r.src),
             num(100 * (1 - size / ref_size) if size and ref_size else None, "{:.0f} %", r.src),
             num(r.peak_rss_mb, "{:.0f}", r.src),
-            f"{seed.SPEEDUP_VS_EAGER[prec]:g}×" if prec in seed.SPEEDUP_VS_EAGER else EMPTY,
+            f"{paper.SPEEDUP_VS_EAGER[prec]:g}×" if prec in paper.SPEEDUP_VS_EAGER else EMPTY,
         )
     first = next(iter(outs.items("benchmark").values()), None)
     first_rep = benchmark_result(first)

@@ -3,12 +3,12 @@ edgeflow.engines.layers) as built and as run, and the "transformer layers runnin
 
 from __future__ import annotations
 
-from edgeflow.report import seed
+from edgeflow.report import paper
 from edgeflow.report.model import EMPTY, Cell, Table, num
 from edgeflow.report.sources import PipelineOutputs, as_float
 
-_COMPONENT_SEED = {
-    "vision_backbone": seed.LAYERS["backbone"],
+_COMPONENT_PAPER = {
+    "vision_backbone": paper.LAYERS["backbone"],
     "transformer_encoder": "—",
     "transformer_decoder": "—",
 }
@@ -60,7 +60,7 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
             num(c.get("bf16", 0), "{:.0f}", o),
             num(c.get("fp32"), "{:.0f}", o),
             num(share, "{:.0f} %", o),
-            _COMPONENT_SEED.get(name, EMPTY),
+            _COMPONENT_PAPER.get(name, EMPTY),
         )
     tf_q, tf_n = final.get("transformer_int8_layers"), final.get("transformer_layers")
     sentence = f"transformer layers running INT8: {tf_q} of {tf_n}" if tf_n is not None else None
@@ -74,11 +74,11 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
             num(final.get("transformer_bf16_layers", 0), "{:.0f}", o),
             Cell(EMPTY),
             num(100 * tf_q / tf_n if tf_n else None, "{:.0f} %", o),
-            f"{seed.LAYERS['transformer_int8']} of {seed.LAYERS['transformer_total']}",
+            f"{paper.LAYERS['transformer_int8']} of {paper.LAYERS['transformer_total']}",
         )
         t.notes.append(
-            f"This run: {final.get('headline', sentence)}. Seed: {seed.LAYERS['transformer_int8']} of "
-            f"{seed.LAYERS['transformer_total']} transformer layers accepted INT8; ResNet18 backbone quantized."
+            f"This run: {final.get('headline', sentence)}. Seed: {paper.LAYERS['transformer_int8']} of "
+            f"{paper.LAYERS['transformer_total']} transformer layers accepted INT8; ResNet18 backbone quantized."
         )
     if openvino:
         rev = rep.get("int8_reverted") or {}

@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from edgeflow.report import seed
+from edgeflow.report import paper
 from edgeflow.report.model import Table, cell, text
 from edgeflow.report.sections.trials import eval_outputs
 from edgeflow.report.sources import PipelineOutputs, as_float, dotted, metric_root, trial_records
@@ -42,13 +42,13 @@ def system_table(outs: PipelineOutputs, tags: Mapping[str, str]) -> Table:
         machine = (
             f"{host.get('hostname', '?')} · {host.get('platform', '?')} · {host.get('cpu_count', '?')} CPUs"
         )
-    t.add("machine", cell(machine, "{}", first), seed.SYSTEM["machine"])
+    t.add("machine", cell(machine, "{}", first), paper.SYSTEM["machine"])
     engines = outs.items("build-engine")
     backends = sorted(
         {str(dotted(o.json.get("engine.json"), "backend") or "") for o in engines.values()} - {""}
     )
     eng = next(iter(engines.values()), None)
-    t.add("inference backend", cell(", ".join(backends) or None, "{}", eng), seed.SYSTEM["backend"])
+    t.add("inference backend", cell(", ".join(backends) or None, "{}", eng), paper.SYSTEM["backend"])
     reasons = sorted(
         {str(dotted(o.json.get("engine.json"), "backend_selection.reason") or "") for o in engines.values()}
         - {""}
@@ -70,7 +70,7 @@ def system_table(outs: PipelineOutputs, tags: Mapping[str, str]) -> Table:
     t.add(
         "task and cameras",
         cell(ds, "{}", collect or first),
-        f"{seed.SYSTEM['robot']}; {seed.SYSTEM['cameras']}",
+        f"{paper.SYSTEM['robot']}; {paper.SYSTEM['cameras']}",
     )
     dataset = outs.get("dataset")
     split = (dataset.json.get("split.json") if dataset else None) or {}

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from edgeflow.control.results import TrialRecord
 from edgeflow.evaluation.stats import mcnemar_exact, paired_table, two_sided_z, wilson_interval
-from edgeflow.report import seed
+from edgeflow.report import paper
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import EMPTY, Cell, Table, cell, num
 from edgeflow.report.sections.common import PRECISIONS
@@ -135,7 +135,7 @@ def trials_table(outs: PipelineOutputs, cfg: ReportConfig) -> Table:
             )
         elif c is ref:
             test = Cell("reference")
-        s = _seed_trials(name, cfg.reference_condition)
+        s = _paper_trials(name, cfg.reference_condition)
         t.add(
             name,
             num(c.trials, "{:.0f}", c.src),
@@ -157,12 +157,12 @@ def trials_table(outs: PipelineOutputs, cfg: ReportConfig) -> Table:
     return t
 
 
-def _seed_trials(condition: str, reference: str) -> str:
+def _paper_trials(condition: str, reference: str) -> str:
     """The seed's trial count beside the comparable condition: ACT's reference, Diffusion Policy."""
     if "diffusion" in condition:
-        s = seed.TRIALS["diffusion"]
+        s = paper.TRIALS["diffusion"]
     elif condition == reference or ("act" in condition and "torch" in condition):
-        s = seed.TRIALS["act"]
+        s = paper.TRIALS["act"]
     else:
         return EMPTY
     return f"{s['successes']}/{s['trials']} at {s['budget_steps'] // 1000}k steps"

@@ -1,8 +1,10 @@
-"""The seed study's published values, for the "seed" column beside ours.
+"""The paper's published values: the study this project re-measures (DESIGN.md's "the paper"; its
+configuration is the ``paper`` profile). The report prints them in the columns headed "seed", beside
+ours. (An identifier named ``seed`` is a random seed.)
 
-Only values the seed states (as quoted in the project's issues and design card) are here; where the
-seed gave no number the column says so rather than inventing one. The seed ran on a Jetson Orin
-Nano class 8 GB device with TensorRT, three USB cameras at 640×480, a bimanual SO-101 at 10 Hz.
+Only values the paper states (as quoted in the project's issues and design card) are here; where the
+paper gave no number the column says so rather than inventing one. The paper's system was a Jetson
+Orin Nano class 8 GB device with TensorRT, three USB cameras at 640×480, a bimanual SO-101 at 10 Hz.
 """
 
 from __future__ import annotations
