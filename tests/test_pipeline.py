@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from edgeflow.core.stage import reads_device
 from edgeflow.pipeline import STAGES, device_stages, stage_config_class, stage_module
+from edgeflow.stage import reads_device
 
 REPO = Path(__file__).resolve().parents[1]
 DVC = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
@@ -32,6 +32,16 @@ def test_each_stage_module_is_its_home(name):
     assert name == mod.STAGE
     assert dataclasses.is_dataclass(mod.Config) and stage_config_class(name) is mod.Config
     assert callable(mod.run) and callable(mod.main)
+
+
+def test_no_two_stages_share_a_body_module():
+    # One home per stage: a stage's body (`run`) is in its stage module or in one area module of its
+    # own, never in a module that holds another stage's body too.
+    homes: dict[str, list[str]] = {}
+    for name in STAGES:
+        homes.setdefault(stage_module(name).run.__module__, []).append(name)
+    shared = {m: names for m, names in homes.items() if len(names) > 1}
+    assert not shared, f"stage bodies sharing a module: {shared}"
 
 
 @pytest.mark.parametrize("name", sorted(DVC))
@@ -145,7 +155,7 @@ def _code_of(stage: str) -> set[str]:
         parts = m.split(".")
         todo += [".".join(parts[:i]) for i in range(2, len(parts))]
         for imp in _imports(_module_file(m), m):
-            if m == "edgeflow.core.stage" and imp.startswith("edgeflow.remote") and not device:
+            if m == "edgeflow.stage" and imp.startswith("edgeflow.remote") and not device:
                 continue
             todo.append(imp)
     return {_module_file(m).relative_to(REPO).as_posix() for m in seen}

@@ -55,10 +55,9 @@ from edgeflow.control.results import SUMMARY_JSON, TRIALS_CSV, ConditionSummary,
 from edgeflow.control.stats import interleaved_schedule
 from edgeflow.core.config import require_positive
 from edgeflow.core.errors import ConfigError, EdgeflowError
-from edgeflow.core.sections import BaseConfig, PathsConfig, TaskConfig
+from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig, TaskConfig
 from edgeflow.evaluation.harness import write_video
 from edgeflow.evaluation.stats import mcnemar_exact, paired_table, wilson_interval
-from edgeflow.remote.config import DeviceConfig
 from edgeflow.sim.config import RenderConfig
 
 log = logging.getLogger(__name__)
@@ -667,7 +666,7 @@ def lerobot_client_check(cfg: EvalStageConfig, summary: EvalSummary, out_dir: Pa
 
 def eval_stage(cfg: EvalStageConfig, args: Any = None) -> Path:
     """DVC stage ``eval``: :func:`eval_conditions` into ``artifacts/eval`` (atomically, with a manifest)."""
-    from edgeflow.core.stage import run_stage
+    from edgeflow.stage import run_stage
 
     inputs = {f"policy.{n}": c.policy for n, c in cfg.eval.conditions.items() if c.trials}
     inputs["stats"] = cfg.control.safety.stats_path

@@ -20,11 +20,10 @@ from typing import Any, Literal
 from edgeflow.core.artifacts import package_versions, read_json, sha256_file, write_json
 from edgeflow.core.errors import ConfigError, DataError
 from edgeflow.core.registry import Registry
-from edgeflow.core.sections import BaseConfig, PathsConfig
+from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
 from edgeflow.engines.build_openvino import OpenVINOConfig
 from edgeflow.engines.manifest import ENGINE_MANIFEST, SCHEMA_VERSION
 from edgeflow.engines.memory import MemorySampler
-from edgeflow.remote.config import DeviceConfig
 
 log = logging.getLogger(__name__)
 
@@ -354,7 +353,7 @@ def engine_dir(paths: PathsConfig, precision: str) -> Path:
 
 def build_engine_stage(cfg: BuildEngineStageConfig, args: argparse.Namespace) -> Path:
     """``build-engine@<precision>``: build into artifacts/build-engine/<precision>, record metrics."""
-    from edgeflow.core.stage import StageContext, run_stage
+    from edgeflow.stage import StageContext, run_stage
 
     precision = args.precision
     PRECISIONS.get(precision)

@@ -41,8 +41,7 @@ import numpy as np
 
 from edgeflow.core.config import require_positive, validate_choice
 from edgeflow.core.errors import EdgeflowError
-from edgeflow.core.sections import BaseConfig, PathsConfig
-from edgeflow.remote.config import DeviceConfig
+from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
 from edgeflow.sensing.camera import CameraError, CameraStatus, ThreadedCamera
 from edgeflow.sensing.config import CameraConfig
 from edgeflow.sensing.monitor import ResourceSampler, summarize_samples
@@ -547,7 +546,7 @@ def camera_bench_stage(cfg: CameraBenchStageConfig, args: Any) -> None:
     """DVC stage ``camera-bench@<backend>``: writes ``artifacts/camera-bench/<backend>/``
     (metrics.json, runs.json, manifest.json) and one MLflow run."""
     from edgeflow.core.artifacts import write_json
-    from edgeflow.core.stage import run_stage
+    from edgeflow.stage import run_stage
 
     backend = args.backend
     CAMERAS.get(backend)  # unknown → one-line ConfigError listing the known ones
