@@ -164,12 +164,12 @@ stages:
     outs:
       - artifacts/camera-bench/${item.backend}
   fidelity-golden:
-    cmd: python -m edgeflow.bench.stages.fidelity_golden
+    cmd: python -m edgeflow.measure.stages.fidelity_golden
     deps:
-      - src/edgeflow/bench/stages/fidelity_golden.py
+      - src/edgeflow/measure/stages/fidelity_golden.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
-      - src/edgeflow/bench
+      - src/edgeflow/measure
       - src/edgeflow/export
       - src/edgeflow/engines
       - src/edgeflow/data
@@ -187,14 +187,14 @@ stages:
   fidelity:
     matrix:
       precision: [fp32, fp16, bf16, int8]
-    cmd: python -m edgeflow.bench.stages.fidelity ${item.precision}
+    cmd: python -m edgeflow.measure.stages.fidelity ${item.precision}
     deps:
       - src/edgeflow/remote
-      - src/edgeflow/bench/stages/fidelity.py
+      - src/edgeflow/measure/stages/fidelity.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/results.py
-      - src/edgeflow/bench
+      - src/edgeflow/measure
       - src/edgeflow/engines
       - artifacts/fidelity-golden
       - artifacts/build-engine/${item.precision}
@@ -208,14 +208,14 @@ stages:
   benchmark:
     matrix:
       precision: [fp32, fp16, bf16, int8]
-    cmd: python -m edgeflow.bench.stages.benchmark ${item.precision}
+    cmd: python -m edgeflow.measure.stages.benchmark ${item.precision}
     deps:
       - src/edgeflow/remote
-      - src/edgeflow/bench/stages/benchmark.py
+      - src/edgeflow/measure/stages/benchmark.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/results.py
-      - src/edgeflow/bench
+      - src/edgeflow/measure
       - src/edgeflow/engines
       - src/edgeflow/export
       - artifacts/fidelity-golden
@@ -230,13 +230,13 @@ stages:
     outs:
       - artifacts/benchmark/${item.precision}
   feasibility:
-    cmd: python -m edgeflow.bench.stages.feasibility
+    cmd: python -m edgeflow.measure.stages.feasibility
     deps:
-      - src/edgeflow/bench/stages/feasibility.py
+      - src/edgeflow/measure/stages/feasibility.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
       - src/edgeflow/results.py
-      - src/edgeflow/bench
+      - src/edgeflow/measure
       - artifacts/benchmark/fp32
       - artifacts/benchmark/fp16
       - artifacts/benchmark/bf16
@@ -290,8 +290,8 @@ stages:
       - src/edgeflow/core
       - src/edgeflow/results.py
       - src/edgeflow/report
-      - src/edgeflow/bench/__init__.py
-      - src/edgeflow/bench/results.py
+      - src/edgeflow/measure/__init__.py
+      - src/edgeflow/measure/results.py
       - src/edgeflow/control/__init__.py
       - src/edgeflow/control/config.py
       - src/edgeflow/control/failures.py

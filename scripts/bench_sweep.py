@@ -189,7 +189,7 @@ def main() -> None:
         "BENCH_PROFILE": args.profile,
     }
     if args.pipeline == "minimal":
-        from tests.bench.test_pipeline import _minimal_pipeline
+        from tests.measure.test_pipeline import _minimal_pipeline
 
         _minimal_pipeline(proj)
     config = proj / "conf" / "config.yaml"

@@ -96,7 +96,7 @@ def test_a_stage_module_runs_as_python_dash_m():
 def test_remote_dispatch_reads_a_stage_commands_arguments_in_both_forms():
     from edgeflow.remote.dispatch import command_args
 
-    assert command_args("python -m edgeflow.bench.stages.fidelity int8") == ["int8"]
+    assert command_args("python -m edgeflow.measure.stages.fidelity int8") == ["int8"]
     assert command_args("python -m edgeflow.data.stages.collect") == []
     assert command_args("python stages/remote_echo.py a b") == [
         "a",

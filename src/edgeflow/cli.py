@@ -30,7 +30,7 @@ COMMAND_MODULES = [
     # Adds "control" under an existing "bench" verb (or creates it): keep it after other bench modules.
     "edgeflow.control.bench",
     # "bench inference" (and "bench all" when no other dispatcher adds it).
-    "edgeflow.bench.cli",
+    "edgeflow.measure.bench",
     # Adds "camera" under an existing "bench" verb (or creates it): keep it after other bench modules.
     "edgeflow.sensing.cli",
     "edgeflow.report.cli",

@@ -1,7 +1,7 @@
 """Typed stage results: the checks every ``Result.from_json`` shares (one module, so a stage that reads
 no result does not depend on it: it is in the ``deps`` of the stages that import it, not in ``core``).
 
-Each producing area owns its typed results (``edgeflow.bench.results``, ``edgeflow.control.results``,
+Each producing area owns its typed results (``edgeflow.measure.results``, ``edgeflow.control.results``,
 ``edgeflow.sensing.results`` …): frozen dataclasses whose ``to_json()`` is exactly what the stage
 writes and whose ``from_json(data, source)`` reads it back, raising a one-line
 :class:`~edgeflow.core.errors.DataError` naming the file and the key on a bad layout. Keys a result

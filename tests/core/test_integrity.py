@@ -14,7 +14,7 @@ import pytest
 
 from edgeflow.core.artifacts import read_json, sha256_file, stage_output
 from edgeflow.core.integrity import IntegrityError, verify_artifact
-from tests.bench import tiny
+from tests.measure import tiny
 
 
 def flip_a_weight_byte(model: Path) -> None:
@@ -90,9 +90,9 @@ def test_a_checkpoint_is_checked_against_its_train_stage_manifest(tmp_path):
 
 
 def test_fidelity_refuses_a_changed_engine_and_keeps_its_previous_output(artifacts):
-    from edgeflow.bench.config import FidelitySectionConfig, FidelityStageConfig
-    from edgeflow.bench.stages.fidelity import run as fidelity_stage
     from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
+    from edgeflow.measure.config import FidelitySectionConfig, FidelityStageConfig
+    from edgeflow.measure.stages.fidelity import run as fidelity_stage
 
     cfg = FidelityStageConfig(
         base=BaseConfig(profile="smoke"),

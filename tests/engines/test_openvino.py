@@ -119,7 +119,7 @@ def test_int8_engine_accuracy_control_holds_the_bound_and_reports_reverted_layer
 
 
 def test_peak_has_bf16_only_through_openvino_and_records_its_kernel():
-    from edgeflow.bench.peak import measure_peak
+    from edgeflow.measure.peak import measure_peak
 
     if not cpu_info().native("bf16"):
         pytest.skip("no bf16 matrix units here")

@@ -49,7 +49,7 @@ def test_each_size_is_one_model_with_the_act_config_the_benchmarks_always_built(
 
 
 def test_inference_bench_and_engine_bench_read_the_same_table():
-    import edgeflow.bench.acceptance as acceptance
     import edgeflow.export.bench_engines as bench_engines
+    import edgeflow.measure.acceptance as acceptance
 
     assert acceptance.SIZES is SIZES and bench_engines.SIZES is SIZES

@@ -22,7 +22,7 @@ STAGES = ("build-engine", "benchmark")
 
 UPSTREAM = """
 from pathlib import Path
-from edgeflow.bench.acceptance import build_all
+from edgeflow.measure.acceptance import build_all
 from edgeflow.export.sizes import ModelSize
 art = Path("artifacts")
 build_all(art / ".upstream", ModelSize(24, 32, 32, 64, 5, 14), frames=3, calib_samples=2, seed=0,

@@ -23,7 +23,7 @@ from edgeflow.core.artifacts import write_json
 from edgeflow.core.sections import BaseConfig, PathsConfig
 
 if TYPE_CHECKING:
-    from edgeflow.bench.results import BenchmarkResult, CandidateResult, FeasibilityResult
+    from edgeflow.measure.results import BenchmarkResult, CandidateResult, FeasibilityResult
 
 EXPERIMENT = "report-tests"
 
@@ -209,8 +209,8 @@ def latencies(mean_ms: float, repeats: int = 3, n: int = 40, seed: int = 0) -> l
 
 
 def _result(name: str, lat: list[list[float]], size: int, backend: str, precision: str) -> CandidateResult:
-    from edgeflow.bench.results import CandidateResult
-    from edgeflow.bench.stats import interval95, latency_summary
+    from edgeflow.measure.results import CandidateResult
+    from edgeflow.measure.stats import interval95, latency_summary
 
     reps = [np.asarray(x) for x in lat]
     return CandidateResult(
@@ -240,8 +240,8 @@ def benchmark_result(precision: str, mean_ms: float | None = None) -> BenchmarkR
     """A benchmark@<precision> result: the engine and the eager baseline, with their speed-ups."""
     from dataclasses import replace
 
-    from edgeflow.bench.results import BenchmarkResult
-    from edgeflow.bench.timing import speedups
+    from edgeflow.measure.results import BenchmarkResult
+    from edgeflow.measure.timing import speedups
 
     mean_ms = mean_ms or LATENCY_MS[precision]
     sizes = {"fp32": 40 << 20, "fp16": 20 << 20, "int8": 11 << 20}
@@ -266,8 +266,8 @@ def benchmark_result(precision: str, mean_ms: float | None = None) -> BenchmarkR
 
 
 def write_benchmark(root: Path, precision: str, mean_ms: float | None = None) -> Path:
-    from edgeflow.bench.inference import headline
-    from edgeflow.bench.results import BENCHMARK_JSON
+    from edgeflow.measure.inference import headline
+    from edgeflow.measure.results import BENCHMARK_JSON
 
     def body(out: Path, tracker: Any) -> None:
         report = benchmark_result(precision, mean_ms).to_json()
@@ -283,8 +283,8 @@ def write_benchmark(root: Path, precision: str, mean_ms: float | None = None) ->
 def write_fidelity(root: Path, precision: str, scale: float) -> Path:
     from dataclasses import replace
 
-    from edgeflow.bench.fidelity import deviation_report
-    from edgeflow.bench.results import FIDELITY_JSON, FidelityResult
+    from edgeflow.measure.fidelity import deviation_report
+    from edgeflow.measure.results import FIDELITY_JSON, FidelityResult
 
     def body(out: Path, tracker: Any) -> None:
         rng = np.random.default_rng(3)
@@ -313,8 +313,8 @@ def write_fidelity(root: Path, precision: str, scale: float) -> Path:
 
 def feasibility_result() -> FeasibilityResult:
     """The feasibility stage's verdicts over the smoke engines' latencies at 50 Hz, n = 1, 10, 100."""
-    from edgeflow.bench.feasibility import feasibility_table
-    from edgeflow.bench.results import FeasibilityResult, FeasibilityRow
+    from edgeflow.measure.feasibility import feasibility_table
+    from edgeflow.measure.results import FeasibilityResult, FeasibilityRow
 
     lat = {p: np.concatenate(latencies(m)) for p, m in LATENCY_MS.items()}
     rows = feasibility_table(lat, control_rate_hz=50.0, n_action_steps_grid=[1, 10, 100])
@@ -327,7 +327,7 @@ def feasibility_result() -> FeasibilityResult:
 
 
 def write_feasibility(root: Path) -> Path:
-    from edgeflow.bench.results import FEASIBILITY_JSON
+    from edgeflow.measure.results import FEASIBILITY_JSON
 
     def body(out: Path, tracker: Any) -> None:
         result = feasibility_result()

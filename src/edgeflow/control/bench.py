@@ -15,7 +15,7 @@ inside the loop (p50/p95/max), late chunks, held steps, and the simulator's step
 
 Engines come from ``--engines`` (default ``artifacts/build-engine``); without them ``--standin act``
 builds random-weight ACT engines of the default profile's size with the engines area's own
-builders (``edgeflow.bench.acceptance.build_all``: real export, calibration, fp32/fp16/int8 ORT),
+builders (``edgeflow.measure.acceptance.build_all``: real export, calibration, fp32/fp16/int8 ORT),
 and ``--standin mlp`` uses a small ONNX MLP (:func:`edgeflow.control.policies.build_mlp_policy_onnx`,
 a lower bound of inference cost). The JSON names which was used; nothing falls back silently.
 """
@@ -88,8 +88,8 @@ def _standin_engines(
         return {
             "fp32": path
         }, "standin: small ONNX MLP (edgeflow.control.policies.build_mlp_policy_onnx), fp32 only"
-    from edgeflow.bench.acceptance import build_all
     from edgeflow.export.sizes import ModelSize
+    from edgeflow.measure.acceptance import build_all
 
     size = ModelSize(task.image_height_px, task.image_width_px, 256, 1024, chunk, task.state_dim)
     if not all((work / "engines" / p / "engine.json").is_file() for p in precisions):
@@ -97,7 +97,7 @@ def _standin_engines(
     engines = {p: work / "engines" / p for p in precisions}
     return engines, (
         f"standin: random-weight ACT {dataclasses.asdict(size)} built with "
-        "edgeflow.bench.acceptance.build_all (real export, MinMax int8, ORT engines)"
+        "edgeflow.measure.acceptance.build_all (real export, MinMax int8, ORT engines)"
     )
 
 

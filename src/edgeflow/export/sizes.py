@@ -1,6 +1,6 @@
 """The random-weight ACT sizes the benchmarks build (no download): one table, one meaning per name.
 
-``edgeflow bench inference --size`` (``edgeflow.bench.acceptance``) builds ``paper`` or ``small``;
+``edgeflow bench inference --size`` (``edgeflow.measure.acceptance``) builds ``paper`` or ``small``;
 ``python -m edgeflow.export.bench_engines --size`` any of them (default ``paper``);
 ``edgeflow.reference.torch_latency --random`` uses ``paper``'s transformer.
 """

@@ -12,9 +12,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from edgeflow.bench.results import FidelityResult
 from edgeflow.control.failures import FAILURE_MODES
 from edgeflow.control.results import ConditionSummary, EvalSummary
+from edgeflow.measure.results import FidelityResult
 from edgeflow.report.model import EMPTY, Cell, Table, cell, num
 from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, eval_summary
 

@@ -13,7 +13,7 @@ full pipeline produces, so what did not run is listed as missing instead of sile
 
 A stage's result files are read as its area's typed result (``benchmark_result``,
 ``fidelity_result``, ``feasibility_result``, ``eval_summary``, ``trial_records``, ``camera_result``:
-:mod:`edgeflow.bench.results`, :mod:`edgeflow.control.results`, :mod:`edgeflow.sensing.results`), so
+:mod:`edgeflow.measure.results`, :mod:`edgeflow.control.results`, :mod:`edgeflow.sensing.results`), so
 a bad layout stops the report with one line naming the file and the key, and the report's sections
 (:mod:`edgeflow.report.sections`) only render.
 """
@@ -29,7 +29,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from edgeflow.bench.results import (
+from edgeflow.control.results import SUMMARY_JSON, TRIALS_CSV, EvalSummary, TrialRecord
+from edgeflow.core.errors import DataError
+from edgeflow.measure.results import (
     BENCHMARK_JSON,
     FEASIBILITY_JSON,
     FIDELITY_JSON,
@@ -37,8 +39,6 @@ from edgeflow.bench.results import (
     FeasibilityResult,
     FidelityResult,
 )
-from edgeflow.control.results import SUMMARY_JSON, TRIALS_CSV, EvalSummary, TrialRecord
-from edgeflow.core.errors import DataError
 from edgeflow.sensing.results import RUNS_JSON, CameraBenchResult
 from edgeflow.tracking.run import ui_url
 

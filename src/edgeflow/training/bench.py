@@ -39,7 +39,7 @@ def _smoke_dataset(root: Path, task: TaskConfig, episodes: int, frames: int) -> 
     rng = np.random.default_rng(0)
     h, w = task.image_height_px, task.image_width_px
     ds = LeRobotDataset.create(
-        repo_id="edgeflow/bench",
+        repo_id="edgeflow/measure",
         fps=task.record_fps,
         features=dataset_features(task, use_videos=False),
         root=root / "dataset",

@@ -1,9 +1,9 @@
 """Control-loop feasibility: duty cycle and verdict per precision × n_action_steps (the feasibility
-stage's :class:`~edgeflow.bench.results.FeasibilityResult`)."""
+stage's :class:`~edgeflow.measure.results.FeasibilityResult`)."""
 
 from __future__ import annotations
 
-from edgeflow.bench.results import FeasibilityResult
+from edgeflow.measure.results import FeasibilityResult
 from edgeflow.report.model import Table, cell, num, text
 from edgeflow.report.sections.common import PRECISIONS, order
 from edgeflow.report.sources import PipelineOutputs, StageOutput, feasibility_result

@@ -1,9 +1,9 @@
 """Action-output deviation against FP32 per precision (each fidelity output's
-:class:`~edgeflow.bench.results.FidelityResult`)."""
+:class:`~edgeflow.measure.results.FidelityResult`)."""
 
 from __future__ import annotations
 
-from edgeflow.bench.results import FidelityResult
+from edgeflow.measure.results import FidelityResult
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import EMPTY, Table, num, text
 from edgeflow.report.sections.common import order

@@ -1,5 +1,5 @@
 """Inference performance: PyTorch eager and the engines per precision (each benchmark output's
-:class:`~edgeflow.bench.results.BenchmarkResult`): latency, throughput, speed-ups, sizes, memory."""
+:class:`~edgeflow.measure.results.BenchmarkResult`): latency, throughput, speed-ups, sizes, memory."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from edgeflow.bench.results import CandidateResult
+from edgeflow.measure.results import CandidateResult
 from edgeflow.report import paper
 from edgeflow.report.model import EMPTY, Cell, Table, num
 from edgeflow.report.sections.common import PRECISIONS, order, spread_cell

@@ -70,8 +70,8 @@ def make_dataset(art: Path) -> None:
 
 
 def main() -> None:
-    from edgeflow.bench.acceptance import build_all
     from edgeflow.export.sizes import ModelSize
+    from edgeflow.measure.acceptance import build_all
 
     params = yaml.safe_load(Path("params.yaml").read_text())
     chunk = (

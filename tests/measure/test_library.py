@@ -8,12 +8,12 @@ import sys
 import numpy as np
 import pytest
 
-from edgeflow.bench.fidelity import GOLDEN_NPZ, engine_fidelity, load_golden
-from edgeflow.bench.flops import graph_flops
-from edgeflow.bench.peak import measure_peak
-from edgeflow.bench.timing import BenchmarkError, Candidate, Protocol, measure_candidates, speedups
 from edgeflow.core.errors import DataError
-from tests.bench import tiny
+from edgeflow.measure.fidelity import GOLDEN_NPZ, engine_fidelity, load_golden
+from edgeflow.measure.flops import graph_flops
+from edgeflow.measure.peak import measure_peak
+from edgeflow.measure.timing import BenchmarkError, Candidate, Protocol, measure_candidates, speedups
+from tests.measure import tiny
 
 
 @pytest.fixture(scope="module")
@@ -104,7 +104,7 @@ def test_fidelity_of_real_engines_against_golden(engines, golden):
     assert all(r["output_shape"] == [tiny.CHUNK, tiny.ADIM] for r in reps.values())
     assert len(reps["int8"]["per_dim_max_pct"]) == tiny.ADIM
     # What the fidelity stage writes: the report as a typed result, unchanged by the round trip.
-    from edgeflow.bench.results import FidelityResult
+    from edgeflow.measure.results import FidelityResult
 
     for p, r in reps.items():
         r.update(precision=p, backend="onnxruntime", engine=str(engines[p]))
@@ -133,7 +133,7 @@ def test_timing_protocol_measures_each_engine_in_its_own_process(engines, golden
     sp = speedups(res, "fp32")
     assert set(sp) == {"int8"} and sp["int8"]["mean"] > 0
     # The measured values are what benchmark.json's typed candidate reads, unchanged by the round trip.
-    from edgeflow.bench.results import CandidateResult
+    from edgeflow.measure.results import CandidateResult
 
     for p in ("fp32", "int8"):
         raw = {**res[p], "backend": "onnxruntime", "precision": p}
@@ -151,9 +151,9 @@ def test_a_candidate_that_cannot_load_fails_instead_of_being_skipped(golden, tmp
 def test_device_half_imports_without_torch_lerobot_or_mlflow():
     code = (
         "import sys\n"
-        "import edgeflow.bench.stages.fidelity, edgeflow.bench.stages.benchmark, edgeflow.bench.stages.feasibility\n"
-        "import edgeflow.bench.fidelity, edgeflow.bench.timing, edgeflow.bench.inference\n"
-        "import edgeflow.bench.feasibility, edgeflow.bench.flops, edgeflow.bench.peak, edgeflow.engines\n"
+        "import edgeflow.measure.stages.fidelity, edgeflow.measure.stages.benchmark, edgeflow.measure.stages.feasibility\n"
+        "import edgeflow.measure.fidelity, edgeflow.measure.timing, edgeflow.measure.inference\n"
+        "import edgeflow.measure.feasibility, edgeflow.measure.flops, edgeflow.measure.peak, edgeflow.engines\n"
         "bad = [m for m in ('torch', 'lerobot', 'mlflow') if m in sys.modules]\n"
         "assert not bad, bad\n"
     )
@@ -164,7 +164,7 @@ def test_device_half_is_python_310_syntax():
     import ast
     from pathlib import Path
 
-    import edgeflow.bench
+    import edgeflow.measure
 
-    for f in Path(edgeflow.bench.__file__).parent.rglob("*.py"):
+    for f in Path(edgeflow.measure.__file__).parent.rglob("*.py"):
         ast.parse(f.read_text(), feature_version=(3, 10))

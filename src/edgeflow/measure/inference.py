@@ -1,6 +1,6 @@
 """Benchmark engines against the PyTorch eager baseline in one run (device-safe at import).
 
-One call measures, with the timing protocol of :mod:`edgeflow.bench.timing`: the eager FP32
+One call measures, with the timing protocol of :mod:`edgeflow.measure.timing`: the eager FP32
 baseline (when asked), every engine given, this machine's peak matrix-multiply rate for each
 precision involved, and each graph's FLOPs — so speed-ups, fraction of peak and dispersion all come
 from the same run on the same load.
@@ -15,17 +15,24 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from edgeflow.bench.config import BenchmarkSectionConfig
-from edgeflow.bench.flops import graph_flops
-from edgeflow.bench.peak import measure_peak
-from edgeflow.bench.timing import BenchmarkError, Candidate, Protocol, file_size, measure_candidates, speedups
 from edgeflow.core.errors import MissingDependencyError
 from edgeflow.core.optional import is_available
+from edgeflow.measure.config import BenchmarkSectionConfig
+from edgeflow.measure.flops import graph_flops
+from edgeflow.measure.peak import measure_peak
+from edgeflow.measure.timing import (
+    BenchmarkError,
+    Candidate,
+    Protocol,
+    file_size,
+    measure_candidates,
+    speedups,
+)
 
 log = logging.getLogger(__name__)
 
 BASELINE = "pytorch_fp32"
-TORCH_FACTORY = "edgeflow.bench.torch_ref:load_torch_reference"
+TORCH_FACTORY = "edgeflow.measure.torch_ref:load_torch_reference"
 ENGINE_FACTORY = "edgeflow.engines:load_engine_policy"
 
 

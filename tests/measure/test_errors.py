@@ -12,18 +12,18 @@ from tests.conftest import run_cmd
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["-m", "edgeflow.bench.stages.fidelity", "fp32"], "run 'dvc repro fidelity-golden' first"),
+        (["-m", "edgeflow.measure.stages.fidelity", "fp32"], "run 'dvc repro fidelity-golden' first"),
         (
-            ["-m", "edgeflow.bench.stages.benchmark", "int8"],
+            ["-m", "edgeflow.measure.stages.benchmark", "int8"],
             "no golden inputs; run 'dvc repro fidelity-golden' first",
         ),
         (
-            ["-m", "edgeflow.bench.stages.fidelity", "int4"],
+            ["-m", "edgeflow.measure.stages.fidelity", "int4"],
             "precision='int4' is not valid; valid: fp32, fp16, bf16, int8",
         ),
-        (["-m", "edgeflow.bench.stages.feasibility"], "no benchmark.json; run 'dvc repro benchmark' first"),
+        (["-m", "edgeflow.measure.stages.feasibility"], "no benchmark.json; run 'dvc repro benchmark' first"),
         (
-            ["-m", "edgeflow.bench.stages.fidelity_golden"],
+            ["-m", "edgeflow.measure.stages.fidelity_golden"],
             "export.json: missing; run the upstream stages first",
         ),
     ],

@@ -9,11 +9,11 @@ import sys
 import numpy as np
 import pytest
 
-from edgeflow.bench.fidelity import deviation_report
-from edgeflow.bench.results import BenchmarkResult, FeasibilityResult, FidelityResult
-from edgeflow.bench.stages.feasibility import engine_latencies
 from edgeflow.core.artifacts import write_json
 from edgeflow.core.errors import DataError
+from edgeflow.measure.fidelity import deviation_report
+from edgeflow.measure.results import BenchmarkResult, FeasibilityResult, FidelityResult
+from edgeflow.measure.stages.feasibility import engine_latencies
 from tests.conftest import run_cmd
 from tests.report.conftest import benchmark_result, feasibility_result
 
@@ -164,7 +164,7 @@ def test_feasibility_stage_reads_benchmark_results(project) -> None:
     for p in ("fp32", "int8"):
         write_json(art / p / "benchmark.json", benchmark_result(p).to_json())
     env = {"EDGEFLOW_TRACKING": "0"}
-    py = [sys.executable, "-m", "edgeflow.bench.stages.feasibility"]
+    py = [sys.executable, "-m", "edgeflow.measure.stages.feasibility"]
     run_cmd(py, cwd=project, env=env)  # params.yaml: feasibility.precision = int8
     feas = json.loads((project / "artifacts" / "feasibility" / "feasibility.json").read_text())
     res = FeasibilityResult.from_json(copy.deepcopy(feas))
@@ -188,11 +188,11 @@ def test_benchmark_stage_writes_a_benchmark_result(tmp_path) -> None:
     import argparse
     import shutil
 
-    from edgeflow.bench.config import BenchmarkSectionConfig, BenchmarkStageConfig, PeakConfig
-    from edgeflow.bench.stages.benchmark import run as benchmark_stage
     from edgeflow.core.artifacts import read_json, stage_output
     from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
-    from tests.bench import tiny
+    from edgeflow.measure.config import BenchmarkSectionConfig, BenchmarkStageConfig, PeakConfig
+    from edgeflow.measure.stages.benchmark import run as benchmark_stage
+    from tests.measure import tiny
 
     root = tmp_path / "artifacts"
     for p, d in tiny.make_engines(tmp_path / "built", precisions=("fp32", "int8")).items():

@@ -99,8 +99,6 @@ def build_all(
         "golden": work / "golden",
         **(layout or {}),
     }
-    from edgeflow.bench.fidelity import save_golden
-    from edgeflow.bench.torch_ref import TorchReferencePolicy
     from edgeflow.engines.build import BuildEngineConfig, build_engine
     from edgeflow.engines.build_openvino import OpenVINOConfig, OpenVINOInt8Config
     from edgeflow.engines.inputs import CALIB_TABLE
@@ -114,6 +112,8 @@ def build_all(
         synthetic_stats,
     )
     from edgeflow.export.onnx_export import export_act
+    from edgeflow.measure.fidelity import save_golden
+    from edgeflow.measure.torch_ref import TorchReferencePolicy
 
     timings: dict[str, float] = {}
     ck_dir = where["checkpoint"]
@@ -314,9 +314,9 @@ def load_denoiser_step_torch(
 def diffusion_full_action(work: Path, golden_dir: Path, protocol: Any, seed: int) -> dict[str, Any]:
     """Diffusion Policy's full-action latency: its scheduler's denoising steps × one measured step,
     PyTorch eager and ONNX Runtime fp32, timed with the same protocol (paired repeats)."""
-    from edgeflow.bench.timing import Candidate, measure_candidates
     from edgeflow.export.checkpoint import load_checkpoint, make_random_checkpoint
     from edgeflow.export.onnx_export import export_diffusion_denoiser
+    from edgeflow.measure.timing import Candidate, measure_candidates
 
     ck_dir = work / "diffusion_checkpoint"
     if not (ck_dir / "config.json").is_file():
@@ -335,10 +335,12 @@ def diffusion_full_action(work: Path, golden_dir: Path, protocol: Any, seed: int
     info = export_diffusion_denoiser(load_checkpoint(ck_dir), onnx_path)
     dims = {"horizon": info["horizon"], "action_dim": 14, "global_cond_dim": info["global_cond_dim"]}
     cands = [
-        Candidate("pytorch_fp32", "edgeflow.bench.acceptance:load_denoiser_step_torch", (str(ck_dir),), dims),
+        Candidate(
+            "pytorch_fp32", "edgeflow.measure.acceptance:load_denoiser_step_torch", (str(ck_dir),), dims
+        ),
         Candidate(
             "onnxruntime_fp32",
-            "edgeflow.bench.acceptance:load_denoiser_step_ort",
+            "edgeflow.measure.acceptance:load_denoiser_step_ort",
             (str(onnx_path),),
             dims,
             file_size_bytes=onnx_path.stat().st_size,
@@ -362,7 +364,7 @@ def diffusion_full_action(work: Path, golden_dir: Path, protocol: Any, seed: int
             "full_action_p50_ms": steps * p50,
             "peak_rss_mb": r["peak_rss_mb"],
         }
-    from edgeflow.bench.timing import speedups
+    from edgeflow.measure.timing import speedups
 
     out["onnxruntime_fp32"]["speedup_vs_eager"] = speedups(res, "pytorch_fp32")["onnxruntime_fp32"]
     return out
@@ -400,14 +402,14 @@ def run_inference_bench(
     budget_fraction: float = 0.7,
 ) -> dict[str, Any]:
     """The acceptance benchmark; writes ``inference.json`` and ``inference.md`` into ``out_dir``."""
-    from edgeflow.bench.config import BenchmarkSectionConfig, PeakConfig
-    from edgeflow.bench.feasibility import feasibility_point
-    from edgeflow.bench.fidelity import engine_fidelity, load_golden
-    from edgeflow.bench.flops import graph_flops
-    from edgeflow.bench.inference import benchmark_engines, headline, machine_load, markdown_benchmark
-    from edgeflow.bench.profile import profile_engine
     from edgeflow.engines import load_engine_policy
     from edgeflow.engines.cpu import resolve_backend
+    from edgeflow.measure.config import BenchmarkSectionConfig, PeakConfig
+    from edgeflow.measure.feasibility import feasibility_point
+    from edgeflow.measure.fidelity import engine_fidelity, load_golden
+    from edgeflow.measure.flops import graph_flops
+    from edgeflow.measure.inference import benchmark_engines, headline, machine_load, markdown_benchmark
+    from edgeflow.measure.profile import profile_engine
 
     msize = SIZES[size]
     started = time.time()
@@ -447,7 +449,7 @@ def run_inference_bench(
         model_sizes = {name: m["model_bytes"] for name, m in built["manifests"].items()}
         diffusion = None
         if with_diffusion:
-            from edgeflow.bench.timing import Protocol
+            from edgeflow.measure.timing import Protocol
 
             dp_protocol = Protocol(
                 warmup_iters=min(warmup_iters, 5),
@@ -578,7 +580,7 @@ def run_inference_bench(
         "## Fidelity vs PyTorch FP32",
         "",
     ]
-    from edgeflow.bench.fidelity import markdown_fidelity
+    from edgeflow.measure.fidelity import markdown_fidelity
 
     md.append(markdown_fidelity(fidelity))
     md += ["## Targets", "", "| target | value | bound | met |", "| --- | ---: | ---: | --- |"]

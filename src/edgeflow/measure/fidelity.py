@@ -1,6 +1,6 @@
 """Numerical fidelity of an engine against the FP32 PyTorch reference (the device half: no torch).
 
-The host saves *golden* data once (:mod:`edgeflow.bench.golden`): real held-out observations, as the
+The host saves *golden* data once (:mod:`edgeflow.measure.golden`): real held-out observations, as the
 camera and the robot deliver them, and the reference policy's action chunks for each, in one
 ``golden.npz`` with a ``golden.json`` carrying its sha256, the frames it came from and the
 dataset's per-dimension action range. The device side loads it, runs the engine's own

@@ -1,7 +1,7 @@
 """DVC stage ``benchmark@<precision>`` (device-bound): the timing protocol on the engine and, in the same run,
 the PyTorch eager baseline and the peak matrix-multiply rate (artifacts/benchmark/<precision>/).
 
-    python -m edgeflow.bench.stages.benchmark {fp32,fp16,bf16,int8} [--params params.yaml]
+    python -m edgeflow.measure.stages.benchmark {fp32,fp16,bf16,int8} [--params params.yaml]
 
 Device side: the PyTorch baseline runs in a worker process of its own, and only when
 ``benchmark.baseline=pytorch``.
@@ -11,10 +11,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from edgeflow.bench.config import BenchmarkStageConfig as Config
-from edgeflow.bench.config import check_precision
 from edgeflow.core.artifacts import read_json, write_json
 from edgeflow.core.errors import DataError
+from edgeflow.measure.config import BenchmarkStageConfig as Config
+from edgeflow.measure.config import check_precision
 from edgeflow.stage import stage_main
 
 STAGE = "benchmark"
@@ -22,9 +22,9 @@ STAGE = "benchmark"
 
 def run(cfg: Config, args: Any) -> None:
     """``benchmark@<precision>``: the engine and the eager baseline, measured in the same run."""
-    from edgeflow.bench.fidelity import GOLDEN_JSON
-    from edgeflow.bench.inference import benchmark_engines, headline, markdown_benchmark
-    from edgeflow.bench.results import BENCHMARK_JSON, BenchmarkResult
+    from edgeflow.measure.fidelity import GOLDEN_JSON
+    from edgeflow.measure.inference import benchmark_engines, headline, markdown_benchmark
+    from edgeflow.measure.results import BENCHMARK_JSON, BenchmarkResult
     from edgeflow.stage import run_stage
 
     precision = check_precision(args.precision)

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from edgeflow.bench.results import BenchmarkResult, FeasibilityResult, FidelityResult
+from edgeflow.measure.results import BenchmarkResult, FeasibilityResult, FidelityResult
 from tests.conftest import REPO, run_cmd
 
 MINE = ("fidelity-golden", "fidelity", "benchmark", "feasibility")

@@ -140,8 +140,8 @@ def make_engines(root: Path, precisions=("fp32", "fp16", "int8")) -> dict[str, P
 
 def make_golden(out_dir: Path, fp32_engine: Path, frames: int = 6, meta: dict | None = None) -> Path:
     """Golden data whose reference is the fp32 engine itself (the device half needs no torch)."""
-    from edgeflow.bench.fidelity import save_golden
     from edgeflow.engines import load_engine_policy
+    from edgeflow.measure.fidelity import save_golden
 
     obs = observations(frames)
     pol = load_engine_policy(fp32_engine)

@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from edgeflow.bench.stats import interval95, latency_summary, ratio_interval95
 from edgeflow.core.errors import EdgeflowError
+from edgeflow.measure.stats import interval95, latency_summary, ratio_interval95
 
 log = logging.getLogger(__name__)
 
@@ -106,7 +106,7 @@ def _load(spec: dict[str, Any]) -> tuple[Any, Any]:
 
 def _worker(conn: Any, spec: dict[str, Any], golden_dir: str, threads: int) -> None:  # runs in the child
     try:
-        from edgeflow.bench.fidelity import load_golden
+        from edgeflow.measure.fidelity import load_golden
 
         golden = load_golden(golden_dir)
         factory, _ = _load(spec)

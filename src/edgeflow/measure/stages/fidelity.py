@@ -1,7 +1,7 @@
 """DVC stage ``fidelity@<precision>`` (device-bound): the engine against the saved FP32 reference, per action
 dimension as % of the dataset range (artifacts/fidelity/<precision>/).
 
-    python -m edgeflow.bench.stages.fidelity {fp32,fp16,bf16,int8} [--params params.yaml]
+    python -m edgeflow.measure.stages.fidelity {fp32,fp16,bf16,int8} [--params params.yaml]
 
 Device side: numpy and an engine runtime only (no torch, lerobot or mlflow at import).
 """
@@ -11,9 +11,9 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-from edgeflow.bench.config import FidelityStageConfig as Config
-from edgeflow.bench.config import check_precision
 from edgeflow.core.artifacts import write_json
+from edgeflow.measure.config import FidelityStageConfig as Config
+from edgeflow.measure.config import check_precision
 from edgeflow.stage import stage_main
 
 STAGE = "fidelity"
@@ -23,8 +23,8 @@ log = logging.getLogger(__name__)
 
 def run(cfg: Config, args: Any) -> None:
     """``fidelity@<precision>``: the engine against the golden FP32 reference."""
-    from edgeflow.bench.fidelity import engine_fidelity, load_golden, markdown_fidelity
-    from edgeflow.bench.results import FIDELITY_JSON, FidelityResult
+    from edgeflow.measure.fidelity import engine_fidelity, load_golden, markdown_fidelity
+    from edgeflow.measure.results import FIDELITY_JSON, FidelityResult
     from edgeflow.stage import run_stage
 
     precision = check_precision(args.precision)

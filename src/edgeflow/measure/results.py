@@ -215,7 +215,7 @@ class BenchmarkResult:
 
 # ---- fidelity.json -------------------------------------------------------------------------------------
 
-# The deviation report's scalar keys (edgeflow.bench.fidelity.deviation_report), in table order.
+# The deviation report's scalar keys (edgeflow.measure.fidelity.deviation_report), in table order.
 FIDELITY_SCALARS = (
     "frames",
     "max_abs_diff",
@@ -310,14 +310,14 @@ class FidelityResult:
 
 FEASIBILITY_JSON = "feasibility.json"
 
-# A grid point's numbers (edgeflow.bench.feasibility.feasibility_point), in the order they are written.
+# A grid point's numbers (edgeflow.measure.feasibility.feasibility_point), in the order they are written.
 _POINT_NUMBERS = ("duty_cycle", "missed_fraction", "worst_overrun_ms", "max_rate_hz")
 
 
 @dataclass(frozen=True)
 class FeasibilityRow:
     """One (precision, n_action_steps) point of the feasibility grid, with its verdict
-    (a row of :func:`edgeflow.bench.feasibility.feasibility_table`)."""
+    (a row of :func:`edgeflow.measure.feasibility.feasibility_table`)."""
 
     precision: str
     n_action_steps: int
@@ -367,7 +367,7 @@ class FeasibilityResult:
     latencies at one control rate, and the deployed point's."""
 
     control_rate_hz: float
-    # "blocking" or "pipelined" (edgeflow.bench.feasibility).
+    # "blocking" or "pipelined" (edgeflow.measure.feasibility).
     execution: str
     # Tolerated share of missed control steps.
     max_miss_fraction: float

@@ -7,15 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from edgeflow.bench.feasibility import (
+from edgeflow.core.errors import DataError
+from edgeflow.measure.feasibility import (
     feasibility_point,
     feasibility_table,
     markdown_table,
     temporal_ensembling_precisions,
 )
-from edgeflow.bench.fidelity import deviation_report
-from edgeflow.bench.stats import interval95, latency_summary, ratio_interval95
-from edgeflow.core.errors import DataError
+from edgeflow.measure.fidelity import deviation_report
+from edgeflow.measure.stats import interval95, latency_summary, ratio_interval95
 
 
 def test_deviation_is_normalized_per_dimension_by_the_dataset_range():

@@ -13,11 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from edgeflow.bench.config import FidelityGoldenStageConfig
-from edgeflow.bench.fidelity import save_golden
 from edgeflow.core.artifacts import read_json
 from edgeflow.core.errors import DataError
 from edgeflow.core.policy import ACTION_KEY
+from edgeflow.measure.config import FidelityGoldenStageConfig
+from edgeflow.measure.fidelity import save_golden
 
 log = logging.getLogger(__name__)
 
@@ -45,8 +45,8 @@ def golden_stage(cfg: FidelityGoldenStageConfig, args: Any) -> None:
     def body(cfg: FidelityGoldenStageConfig, ctx: Any) -> None:
         from tqdm import tqdm
 
-        from edgeflow.bench.torch_ref import load_torch_reference
         from edgeflow.export.frames import read_split, sample_observations
+        from edgeflow.measure.torch_ref import load_torch_reference
 
         ref = load_torch_reference(checkpoint)
         keys = [i["name"] for i in export["inputs"]]

@@ -1,7 +1,7 @@
 """DVC stage ``feasibility``: control-loop verdicts per (precision, n_action_steps) from every engine's
 measured latencies, and the deployed point's (artifacts/feasibility/).
 
-    python -m edgeflow.bench.stages.feasibility [--params params.yaml]
+    python -m edgeflow.measure.stages.feasibility [--params params.yaml]
 """
 
 from __future__ import annotations
@@ -10,17 +10,17 @@ from typing import Any
 
 import numpy as np
 
-from edgeflow.bench.config import PRECISIONS
-from edgeflow.bench.config import FeasibilityStageConfig as Config
-from edgeflow.bench.results import (
+from edgeflow.core.artifacts import read_json, write_json
+from edgeflow.core.errors import DataError
+from edgeflow.measure.config import PRECISIONS
+from edgeflow.measure.config import FeasibilityStageConfig as Config
+from edgeflow.measure.results import (
     BENCHMARK_JSON,
     FEASIBILITY_JSON,
     BenchmarkResult,
     FeasibilityResult,
     FeasibilityRow,
 )
-from edgeflow.core.artifacts import read_json, write_json
-from edgeflow.core.errors import DataError
 from edgeflow.stage import stage_main
 
 STAGE = "feasibility"
@@ -35,7 +35,7 @@ def engine_latencies(bench: BenchmarkResult) -> tuple[np.ndarray, int]:
 
 def run(cfg: Config, args: Any) -> None:
     """``feasibility``: verdicts per (precision, n_action_steps) from every benchmark@p."""
-    from edgeflow.bench.feasibility import feasibility_point, feasibility_table, markdown_table
+    from edgeflow.measure.feasibility import feasibility_point, feasibility_table, markdown_table
     from edgeflow.stage import run_stage
 
     f = cfg.feasibility
@@ -99,7 +99,7 @@ def run(cfg: Config, args: Any) -> None:
                     }
                     for n in f.n_action_steps_grid
                 ]
-        from edgeflow.bench.feasibility import temporal_ensembling_precisions
+        from edgeflow.measure.feasibility import temporal_ensembling_precisions
 
         result = FeasibilityResult(
             control_rate_hz=f.control_rate_hz,

@@ -10,18 +10,18 @@ import subprocess
 
 import pytest
 
-from tests.bench import tiny
 from tests.conftest import REPO
+from tests.measure import tiny
 
 DEVICE_PY = REPO / ".venv-device" / "venv" / "bin" / "python"
 
 SCRIPT = r"""
 import json, sys
-from edgeflow.bench.feasibility import feasibility_table
-from edgeflow.bench.fidelity import engine_fidelity, load_golden
-from edgeflow.bench.flops import graph_flops
-from edgeflow.bench.peak import measure_peak
-from edgeflow.bench.timing import Candidate, Protocol, measure_candidates
+from edgeflow.measure.feasibility import feasibility_table
+from edgeflow.measure.fidelity import engine_fidelity, load_golden
+from edgeflow.measure.flops import graph_flops
+from edgeflow.measure.peak import measure_peak
+from edgeflow.measure.timing import Candidate, Protocol, measure_candidates
 from edgeflow.engines import load_engine_policy
 
 if __name__ == "__main__":

@@ -61,8 +61,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark from parsed arguments; prints the JSON path."""
-    from edgeflow.bench.acceptance import BENCH_BACKENDS, run_inference_bench
     from edgeflow.core.errors import ConfigError
+    from edgeflow.measure.acceptance import BENCH_BACKENDS, run_inference_bench
 
     unknown = sorted(set(args.backends) - set(BENCH_BACKENDS))
     if unknown:
