@@ -29,14 +29,30 @@ find_python310() {
 py=$(find_python310) || { say "Python 3.10 not found (the Jetson's Python): pyenv install 3.10.13, or set DEVICE_PYTHON=/path/to/python3.10"; exit 1; }
 mkdir -p "$OUT"
 ln -sfn "$py" "$OUT/python"
+# The venv's own edgeflow is a wheel of src/ at the time it was made: when src/ has changed since, only
+# that wheel is rebuilt and reinstalled (seconds), not the whole venv.
+src_key() { { cat pyproject.toml; find src/edgeflow -name '*.py' -print0 | sort -z | xargs -0 sha256sum; } | sha256sum | cut -d' ' -f1; }
+refresh_edgeflow() {
+  local sstamp="$OUT/.src-done" skey
+  skey=$(src_key)
+  if [ -f "$sstamp" ] && [ "$(cat "$sstamp")" = "$skey" ]; then return 0; fi
+  local b; b=$(mktemp -d)
+  cp -r pyproject.toml README.md src "$b/"
+  .venv/bin/python -m pip wheel -q --no-deps --no-build-isolation -w "$b/dist" "$b"
+  "$OUT/venv/bin/python" -m pip install -q --no-deps --force-reinstall --no-index --disable-pip-version-check "$b"/dist/edgeflow-*.whl
+  rm -rf "$b"
+  echo "$skey" > "$sstamp"
+  say "device venv: edgeflow reinstalled from the current src/"
+}
 make_venv() {
   local vstamp="$OUT/.venv-done"
-  if [ -f "$vstamp" ] && [ "$(cat "$vstamp")" = "$key" ] && [ -x "$OUT/venv/bin/python" ]; then return 0; fi
+  if [ -f "$vstamp" ] && [ "$(cat "$vstamp")" = "$key" ] && [ -x "$OUT/venv/bin/python" ]; then refresh_edgeflow; return 0; fi
   say "making the device venv $OUT/venv with the real device setup (loopback sshd, offline wheels)"
   rm -rf "$OUT/venv"
   .venv/bin/python -m edgeflow.remote.testing "$OUT/venv" --python "$py" --wheelhouse "$OUT/wheelhouse" \
     --workdir "$(pwd)/$OUT/device-work" >/dev/null
   echo "$key" > "$vstamp"
+  src_key > "$OUT/.src-done"
   say "ready: $OUT/venv ($(du -sh "$OUT/venv" | cut -f1), no torch)"
 }
 # The wheelhouse depends only on the runtime dependencies and the device extras of pyproject.toml.
