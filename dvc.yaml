@@ -259,10 +259,8 @@ stages:
       - src/edgeflow/results.py
       - src/edgeflow/control
       - src/edgeflow/sim
-      - src/edgeflow/evaluation
       - src/edgeflow/engines
       - src/edgeflow/training
-      - src/edgeflow/reference
       - ${eval.conditions.act_torch_fp32.policy}
       - ${eval.conditions.engine_fp32.policy}
       - ${eval.conditions.engine_fp16.policy}
@@ -305,13 +303,7 @@ stages:
       - src/edgeflow/sensing/registry.py
       - src/edgeflow/sensing/results.py
       - src/edgeflow/engines
-      - src/edgeflow/evaluation
-      - src/edgeflow/sim
       # edgeflow.evaluation's harness (imported with its stats) runs on the control loop
-      - src/edgeflow/control/ensemble.py
-      - src/edgeflow/control/loop.py
-      - src/edgeflow/control/robots
-      - src/edgeflow/control/safety.py
       - ${paths.artifacts}/collect/manifest.json
       - ${paths.artifacts}/dataset/manifest.json
       - ${paths.artifacts}/train/act/manifest.json

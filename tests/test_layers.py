@@ -93,3 +93,44 @@ def test_the_import_reader_sees_lazy_relative_and_named_imports(tmp_path):
         "edgeflow.remote",
         "edgeflow.engines",
     }
+
+
+# Package pairs that import each other directly, with why. Any other such pair fails. (Longer loops
+# remain through the stage frame: an area's stage runs under ``edgeflow.stage``, which records it with
+# ``tracking``, whose model logging loads ``training``'s and ``engines``' models lazily.)
+KNOWN_MUTUAL = {
+    # remote.dispatch records a device run in MLflow (tracking.stage_run); tracking's
+    # `edgeflow model fetch --host` sends a registered model to a device over remote's ssh client.
+    frozenset({"remote", "tracking"}),
+}
+
+
+def package_graph(src: Path = SRC) -> dict[str, set[str]]:
+    """Top-level edgeflow package (or module: ``stage``, ``pipeline``, ``cli``) → those it imports
+    (names that are not modules, such as MLflow tag keys ``"edgeflow.digest"``, are left out)."""
+    root = src / "edgeflow"
+    tops = {f.relative_to(root).parts[0].removesuffix(".py") for f in root.rglob("*.py")}
+    graph: dict[str, set[str]] = {}
+    for f in sorted(root.rglob("*.py")):
+        a = f.relative_to(root).parts[0].removesuffix(".py")
+        graph.setdefault(a, set())
+        for imp in edgeflow_imports(f, src):
+            b = imp.split(".")[1] if "." in imp else None
+            if b in tops and b != a:
+                graph[a].add(b)
+    return graph
+
+
+def mutual_imports(graph: dict[str, set[str]]) -> set[frozenset[str]]:
+    return {frozenset({a, b}) for a in graph for b in graph[a] if a in graph.get(b, set())}
+
+
+def test_no_two_packages_import_each_other():
+    pairs = mutual_imports(package_graph()) - KNOWN_MUTUAL
+    assert not pairs, "packages that import each other (move the shared code down a layer): " + "; ".join(
+        " <-> ".join(sorted(p)) for p in sorted(pairs, key=sorted)
+    )
+
+
+def test_the_pair_finder_finds_a_pair():
+    assert mutual_imports({"a": {"b"}, "b": {"a", "c"}, "c": set()}) == {frozenset({"a", "b"})}

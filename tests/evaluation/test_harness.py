@@ -11,7 +11,8 @@ import pytest
 
 from edgeflow.core.errors import ConfigError
 from edgeflow.core.sections import TaskConfig
-from edgeflow.evaluation import evaluate_policy, wilson_interval
+from edgeflow.core.stats import wilson_interval
+from edgeflow.evaluation import evaluate_policy
 from edgeflow.sim.config import RenderConfig
 from tests.conftest import sim_task_config
 

@@ -1,10 +1,10 @@
-"""edgeflow.evaluation.stats, the one home of the success statistics (harness, eval stage, report)."""
+"""edgeflow.core.stats, the one home of the success statistics (harness, eval stage, report)."""
 
 from __future__ import annotations
 
 import pytest
 
-from edgeflow.evaluation.stats import Z95, mcnemar_exact, paired_table, two_sided_z, wilson_interval
+from edgeflow.core.stats import Z95, mcnemar_exact, paired_table, two_sided_z, wilson_interval
 
 
 @pytest.mark.parametrize(

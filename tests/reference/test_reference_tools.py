@@ -221,7 +221,7 @@ def test_lerobot_client_eval_runs_lerobots_eval_policy_on_gym_alohas_env_with_th
     """LeRobot's own eval_policy runs an edgeflow checkpoint; the env's top image matches edgeflow's sim."""
     import numpy as np
 
-    from edgeflow.reference.lerobot_eval import lerobot_evaluate, make_vector_env
+    from edgeflow.control.lerobot_eval import lerobot_evaluate, make_vector_env
     from edgeflow.sim import make_sim_env
     from edgeflow.sim.config import RenderConfig
     from tests.conftest import sim_task_config

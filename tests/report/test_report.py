@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from edgeflow.core.artifacts import read_json, write_json
-from edgeflow.evaluation.stats import two_sided_z, wilson_interval
+from edgeflow.core.stats import two_sided_z, wilson_interval
 from edgeflow.measure.results import BenchmarkResult, FeasibilityResult, FidelityResult
 from edgeflow.report.build import build_report
 from edgeflow.report.config import ReportConfig

@@ -329,7 +329,7 @@ def _deploy(args: argparse.Namespace) -> int:
                 summary = {"episode": ep, **res.summary(), "started_unix_s": res.started_unix_s}
                 _write_jsonl(log_dir / f"episode_{ep:03d}.steps.jsonl", res.step_dicts())
                 if args.video and getattr(robot, "frames", None):
-                    from edgeflow.evaluation.harness import write_video
+                    from edgeflow.core.video import write_video
 
                     summary["video"] = str(
                         write_video(log_dir / f"episode_{ep:03d}.mp4", robot.frames, task.record_fps)

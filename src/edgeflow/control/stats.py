@@ -1,6 +1,6 @@
 """The interleaved schedule of paired closed-loop trials.
 
-The Wilson interval and the exact McNemar test are edgeflow.evaluation.stats' (one home for both).
+The Wilson interval and the exact McNemar test are edgeflow.core.stats' (one home for both).
 Pure Python, device side.
 """
 

@@ -27,7 +27,7 @@ Design:
   (a simulated clock: the world waits for every inference, no safety filter), which is the right
   tool for checkpoint selection but cannot show what a late chunk does to a real-time loop; here
   the trials run the loop in real time with the deployment's filter. The Wilson interval and the
-  McNemar test are the harness's own (``edgeflow.evaluation.stats``).
+  McNemar test are the harness's own (``edgeflow.core.stats``).
 
 Outputs (``artifacts/eval/``): ``trials.jsonl`` / ``trials.csv`` (one row per trial, in run
 order: condition, trial, seed, success, steps, stop reason, overruns, worst lateness, achieved
@@ -56,8 +56,8 @@ from edgeflow.control.stats import interleaved_schedule
 from edgeflow.core.config import require_positive
 from edgeflow.core.errors import ConfigError, EdgeflowError
 from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig, TaskConfig
-from edgeflow.evaluation.harness import write_video
-from edgeflow.evaluation.stats import mcnemar_exact, paired_table, wilson_interval
+from edgeflow.core.stats import mcnemar_exact, paired_table, wilson_interval
+from edgeflow.core.video import write_video
 from edgeflow.sim.config import RenderConfig
 
 log = logging.getLogger(__name__)
@@ -125,7 +125,7 @@ class EvalConfig:
     inference_threads: int | None = None
     # LeRobot as a client: after the trials, this condition's LeRobot checkpoint is also evaluated by
     # LeRobot's own eval_policy on gym-aloha's env for this many episodes from first_seed (paired
-    # with the trials; edgeflow.reference.lerobot_eval). 0: off. Host only (torch, lerobot).
+    # with the trials; edgeflow.control.lerobot_eval). 0: off. Host only (torch, lerobot).
     lerobot_client_episodes: int = 0
     # The condition whose checkpoint LeRobot evaluates (a LeRobot pretrained_model folder).
     lerobot_client_condition: str = "act_torch_fp32"
@@ -632,8 +632,8 @@ def eval_conditions(cfg: EvalStageConfig, out_dir: Path, tracker: Any = None) ->
 def lerobot_client_check(cfg: EvalStageConfig, summary: EvalSummary, out_dir: Path) -> dict[str, Any]:
     """LeRobot's own eval_policy on the same seeds as one condition's trials; whether its success rate
     lies inside that condition's Wilson interval (and ours inside its)."""
+    from edgeflow.control.lerobot_eval import lerobot_evaluate
     from edgeflow.core.artifacts import write_json
-    from edgeflow.reference.lerobot_eval import lerobot_evaluate
 
     name = cfg.eval.lerobot_client_condition
     cond = summary.conditions.get(name)

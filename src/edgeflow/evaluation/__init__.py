@@ -1,11 +1,10 @@
-"""Closed-loop evaluation of any ChunkPolicy in the simulator (device-safe: no torch at import).
+"""Closed-loop evaluation of any ChunkPolicy in the simulator, lockstep (device-safe: no torch at import).
 
-- :func:`evaluate_policy` — N seeded episodes, per-episode records, success with a Wilson interval,
-  a few episode videos; parallel across episodes in a process pool.
-- :func:`wilson_interval` — the 95 % score interval of a success count.
+- :func:`evaluate_policy` — N seeded episodes through the control loop's lockstep mode, per-episode
+  records, success with a Wilson interval (``edgeflow.core.stats``), a few episode videos
+  (``edgeflow.core.video``); parallel across episodes in a process pool.
 """
 
-from edgeflow.evaluation.harness import EpisodeRecord, EvalResult, evaluate_policy, run_episode, write_video
-from edgeflow.evaluation.stats import wilson_interval
+from edgeflow.evaluation.harness import EpisodeRecord, EvalResult, evaluate_policy, run_episode
 
-__all__ = ["EpisodeRecord", "EvalResult", "evaluate_policy", "run_episode", "wilson_interval", "write_video"]
+__all__ = ["EpisodeRecord", "EvalResult", "evaluate_policy", "run_episode"]

@@ -45,7 +45,8 @@ from edgeflow.control.robots.sim import SimRobot
 from edgeflow.core.errors import ConfigError
 from edgeflow.core.policy import ChunkPolicy
 from edgeflow.core.sections import TaskConfig
-from edgeflow.evaluation.stats import wilson_interval
+from edgeflow.core.stats import wilson_interval
+from edgeflow.core.video import write_video
 from edgeflow.sim.config import RenderConfig
 
 log = logging.getLogger(__name__)
@@ -152,29 +153,6 @@ def _executed_steps(
     if not 1 <= n <= policy.chunk_size:
         raise ConfigError(f"n_action_steps={n} must be in 1..{policy.chunk_size} (the policy's chunk size)")
     return n
-
-
-def write_video(path: str | os.PathLike[str], frames: Sequence[np.ndarray], fps: int) -> Path:
-    """Write frames as an H.264 mp4 through imageio's ffmpeg (imageio-ffmpeg)."""
-    import imageio.v2 as imageio
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
-    # Even sizes for yuv420p; macro_block_size=2 pads by at most one pixel instead of resizing to 16s.
-    with imageio.get_writer(
-        tmp,
-        fps=fps,
-        codec="libx264",
-        quality=7,
-        macro_block_size=2,
-        ffmpeg_log_level="error",
-        pixelformat="yuv420p",
-    ) as w:
-        for f in frames:
-            w.append_data(f)
-    os.replace(tmp, path)
-    return path
 
 
 def run_episode(

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from edgeflow.evaluation.stats import two_sided_z, wilson_interval
+from edgeflow.core.stats import two_sided_z, wilson_interval
 from edgeflow.report.sections.feasibility import feasibility
 from edgeflow.report.sections.fidelity import fidelity_rows
 from edgeflow.report.sections.trials import conditions

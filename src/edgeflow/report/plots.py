@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from edgeflow.core.optional import require
-from edgeflow.evaluation.stats import two_sided_z, wilson_interval
+from edgeflow.core.stats import two_sided_z, wilson_interval
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import Plot
 from edgeflow.report.sections.common import PRECISIONS, order

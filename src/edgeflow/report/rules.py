@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from edgeflow.evaluation.stats import two_sided_z, wilson_interval
+from edgeflow.core.stats import two_sided_z, wilson_interval
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import EMPTY, Cell, Table, cell
 from edgeflow.report.sections.camera import camera_stat

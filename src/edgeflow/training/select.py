@@ -170,7 +170,7 @@ def judge(
     cfg: SelectConfig,
 ) -> dict[str, Any]:
     """One candidate's verdict with every reason (pass or fail)."""
-    from edgeflow.evaluation.stats import wilson_interval
+    from edgeflow.core.stats import wilson_interval
 
     low, high = wilson_interval(successes, episodes)
     succ_ok = success_rate >= cfg.min_success_rate

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from edgeflow.control.results import TrialRecord
-from edgeflow.evaluation.stats import mcnemar_exact, paired_table, two_sided_z, wilson_interval
+from edgeflow.core.stats import mcnemar_exact, paired_table, two_sided_z, wilson_interval
 from edgeflow.report import paper
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import EMPTY, Cell, Table, cell, num

@@ -11,7 +11,7 @@ physics at the task's size and the dataset's render quality (``eval.render``: no
 multisampling). With ``--first-seed`` equal to ``eval.first_seed`` the episodes start from the same
 initial states as the ``eval`` stage's trials (both seed gym-aloha's ``sample_box_pose``).
 
-``python -m edgeflow.reference.lerobot_eval --checkpoint artifacts/train/act/pretrained_model
+``python -m edgeflow.control.lerobot_eval --checkpoint artifacts/train/act/pretrained_model
 --episodes 50 --first-seed 100000 --out results/reference/lerobot_eval.json``
 """
 
@@ -106,7 +106,7 @@ def lerobot_evaluate(
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
     from lerobot.scripts.lerobot_eval import eval_policy
 
-    from edgeflow.evaluation.stats import wilson_interval
+    from edgeflow.core.stats import wilson_interval
 
     path = Path(checkpoint)
     if not (path / "config.json").is_file():
@@ -161,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     from edgeflow.core.logging import setup_logging
 
     p = argparse.ArgumentParser(
-        prog="python -m edgeflow.reference.lerobot_eval", description=__doc__.splitlines()[0]
+        prog="python -m edgeflow.control.lerobot_eval", description=__doc__.splitlines()[0]
     )
     p.add_argument(
         "--checkpoint", default="artifacts/train/act/pretrained_model", help="pretrained_model folder"
