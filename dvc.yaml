@@ -42,6 +42,7 @@ stages:
       - src/edgeflow/training/stages/train.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/training
       - artifacts/collect/dataset
       - artifacts/dataset/split.json
@@ -61,6 +62,7 @@ stages:
       - src/edgeflow/training/stages/select.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/training
       - src/edgeflow/evaluation
       - src/edgeflow/sim
@@ -87,6 +89,10 @@ stages:
       - src/edgeflow/export/stages/export_onnx.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
+      # reads select's selected.json as its typed result
+      - src/edgeflow/training/__init__.py
+      - src/edgeflow/training/results.py
       - src/edgeflow/export
       - src/edgeflow/engines
       - src/edgeflow/data

@@ -66,5 +66,17 @@ def pipeline_artifacts(tmp_path_factory: pytest.TempPathFactory) -> Path:
         stats=stats,
         **ACT_SMALL,
     )
-    write_json(arts / "select" / "selected.json", {"policy": "act"})
+    write_json(arts / "select" / "selected.json", _selected_act())
     return arts
+
+
+def _selected_act() -> dict:
+    """select's selected.json choosing act (judged on a flat curve, 9/10 held-out successes)."""
+    from edgeflow.training.select import SelectConfig, decide, judge
+    from tests.training.results_fixtures import select_result
+
+    cfg = SelectConfig()
+    flat = {"flattened": True, "relative_drop": 0.0, "why": "flat"}
+    memory = {"weights_mb": 50.0, "activation_peak_mb": 20.0, "inference_mb": 70.0}
+    cands = {"act": judge("act", 0.9, 9, 10, flat, memory, cfg)}
+    return select_result(decide(cands, cfg.allow_unqualified), cands, cfg).to_json()

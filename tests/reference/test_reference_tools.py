@@ -193,6 +193,7 @@ def test_adopt_publishes_a_packed_policy_as_the_train_stage_output(project, mlfl
     from edgeflow.core.artifacts import verify_manifest
     from edgeflow.export.checkpoint import load_checkpoint
     from edgeflow.reference.pack import adopt, pack
+    from tests.training.results_fixtures import train_summary
 
     monkeypatch.chdir(project)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_uri)
@@ -200,12 +201,12 @@ def test_adopt_publishes_a_packed_policy_as_the_train_stage_output(project, mlfl
     parts = project / "parts"
     pack(ck, parts, "act")
     (parts / "act.loss.csv").write_text("step,loss\n1,2.0\n2,1.5\n")
-    (parts / "act.train.json").write_text(json.dumps({"policy": "diffusion", "steps": 2}))
+    (parts / "act.train.json").write_text(json.dumps(train_summary("diffusion").to_json()))
     with pytest.raises(DataError, match="not the train.json of policy 'act'"):
         adopt(parts, "act")
     assert not (project / "artifacts" / "train" / "act").exists()
 
-    (parts / "act.train.json").write_text(json.dumps({"policy": "act", "steps": 2, "device": "cuda"}))
+    (parts / "act.train.json").write_text(json.dumps(train_summary("act", device="cuda").to_json()))
     out = adopt(parts, "act")
     assert verify_manifest(out) == []
     summary = json.loads((out / "train.json").read_text())

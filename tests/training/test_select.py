@@ -10,6 +10,7 @@ import pytest
 
 from edgeflow.core.errors import DataError
 from edgeflow.training.select import SelectConfig, decide, judge, loss_flatness, read_selection
+from tests.training.results_fixtures import select_result
 
 CFG = SelectConfig(min_success_rate=0.8, memory_budget_mb=100.0, max_relative_drop=0.05, min_window_points=5)
 
@@ -73,7 +74,7 @@ def test_none_qualifies_stops_or_falls_back_when_allowed(tmp_path: Path):
     assert (
         d["policy"] is None and "no policy qualifies" in d["message"] and "allow_unqualified" in d["message"]
     )
-    (tmp_path / "selected.json").write_text(json.dumps(d))
+    (tmp_path / "selected.json").write_text(json.dumps(select_result(d, cands, CFG).to_json()))
     with pytest.raises(DataError, match="select chose no policy: no policy qualifies") as exc:
         read_selection(tmp_path)
     assert "\n" not in str(exc.value)
@@ -100,7 +101,7 @@ def test_select_stage_on_trained_smoke_policies(trained: Path, smoke_project: Pa
     assert set(sel["candidates"]) == {"act", "diffusion"}  # failing policies are reported, not dropped
     # tiny 6-step policies never succeed: the smoke profile's fallback picks one, recorded as such
     assert sel["qualified"] is False and sel["fallback"] is True and sel["policy"] in ("act", "diffusion")
-    assert sel["selected"] == sel["policy"] and read_selection(out)["policy"] == sel["policy"]
+    assert sel["selected"] == sel["policy"] and read_selection(out).policy == sel["policy"]
     for name, c in sel["candidates"].items():
         assert c["episodes"] == 2 and len(c["reasons"]) == 3 and c["qualifies"] is False
         mem = c["memory"]
@@ -109,7 +110,7 @@ def test_select_stage_on_trained_smoke_policies(trained: Path, smoke_project: Pa
             out / "videos" / name / "episode_200000.mp4"
         ).is_file()
     # ACT's VAE encoder is training-only: its weights are not counted
-    from edgeflow.training import load_torch_policy
+    from edgeflow.training.policy import load_torch_policy
 
     net = load_torch_policy(trained / "train" / "act" / "pretrained_model").policy
     tensors = [*net.named_parameters(), *net.named_buffers()]

@@ -69,8 +69,8 @@ def test_bad_policy_config_is_one_line_naming_the_key():
 
 @pytest.mark.slow
 def test_train_stage_outputs_and_torch_policy(trained: Path):
-    from edgeflow.training import load_torch_policy
     from edgeflow.training.loop import read_history
+    from edgeflow.training.policy import load_torch_policy
 
     for name, chunk in (("act", 10), ("diffusion", 4)):
         out = trained / "train" / name

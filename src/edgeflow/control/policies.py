@@ -4,7 +4,7 @@ a bare ONNX graph.
 - ``artifacts/build-engine/<precision>/`` (holds ``engine.json``): :func:`edgeflow.engines.load_engine_policy`
   (device side: numpy + ONNX Runtime or TensorRT).
 - ``artifacts/train/<policy>/pretrained_model/`` (LeRobot's ``save_pretrained`` layout, or its parent):
-  :func:`edgeflow.training.load_torch_policy` — the PyTorch reference, host only.
+  :func:`edgeflow.training.policy.load_torch_policy` — the PyTorch reference, host only.
 - ``*.onnx``: :class:`OnnxGraphPolicy`, a graph that takes the raw observation and returns the chunk
   in robot units (inputs named by observation key: ``observation.state`` float32 ``[1, S]``,
   ``observation.images.<cam>`` uint8 ``[1, H, W, 3]``; output ``[1, chunk, A]``). The loop's tests
@@ -77,7 +77,7 @@ def load_policy(
     if (p / "pretrained_model" / "config.json").is_file():
         p = p / "pretrained_model"
     try:
-        from edgeflow.training import load_torch_policy
+        from edgeflow.training.policy import load_torch_policy
     except ImportError as exc:
         raise EdgeflowError(
             f"{p}: PyTorch checkpoints need edgeflow.training (host side: pip install "

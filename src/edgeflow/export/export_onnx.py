@@ -65,14 +65,15 @@ def selected_policy(paths: PathsConfig, explicit: str = "") -> str:
     """The policy name to export: ``explicit`` or what ``artifacts/select/selected.json`` names."""
     if explicit:
         return explicit
-    path = paths.stage_dir("select") / "selected.json"
+    from edgeflow.training.results import SELECTED_JSON, SelectResult
+
+    path = paths.stage_dir("select") / SELECTED_JSON
     if not path.is_file():
         raise DataError(f"{path}: not found; run the select stage or set -S export_onnx.policy=act")
-    sel = read_json(path)
-    for key in ("policy", "selected", "name"):
-        if isinstance(sel.get(key), str):
-            return sel[key]
-    raise DataError(f"{path}: names no policy (expected key 'policy'); re-run the select stage")
+    sel = SelectResult.from_json(read_json(path), str(path))
+    if sel.policy is None:
+        raise DataError(f"{path}: names no policy ({sel.message}); re-run the select stage")
+    return sel.policy
 
 
 def action_range(paths: PathsConfig, normalization: dict[str, Any]) -> np.ndarray:

@@ -31,6 +31,7 @@ import shutil
 import sys
 import tempfile
 import zlib
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -183,6 +184,7 @@ def adopt(
     from edgeflow.core.config import load_stage_config, read_params
     from edgeflow.stage import StageContext, run_stage
     from edgeflow.training.config import TrainStageConfig, policy_config
+    from edgeflow.training.results import TRAIN_JSON, TrainSummary
     from edgeflow.training.train import TrainRunConfig, dataset_inputs
 
     parts_dir = Path(parts_dir)
@@ -190,8 +192,8 @@ def adopt(
     for p in (train_json, loss_csv):
         if not p.is_file():
             raise DataError(f"{p}: missing; fetch it with the pack ('lease.sh pack {policy}' writes it)")
-    summary = read_json(train_json)
-    if not isinstance(summary, dict) or summary.get("policy") != policy:
+    trained = TrainSummary.from_json(read_json(train_json), str(train_json))
+    if trained.policy != policy:
         raise DataError(f"{train_json}: not the train.json of policy {policy!r}")
     cfg = load_stage_config(TrainStageConfig, params)
     run = TrainRunConfig(
@@ -202,17 +204,16 @@ def adopt(
         unpack(parts_dir, ctx.out_dir / "pretrained_model", policy)
         meta = read_json(ctx.out_dir / "pretrained_model" / "edgeflow_pack.json")
         shutil.copy2(loss_csv, ctx.out_dir / "loss.csv")
-        summary.update(
-            {
-                "adopted_from": str(parts_dir),
-                "weights_dtype": meta["dtype"],
-                "weights_note": "inference weights rounded to bfloat16 for transfer; the FP32 reference "
-                "is these rounded weights in FP32",
-                "source_weights_sha256": meta["source_sha256"],
-            }
-        )
-        write_json(ctx.out_dir / "train.json", summary)
-        ctx.tracker.set_tags({"device": summary.get("device", ""), "policy": policy, "adopted": "true"})
+        adopted = {
+            "adopted_from": str(parts_dir),
+            "weights_dtype": meta["dtype"],
+            "weights_note": "inference weights rounded to bfloat16 for transfer; the FP32 reference "
+            "is these rounded weights in FP32",
+            "source_weights_sha256": meta["source_sha256"],
+        }
+        summary = replace(trained, extra={**trained.extra, **adopted}).to_json()
+        write_json(ctx.out_dir / TRAIN_JSON, summary)
+        ctx.tracker.set_tags({"device": trained.device, "policy": policy, "adopted": "true"})
         ctx.tracker.log_metrics({"train": {k: v for k, v in summary.items() if isinstance(v, (int, float))}})
 
     return run_stage(

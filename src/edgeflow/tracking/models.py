@@ -89,7 +89,7 @@ def _model_description(folder: Path, kind: str) -> tuple[str, dict[str, Any], di
         "policy_type": meta.get("type"),
         "chunk_size": meta.get("chunk_size") or meta.get("horizon"),
         "n_action_steps": meta.get("n_action_steps"),
-        "loader": "edgeflow.training.load_torch_policy",
+        "loader": "edgeflow.training.policy.load_torch_policy",
     }
     return POLICY_FLAVOR, flavor, {"policy_type": str(meta.get("type"))}
 

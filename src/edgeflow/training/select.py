@@ -46,10 +46,18 @@ from edgeflow.core.sections import BaseConfig, PathsConfig, TaskConfig
 from edgeflow.sim.config import RenderConfig
 from edgeflow.stage import StageContext, run_stage
 from edgeflow.training.config import POLICY_NAMES
+from edgeflow.training.results import (
+    SELECTED_JSON,
+    TRAIN_JSON,
+    SelectCandidate,
+    SelectCriterion,
+    SelectResult,
+    TrainSummary,
+)
 
 log = logging.getLogger(__name__)
 
-SELECTED = "selected.json"
+SELECTED = SELECTED_JSON
 
 
 @dataclass(frozen=True)
@@ -251,14 +259,14 @@ def _failures(c: dict[str, Any]) -> list[str]:
     return out or ["-"]
 
 
-def read_selection(select_dir: str | os.PathLike[str]) -> dict[str, Any]:
+def read_selection(select_dir: str | os.PathLike[str]) -> SelectResult:
     """``selected.json`` for downstream stages; a one-line DataError when it names no policy."""
     path = Path(select_dir) / SELECTED
     if not path.is_file():
         raise DataError(f"{path}: not found; run 'dvc repro select' first")
-    sel = read_json(path)
-    if not sel.get("policy"):
-        raise DataError(f"select chose no policy: {sel.get('message', 'none qualified')} ({path})")
+    sel = SelectResult.from_json(read_json(path), str(path))
+    if not sel.policy:
+        raise DataError(f"select chose no policy: {sel.message or 'none qualified'} ({path})")
     return sel
 
 
@@ -349,7 +357,7 @@ def select_body(cfg: SelectStageConfig, ctx: StageContext) -> None:
     from edgeflow.training.loop import read_history
 
     s = cfg.select
-    candidates: dict[str, dict[str, Any]] = {}
+    candidates: dict[str, SelectCandidate] = {}
     for name in s.policies:
         train_dir = cfg.paths.stage_dir("train", name)
         pretrained = train_dir / "pretrained_model"
@@ -358,7 +366,10 @@ def select_body(cfg: SelectStageConfig, ctx: StageContext) -> None:
                 f"{train_dir}: no trained policy; run 'dvc repro train@{name}' "
                 f"or drop it from select.policies"
             )
-        train_info = read_json(train_dir / "train.json") if (train_dir / "train.json").is_file() else {}
+        train_json = train_dir / TRAIN_JSON
+        trained = (
+            TrainSummary.from_json(read_json(train_json), str(train_json)) if train_json.is_file() else None
+        )
         history = read_history(train_dir / "loss.csv")
         flat = loss_flatness(history, s.flat_window_fraction, s.min_window_points, s.max_relative_drop)
         factory = functools.partial(_policy_factory, str(pretrained))
@@ -380,11 +391,16 @@ def select_body(cfg: SelectStageConfig, ctx: StageContext) -> None:
         write_json(ctx.out_dir / f"eval_{name}.json", result.to_dict())
         verdict = judge(name, result.success_rate, result.successes, result.n_episodes, flat, memory, s)
         verdict["train"] = {
-            k: train_info.get(k) for k in ("steps", "final_loss", "device", "steps_per_s", "n_parameters")
+            k: getattr(trained, k, None)
+            for k in ("steps", "final_loss", "device", "steps_per_s", "n_parameters")
         }
-        verdict["budget_steps"] = train_info.get("steps")
         verdict["eval"] = result.summary()
-        candidates[name] = verdict
+        # budget_steps: the steps train.json records (null, kept as written, when it has none)
+        candidates[name] = SelectCandidate(
+            **verdict,
+            budget_steps=trained.steps if trained else None,
+            extra={} if trained else {"budget_steps": None},
+        )
         ctx.tracker.log_metrics(
             {
                 "select": {
@@ -402,22 +418,21 @@ def select_body(cfg: SelectStageConfig, ctx: StageContext) -> None:
                 }
             }
         )
-    decision = decide(candidates, s.allow_unqualified)
-    out = {
+    decision = decide({n: c.to_json() for n, c in candidates.items()}, s.allow_unqualified)
+    out = SelectResult(
         **decision,
-        "selected": decision["policy"],
-        "candidates": candidates,
-        "criterion": {
-            "min_success_rate": s.min_success_rate,
-            "flat_window_fraction": s.flat_window_fraction,
-            "min_window_points": s.min_window_points,
-            "max_relative_drop": s.max_relative_drop,
-            "memory_budget_mb": s.memory_budget_mb,
-            "seeds": s.seeds,
-            "allow_unqualified": s.allow_unqualified,
-        },
-    }
-    write_json(ctx.out_dir / SELECTED, out)
+        candidates=candidates,
+        criterion=SelectCriterion(
+            min_success_rate=s.min_success_rate,
+            flat_window_fraction=s.flat_window_fraction,
+            min_window_points=s.min_window_points,
+            max_relative_drop=s.max_relative_drop,
+            memory_budget_mb=s.memory_budget_mb,
+            seeds=s.seeds,
+            allow_unqualified=s.allow_unqualified,
+        ),
+    )
+    write_json(ctx.out_dir / SELECTED, out.to_json())
     ctx.tracker.set_tags({"selected": str(decision["policy"]), "qualified": str(decision["qualified"])})
     (log.info if decision["qualified"] else log.warning)("select: %s", decision["message"])
 

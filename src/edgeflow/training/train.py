@@ -25,6 +25,7 @@ from edgeflow.core.errors import EdgeflowError
 from edgeflow.core.sections import BaseConfig, PathsConfig
 from edgeflow.stage import StageContext, run_stage
 from edgeflow.training.config import PolicyConfig, TrainConfig, TrainStageConfig, policy_config
+from edgeflow.training.results import TRAIN_JSON, TrainSummary
 
 log = logging.getLogger(__name__)
 
@@ -83,39 +84,41 @@ def train_body(cfg: TrainRunConfig, ctx: StageContext) -> None:
     )
     write_loss_csv(ctx.out_dir / "loss.csv", result.history)
     final_loss = result.history[-1]["loss"] if result.history else float("nan")
-    summary = {
-        "policy": cfg.policy.name,
-        "device": result.device,
-        "steps": result.step,
-        "budget_steps": cfg.policy.steps,
-        "stopped_early": result.step < cfg.policy.steps,
-        "resumed_from_step": result.resumed_from_step,
-        "final_loss": final_loss,
-        "steps_per_s": result.steps_per_s,
-        "samples_per_s": result.samples_per_s,
-        "train_wall_s": result.train_wall_s,
-        "n_parameters": result.n_parameters,
-        "checkpoint_bytes": result.checkpoint_bytes,
-        "checkpoint_dir": result.checkpoint_dir,
-        "checkpoint_s": result.checkpoint_s,
-        "steps_per_s_with_checkpoints": result.steps_per_s_with_checkpoints,
-        "batch_size": cfg.policy.batch_size,
+    summary = TrainSummary(
+        policy=cfg.policy.name,
+        device=result.device,
+        steps=result.step,
+        budget_steps=cfg.policy.steps,
+        stopped_early=result.step < cfg.policy.steps,
+        resumed_from_step=result.resumed_from_step,
+        final_loss=final_loss,
+        steps_per_s=result.steps_per_s,
+        samples_per_s=result.samples_per_s,
+        train_wall_s=result.train_wall_s,
+        n_parameters=result.n_parameters,
+        checkpoint_bytes=result.checkpoint_bytes,
+        checkpoint_dir=result.checkpoint_dir,
+        checkpoint_s=result.checkpoint_s,
+        steps_per_s_with_checkpoints=result.steps_per_s_with_checkpoints,
+        batch_size=cfg.policy.batch_size,
         # How the samples of one optimizer step came about (several processes: gradients averaged by DDP).
-        "launcher": cfg.train.launcher,
-        "num_processes": result.num_processes,
-        "distributed_type": result.distributed_type,
-        "backend": result.backend,
-        "batch_size_per_process": cfg.policy.batch_size,
-        "effective_batch_size": result.effective_batch_size,
-        "lr_scaling": cfg.train.lr_scaling,
-        "lr_scale": result.lr_scale,
-        "lr": result.lr,
-        "chunk_size": cfg.policy.chunk_size,
-        "n_action_steps": cfg.policy.executed_steps,
-    }
-    write_json(ctx.out_dir / "train.json", summary)
+        launcher=cfg.train.launcher,
+        num_processes=result.num_processes,
+        distributed_type=result.distributed_type,
+        backend=result.backend,
+        batch_size_per_process=cfg.policy.batch_size,
+        effective_batch_size=result.effective_batch_size,
+        lr_scaling=cfg.train.lr_scaling,
+        lr_scale=result.lr_scale,
+        lr=result.lr,
+        chunk_size=cfg.policy.chunk_size,
+        n_action_steps=cfg.policy.executed_steps,
+    )
+    write_json(ctx.out_dir / TRAIN_JSON, summary.to_json())
     ctx.tracker.set_tags({"device": result.device, "policy": cfg.policy.name})
-    ctx.tracker.log_metrics({"train": {k: v for k, v in summary.items() if isinstance(v, (int, float))}})
+    ctx.tracker.log_metrics(
+        {"train": {k: v for k, v in summary.to_json().items() if isinstance(v, (int, float))}}
+    )
     log.info(
         "train@%s: %d steps on %s, final loss %.4f, %.2f steps/s",
         cfg.policy.name,
