@@ -116,6 +116,7 @@ stages:
       - src/edgeflow/export/stages/calibrate.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/export
       - src/edgeflow/engines
       - src/edgeflow/data
@@ -139,6 +140,7 @@ stages:
       - src/edgeflow/engines/stages/build_engine.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/engines
       - artifacts/export-onnx
       - artifacts/calibrate
@@ -175,6 +177,7 @@ stages:
       - src/edgeflow/measure/stages/fidelity_golden.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/measure
       - src/edgeflow/export
       - src/edgeflow/engines

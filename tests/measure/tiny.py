@@ -55,27 +55,29 @@ def fp32_model(seed: int = 0) -> onnx.ModelProto:
 
 
 def _manifest(precision: str) -> dict:
-    return {
-        "schema": 1,
-        "backend": "onnxruntime",
-        "precision": precision,
-        "model_file": "model.onnx",
-        "policy": {"type": "act", "chunk_size": CHUNK, "action_dim": ADIM, "n_action_steps": CHUNK},
-        "inputs": [
+    from edgeflow.engines.manifest import EngineManifest
+
+    return EngineManifest(
+        backend="onnxruntime",
+        precision=precision,
+        model_file="model.onnx",
+        policy={"type": "act", "chunk_size": CHUNK, "action_dim": ADIM, "n_action_steps": CHUNK},
+        inputs=[
             {"name": "observation.state", "shape": [1, STATE], "dtype": "float32", "kind": "state"},
             {"name": IMG, "shape": [1, 3, H, W], "dtype": "float32", "kind": "image"},
         ],
-        "outputs": [{"name": "action", "shape": [1, CHUNK, ADIM], "dtype": "float32"}],
-        "normalization": {
+        outputs=[{"name": "action", "shape": [1, CHUNK, ADIM], "dtype": "float32"}],
+        normalization={
             "observation.state": {"mode": "IDENTITY"},
             IMG: {"mode": "IDENTITY"},
             "action": {"mode": "MEAN_STD", "mean": [0.1] * ADIM, "std": [2.0] * ADIM, "eps": 1e-8},
         },
-        "source_onnx_sha256": "tiny",
-        "calibration_sha256": None,
-        "build": {},
-        "versions": {},
-    }
+        source_onnx_sha256="tiny",
+        build={},
+        versions={},
+        # a float engine's calibration is null
+        extra={"calibration_sha256": None},
+    ).to_json()
 
 
 def observations(n: int, seed: int = 1) -> list[dict[str, np.ndarray]]:

@@ -22,12 +22,12 @@ from edgeflow.core.errors import ConfigError, DataError
 from edgeflow.core.registry import Registry
 from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
 from edgeflow.engines.build_openvino import OpenVINOConfig
-from edgeflow.engines.manifest import ENGINE_MANIFEST, SCHEMA_VERSION
+from edgeflow.engines.layers import LAYERS_JSON, LayersReport
+from edgeflow.engines.manifest import ENGINE_MANIFEST, SCHEMA_VERSION, EngineManifest
 from edgeflow.engines.memory import MemorySampler
 
 log = logging.getLogger(__name__)
 
-LAYERS_JSON = "layers.json"
 # Precisions by name → what each means. bf16 is the CPU's half type (AMX-BF16 / AVX512-BF16);
 # fp16 is IEEE half (TensorRT on the Jetson; on a CPU, OpenVINO with AVX512-FP16 / AMX-FP16).
 PRECISIONS: Registry = Registry("precision")
@@ -209,33 +209,40 @@ def build_engine(
         build_s = time.perf_counter() - t0
         model_file = tmp / built["model_file"]
         weights = tmp / built["weights_file"] if built.get("weights_file") else None
-        manifest = {
-            "schema": SCHEMA_VERSION,
-            "backend": backend,
-            "backend_selection": selection,
-            "precision": precision,
-            "model_file": built["model_file"],
-            "model_bytes": model_file.stat().st_size + (weights.stat().st_size if weights else 0),
-            "model_sha256": sha256_file(model_file),
-            **({"weights_file": weights.name, "weights_sha256": sha256_file(weights)} if weights else {}),
-            **({"runtime_config": built["runtime_config"]} if "runtime_config" in built else {}),
-            "policy": export["policy"],
-            "inputs": export["inputs"],
-            "outputs": export["outputs"],
-            "normalization": export["normalization"],
-            "source_onnx_sha256": export["onnx_sha256"],
+        calibration = {
             "calibration_sha256": calib["calib_set_sha256"] if calib else None,
             "calibration_table_sha256": calib.get("table_sha256") if calib else None,
             "calibration_method": ("nncf" if backend == "openvino" else calib["method"]) if calib else None,
-            "build": {
+        }
+        manifest = EngineManifest(
+            schema=SCHEMA_VERSION,
+            backend=backend,
+            backend_selection=selection,
+            precision=precision,
+            model_file=built["model_file"],
+            model_bytes=model_file.stat().st_size + (weights.stat().st_size if weights else 0),
+            model_sha256=sha256_file(model_file),
+            weights_file=weights.name if weights else None,
+            weights_sha256=sha256_file(weights) if weights else None,
+            runtime_config=built.get("runtime_config"),
+            policy=export["policy"],
+            inputs=export["inputs"],
+            outputs=export["outputs"],
+            normalization=export["normalization"],
+            source_onnx_sha256=export["onnx_sha256"],
+            **calibration,
+            build={
                 **built.get("settings", {}),
                 "build_s": round(build_s, 3),
                 "memory": mem.result.as_metrics(),
             },
-            "layers": {k: v for k, v in built["report"].items() if k in ("headline",)},
-            "versions": {**package_versions(), **built.get("versions", {})},
-        }
-        write_json(tmp / LAYERS_JSON, built["report"])
+            layers={k: v for k, v in built["report"].items() if k in ("headline",)},
+            versions={**package_versions(), **built.get("versions", {})},
+            # a float engine's calibration is written as null (a None field is left out otherwise)
+            extra={k: v for k, v in calibration.items() if v is None},
+        ).to_json()
+        layers = LayersReport.from_json(built["report"], f"{backend} {precision} engine's {LAYERS_JSON}")
+        write_json(tmp / LAYERS_JSON, layers.to_json())
         write_json(tmp / ENGINE_MANIFEST, manifest)
         swap_into_place(tmp, out_dir)
     except BaseException:
@@ -383,26 +390,26 @@ def build_engine_stage(cfg: BuildEngineStageConfig, args: argparse.Namespace) ->
         for p in (ctx.out_dir / "engine").iterdir():
             os.replace(p, ctx.out_dir / p.name)
         (ctx.out_dir / "engine").rmdir()
-        g = read_json(ctx.out_dir / LAYERS_JSON)
-        summ = g.get("runtime", g["graph"])
+        g = LayersReport.from_json(read_json(ctx.out_dir / LAYERS_JSON), str(ctx.out_dir / LAYERS_JSON))
+        summ = g.as_run
         ctx.tracker.log_metrics(
             {
                 "build_engine": {
                     "model_mb": m["model_bytes"] / 1e6,
                     "build_s": m["build"]["build_s"],
                     **m["build"]["memory"],
-                    "layers_total": summ["layers_total"],
-                    "int8_layers": summ["int8_layers"],
-                    "fp16_layers": summ["fp16_layers"],
-                    "transformer_layers": summ["transformer_layers"],
-                    "transformer_int8_layers": summ["transformer_int8_layers"],
-                    "backbone_layers": summ["backbone_layers"],
-                    "backbone_int8_layers": summ["backbone_int8_layers"],
-                    "bf16_layers": summ.get("bf16_layers", 0),
+                    "layers_total": summ.layers_total,
+                    "int8_layers": summ.int8_layers,
+                    "fp16_layers": summ.fp16_layers,
+                    "transformer_layers": summ.transformer_layers,
+                    "transformer_int8_layers": summ.transformer_int8_layers,
+                    "backbone_layers": summ.backbone_layers,
+                    "backbone_int8_layers": summ.backbone_int8_layers,
+                    "bf16_layers": summ.bf16_layers or 0,
                     "backend_openvino": int(m["backend"] == "openvino"),
                     **(
-                        {"int8_reverted_layers": len(g["int8_reverted"]["reverted_layers"])}
-                        if "int8_reverted" in g
+                        {"int8_reverted_layers": len(g.int8_reverted.reverted_layers)}
+                        if g.int8_reverted is not None
                         else {}
                     ),
                 }

@@ -14,6 +14,14 @@ of its transformer layers; this module computes that table for every engine.
   verbosity): each layer's ``Outputs[0]["Format/Datatype"]`` names its precision.
 
 Components come from the node-name scopes the exporter writes (``/m/backbone/…``, ``/m/encoder/…``).
+
+An engine folder's ``layers.json`` is :class:`LayersReport` (each summary a :class:`LayerSummary`):
+build-engine writes the report a backend's builder returns, checked by ``from_json``; the build
+stage, the report and the tests read it with ``LayersReport.from_json(data, source)`` (a bad layout is
+a one-line DataError naming the file and the key). ``to_json()`` gives back exactly the dict written
+(keys not typed travel in ``extra``); :data:`SCHEMA_VERSION` versions the layout in code, the file
+carries no version key. Older layouts: a summary written before BF16 was counted has no
+``bf16_layers``, ``transformer_bf16_layers`` or ``backbone_bf16_layers`` (None).
 """
 
 from __future__ import annotations
@@ -22,10 +30,16 @@ import json
 import os
 import re
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from edgeflow.core.errors import DataError
+from edgeflow.results import extra, maybe, need, need_object, put
+
+# Version of the layers.json layout LayersReport reads and writes.
+SCHEMA_VERSION = 1
+LAYERS_JSON = "layers.json"
 
 COMPONENTS = ("vision_backbone", "transformer_encoder", "transformer_decoder", "heads", "denoiser", "other")
 TRANSFORMER = ("transformer_encoder", "transformer_decoder")
@@ -298,3 +312,241 @@ def trt_report(info: Mapping[str, Any] | str) -> dict[str, Any]:
         "layers": layers,
         "headline": summary["headline"],
     }
+
+
+# ------------------------------------------------------------------------------------- layers.json
+
+_SUMMARY_COUNTS = (
+    "layers_total",
+    "int8_layers",
+    "fp16_layers",
+    "transformer_layers",
+    "transformer_int8_layers",
+    "transformer_fp16_layers",
+    "backbone_layers",
+    "backbone_int8_layers",
+)
+# Counted since BF16 engines (OpenVINO on AMX / AVX512-BF16 CPUs); absent from older summaries.
+_SUMMARY_BF16 = ("bf16_layers", "transformer_bf16_layers", "backbone_bf16_layers")
+
+
+@dataclass(frozen=True)
+class LayerSummary:
+    """One :func:`summarize` of a layer list: counts per component and precision, and the headline."""
+
+    # component → {layers, int8, bf16, fp16, fp32, other}.
+    components: Mapping[str, Mapping[str, int]]
+    layers_total: int
+    int8_layers: int
+    fp16_layers: int
+    transformer_layers: int
+    transformer_int8_layers: int
+    transformer_fp16_layers: int
+    backbone_layers: int
+    backbone_int8_layers: int
+    # "transformer layers running INT8: X of Y (FP16: …); backbone layers running INT8: …"
+    headline: str
+    bf16_layers: int | None = None
+    transformer_bf16_layers: int | None = None
+    backbone_bf16_layers: int | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    _TYPED = ("components", *_SUMMARY_COUNTS, "headline", *_SUMMARY_BF16)
+
+    def count(self, component: str, precision: str) -> int | None:
+        """Layers of ``component`` in ``precision`` (``"layers"``: all of them); None when not counted."""
+        return self.components.get(component, {}).get(precision)
+
+    def to_json(self) -> dict[str, Any]:
+        return put(
+            {
+                **self.extra,
+                "components": {c: dict(v) for c, v in self.components.items()},
+                **{k: getattr(self, k) for k in _SUMMARY_COUNTS},
+                "headline": self.headline,
+            },
+            **{k: getattr(self, k) for k in _SUMMARY_BF16},
+        )
+
+    @classmethod
+    def from_json(cls, data: Any, where: str) -> LayerSummary:
+        data = need_object(data, where)
+        comps = need(data, "components", Mapping, where)
+        bad = next((c for c, v in comps.items() if not isinstance(v, Mapping)), None)
+        if bad is not None:
+            raise DataError(f"{where}: 'components.{bad}' is not an object of counts per precision")
+        return cls(
+            components=comps,
+            **{k: need(data, k, int, where) for k in _SUMMARY_COUNTS},
+            headline=need(data, "headline", str, where),
+            **{k: maybe(data, k, int, where) for k in _SUMMARY_BF16},
+            extra=extra(data, cls._TYPED, _SUMMARY_BF16),
+        )
+
+
+@dataclass(frozen=True)
+class Int8Reverted:
+    """OpenVINO int8: what NNCF's accuracy control quantized and reverted to float
+    (``layers.json``'s ``int8_reverted``, :mod:`edgeflow.engines.build_openvino`)."""
+
+    # "blocks" (whole components tried alone) or NNCF's own accuracy control.
+    accuracy_control: str
+    # Names of the matrix layers reverted to float, and their count by component.
+    reverted_layers: list[str]
+    reverted_by_component: Mapping[str, int]
+    # Layers quantized, and by component.
+    quantized_layers: int
+    quantized_by_component: Mapping[str, int]
+    # block → {alone_worst_dim_pct, kept_int8} (None: not tried block by block).
+    blocks: Mapping[str, Mapping[str, Any]] | None = None
+    # Worst per-dimension deviation on the validation frames, % of the dimension range.
+    validation_worst_dim_pct: float | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    _OPTIONAL = ("blocks", "validation_worst_dim_pct")
+    _TYPED = (
+        "accuracy_control",
+        "reverted_layers",
+        "reverted_by_component",
+        "quantized_layers",
+        "quantized_by_component",
+        *_OPTIONAL,
+    )
+
+    def kept_blocks(self) -> list[str]:
+        """The blocks the accuracy control kept in INT8, in the file's order."""
+        return [b for b, v in (self.blocks or {}).items() if v.get("kept_int8")]
+
+    def to_json(self) -> dict[str, Any]:
+        return put(
+            {
+                **self.extra,
+                "accuracy_control": self.accuracy_control,
+                "reverted_layers": list(self.reverted_layers),
+                "reverted_by_component": dict(self.reverted_by_component),
+                "quantized_layers": self.quantized_layers,
+                "quantized_by_component": dict(self.quantized_by_component),
+            },
+            blocks=None if self.blocks is None else {b: dict(v) for b, v in self.blocks.items()},
+            validation_worst_dim_pct=self.validation_worst_dim_pct,
+        )
+
+    @classmethod
+    def from_json(cls, data: Any, where: str) -> Int8Reverted:
+        data = need_object(data, where)
+        blocks = maybe(data, "blocks", Mapping, where)
+        bad = next((b for b, v in (blocks or {}).items() if not isinstance(v, Mapping)), None)
+        if bad is not None:
+            raise DataError(f"{where}: 'blocks.{bad}' is not an object")
+        return cls(
+            accuracy_control=need(data, "accuracy_control", str, where),
+            reverted_layers=need(data, "reverted_layers", list, where),
+            reverted_by_component=need(data, "reverted_by_component", Mapping, where),
+            quantized_layers=need(data, "quantized_layers", int, where),
+            quantized_by_component=need(data, "quantized_by_component", Mapping, where),
+            blocks=blocks,
+            validation_worst_dim_pct=maybe(data, "validation_worst_dim_pct", (int, float), where),
+            extra=extra(data, cls._TYPED, cls._OPTIONAL),
+        )
+
+
+@dataclass(frozen=True)
+class LayersReport:
+    """An engine folder's ``layers.json``: the per-layer precisions of the graph as built and as run."""
+
+    # "onnx-graph" (ONNX Runtime), "openvino-runtime-graph" or "tensorrt-inspector".
+    source: str
+    # The graph as built (OpenVINO: the compiled graph, as ``runtime``).
+    graph: LayerSummary
+    # The sentence the build logs and engine.json's ``layers.headline`` repeats.
+    headline: str
+    # ONNX Runtime / TensorRT: every layer of the graph ({name, op_type, component, precision …}).
+    layers: list[Mapping[str, Any]] | None = None
+    # The graph that runs (ONNX Runtime after its optimizations; OpenVINO's compiled graph) and its layers.
+    runtime: LayerSummary | None = None
+    runtime_layers: list[Mapping[str, Any]] | None = None
+    # ONNX Runtime: Q/DQ nodes its optimizations left in the graph that runs.
+    runtime_qdq_nodes_left: int | None = None
+    # OpenVINO: the matrix layers (Convolution, FullyConnected, MatMul) of the compiled graph.
+    matrix: LayerSummary | None = None
+    # OpenVINO: precision → {kernel family: matrix layers}.
+    kernels: Mapping[str, Mapping[str, int]] | None = None
+    # OpenVINO int8: the accuracy control's outcome.
+    int8_reverted: Int8Reverted | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    SCHEMA_VERSION = SCHEMA_VERSION
+    _OPTIONAL = (
+        "layers",
+        "runtime",
+        "runtime_layers",
+        "runtime_qdq_nodes_left",
+        "matrix",
+        "kernels",
+        "int8_reverted",
+    )
+    _TYPED = ("source", "graph", "headline", *_OPTIONAL)
+
+    @property
+    def is_openvino(self) -> bool:
+        return self.source == "openvino-runtime-graph"
+
+    @property
+    def as_run(self) -> LayerSummary:
+        """The summary of the graph that runs (``runtime``), else the graph as built."""
+        return self.runtime or self.graph
+
+    def to_json(self) -> dict[str, Any]:
+        def summary(s: LayerSummary | None) -> dict[str, Any] | None:
+            return None if s is None else s.to_json()
+
+        def rows(r: list[Mapping[str, Any]] | None) -> list[dict[str, Any]] | None:
+            return None if r is None else [dict(x) for x in r]
+
+        return put(
+            {**self.extra, "source": self.source, "graph": self.graph.to_json(), "headline": self.headline},
+            layers=rows(self.layers),
+            runtime=summary(self.runtime),
+            runtime_layers=rows(self.runtime_layers),
+            runtime_qdq_nodes_left=self.runtime_qdq_nodes_left,
+            matrix=summary(self.matrix),
+            kernels=None if self.kernels is None else {p: dict(k) for p, k in self.kernels.items()},
+            int8_reverted=None if self.int8_reverted is None else self.int8_reverted.to_json(),
+        )
+
+    @classmethod
+    def from_json(cls, data: Any, source: str = LAYERS_JSON) -> LayersReport:
+        """Read a layers.json dict; a bad layout is a one-line DataError naming ``source`` and the key."""
+        data = need_object(data, source)
+
+        def summary(key: str) -> LayerSummary | None:
+            v = maybe(data, key, Mapping, source)
+            return None if v is None else LayerSummary.from_json(v, f"{source}: {key}")
+
+        def rows(key: str) -> list[Mapping[str, Any]] | None:
+            v = maybe(data, key, list, source)
+            if v is not None and not all(isinstance(x, Mapping) for x in v):
+                raise DataError(f"{source}: {key!r} must be a list of objects, one per layer")
+            return v
+
+        rev = maybe(data, "int8_reverted", Mapping, source)
+        graph = summary("graph")
+        if graph is None:
+            raise DataError(f"{source}: no 'graph'; rebuild the engine")
+        kernels = maybe(data, "kernels", Mapping, source)
+        bad = next((p for p, v in (kernels or {}).items() if not isinstance(v, Mapping)), None)
+        if bad is not None:
+            raise DataError(f"{source}: 'kernels.{bad}' is not an object of kernel counts")
+        return cls(
+            source=need(data, "source", str, source),
+            graph=graph,
+            headline=need(data, "headline", str, source),
+            layers=rows("layers"),
+            runtime=summary("runtime"),
+            runtime_layers=rows("runtime_layers"),
+            runtime_qdq_nodes_left=maybe(data, "runtime_qdq_nodes_left", int, source),
+            matrix=summary("matrix"),
+            kernels=kernels,
+            int8_reverted=None if rev is None else Int8Reverted.from_json(rev, f"{source}: int8_reverted"),
+            extra=extra(data, cls._TYPED, cls._OPTIONAL),
+        )

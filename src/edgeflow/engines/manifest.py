@@ -1,42 +1,163 @@
-"""``engine.json``: what an engine folder holds and how to feed it (see :mod:`edgeflow.engines`)."""
+"""``engine.json``: what an engine folder holds and how to feed it (see :mod:`edgeflow.engines`).
+
+:class:`EngineManifest` is the typed result build-engine writes (``to_json()``, exactly the dict in
+the file: keys not typed travel in ``extra``) and every reader reads (``from_json(data, source)``: a
+bad layout is a one-line :class:`~edgeflow.core.errors.DataError` naming the file and the key).
+Unlike the other stage results the file carries its version, ``schema`` (:data:`SCHEMA_VERSION`):
+an engine folder travels to the device on its own. :func:`read_engine_manifest` reads a folder's
+manifest for the runtimes (which take the plain dict) after also checking that its model file is
+there. Device-safe: Python 3.10, standard library only.
+"""
 
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from edgeflow.core.artifacts import read_json
 from edgeflow.core.errors import DataError
+from edgeflow.results import extra, maybe, need, need_object, put
 
 ENGINE_MANIFEST = "engine.json"
 SCHEMA_VERSION = 1
 BACKEND_NAMES = ("onnxruntime", "openvino", "tensorrt")
 PRECISION_NAMES = ("fp32", "fp16", "bf16", "int8")
 _REQUIRED = ("schema", "backend", "precision", "model_file", "policy", "inputs", "outputs", "normalization")
+# Optional typed keys, by JSON kind (the calibration ones are null in a float engine's file).
+_OPTIONAL_STR = (
+    "model_sha256",
+    "weights_file",
+    "weights_sha256",
+    "source_onnx_sha256",
+    "calibration_sha256",
+    "calibration_table_sha256",
+    "calibration_method",
+)
+_OPTIONAL_OBJ = ("backend_selection", "runtime_config", "build", "layers", "versions")
 
 
-def read_engine_manifest(folder: str | os.PathLike[str]) -> dict[str, Any]:
-    """Read and validate ``<folder>/engine.json``; one-line DataError naming the problem otherwise."""
+@dataclass(frozen=True)
+class EngineManifest:
+    """An engine folder's ``engine.json`` (the build-engine stage's result, the runtimes' contract)."""
+
+    # "onnxruntime", "openvino" or "tensorrt".
+    backend: str
+    # "fp32", "fp16", "bf16" or "int8".
+    precision: str
+    # The model file in the folder (model.onnx, model.xml, model.engine).
+    model_file: str
+    # The policy's shape: type, chunk_size, action_dim, n_action_steps, cameras, state_dim.
+    policy: Mapping[str, Any]
+    # I/O specs: [{name, shape, dtype, kind}], [{name, shape, dtype}].
+    inputs: list[Mapping[str, Any]]
+    outputs: list[Mapping[str, Any]]
+    # LeRobot's normalization per feature (edgeflow.engines.normalization).
+    normalization: Mapping[str, Any]
+    schema: int = SCHEMA_VERSION
+    # How the backend was chosen: {requested, backend, reason, cpu}.
+    backend_selection: Mapping[str, Any] | None = None
+    # Model (+ weights) bytes and hashes.
+    model_bytes: int | None = None
+    model_sha256: str | None = None
+    weights_file: str | None = None
+    weights_sha256: str | None = None
+    # OpenVINO's compile configuration.
+    runtime_config: Mapping[str, Any] | None = None
+    source_onnx_sha256: str | None = None
+    # An int8 engine's calibration (None for a float engine: written as null).
+    calibration_sha256: str | None = None
+    calibration_table_sha256: str | None = None
+    calibration_method: str | None = None
+    # The settings it was built with, build_s and the build's memory.
+    build: Mapping[str, Any] | None = None
+    # The layer report's headline (layers.json has the rest).
+    layers: Mapping[str, Any] | None = None
+    versions: Mapping[str, Any] | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    SCHEMA_VERSION = SCHEMA_VERSION
+    _OPTIONAL = ("model_bytes", *_OPTIONAL_STR, *_OPTIONAL_OBJ)
+    _TYPED = (*_REQUIRED, *_OPTIONAL)
+
+    @property
+    def backend_reason(self) -> str | None:
+        """Why this backend was chosen (``backend_selection.reason``), if recorded."""
+        reason = (self.backend_selection or {}).get("reason")
+        return reason if isinstance(reason, str) else None
+
+    def to_json(self) -> dict[str, Any]:
+        return put(
+            {
+                **self.extra,
+                "schema": self.schema,
+                "backend": self.backend,
+                "precision": self.precision,
+                "model_file": self.model_file,
+                "policy": dict(self.policy),
+                "inputs": [dict(x) for x in self.inputs],
+                "outputs": [dict(x) for x in self.outputs],
+                "normalization": dict(self.normalization),
+            },
+            model_bytes=self.model_bytes,
+            **{k: getattr(self, k) for k in _OPTIONAL_STR},
+            **{k: None if getattr(self, k) is None else dict(getattr(self, k)) for k in _OPTIONAL_OBJ},
+        )
+
+    @classmethod
+    def from_json(cls, data: Any, source: str = ENGINE_MANIFEST) -> EngineManifest:
+        """Read an engine.json dict; a bad layout is a one-line DataError naming ``source`` and the key."""
+        data = need_object(data, source)
+        missing = [k for k in _REQUIRED if k not in data]
+        if missing:
+            raise DataError(
+                f"{source}: missing keys {', '.join(missing)}; rebuild the engine with this edgeflow"
+            )
+        schema = need(data, "schema", int, source)
+        if schema != SCHEMA_VERSION:
+            raise DataError(f"{source}: schema {schema} but this edgeflow reads {SCHEMA_VERSION}; rebuild it")
+        backend = need(data, "backend", str, source)
+        if backend not in BACKEND_NAMES:
+            raise DataError(f"{source}: unknown backend '{backend}'; known: {', '.join(BACKEND_NAMES)}")
+        for k in ("inputs", "outputs"):
+            if not all(isinstance(x, Mapping) for x in need(data, k, list, source)):
+                raise DataError(f"{source}: {k!r} must be a list of objects (name, shape, dtype)")
+        return cls(
+            schema=schema,
+            backend=backend,
+            precision=need(data, "precision", str, source),
+            model_file=need(data, "model_file", str, source),
+            policy=need(data, "policy", Mapping, source),
+            inputs=data["inputs"],
+            outputs=data["outputs"],
+            normalization=need(data, "normalization", Mapping, source),
+            model_bytes=maybe(data, "model_bytes", int, source),
+            **{k: maybe(data, k, str, source) for k in _OPTIONAL_STR},
+            **{k: maybe(data, k, Mapping, source) for k in _OPTIONAL_OBJ},
+            extra=extra(data, cls._TYPED, cls._OPTIONAL),
+        )
+
+
+def read_engine(folder: str | os.PathLike[str]) -> EngineManifest:
+    """Read and check ``<folder>/engine.json`` and that its model file is there; one-line DataError otherwise."""
     folder = Path(folder)
     path = folder / ENGINE_MANIFEST
     if not path.is_file():
         raise DataError(f"{path}: not found; build the engine first (dvc repro build-engine)")
     try:
-        manifest = read_json(path)
+        data = read_json(path)
     except ValueError as exc:
         raise DataError(f"{path}: not valid JSON ({exc}); rebuild the engine") from exc
-    missing = [k for k in _REQUIRED if k not in manifest]
-    if missing:
-        raise DataError(f"{path}: missing keys {', '.join(missing)}; rebuild the engine with this edgeflow")
-    if manifest["schema"] != SCHEMA_VERSION:
+    manifest = EngineManifest.from_json(data, str(path))
+    if not (folder / manifest.model_file).is_file():
         raise DataError(
-            f"{path}: schema {manifest['schema']} but this edgeflow reads {SCHEMA_VERSION}; rebuild it"
-        )
-    if manifest["backend"] not in BACKEND_NAMES:
-        raise DataError(f"{path}: unknown backend '{manifest['backend']}'; known: {', '.join(BACKEND_NAMES)}")
-    if not (folder / manifest["model_file"]).is_file():
-        raise DataError(
-            f"{folder / manifest['model_file']}: model file named by engine.json is missing; rebuild"
+            f"{folder / manifest.model_file}: model file named by engine.json is missing; rebuild"
         )
     return manifest
+
+
+def read_engine_manifest(folder: str | os.PathLike[str]) -> dict[str, Any]:
+    """:func:`read_engine` as the dict the runtimes take (exactly the file's content)."""
+    return read_engine(folder).to_json()

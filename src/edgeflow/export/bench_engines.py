@@ -141,25 +141,28 @@ def run_engines_bench(
         )
         import json
 
-        layers = json.loads((tmp / "engines" / p / "layers.json").read_text())
+        from edgeflow.engines.layers import LAYERS_JSON, LayersReport
+
+        layers_json = tmp / "engines" / p / LAYERS_JSON
+        layers = LayersReport.from_json(json.loads(layers_json.read_text()), str(layers_json))
         pol = load_engine_policy(tmp / "engines" / p, threads=threads or None)
         got = np.stack([pol.predict_chunk(o) for o in eval_obs])
         del pol
         fp32_out = got if p == "fp32" else fp32_out
-        summ = layers.get("runtime", layers["graph"])
+        summ = layers.as_run.to_json()
         res["engines"][p] = {
             "model_mb": m["model_bytes"] / 1e6,
             "build_s": m["build"]["build_s"],
             **m["build"]["memory"],
-            "layers_graph": {k: v for k, v in layers["graph"].items() if k != "components"},
+            "layers_graph": {k: v for k, v in layers.graph.to_json().items() if k != "components"},
             "layers_runtime": {k: v for k, v in summ.items()},
-            "headline": layers["headline"],
+            "headline": layers.headline,
             "vs_torch": deviation_metrics(torch_ref, got, act_range),
             "vs_fp32": deviation_metrics(fp32_out, got, act_range),
         }
         for key in ("per_dim_max_dev_of_range",):
             res["engines"][p]["vs_torch"].pop(key)
-        log.info("%s: %s", p, layers["headline"])
+        log.info("%s: %s", p, layers.headline)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "engines.json", res)

@@ -373,10 +373,12 @@ def diffusion_full_action(work: Path, golden_dir: Path, protocol: Any, seed: int
 def _reverted(folder: Path) -> dict[str, Any] | None:
     """The int8 accuracy control's reverted layers, by component, from an engine's layers.json."""
     from edgeflow.core.artifacts import read_json
+    from edgeflow.engines.layers import LAYERS_JSON, LayersReport
 
-    rep = read_json(folder / "layers.json").get("int8_reverted")
+    rep = LayersReport.from_json(read_json(folder / LAYERS_JSON), str(folder / LAYERS_JSON)).int8_reverted
     return (
-        {k: v for k, v in rep.items() if k != "reverted_layers"} | {"count": len(rep["reverted_layers"])}
+        {k: v for k, v in rep.to_json().items() if k != "reverted_layers"}
+        | {"count": len(rep.reverted_layers)}
         if rep
         else None
     )
