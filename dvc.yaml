@@ -313,6 +313,8 @@ stages:
       - src/edgeflow/sensing/lerobot_camera.py
       - src/edgeflow/sensing/registry.py
       - src/edgeflow/sensing/results.py
+      - src/edgeflow/training/__init__.py
+      - src/edgeflow/training/results.py
       - src/edgeflow/engines
       - src/edgeflow/evaluation
       - src/edgeflow/sim

@@ -21,6 +21,7 @@ import pytest
 
 from edgeflow.core.artifacts import write_json
 from edgeflow.core.sections import BaseConfig, PathsConfig
+from tests.training.results_fixtures import select_result, train_summary
 
 if TYPE_CHECKING:
     from edgeflow.measure.results import BenchmarkResult, CandidateResult, FeasibilityResult
@@ -167,18 +168,25 @@ def engine_layers(precision: str, transformer_int8: int = 0) -> list[dict[str, s
 
 
 def write_engine(root: Path, precision: str, transformer_int8: int = 0) -> Path:
-    from edgeflow.engines.layers import summarize
+    from edgeflow.engines.layers import LayersReport, LayerSummary, summarize
+    from edgeflow.engines.manifest import EngineManifest
 
     def body(out: Path, tracker: Any) -> None:
         layers = engine_layers(precision, transformer_int8)
-        rep = {"source": "onnx-graph", "graph": summarize(layers), "layers": layers}
-        rep["headline"] = rep["graph"]["headline"]
+        graph = LayerSummary.from_json(summarize(layers), "summarize")
+        rep = LayersReport(source="onnx-graph", graph=graph, headline=graph.headline, layers=layers).to_json()
         write_json(out / "layers.json", rep)
         (out / "model.onnx").write_bytes(b"\0" * 64)
-        write_json(
-            out / "engine.json",
-            {"schema": 1, "backend": "onnxruntime", "precision": precision, "model_file": "model.onnx"},
+        manifest = EngineManifest(
+            backend="onnxruntime",
+            precision=precision,
+            model_file="model.onnx",
+            policy={"type": "act", "chunk_size": 10, "action_dim": 14, "n_action_steps": 10},
+            inputs=[{"name": "observation.state", "shape": [1, 14], "dtype": "float32", "kind": "state"}],
+            outputs=[{"name": "action", "shape": [1, 10, 14], "dtype": "float32"}],
+            normalization={},
         )
+        write_json(out / "engine.json", manifest.to_json())
         g = rep["graph"]
         tracker.log_metrics(
             {
@@ -383,21 +391,13 @@ def write_train(root: Path, policy: str, steps: int = 200) -> Path:
 
     def body(c: Any, ctx: Any) -> None:
         write_loss_csv(ctx.out_dir / "loss.csv", history)
-        summary = {
-            "policy": policy,
-            "device": "cpu",
-            "steps": steps,
-            "resumed_from_step": None,
-            "final_loss": history[-1]["loss"],
-            "steps_per_s": 5.0,
-            "samples_per_s": 40.0,
-            "train_wall_s": steps / 5.0,
-            "n_parameters": 1_234_567 if policy == "act" else 2_345_678,
-            "checkpoint_bytes": 5_000_000,
-            "batch_size": 8,
-            "chunk_size": 10,
-            "n_action_steps": 10,
-        }
+        summary = train_summary(
+            policy,
+            steps,
+            final_loss=history[-1]["loss"],
+            n_parameters=1_234_567 if policy == "act" else 2_345_678,
+            checkpoint_bytes=5_000_000,
+        ).to_json()
         write_json(ctx.out_dir / "train.json", summary)
         ctx.tracker.log_metrics({"train": {k: v for k, v in summary.items() if isinstance(v, (int, float))}})
 
@@ -426,21 +426,7 @@ def write_select(root: Path, successes: dict[str, int] | None = None, episodes: 
             memory = {"weights_mb": 50.0, "activation_peak_mb": 20.0, "inference_mb": 70.0}
             cands[name] = judge(name, k / episodes, k, episodes, flat, memory, cfg)
         decision = decide(cands, cfg.allow_unqualified)
-        write_json(
-            out / "selected.json",
-            {
-                **decision,
-                "selected": decision["policy"],
-                "candidates": cands,
-                "criterion": {
-                    "min_success_rate": cfg.min_success_rate,
-                    "flat_window_fraction": cfg.flat_window_fraction,
-                    "max_relative_drop": cfg.max_relative_drop,
-                    "memory_budget_mb": cfg.memory_budget_mb,
-                    "seeds": cfg.seeds,
-                },
-            },
-        )
+        write_json(out / "selected.json", select_result(decision, cands, cfg).to_json())
         tracker.log_metrics({"select": {n: {"success_rate": c["success_rate"]} for n, c in cands.items()}})
 
     return _stage(root, "select", None, body)

@@ -307,3 +307,30 @@ def test_a_bad_result_file_is_one_line_naming_the_file_and_the_key(smoke_artifac
     with pytest.raises(DataError) as exc:
         _report(smoke_artifacts)
     assert str(exc.value).startswith(f"{path}: rows[0]: no 'verdict'") and "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize(
+    ("rel", "edit", "key"),
+    [
+        (
+            "select/selected.json",
+            lambda d: d["candidates"]["act"].pop("memory"),
+            "candidates.act: no 'memory'",
+        ),
+        ("train/act/train.json", lambda d: d.update(steps="3"), "'steps' is str, not int"),
+        ("build-engine/int8/engine.json", lambda d: d.pop("backend"), "missing keys backend"),
+        ("build-engine/int8/layers.json", lambda d: d["graph"].pop("headline"), "graph: no 'headline'"),
+    ],
+)
+def test_a_bad_train_select_or_engine_file_is_one_line_naming_it(
+    smoke_artifacts: Path, rel, edit, key
+) -> None:
+    from edgeflow.core.errors import DataError
+
+    path = smoke_artifacts / rel
+    data = read_json(path)
+    edit(data)
+    write_json(path, data)
+    with pytest.raises(DataError) as exc:
+        _report(smoke_artifacts)
+    assert str(exc.value).startswith(f"{path}: {key}") and "\n" not in str(exc.value)

@@ -18,14 +18,13 @@ Every row is a probe that ran (or a statement of why it could not run here), nev
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
 from edgeflow.core.optional import is_available
 from edgeflow.report.model import Table, text
-from edgeflow.report.sources import PipelineOutputs
+from edgeflow.report.sources import PipelineOutputs, layers_report
 
 log = logging.getLogger(__name__)
 
@@ -131,17 +130,16 @@ def _op_counts(outs: PipelineOutputs) -> tuple[str, dict[str, int]] | None:
     engines = outs.items("build-engine")
     for prec in ("fp16", "int8", "fp32"):
         o = next((engines[k] for k in engines if k == prec or k.endswith(prec)), None)
-        layers = o.json.get("layers.json") if o else None
+        layers = layers_report(o)
         # edgeflow.engines.layers' per-node list ({name, op_type, component, precision});
         # OpenVINO's report has none (its runtime_layers are the compiled graph's).
-        rows = layers.get("layers") if isinstance(layers, Mapping) else None
-        if not isinstance(rows, list) or not rows:
+        rows = layers.layers if layers is not None else None
+        if not rows:
             continue
         counts: dict[str, int] = {}
         for r in rows:
-            if isinstance(r, Mapping):
-                op = str(r.get("op_type") or "?")
-                counts[op] = counts.get(op, 0) + 1
+            op = str(r.get("op_type") or "?")
+            counts[op] = counts.get(op, 0) + 1
         return o.name, counts
     return None
 

@@ -13,7 +13,7 @@ from typing import Any
 
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.rules import Choice
-from edgeflow.report.sources import PipelineOutputs, as_float, dotted
+from edgeflow.report.sources import PipelineOutputs, as_float, dotted, engine_manifest
 
 log = logging.getLogger(__name__)
 
@@ -22,12 +22,12 @@ def version_tags(outs: PipelineOutputs, choices: list[Choice], precision: str) -
     """The registered version's tags: precision, backend, fidelity, latency, success and the loop setting."""
     by_item = {c.item: c for c in choices}
     engine = outs.items("build-engine").get(precision)
-    meta = engine.json.get("engine.json", {}) if engine else {}
+    meta = engine_manifest(engine)
     fid = outs.items("fidelity").get(precision)
     bench = outs.items("benchmark").get(precision)
     tags = {
         "precision": precision,
-        "backend": str(meta.get("backend", "")),
+        "backend": meta.backend if meta else "",
         "fidelity_worst_dim_max_pct": as_float(
             dotted(fid.metrics if fid else None, "fidelity.worst_dim_max_pct")
         ),

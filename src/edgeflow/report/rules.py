@@ -111,10 +111,10 @@ def choose_policy(outs: PipelineOutputs) -> Choice:
         return Choice("policy", None, rule, "select found no qualifying policy", src=outs.get("select"))
     _, sel = selected(outs)
     row = next((r for r in table.rows if r[0].text.startswith(chosen)), None)
-    basis = sel.get("message", "selected.json")
+    basis = sel.message if sel else "selected.json"
     if row:
         basis += f"; held-out success {row[2].text}; inference memory {row[4].text} MiB"
-    value = chosen if sel.get("qualified", True) else f"{chosen} (fallback: not qualified)"
+    value = chosen if sel is None or sel.qualified else f"{chosen} (fallback: not qualified)"
     return Choice("policy", value, rule, basis, src=outs.get("select"))
 
 

@@ -11,8 +11,10 @@ Matrix items are discovered on disk (any sub-folder holding ``metrics.json`` or 
 so a new precision or eval condition shows up without a code change; :data:`EXPECTED` names what a
 full pipeline produces, so what did not run is listed as missing instead of silently absent.
 
-A stage's result files are read as its area's typed result (``benchmark_result``,
-``fidelity_result``, ``feasibility_result``, ``eval_summary``, ``trial_records``, ``camera_result``:
+A stage's result files are read as its area's typed result (``train_summary``, ``select_result``,
+``engine_manifest``, ``layers_report``, ``benchmark_result``, ``fidelity_result``,
+``feasibility_result``, ``eval_summary``, ``trial_records``, ``camera_result``:
+:mod:`edgeflow.training.results`, :mod:`edgeflow.engines.manifest`, :mod:`edgeflow.engines.layers`,
 :mod:`edgeflow.measure.results`, :mod:`edgeflow.control.results`, :mod:`edgeflow.sensing.results`), so
 a bad layout stops the report with one line naming the file and the key, and the report's sections
 (:mod:`edgeflow.report.sections`) only render.
@@ -31,6 +33,8 @@ from typing import Any
 
 from edgeflow.control.results import SUMMARY_JSON, TRIALS_CSV, EvalSummary, TrialRecord
 from edgeflow.core.errors import DataError
+from edgeflow.engines.layers import LAYERS_JSON, LayersReport
+from edgeflow.engines.manifest import ENGINE_MANIFEST, EngineManifest
 from edgeflow.measure.results import (
     BENCHMARK_JSON,
     FEASIBILITY_JSON,
@@ -41,6 +45,7 @@ from edgeflow.measure.results import (
 )
 from edgeflow.sensing.results import RUNS_JSON, CameraBenchResult
 from edgeflow.tracking.run import ui_url
+from edgeflow.training.results import SELECTED_JSON, TRAIN_JSON, SelectResult, TrainSummary
 
 log = logging.getLogger(__name__)
 
@@ -279,6 +284,38 @@ def metric_root(o: StageOutput) -> Mapping[str, Any]:
         if isinstance(m.get(ns), Mapping) and len(m) == 1:
             return m[ns]
     return m
+
+
+def train_summary(o: StageOutput | None) -> TrainSummary | None:
+    """The typed ``train.json`` of a train output (None when it wrote none)."""
+    rep = o.json.get(TRAIN_JSON) if o is not None else None
+    if o is None or rep is None:
+        return None
+    return TrainSummary.from_json(rep, str(o.folder / TRAIN_JSON))
+
+
+def select_result(o: StageOutput | None) -> SelectResult | None:
+    """The typed ``selected.json`` of the select output (None when it wrote none)."""
+    rep = o.json.get(SELECTED_JSON) if o is not None else None
+    if o is None or rep is None:
+        return None
+    return SelectResult.from_json(rep, str(o.folder / SELECTED_JSON))
+
+
+def engine_manifest(o: StageOutput | None) -> EngineManifest | None:
+    """The typed ``engine.json`` of a build-engine output (None when it wrote none)."""
+    rep = o.json.get(ENGINE_MANIFEST) if o is not None else None
+    if o is None or rep is None:
+        return None
+    return EngineManifest.from_json(rep, str(o.folder / ENGINE_MANIFEST))
+
+
+def layers_report(o: StageOutput | None) -> LayersReport | None:
+    """The typed ``layers.json`` of a build-engine output (None when it wrote none)."""
+    rep = o.json.get(LAYERS_JSON) if o is not None else None
+    if o is None or rep is None:
+        return None
+    return LayersReport.from_json(rep, str(o.folder / LAYERS_JSON))
 
 
 def benchmark_result(o: StageOutput | None) -> BenchmarkResult | None:

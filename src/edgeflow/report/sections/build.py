@@ -5,7 +5,7 @@ from __future__ import annotations
 from edgeflow.report import paper
 from edgeflow.report.model import Table, cell, num
 from edgeflow.report.sections.common import order
-from edgeflow.report.sources import PipelineOutputs, as_float, dotted, metric_root
+from edgeflow.report.sources import PipelineOutputs, as_float, engine_manifest, metric_root
 
 
 def build_table(outs: PipelineOutputs) -> Table:
@@ -30,7 +30,8 @@ def build_table(outs: PipelineOutputs) -> Table:
     for name in order(list(engines)):
         o = engines[name]
         m = metric_root(o)
-        backend = dotted(o.json.get("engine.json"), "backend") or ""
+        manifest = engine_manifest(o)
+        backend = manifest.backend if manifest else ""
         layers = (
             f"{m['int8_layers']:.0f} / {m['layers_total']:.0f}"
             if as_float(m.get("int8_layers")) is not None and as_float(m.get("layers_total")) is not None

@@ -7,7 +7,7 @@ from edgeflow.report import paper
 from edgeflow.report.model import EMPTY, Table, cell, num, text
 from edgeflow.report.sections.common import yes_no
 from edgeflow.report.sections.select import selected
-from edgeflow.report.sources import PipelineOutputs, dotted
+from edgeflow.report.sources import PipelineOutputs, dotted, train_summary
 
 
 def convergence_table(outs: PipelineOutputs) -> Table:
@@ -15,7 +15,7 @@ def convergence_table(outs: PipelineOutputs) -> Table:
     select's held-out closed-loop success)."""
     trains = outs.items("train")
     so, sel = selected(outs)
-    cands = sel.get("candidates") or {}
+    cands = dict(sel.candidates) if sel else {}
     t = Table(
         "convergence",
         "ACT vs Diffusion Policy at their own budgets",
@@ -35,24 +35,20 @@ def convergence_table(outs: PipelineOutputs) -> Table:
     t.missing += [f"train@{p}" for p in ("act", "diffusion") if p not in trains]
     for name in sorted(set(trains) | set(cands)):
         o = trains.get(name)
-        info = (o.json.get("train.json") if o else None) or {}
-        c = cands.get(name, {})
+        info = train_summary(o)
+        c = cands.get(name)
         budget = dotted(o.params if o else {}, "policy.steps")
         s = paper.TRIALS.get(name)
-        succ = (
-            f"{c['successes']}/{c['episodes']} ({100 * c['success_rate']:.0f} %)"
-            if c.get("success_rate") is not None
-            else None
-        )
+        succ = f"{c.successes}/{c.episodes} ({100 * c.success_rate:.0f} %)" if c else None
         t.add(
             name,
             num(budget, "{:.0f}", o),
-            num(info.get("steps"), "{:.0f}", o),
-            num(info.get("final_loss"), "{:.4g}", o),
-            text(yes_no(c.get("loss_flattened"))),
-            num(info.get("steps_per_s"), "{:.3g}", o),
-            text(info.get("device")),
-            num(info.get("n_parameters"), "{:,.0f}", o),
+            num(info.steps if info else None, "{:.0f}", o),
+            num(info.final_loss if info else None, "{:.4g}", o),
+            text(yes_no(c.loss_flattened if c else None)),
+            num(info.steps_per_s if info else None, "{:.3g}", o),
+            text(info.device if info else None),
+            num(info.n_parameters if info else None, "{:,.0f}", o),
             cell(succ, "{}", so),
             f"{s['successes']}/{s['trials']} at {s['budget_steps'] // 1000}k steps" if s else EMPTY,
         )

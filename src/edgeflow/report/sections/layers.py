@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from edgeflow.report import paper
 from edgeflow.report.model import EMPTY, Cell, Table, num
-from edgeflow.report.sources import PipelineOutputs, as_float
+from edgeflow.report.sources import PipelineOutputs, as_float, layers_report
 
 _COMPONENT_PAPER = {
     "vision_backbone": paper.LAYERS["backbone"],
@@ -35,78 +35,74 @@ def layers_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
             "seed",
         ],
     )
-    if o is None or "layers.json" not in o.json:
+    rep = layers_report(o)
+    if o is None or rep is None:
         t.missing.append("build-engine@int8")
         return t, None
-    rep = o.json["layers.json"]
-    openvino = rep.get("source") == "openvino-runtime-graph"
+    openvino = rep.is_openvino
     # OpenVINO: the compiled graph is the only graph; its matrix layers are the seed's "layers".
-    graph = rep.get("matrix", {}) if openvino else rep.get("graph", {})
-    run = rep.get("matrix") if openvino else rep.get("runtime")
+    graph = rep.matrix if openvino else rep.graph
+    run = rep.matrix if openvino else rep.runtime
     final = run or graph
-    comps = graph.get("components", {})
     order = ("vision_backbone", "transformer_encoder", "transformer_decoder", "heads", "denoiser", "other")
-    for name, c in sorted(comps.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order)):
-        r = (run or {}).get("components", {}).get(name, {})
+    comps = graph.components if graph else {}
+    for name in sorted(comps, key=lambda k: order.index(k) if k in order else len(order)):
         # Share of the layers that run INT8, counted in the graph that runs (ORT's fusions merge layers).
-        q, n = (r.get("int8"), r.get("layers")) if run else (c.get("int8"), c.get("layers"))
+        counted = run or graph
+        q, n = counted.count(name, "int8"), counted.count(name, "layers")
         share = 100 * q / n if q is not None and n else None
         t.add(
             name,
-            num(c.get("layers"), "{:.0f}", o),
-            num(c.get("int8"), "{:.0f}", o),
-            num(r.get("int8") if run else None, "{:.0f}", o),
-            num(c.get("fp16"), "{:.0f}", o),
-            num(c.get("bf16", 0), "{:.0f}", o),
-            num(c.get("fp32"), "{:.0f}", o),
+            num(graph.count(name, "layers"), "{:.0f}", o),
+            num(graph.count(name, "int8"), "{:.0f}", o),
+            num(run.count(name, "int8") if run else None, "{:.0f}", o),
+            num(graph.count(name, "fp16"), "{:.0f}", o),
+            num(graph.count(name, "bf16") or 0, "{:.0f}", o),
+            num(graph.count(name, "fp32"), "{:.0f}", o),
             num(share, "{:.0f} %", o),
             _COMPONENT_PAPER.get(name, EMPTY),
         )
-    tf_q, tf_n = final.get("transformer_int8_layers"), final.get("transformer_layers")
+    tf_q, tf_n = (final.transformer_int8_layers, final.transformer_layers) if final else (None, None)
     sentence = f"transformer layers running INT8: {tf_q} of {tf_n}" if tf_n is not None else None
-    if sentence:
+    if final and sentence:
         t.add(
             "all transformer layers",
-            num(graph.get("transformer_layers"), "{:.0f}", o),
-            num(graph.get("transformer_int8_layers"), "{:.0f}", o),
-            num(run.get("transformer_int8_layers") if run else None, "{:.0f}", o),
-            num(final.get("transformer_fp16_layers"), "{:.0f}", o),
-            num(final.get("transformer_bf16_layers", 0), "{:.0f}", o),
+            num(graph.transformer_layers, "{:.0f}", o),
+            num(graph.transformer_int8_layers, "{:.0f}", o),
+            num(run.transformer_int8_layers if run else None, "{:.0f}", o),
+            num(final.transformer_fp16_layers, "{:.0f}", o),
+            num(final.transformer_bf16_layers or 0, "{:.0f}", o),
             Cell(EMPTY),
             num(100 * tf_q / tf_n if tf_n else None, "{:.0f} %", o),
             f"{paper.LAYERS['transformer_int8']} of {paper.LAYERS['transformer_total']}",
         )
         t.notes.append(
-            f"This run: {final.get('headline', sentence)}. Seed: {paper.LAYERS['transformer_int8']} of "
+            f"This run: {final.headline or sentence}. Seed: {paper.LAYERS['transformer_int8']} of "
             f"{paper.LAYERS['transformer_total']} transformer layers accepted INT8; ResNet18 backbone quantized."
         )
     if openvino:
-        rev = rep.get("int8_reverted") or {}
+        rev = rep.int8_reverted
         t.notes.append(
             "Source: OpenVINO's compiled runtime graph (CompiledModel.get_runtime_model()): each matrix "
             "layer (Convolution, FullyConnected, MatMul) with the precision it executes in and its kernel "
-            f"({', '.join(f'{p}: {k}' for p, k in sorted(rep.get('kernels', {}).items()))})."
+            f"({', '.join(f'{p}: {k}' for p, k in sorted((rep.kernels or {}).items()))})."
         )
         if rev:
-            by = (
-                ", ".join(f"{c} {n}" for c, n in sorted(rev.get("reverted_by_component", {}).items()))
-                or "none"
-            )
-            kept = [b for b, v in (rev.get("blocks") or {}).items() if v.get("kept_int8")]
+            by = ", ".join(f"{c} {n}" for c, n in sorted(rev.reverted_by_component.items())) or "none"
             t.notes.append(
-                f"INT8 accuracy control ({rev.get('accuracy_control')}): {len(rev.get('reverted_layers', []))} "
-                f"matrix layers reverted to float ({by}); blocks kept in INT8: {', '.join(kept) or 'none'}; "
-                f"validation worst dimension {as_float(rev.get('validation_worst_dim_pct')) or 0:.2f} % of range."
+                f"INT8 accuracy control ({rev.accuracy_control}): {len(rev.reverted_layers)} "
+                f"matrix layers reverted to float ({by}); blocks kept in INT8: {', '.join(rev.kept_blocks()) or 'none'}; "
+                f"validation worst dimension {as_float(rev.validation_worst_dim_pct) or 0:.2f} % of range."
             )
         return t, sentence
     t.notes.append(
         "Share INT8 counts the graph that runs (ORT's fusions merge layers, so its totals are smaller). "
-        f"Source: {rep.get('source', '?')}. Graph: a compute node is INT8 when its activation inputs come "
+        f"Source: {rep.source}. Graph: a compute node is INT8 when its activation inputs come "
         "from DequantizeLinear; as run: only integer kernels (QLinear*, MatMulInteger, QGemm …) in the "
         "graph ONNX Runtime executes after its optimizations"
         + (
-            f" ({rep['runtime_qdq_nodes_left']} Q/DQ nodes left over)."
-            if "runtime_qdq_nodes_left" in rep
+            f" ({rep.runtime_qdq_nodes_left} Q/DQ nodes left over)."
+            if rep.runtime_qdq_nodes_left is not None
             else "."
         )
     )

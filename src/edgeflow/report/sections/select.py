@@ -3,19 +3,16 @@ whether it qualified, its numbers and every reason."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
-
 from edgeflow.report.model import Table, cell, num, text
 from edgeflow.report.sections.common import yes_no
-from edgeflow.report.sources import PipelineOutputs, StageOutput, dotted
+from edgeflow.report.sources import PipelineOutputs, StageOutput, select_result
+from edgeflow.training.results import SelectResult
 
 
-def selected(outs: PipelineOutputs) -> tuple[StageOutput | None, Mapping[str, Any]]:
+def selected(outs: PipelineOutputs) -> tuple[StageOutput | None, SelectResult | None]:
+    """The select output and its typed ``selected.json`` (None where either is missing)."""
     o = outs.get("select")
-    if o is None:
-        return None, {}
-    return o, o.json.get("selected.json") or {}
+    return o, select_result(o)
 
 
 def select_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
@@ -38,36 +35,32 @@ def select_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
     if o is None:
         t.missing.append("select")
         return t, None
-    chosen = sel.get("selected")
-    for name, c in (sel.get("candidates") or {}).items():
-        ci = c.get("success_ci95") or [None, None]
+    chosen = sel.policy if sel else None
+    for name, c in (sel.candidates if sel else {}).items():
+        low, high = c.success_ci95
         succ = (
-            (
-                f"{c.get('successes')}/{c.get('episodes')} ({100 * c['success_rate']:.0f} %, 95 % CI "
-                f"{100 * ci[0]:.0f}–{100 * ci[1]:.0f} %)"
-            )
-            if c.get("success_rate") is not None and ci[0] is not None
-            else None
+            f"{c.successes}/{c.episodes} ({100 * c.success_rate:.0f} %, 95 % CI "
+            f"{100 * low:.0f}–{100 * high:.0f} %)"
         )
         t.add(
             name + (" (selected)" if name == chosen else ""),
-            text(yes_no(c.get("qualifies"))),
+            text(yes_no(c.qualifies)),
             cell(succ, "{}", o),
-            text(yes_no(c.get("loss_flattened"))),
-            num(dotted(c, "memory.inference_mb"), "{:.1f}", o),
-            text(yes_no(c.get("fits_memory"))),
-            text("; ".join(map(str, c.get("reasons") or []))),
+            text(yes_no(c.loss_flattened)),
+            num(c.inference_mb, "{:.1f}", o),
+            text(yes_no(c.fits_memory)),
+            text("; ".join(map(str, c.reasons))),
         )
-    crit = sel.get("criterion") or {}
-    t.notes.append(f"Decision: {sel.get('message', chosen or 'none')}.")
-    if crit:
+    t.notes.append(f"Decision: {sel.message if sel else 'none'}.")
+    if sel:
+        crit = sel.criterion
         t.notes.append(
-            f"Criterion: held-out closed-loop success ≥ {100 * crit.get('min_success_rate', 0):.0f} % over "
-            f"{len(crit.get('seeds', []))} seeds, loss falling < {100 * crit.get('max_relative_drop', 0):.1f} % "
-            f"across the last {100 * crit.get('flat_window_fraction', 0):.0f} % of its curve, inference memory "
-            f"(weights + activation peak) ≤ {crit.get('memory_budget_mb', 0):.0f} MiB; ties broken on success."
+            f"Criterion: held-out closed-loop success ≥ {100 * crit.min_success_rate:.0f} % over "
+            f"{len(crit.seeds)} seeds, loss falling < {100 * crit.max_relative_drop:.1f} % "
+            f"across the last {100 * crit.flat_window_fraction:.0f} % of its curve, inference memory "
+            f"(weights + activation peak) ≤ {crit.memory_budget_mb:.0f} MiB; ties broken on success."
         )
-    if sel.get("fallback"):
+    if sel and sel.fallback:
         t.notes.append(
             "No policy qualified: select.allow_unqualified let the best one continue — downstream numbers "
             "describe a policy that did NOT converge."

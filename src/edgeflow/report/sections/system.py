@@ -9,7 +9,14 @@ from typing import Any
 from edgeflow.report import paper
 from edgeflow.report.model import Table, cell, text
 from edgeflow.report.sections.trials import eval_outputs
-from edgeflow.report.sources import PipelineOutputs, as_float, dotted, metric_root, trial_records
+from edgeflow.report.sources import (
+    PipelineOutputs,
+    as_float,
+    dotted,
+    engine_manifest,
+    metric_root,
+    trial_records,
+)
 
 _VERSION_KEYS = (
     "python",
@@ -44,15 +51,11 @@ def system_table(outs: PipelineOutputs, tags: Mapping[str, str]) -> Table:
         )
     t.add("machine", cell(machine, "{}", first), paper.SYSTEM["machine"])
     engines = outs.items("build-engine")
-    backends = sorted(
-        {str(dotted(o.json.get("engine.json"), "backend") or "") for o in engines.values()} - {""}
-    )
+    built = [m for m in map(engine_manifest, engines.values()) if m is not None]
+    backends = sorted({m.backend for m in built} - {""})
     eng = next(iter(engines.values()), None)
     t.add("inference backend", cell(", ".join(backends) or None, "{}", eng), paper.SYSTEM["backend"])
-    reasons = sorted(
-        {str(dotted(o.json.get("engine.json"), "backend_selection.reason") or "") for o in engines.values()}
-        - {""}
-    )
+    reasons = sorted({m.backend_reason or "" for m in built} - {""})
     if reasons:
         t.add("backend choice", cell("; ".join(reasons), "{}", eng), "—")
     params = first.params if first else {}
