@@ -42,6 +42,7 @@ stages:
       - src/edgeflow/training/stages/train.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/training
       - artifacts/collect/dataset
       - artifacts/dataset/split.json
@@ -61,6 +62,7 @@ stages:
       - src/edgeflow/training/stages/select.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/training
       - src/edgeflow/evaluation
       - src/edgeflow/sim
@@ -87,6 +89,10 @@ stages:
       - src/edgeflow/export/stages/export_onnx.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
+      # reads select's selected.json as its typed result
+      - src/edgeflow/training/__init__.py
+      - src/edgeflow/training/results.py
       - src/edgeflow/export
       - src/edgeflow/engines
       - src/edgeflow/data
@@ -110,6 +116,7 @@ stages:
       - src/edgeflow/export/stages/calibrate.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/export
       - src/edgeflow/engines
       - src/edgeflow/data
@@ -133,6 +140,7 @@ stages:
       - src/edgeflow/engines/stages/build_engine.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/engines
       - artifacts/export-onnx
       - artifacts/calibrate
@@ -169,6 +177,7 @@ stages:
       - src/edgeflow/measure/stages/fidelity_golden.py
       - src/edgeflow/stage.py
       - src/edgeflow/core
+      - src/edgeflow/results.py
       - src/edgeflow/measure
       - src/edgeflow/export
       - src/edgeflow/engines
@@ -302,6 +311,8 @@ stages:
       - src/edgeflow/sensing/lerobot_camera.py
       - src/edgeflow/sensing/registry.py
       - src/edgeflow/sensing/results.py
+      - src/edgeflow/training/__init__.py
+      - src/edgeflow/training/results.py
       - src/edgeflow/engines
       # edgeflow.evaluation's harness (imported with its stats) runs on the control loop
       - ${paths.artifacts}/collect/manifest.json
