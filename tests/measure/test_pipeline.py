@@ -129,7 +129,8 @@ def test_stages_and_a_2x2_sweep_that_never_retrains(project, tmp_path, mlflow_ur
         cwd=project,
         env=env,
     )
-    run_cmd(["dvc", "queue", "start"], cwd=project, env=env)
+    # Two workers, as README "Sweep points in parallel" measures (same results as one, less wall time).
+    run_cmd(["dvc", "queue", "start", "-j", "2"], cwd=project, env=env)
     deadline = time.time() + 900
     while time.time() < deadline:
         status = run_cmd(["dvc", "queue", "status"], cwd=project, env=env).stdout
