@@ -6,7 +6,7 @@ pipeline run by `dvc queue start -j 1` and by `-j 2` from the same baseline.
 2. For each worker count (``--jobs``, default 2 then 1, so the warmer second pass goes to -j 1): DVC's
    run cache is emptied (otherwise the second sweep would restore every point from the first), the four
    points are queued with Hydra's sweep syntax (``-S precision=fp32,int8 -S
-   control.n_action_steps=1,N``, N the longest chunk every evaluated policy of the profile can
+   control.n_action_steps=1,K``, K the longest chunk every evaluated policy of the profile can
    execute: 4 on smoke) and ``dvc queue start -j N`` runs them; wall time from start to the last
    point finished.
 3. Every point's params and metrics from ``dvc exp show --json``, and the stages each point ran (its
@@ -104,7 +104,7 @@ def points_of(show: list[dict]) -> dict[str, dict[str, Any]]:
             error = exp["revs"][0].get("error")
             out[key] = {
                 "name": exp["revs"][0].get("name"),
-                "error": (error or {}).get("msg") if error else None,
+                "error": error.get("msg") if error else None,
                 "metrics": metrics,
             }
     return out
