@@ -36,6 +36,55 @@ def test_ssh_config_file_settings_that_weaken_checks_are_refused_by_name(tmp_pat
     assert "line 3" in str(info.value) and "\n" not in str(info.value)
 
 
+@pytest.mark.parametrize(
+    "line",
+    [
+        'Match originalhost jetson !exec "touch /tmp/x"',  # negated: OpenSSH runs it too
+        'Match !exec "touch /tmp/x"',
+        'Match host jetson EXEC "touch /tmp/x"',
+        'Match originalhost jetson "!exec" "touch /tmp/x"',
+        'Match originalhost jetson "exec" true',
+        'Match exec="touch /tmp/x"',
+        'Match !Exec="touch /tmp/x"',
+        'Match=exec "touch /tmp/x"',
+        'Match user me localuser me exec "touch /tmp/x"',
+        'Match originalhost a#b exec "touch /tmp/x"',  # not a comment to OpenSSH: a word
+        "Match originalhost jetson ex'ec' true",
+    ],
+)
+def test_ssh_config_file_match_exec_is_refused_negated_quoted_or_late(tmp_path, line):
+    cfg = tmp_path / "ssh_config"
+    cfg.write_text(f"Host jetson\n  HostName 127.0.0.1\n{line}\n  User me\n")
+    with pytest.raises(DeviceError, match="Match exec runs a command") as info:
+        SshClient(DeviceConfig(kind="ssh", host="jetson", ssh_config=str(cfg)))
+    msg = str(info.value)
+    assert f"{cfg} line 3" in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize(
+    "line, refused",
+    [
+        ("Match tagged x", "Match criterion tagged is refused"),
+        ('Match host jetson "exec true"', "Match criterion exec true is refused"),
+        ("UserKnownHostsFile ~/.ssh/kh#x /dev/null", "switches host-key checking off"),
+    ],
+)
+def test_ssh_config_file_odd_match_and_mid_word_hash_are_refused(tmp_path, line, refused):
+    cfg = tmp_path / "ssh_config"
+    cfg.write_text(f"Host jetson\n  {line}\n")
+    with pytest.raises(DeviceError, match=refused):
+        SshClient(DeviceConfig(kind="ssh", host="jetson", ssh_config=str(cfg)))
+
+
+def test_selecting_match_lines_are_accepted(tmp_path):
+    cfg = tmp_path / "ssh_config"
+    cfg.write_text(
+        "Match originalhost jetson !user root localnetwork 10.0.0.0/8 # the lab\n  HostName 10.0.0.5\n"
+        "Match host=jetson,j2 final\n  User me\nMatch all\n  Port 22\n"
+    )
+    SshClient(DeviceConfig(kind="ssh", host="jetson", ssh_config=str(cfg)))
+
+
 def test_a_plain_ssh_config_file_is_accepted(tmp_path):
     cfg = tmp_path / "ssh_config"
     cfg.write_text(

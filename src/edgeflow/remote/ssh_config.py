@@ -35,10 +35,14 @@ _SAFE_VALUES = {
 }
 # `Match` criteria that only select; `exec` runs a command and is refused.
 _MATCH_CRITERIA = {"all", "canonical", "final", "host", "originalhost", "user", "localuser", "localnetwork"}
+_NO_ARGUMENT = {"all", "canonical", "final"}
 
 
 def _config_words(line: str) -> list[str]:
-    """ssh_config's tokenizing, enough to check it: ``Key value…`` or ``Key=value``, quotes kept whole."""
+    """ssh_config's tokenizing, enough to check it: ``Key value…`` or ``Key=value``, quotes kept whole.
+
+    A ``#`` inside a line is kept as a word: OpenSSH starts a comment only at a word's start (and older
+    versions not at all), so reading ``a#b exec …`` as a comment would hide what follows."""
     import shlex
 
     line = line.strip()
@@ -46,7 +50,7 @@ def _config_words(line: str) -> list[str]:
     if not m:
         return [line]
     try:
-        rest = shlex.split(m.group(2), comments=True)
+        rest = shlex.split(m.group(2), comments=False)
     except ValueError:
         rest = [m.group(2)]
     return [m.group(1), *rest]
@@ -96,8 +100,33 @@ def check_ssh_config_file(path: str) -> None:
                 "known_hosts file (ssh-keyscan the device, then check the fingerprint)"
             )
         if key == "match":
-            bad = [w for w in values if not w.startswith("!") and w in ("exec",)]
-            if bad or not values or values[0].lstrip("!") not in _MATCH_CRITERIA:
-                raise ValueError(
-                    f"{where}: Match {' '.join(words[1:])} is refused (Match exec runs a command)"
-                )
+            _check_match(words[1:], where)
+
+
+def _check_match(words: list[str], where: str) -> None:
+    """Refuse a ``Match`` line unless every criterion only selects: ``exec`` runs a command, negated
+    (``!exec``) or not, in any case, quoted, as ``exec=…``, after other criteria or as an argument."""
+
+    def criterion(word: str) -> str:
+        return word.split("=", 1)[0].lstrip("!").strip().lower()
+
+    line = " ".join(words)
+    # Any word that reads as exec is refused, even where it would be another criterion's argument:
+    # a tokenizer that differs from OpenSSH's in one corner must not let a command through.
+    if any(criterion(w) == "exec" for w in words):
+        raise ValueError(f"{where}: Match {line} is refused (Match exec runs a command, negated or not)")
+    if not words:
+        raise ValueError(f"{where}: Match needs criteria; valid: {', '.join(sorted(_MATCH_CRITERIA))}")
+    i = 0
+    while i < len(words):
+        word = words[i]
+        if word.startswith("#"):  # a trailing comment (any exec in it was refused above)
+            return
+        name = criterion(word)
+        if name not in _MATCH_CRITERIA:
+            raise ValueError(
+                f"{where}: Match criterion {word} is refused (only selecting criteria are allowed); "
+                f"valid: {', '.join(sorted(_MATCH_CRITERIA))}"
+            )
+        # all, canonical and final take no argument; the rest one (``name arg`` or ``name=arg``).
+        i += 1 if name in _NO_ARGUMENT or "=" in word else 2
