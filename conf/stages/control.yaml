@@ -6,7 +6,8 @@ control:
   # Actions executed from each chunk before the next inference; null: the policy's whole chunk.
   # Must be 1 with temporal ensembling.
   n_action_steps: null
-  # ACT temporal ensembling coefficient (ACT's paper: 0.01); null: off.
+  # ACT temporal ensembling coefficient (ACT's paper: 0.01); null: off. Valid: 0 to 1 (weights
+  # exp(-coeff*i), oldest chunk first: beyond 1 only the oldest chunk counts; negative overflows).
   temporal_ensemble_coeff: null
   # When a chunk is late: "continue" the rest of the current chunk (hold when none is left) or "hold".
   on_late: continue

@@ -138,14 +138,68 @@ def test_a_robot_io_error_is_a_fault_with_a_hold_not_a_traceback():
         ("control", "camera_timeout_s", 3600.0, "camera_timeout_s must be in"),
         ("control", "rate_hz", float("inf"), "rate_hz must be a finite number"),
         ("control", "inference_drain_timeout_s", float("inf"), "must be a finite number"),
+        ("control", "temporal_ensemble_coeff", float("nan"), "temporal_ensemble_coeff must be a finite"),
+        ("control", "temporal_ensemble_coeff", -0.5, r"temporal_ensemble_coeff must be in \[0, 1\]"),
+        ("control", "temporal_ensemble_coeff", 5.0, r"temporal_ensemble_coeff must be in \[0, 1\]"),
     ],
 )
 def test_unsafe_settings_are_refused_at_load_in_one_line(section, key, value, message):
     data = {"safety": {key: value}} if section == "safety" else {key: value}
+    if key == "temporal_ensemble_coeff":
+        data["n_action_steps"] = 1
     with pytest.raises(ConfigError, match=message) as info:
         from_dict(ControlConfig, data, prefix="control")
     assert "\n" not in str(info.value)
     SafetyConfig(joint_margin_fraction=0.05, max_step_change_fraction=0.1)  # the defaults pass
+
+
+def test_an_eval_condition_with_a_bad_ensemble_coefficient_is_refused_at_load():
+    from edgeflow.control.trials import ConditionConfig
+
+    for bad in (float("inf"), -0.01, 2.0):
+        with pytest.raises(ValueError, match=r"temporal_ensemble_coeff must be"):
+            ConditionConfig(policy="p", trials=1, n_action_steps=1, temporal_ensemble_coeff=bad)
+    ConditionConfig(policy="p", trials=1, n_action_steps=1, temporal_ensemble_coeff=0.0)  # uniform: fine
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("max_relative_target", "inf", r"max_relative_target=inf is refused; valid: a number in \(0, 180\]"),
+        ("max_relative_target", "nan", "max_relative_target=nan is refused"),
+        ("max_relative_target", "-5", "max_relative_target=-5 is refused"),
+        ("max_relative_target", "0", "max_relative_target=0 is refused"),
+        ("max_relative_target", "1e9", "max_relative_target=1e9 is refused"),
+        ("max_relative_target", "fast", "max_relative_target=fast is refused"),
+        ("camera_timeout_s", "inf", r"camera_timeout_s=inf is refused; valid: a number in \[0.001, 10\]"),
+        ("camera_timeout_s", "-1", "camera_timeout_s=-1 is refused"),
+        ("camera_timeout_s", "nan", "camera_timeout_s=nan is refused"),
+        ("camera_fps", "inf", r"camera_fps=inf is refused; valid: a whole number in \[1, 240\]"),
+        ("camera_fps", "29.5", "camera_fps=29.5 is refused"),
+    ],
+)
+def test_so101_robot_options_out_of_range_are_one_line_at_load(tmp_path, key, value, message):
+    from edgeflow.control.robots.so101 import build_lerobot_config
+
+    from .test_robots import so101_task
+
+    with pytest.raises(ConfigError, match=message) as info:
+        build_lerobot_config(so101_task(), {"calibration_dir": str(tmp_path), key: value})
+    assert "\n" not in str(info.value) and "so101 robot: --robot-option" in str(info.value)
+
+
+def test_so101_robot_options_in_range_build_the_lerobot_config(tmp_path):
+    pytest.importorskip("lerobot")
+    from edgeflow.control.robots.so101 import SO101Robot
+
+    from .test_robots import so101_task
+
+    opts = {"calibration_dir": str(tmp_path), "max_relative_target": "12.5", "camera_timeout_s": "0.3"}
+    robot = SO101Robot(so101_task(), {**opts, "camera_fps": "15"})
+    assert robot.config.left_arm_config.max_relative_target == 12.5 and robot.camera_timeout_s == 0.3
+    assert robot.config.cameras["head"].fps == 15
+    robot = SO101Robot(so101_task(), {"calibration_dir": str(tmp_path), "max_relative_target": "none"})
+    assert robot.config.right_arm_config.max_relative_target is None and robot.camera_timeout_s == 0.5
 
 
 def test_a_truncated_onnx_policy_is_one_line(tmp_path, onnx_policy_path):

@@ -12,6 +12,20 @@ from edgeflow.core.config import require_finite, require_positive, require_range
 
 OnLate = Literal["continue", "hold"]
 
+# control.temporal_ensemble_coeff's valid range. Weights are w_i = exp(-coeff * i), w_0 on the oldest
+# chunk (ACT's paper: 0.01). 0 weighs all chunks alike; at 1 an action one step newer already counts
+# e^-1 = 0.37 as much, so beyond that ensembling is only "the oldest chunk". Negative values (newer
+# weighed more, which LeRobot allows but warns against) overflow the float32 weights of a long chunk
+# (exp(99) > 3.4e38) into inf/NaN, so they are refused.
+TEMPORAL_ENSEMBLE_COEFF_RANGE = (0.0, 1.0)
+
+
+def check_temporal_ensemble_coeff(value: float | None, name: str = "temporal_ensemble_coeff") -> None:
+    """ValueError unless ``value`` is None (off) or finite in :data:`TEMPORAL_ENSEMBLE_COEFF_RANGE`."""
+    if value is not None:
+        require_finite(**{name: value})
+        require_range(name, value, *TEMPORAL_ENSEMBLE_COEFF_RANGE)
+
 
 @dataclass(frozen=True)
 class SafetyConfig:
@@ -44,6 +58,7 @@ class ControlConfig:
     n_action_steps: int | None = None
     # ACT temporal ensembling coefficient (LeRobot's temporal_ensemble_coeff; ACT's paper: 0.01);
     # null: no ensembling. With it the loop infers every step and averages overlapping chunks.
+    # Valid: [0, 1] (TEMPORAL_ENSEMBLE_COEFF_RANGE says why).
     temporal_ensemble_coeff: float | None = None
     # When a chunk is not back in time: keep executing what is left of the current chunk (or the
     # ensemble) and hold only when nothing is left ("continue"), or hold the last command ("hold").
@@ -74,6 +89,7 @@ class ControlConfig:
         # A stale-camera stop must come within a few seconds; beyond that it is not a safety check.
         require_range("camera_timeout_s", self.camera_timeout_s, 0.001, 10.0)
         require_range("inference_drain_timeout_s", self.inference_drain_timeout_s, 0.001, 3600.0)
+        check_temporal_ensemble_coeff(self.temporal_ensemble_coeff)
         if self.n_action_steps is not None:
             require_positive(n_action_steps=self.n_action_steps)
         if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:

@@ -49,7 +49,7 @@ from itertools import combinations
 from pathlib import Path
 from typing import Any
 
-from edgeflow.control.config import ControlConfig
+from edgeflow.control.config import ControlConfig, check_temporal_ensemble_coeff
 from edgeflow.control.failures import FAILURE_MODES, classify_trial, failure_counts
 from edgeflow.control.results import SUMMARY_JSON, TRIALS_CSV, ConditionSummary, EvalSummary, LoopSetting
 from edgeflow.control.stats import interleaved_schedule
@@ -84,6 +84,7 @@ class ConditionConfig:
             raise ValueError(f"trials must be >= 0, got {self.trials}")
         if self.n_action_steps is not None:
             require_positive(n_action_steps=self.n_action_steps)
+        check_temporal_ensemble_coeff(self.temporal_ensemble_coeff)
         if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
             raise ValueError(
                 "temporal_ensemble_coeff needs n_action_steps: 1 in the same condition "

@@ -56,6 +56,42 @@ _OPTIONS = (
     "release_torque_on_fault",
 )
 _TRUE = ("1", "true", "yes")
+# Valid ranges of the numeric options (checked when the target is built, one line naming the option):
+# max_relative_target is LeRobot's per-command cap on each motor's move, in its units (degrees, with
+# SOFollowerConfig's default use_degrees): > 0 (with a negative cap LeRobot's ensure_safe_goal_position
+# moves every motor by |cap| the same way whatever the goal), at most 180 (half a turn caps nothing).
+# camera_timeout_s matches control.camera_timeout_s; camera_fps is what a USB camera can deliver.
+OPTION_RANGES = {
+    "max_relative_target": (0.0, 180.0),
+    "camera_timeout_s": (0.001, 10.0),
+    "camera_fps": (1, 240),
+}
+
+
+def number_option(options: Mapping[str, Any], key: str, default: float | None) -> float | None:
+    """``options[key]`` as a finite number in :data:`OPTION_RANGES` (``max_relative_target``: > 0,
+    or none), ``default`` when absent; a one-line ConfigError naming the option and its range otherwise."""
+    import math
+
+    raw = options.get(key)
+    if raw is None:
+        return default
+    if key == "max_relative_target" and str(raw).strip().lower() in ("", "none", "null"):
+        return None
+    low, high = OPTION_RANGES[key]
+    try:
+        value = float(raw)
+    except (TypeError, ValueError):
+        value = math.nan
+    if key == "max_relative_target":
+        ok, valid = low < value <= high, f"a number in ({low:g}, {high:g}] (LeRobot's units: degrees) or none"
+    elif key == "camera_fps":
+        ok, valid = low <= value <= high and value == int(value), f"a whole number in [{low}, {high}]"
+    else:
+        ok, valid = low <= value <= high, f"a number in [{low:g}, {high:g}]"
+    if not (ok and math.isfinite(value)):
+        raise ConfigError(f"so101 robot: --robot-option {key}={raw} is refused; valid: {valid}")
+    return int(value) if key == "camera_fps" else value
 
 
 def joint_keys() -> list[str]:
@@ -82,21 +118,23 @@ def observation_to_vector(obs: Mapping[str, Any]) -> np.ndarray:
 
 def build_lerobot_config(task: TaskConfig, options: Mapping[str, Any]) -> Any:
     """LeRobot's ``BiSOFollowerConfig`` for ``task`` (ports and cameras from ``task.extra``)."""
+    unknown = set(options) - set(_OPTIONS)
+    if unknown:
+        raise ConfigError(f"so101 robot: unknown option '{sorted(unknown)[0]}'; valid: {', '.join(_OPTIONS)}")
+    for key in OPTION_RANGES:  # every number checked before anything is built
+        number_option(options, key, None)
     require("lerobot", "the SO-101 robot target")
     from lerobot.cameras.opencv.configuration_opencv import OpenCVCameraConfig
     from lerobot.robots.bi_so_follower import BiSOFollowerConfig
     from lerobot.robots.so_follower import SOFollowerConfig
 
-    unknown = set(options) - set(_OPTIONS)
-    if unknown:
-        raise ConfigError(f"so101 robot: unknown option '{sorted(unknown)[0]}'; valid: {', '.join(_OPTIONS)}")
     extra = task.extra
     for key in ("left_follower_port", "right_follower_port"):
         if not extra.get(key):
             raise ConfigError(
                 f"task.extra.{key}: missing; the so101 target needs both follower ports (task=so101_beanbag)"
             )
-    fps = int(options.get("camera_fps", task.record_fps))
+    fps = int(number_option(options, "camera_fps", task.record_fps))
 
     def cam(name: str) -> Any:
         path = extra.get(f"{name}_camera")
@@ -109,8 +147,7 @@ def build_lerobot_config(task: TaskConfig, options: Mapping[str, Any]) -> Any:
             index_or_path=source, fps=fps, width=task.image_width_px, height=task.image_height_px
         )
 
-    mrt = options.get("max_relative_target")
-    mrt = None if mrt in (None, "", "none", "null") else float(mrt)
+    mrt = number_option(options, "max_relative_target", None)
     torque_off = str(options.get("disable_torque_on_disconnect", "true")).lower() in ("1", "true", "yes")
     # Per-arm "wrist" cameras come back from LeRobot as left_wrist / right_wrist; the rest are top-level.
     top = {c: cam(c) for c in task.cameras if c not in ("left_wrist", "right_wrist")}
@@ -147,9 +184,9 @@ class SO101Robot:
         self.task = task
         self.state_dim = self.action_dim = 12
         self.cameras = list(task.cameras)
-        self.camera_timeout_s = float(options.get("camera_timeout_s", 0.5))
+        self.config = build_lerobot_config(task, options)  # checks every option first
+        self.camera_timeout_s = float(number_option(options, "camera_timeout_s", 0.5))
         self.release_torque_on_fault = str(options.get("release_torque_on_fault", "false")).lower() in _TRUE
-        self.config = build_lerobot_config(task, options)
         from lerobot.robots.bi_so_follower import BiSOFollower
 
         self.robot = BiSOFollower(self.config)
