@@ -326,6 +326,20 @@ def test_so101_after_a_fault_the_arms_keep_torque_on_unless_asked(so101):
     assert getattr(robot, "limp", False)
 
 
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), None])
+def test_so101_hold_never_writes_a_non_finite_present_position(so101, caplog, bad):
+    robot, _ = so101()
+    left, right = robot.robot.left_arm.bus, robot.robot.right_arm.bus
+    left_read = left.sync_read
+    left.sync_read = lambda what, num_retry=0: {**left_read(what), "elbow_flex": bad}
+    with caplog.at_level("ERROR", logger="edgeflow.control.robots.so101"):
+        robot.hold()
+    assert left.writes == []  # nothing reached the left arm's goal; its torque untouched
+    assert right.writes == [dict.fromkeys(right.sync_read("Present_Position"), 1.0)]  # the other arm holds
+    msg = "\n".join(r.getMessage() for r in caplog.records)
+    assert f"left arm's present position is not finite (elbow_flex={bad})" in msg and "no goal written" in msg
+
+
 # ------------------------------------------------------------------------------ deploy integrity
 
 

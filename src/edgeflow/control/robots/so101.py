@@ -13,7 +13,8 @@ On the robot (the ports and cameras come from the task, ``conf/task/so101_beanba
     edgeflow deploy --engine artifacts/build-engine/int8 --robot so101 -S task=so101_beanbag
 
 Calibrate first: ``connect`` never starts LeRobot's interactive calibration; it refuses an
-uncalibrated arm. A safe stop holds the present position with torque on. After a normal end torque
+uncalibrated arm. A safe stop holds the present position with torque on (an arm whose reading is
+not finite gets no goal: it keeps its last one, logged). After a normal end torque
 is released on close when ``disable_torque_on_disconnect`` is set (LeRobot's default: the arms go
 limp); after a fault (stale camera, robot error, NaN) the arms keep holding their pose with torque
 on (:meth:`SO101Robot.close_holding`) unless ``release_torque_on_fault=true`` is given.
@@ -92,6 +93,15 @@ def number_option(options: Mapping[str, Any], key: str, default: float | None) -
     if not (ok and math.isfinite(value)):
         raise ConfigError(f"so101 robot: --robot-option {key}={raw} is refused; valid: {valid}")
     return int(value) if key == "camera_fps" else value
+
+
+def _finite(value: Any) -> bool:
+    import math
+
+    try:
+        return math.isfinite(float(value))
+    except (TypeError, ValueError):
+        return False
 
 
 def joint_keys() -> list[str]:
@@ -284,9 +294,22 @@ class SO101Robot:
     def hold(self) -> None:
         if not self._connected:
             return
-        # Straight to the buses: a stale camera must not prevent the hold.
-        for arm in (self.robot.left_arm, self.robot.right_arm):
+        # Straight to the buses: a stale camera must not prevent the hold. A reading that is not a
+        # finite number (a bus glitch) is never written as a goal: that arm keeps its last goal and
+        # its torque as they are, and the log says so (no exception: a hold runs while another
+        # error is on its way up, and must not replace it).
+        for side in ARMS:
+            arm = self._arm(side)
             present = arm.bus.sync_read("Present_Position", num_retry=arm.config.num_read_retries)
+            bad = {m: v for m, v in present.items() if not _finite(v)}
+            if bad or not present:
+                log.error(
+                    "SO-101 hold: the %s arm's present position is not finite (%s); no goal written to "
+                    "it, it keeps its last goal and its torque as they were",
+                    side,
+                    ", ".join(f"{m}={v}" for m, v in bad.items()) or "no motors read",
+                )
+                continue
             arm.bus.sync_write("Goal_Position", present)
 
     def close(self) -> None:
