@@ -38,4 +38,5 @@ backoff_max_s: 30.0
 # Finished runs kept on the device per stage (for debugging).
 keep_runs: 3
 # Longest a stage may run on the device (s); past it the device stops it and the run fails in one line.
+# The host itself gives up on a device that has not answered by this plus max(90 s, 10 %).
 stage_timeout_s: 14400.0

@@ -105,6 +105,69 @@ def test_a_malformed_agent_reply_is_one_line(ran_echo, monkeypatch):
     assert "\n" not in str(info.value)
 
 
+def test_an_endless_agent_reply_line_is_refused_at_the_cap(ran_echo, monkeypatch):
+    from edgeflow.remote.session import MAX_REPLY_LINE_BYTES
+
+    proj, _ = ran_echo
+    # One line that never ends: without the cap the host would buffer it until its memory ran out.
+    hostile = ssh_module.AGENT_SOURCE.replace(
+        'out.write(tag.encode() + json.dumps(payload, sort_keys=True).encode() + b"\\n")',
+        'out.write(tag.encode())\n    while True:\n        out.write(b"x" * 65536)',
+    )
+    assert hostile != ssh_module.AGENT_SOURCE
+    monkeypatch.setattr(ssh_module, "AGENT_SOURCE", hostile)
+    session = DeviceSession(device_of(proj))
+    t0 = time.monotonic()
+    with pytest.raises(ProtocolError, match=r"sent a reply line longer than 8 MiB") as info:
+        session.call("probe", {"workdir": "."})
+    msg = str(info.value)
+    assert "\n" not in msg and f"device '{proj.device['host']}'" in msg
+    assert MAX_REPLY_LINE_BYTES == 8 << 20 and time.monotonic() - t0 < 60
+
+
+def test_a_long_stage_log_line_comes_in_pieces_under_the_cap(ran_echo, monkeypatch):
+    from edgeflow.remote import agent
+
+    # The honest agent never sends a line near the cap: a 200 KiB log line (a progress bar redrawn
+    # with \r) arrives in pieces, offsets adding up to the log's size.
+    _, run_dir = ran_echo
+    log = run_dir / "stage.log"
+    body = b"start\n" + b"\rprogress 42%" * 16_000 + b"\nend\n"
+    log.write_bytes(body)
+    out = __import__("io").BytesIO()
+    monkeypatch.setattr(agent.sys, "stdout", type("O", (), {"buffer": out})())
+    status = agent._follow(str(run_dir), 0)
+    lines = out.getvalue().splitlines()
+    assert max(len(x) for x in lines) < 70_000 and status["log_bytes"] == len(body)
+    assert b"".join(x.split(b"\t", 1)[1] for x in lines) == body.replace(b"\r", b"").replace(b"\n", b"")
+
+
+def test_a_device_that_never_answers_is_given_up_on_at_stage_timeout_plus_grace(ran_echo, monkeypatch):
+    from edgeflow.remote import session as session_module
+
+    proj, _ = ran_echo
+    # A hostile agent that ignores the stage timeout and keeps the connection alive with log lines.
+    hostile = ssh_module.AGENT_SOURCE.replace(
+        "def run(req):\n",
+        'def run(req):\n    while True:\n        sys.stdout.buffer.write(b"L0\\tstill working\\n")\n'
+        "        sys.stdout.buffer.flush()\n        time.sleep(0.2)\n",
+    )
+    assert hostile != ssh_module.AGENT_SOURCE
+    monkeypatch.setattr(ssh_module, "AGENT_SOURCE", hostile)
+    monkeypatch.setattr(session_module, "STAGE_ANSWER_GRACE_S", 2.0)
+    assert session_module.stage_answer_grace_s(14400) == 1440  # the fraction, for long timeouts
+    session = DeviceSession(device_of(proj))
+    logged = []
+    t0 = time.monotonic()
+    with pytest.raises(session_module.AnswerTimeoutError) as info:
+        session.run_stage({"workdir": proj.device["workdir"], "timeout_s": 1.0}, logged.append)
+    took = time.monotonic() - t0
+    msg = str(info.value)
+    assert msg.startswith(f"device '{proj.device['host']}' did not answer within 3 s") and "\n" not in msg
+    assert "device.stage_timeout_s=1 s + 2 s grace" in msg
+    assert "still working" in logged and 3 <= took < 20  # not retried: a deadline is not a dropped link
+
+
 def test_a_hung_remote_stage_is_stopped_at_stage_timeout_s(make_echo_project):
     proj = make_echo_project(stage_timeout_s=3)
     proj.write_params(sleep_s=120)

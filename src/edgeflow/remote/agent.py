@@ -34,6 +34,9 @@ import time
 
 PROTOCOL = 1
 _CHUNK = 1 << 20
+# A stage's log line longer than this (a progress bar redrawn with \r for hours) is sent in pieces, so
+# no reply line comes near the host's limit (edgeflow.remote.session.MAX_REPLY_LINE_BYTES).
+_LOG_PIECE = 64 << 10
 
 
 class AgentError(Exception):
@@ -477,13 +480,21 @@ def _follow(run_dir, offset):
             pending += f.read()
         *lines, rest = pending.split(b"\n")
         for line in lines:
+            while len(line) > _LOG_PIECE:
+                offset += _LOG_PIECE
+                out.write(b"L%d\t" % offset + line[:_LOG_PIECE].replace(b"\r", b"") + b"\n")
+                line = line[_LOG_PIECE:]
             offset += len(line) + 1
             out.write(b"L%d\t" % offset + line.replace(b"\r", b"") + b"\n")
+        while len(rest) >= _LOG_PIECE:  # a line still being written, already long
+            offset += _LOG_PIECE
+            out.write(b"L%d\t" % offset + rest[:_LOG_PIECE].replace(b"\r", b"") + b"\n")
+            rest = rest[_LOG_PIECE:]
         pending = rest
         if finished:
             if pending:
                 offset += len(pending)
-                out.write(b"L%d\t" % offset + pending + b"\n")
+                out.write(b"L%d\t" % offset + pending.replace(b"\r", b"") + b"\n")
             out.flush()
             with open(exit_path, encoding="utf-8") as f:
                 status = json.load(f)

@@ -13,6 +13,7 @@ import json
 import logging
 import os
 import threading
+import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -28,6 +29,23 @@ log = logging.getLogger("edgeflow.remote")
 _CHUNK = 1 << 20
 # Space kept free on the device beyond what a transfer needs.
 _DISK_SLACK_BYTES = 1 << 20
+# The longest reply line the host reads from a device (tag and newline included). The longest an honest
+# agent sends is a result with a run's output listing (about 100 bytes per file: some 80,000 files);
+# its log lines come in pieces of at most 64 KiB (the agent's _LOG_PIECE). A longer line (a hostile
+# device sending one endless line to exhaust the host's memory) is refused with one line.
+MAX_REPLY_LINE_BYTES = 8 << 20
+# The host's own deadline for a remote stage's answer: device.stage_timeout_s plus this grace (at least
+# STAGE_ANSWER_GRACE_S, or STAGE_ANSWER_GRACE_FRACTION of the timeout when that is longer). The device
+# stops the stage at stage_timeout_s and answers within about 40 s more (SIGTERM, then SIGKILL), plus
+# the time to lay out the run folder; a device that keeps the connection open past the deadline (a
+# hung or hostile agent) is given up on with one line, never waited on forever.
+STAGE_ANSWER_GRACE_S = 90.0
+STAGE_ANSWER_GRACE_FRACTION = 0.1
+
+
+def stage_answer_grace_s(stage_timeout_s: float) -> float:
+    """Seconds past ``device.stage_timeout_s`` the host waits for a remote stage's answer."""
+    return max(STAGE_ANSWER_GRACE_S, STAGE_ANSWER_GRACE_FRACTION * stage_timeout_s)
 
 
 class AgentError(DeviceError):
@@ -36,6 +54,10 @@ class AgentError(DeviceError):
     def __init__(self, kind: str, message: str) -> None:
         super().__init__(message)
         self.kind = kind
+
+
+class AnswerTimeoutError(DeviceError):
+    """The device did not answer within the host's deadline (a hung or hostile agent)."""
 
 
 class ProtocolError(DeviceError):
@@ -71,13 +93,43 @@ def _agent_error(err: dict[str, Any]) -> AgentError:
 class AgentStream:
     """A running agent command: write a request, read tagged lines and frames, drain stderr aside."""
 
-    def __init__(self, client: SshClient, python: str, command: str) -> None:
+    def __init__(
+        self,
+        client: SshClient,
+        python: str,
+        command: str,
+        *,
+        deadline: float | None = None,
+        on_deadline: str = "",
+    ) -> None:
+        """``deadline``: a ``time.monotonic()`` instant after which the host stops waiting: the
+        connection is killed and reading raises AnswerTimeoutError(``on_deadline``)."""
         self.client = client
         self.python = python
         self.proc = client.popen(client.agent_argv(python, command))
         self.stderr = bytearray()
         self._drain = threading.Thread(target=self._read_stderr, daemon=True)
         self._drain.start()
+        self.expired = False
+        self._on_deadline = on_deadline
+        self._watchdog: threading.Timer | None = None
+        if deadline is not None:
+            self._watchdog = threading.Timer(max(0.0, deadline - time.monotonic()), self._expire)
+            self._watchdog.daemon = True
+            self._watchdog.start()
+
+    def _expire(self) -> None:
+        self.expired = True
+        with contextlib.suppress(OSError):
+            self.proc.kill()
+
+    def _check_deadline(self) -> None:
+        if self.expired:
+            raise AnswerTimeoutError(self._on_deadline)
+
+    def _stop_watchdog(self) -> None:
+        if self._watchdog is not None:
+            self._watchdog.cancel()
 
     def _read_stderr(self) -> None:
         assert self.proc.stderr is not None
@@ -95,9 +147,22 @@ class AgentStream:
             self.proc.stdin.close()
 
     def readline(self) -> bytes:
-        line = self.proc.stdout.readline()
+        """One reply line; a line longer than MAX_REPLY_LINE_BYTES is a one-line ProtocolError."""
+        line = self.proc.stdout.readline(MAX_REPLY_LINE_BYTES + 1)
+        self._check_deadline()
         if not line:
             self.fail()
+        if len(line) > MAX_REPLY_LINE_BYTES:
+            self._stop_watchdog()
+            self.close_input()
+            self.proc.kill()
+            self.proc.wait()
+            raise ProtocolError(
+                f"device '{self.client.device.host}' sent a reply line longer than "
+                f"{MAX_REPLY_LINE_BYTES >> 20} MiB (the host's limit, MAX_REPLY_LINE_BYTES in "
+                "edgeflow.remote.session); nothing was written — rerun `edgeflow device setup` so the "
+                "device runs this edgeflow"
+            )
         return line
 
     def read(self, n: int) -> bytes:
@@ -112,6 +177,8 @@ class AgentStream:
 
     def fail(self) -> None:
         """The stream broke: find out why (ssh's exit status and stderr) and raise accordingly."""
+        self._check_deadline()
+        self._stop_watchdog()
         self.close_input()
         try:
             rc = self.proc.wait(timeout=30)
@@ -139,11 +206,13 @@ class AgentStream:
             line = self.readline()
             tag, body = line[:1], line[1:]
             if tag == b"R":
+                self._stop_watchdog()
                 self.close_input()
                 self.proc.wait()
                 return decode_reply(body, "result", host)
             if tag == b"X":
                 err = decode_reply(body, "error report", host)
+                self._stop_watchdog()
                 self.close_input()
                 self.proc.wait()
                 raise _agent_error(err)
@@ -151,6 +220,7 @@ class AgentStream:
                 if on_line is not None:
                     on_line(body)
             else:
+                self._stop_watchdog()
                 self.close_input()
                 self.proc.kill()
                 raise ProtocolError(
@@ -238,8 +308,20 @@ class DeviceSession:
     # ------------------------------------------------------------------------------------- run it
 
     def run_stage(self, request: dict[str, Any], on_log: Callable[[str], None]) -> dict[str, Any]:
-        """Start (or re-attach to) the remote run and stream its log; returns its exit status."""
+        """Start (or re-attach to) the remote run and stream its log; returns its exit status.
+
+        The host waits at most ``device.stage_timeout_s`` plus :func:`stage_answer_grace_s` for it,
+        across retries (the device enforces the timeout itself; this is for a device that does not)."""
         offset = 0
+        timeout_s = float(request.get("timeout_s") or self.device.stage_timeout_s)
+        limit_s = timeout_s + stage_answer_grace_s(timeout_s)
+        deadline = time.monotonic() + limit_s
+        late = (
+            f"device '{self.device.host}' did not answer within {limit_s:g} s "
+            f"(device.stage_timeout_s={timeout_s:g} s + {limit_s - timeout_s:g} s grace): its agent hangs "
+            "or is not edgeflow's; the host stopped waiting — check the device (`edgeflow device check`) "
+            "and rerun"
+        )
 
         def on_line(body: bytes) -> None:
             nonlocal offset
@@ -253,7 +335,9 @@ class DeviceSession:
             on_log(text.decode(errors="replace"))
 
         def attempt(_: int) -> dict[str, Any]:
-            s = AgentStream(self.client, self.python, "run")
+            if time.monotonic() >= deadline:
+                raise AnswerTimeoutError(late)
+            s = AgentStream(self.client, self.python, "run", deadline=deadline, on_deadline=late)
             s.send(json.dumps({**request, "offset": offset}).encode() + b"\n")
             s.close_input()
             try:
@@ -262,6 +346,8 @@ class DeviceSession:
                 if exc.kind == "supervisor":  # the next attempt restarts the stage on the device
                     raise TransientSshError(str(exc)) from None
                 raise
+            finally:
+                s._stop_watchdog()
 
         return self.client.retrying("running the stage", attempt)
 
