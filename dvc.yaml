@@ -386,13 +386,14 @@ plots:
       x: n_action_steps
       y_label: duty cycle (inference time per chunk / time the chunk lasts)
       y:
-        ${paths.artifacts}/report/series/duty_cycle.csv: [fp32, fp16, int8]
+        ${paths.artifacts}/report/series/duty_cycle.csv: [fp32, fp16, bf16, int8]
   - Latency CDF per engine (report; ms per action chunk):
       template: linear
       x: latency_ms
       y:
         ${paths.artifacts}/report/series/latency_cdf_fp32.csv: fraction
         ${paths.artifacts}/report/series/latency_cdf_fp16.csv: fraction
+        ${paths.artifacts}/report/series/latency_cdf_bf16.csv: fraction
         ${paths.artifacts}/report/series/latency_cdf_int8.csv: fraction
   - Closed-loop success per condition (report; %, Wilson bounds in the file):
       template: bar_horizontal
@@ -405,4 +406,4 @@ plots:
       x: dim
       y_label: max deviation (% of range)
       y:
-        ${paths.artifacts}/report/series/deviation.csv: [fp16, int8]
+        ${paths.artifacts}/report/series/deviation.csv: [fp32, fp16, bf16, int8]

@@ -184,3 +184,30 @@ def test_no_stage_depends_on_the_cli_or_the_config_composer():
         bad = [d for d in stage["deps"] if d.startswith(("src/edgeflow/params", "src/edgeflow/cli"))]
         assert not bad and "src/edgeflow" not in stage["deps"], f"{name}: {bad}"
         assert not (REPO / "src/edgeflow/core/compose.py").exists()
+
+
+def _precisions() -> list[str]:
+    return sorted(yaml.safe_load(p.read_text())["name"] for p in (REPO / "conf" / "precision").glob("*.yaml"))
+
+
+def test_every_precision_is_built_measured_and_plotted():
+    """Each precision of conf/precision/ is a matrix item of the stages that build and measure engines,
+    and is drawn in every plot that has one series per precision: a column list (duty cycle,
+    deviation) names them all, a plot of one file per precision (latency CDF) lists each file."""
+    precisions = _precisions()
+    for stage in ("build-engine", "fidelity", "benchmark"):
+        assert sorted(DVC[stage]["matrix"]["precision"]) == precisions, stage
+    per_precision = 0
+    for plot in yaml.safe_load((REPO / "dvc.yaml").read_text())["plots"]:
+        ((title, spec),) = plot.items()
+        ys = spec["y"]
+        by_file = {Path(f).name: c for f, c in ys.items()}
+        in_files = {p for p in precisions for f in by_file if re.search(rf"(^|_){p}\.csv$", f)}
+        in_columns = {c for cols in by_file.values() if isinstance(cols, list) for c in cols}
+        if in_files:
+            per_precision += 1
+            assert sorted(in_files) == precisions, f"{title}: one file per precision, got {sorted(in_files)}"
+        if in_columns & set(precisions):
+            per_precision += 1
+            assert sorted(in_columns) == precisions, f"{title}: one column per precision, got {in_columns}"
+    assert per_precision == 3  # duty cycle, latency CDF, deviation
