@@ -7,7 +7,9 @@ import json
 
 import numpy as np
 import pytest
+from mlflow.tracking import MlflowClient
 
+from edgeflow.core.artifacts import sha256_tree
 from edgeflow.core.errors import DataError
 from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
 from edgeflow.export.calibrate import CalibrateConfig, CalibrateStageConfig, calibrate_stage
@@ -31,7 +33,7 @@ def test_stratified_sampling_is_seeded_and_spread_over_episodes():
     assert frames.max() - frames.min() > 25  # spread over time, not a burst
 
 
-def test_export_calibrate_build_on_real_observations(pipeline_artifacts, tmp_path):
+def test_export_calibrate_build_on_real_observations(pipeline_artifacts, tmp_path, mlflow_uri):
     from edgeflow.engines import load_engine_policy
     from edgeflow.engines.build import BuildEngineConfig, BuildEngineStageConfig, build_engine_stage
 
@@ -54,6 +56,7 @@ def test_export_calibrate_build_on_real_observations(pipeline_artifacts, tmp_pat
     )
     assert (out / "manifest.json").is_file() and (out / "metrics.json").is_file()
 
+    dataset_root = pipeline_artifacts / "collect" / "dataset"
     cal = calibrate_stage(
         CalibrateStageConfig(base, paths, CalibrateConfig(samples=5, method="entropy", num_bins=128))
     )
@@ -70,6 +73,14 @@ def test_export_calibrate_build_on_real_observations(pipeline_artifacts, tmp_pat
         assert abs(float(z["observation.images.top"].mean())) < 3  # normalized, not raw pixels
     table = json.loads((cal / "calibration_table.json").read_text())
     assert "Entropy" in json.dumps(table)[:2000] or info["table"]["method"] == "entropy"
+    # The run's MLflow datasets include the LeRobotDataset it sampled (a dvc.yaml dep), with its digest.
+    run = MlflowClient(mlflow_uri).get_run(json.loads((cal / "mlflow_run.json").read_text())["run_id"])
+    logged = {
+        {t.key: t.value for t in d.tags}["mlflow.data.context"]: d.dataset for d in run.inputs.dataset_inputs
+    }
+    assert {"dataset", "split", "onnx", "export"} <= set(logged), sorted(logged)
+    assert logged["dataset"].name.endswith("collect/dataset")
+    assert logged["dataset"].digest == run.data.tags["input.dataset"] == sha256_tree(dataset_root)[:16]
 
     eng = build_engine_stage(
         BuildEngineStageConfig(base, paths, BuildEngineConfig(backend="onnxruntime"), DeviceConfig()),

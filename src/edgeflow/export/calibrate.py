@@ -190,7 +190,11 @@ def calibrate_stage(cfg: CalibrateStageConfig, args: argparse.Namespace | None =
     paths = cfg.paths
     export_dir = paths.stage_dir("export-onnx")
     spec = read_export_json(export_dir)
+    dataset = paths.stage_dir("collect") / "dataset"
+    # Every data dep of the stage in dvc.yaml: the LeRobotDataset it samples is an MLflow dataset of
+    # the run (context "dataset", its digest = the input.dataset tag), as in train's run.
     inputs = {
+        "dataset": dataset,
         "export": export_dir / EXPORT_JSON,
         "onnx": export_dir / MODEL_ONNX,
         "split": paths.stage_dir("dataset") / "split.json",
@@ -205,7 +209,7 @@ def calibrate_stage(cfg: CalibrateStageConfig, args: argparse.Namespace | None =
         split = read_split(paths.stage_dir("dataset") / "split.json")
         keys = [i["name"] for i in spec["inputs"]]
         obs = sample_observations(
-            paths.stage_dir("collect") / "dataset",
+            dataset,
             split["train_episodes"],
             cc.samples,
             c.base.seed + 29,
