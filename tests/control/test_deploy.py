@@ -91,6 +91,7 @@ def test_deploy_runs_episodes_on_the_sim_and_logs_each(deploy_dir, onnx_policy_p
     assert len(steps) == 12 and {s["source"] for s in steps} <= {"ensemble", "hold"}
     meta = json.loads((deploy_dir / "logs" / "deploy.json").read_text())
     assert meta["control"]["temporal_ensemble_coeff"] == 0.01 and meta["control"]["n_action_steps"] == 1
+    assert meta["registered_model"] is None  # a folder or file given directly, not a models:/ URI
     assert (deploy_dir / "logs" / "episode_000.mp4").stat().st_size > 1000
     assert "episode 2: max_steps after 12 steps" in proc.stderr
 
@@ -128,3 +129,68 @@ def test_an_unknown_registered_engine_is_one_line_exit_2(deploy_dir, tmp_path):
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
     assert "no such registered model version" in lines[0] and "dvc repro report" in lines[0]
     assert not (deploy_dir / "logs").exists()
+
+
+@pytest.fixture(scope="module")
+def registered_engine(tmp_path_factory, _mlflow_store):
+    """A real fp32 ONNX Runtime engine (small random ACT, the smoke task's camera and state size),
+    logged by a run and registered in the session's SQLite store as t-deploy-engine @deployed."""
+    import mlflow
+
+    from edgeflow.engines.build import BuildEngineConfig, build_engine
+    from edgeflow.tracking.models import log_model_folder, register_engine
+    from edgeflow.tracking.run import ensure_experiment
+    from tests.engines.conftest import export_small_act
+
+    root = tmp_path_factory.mktemp("deploy_engine")
+    onnx_path, export = export_small_act(root / "export")
+    folder = root / "fp32"
+    build_engine(onnx_path, "fp32", folder, export=export, cfg=BuildEngineConfig(backend="onnxruntime"))
+    mlflow.set_tracking_uri(_mlflow_store)
+    exp_id = ensure_experiment("t-deploy-registry")
+    with mlflow.start_run(experiment_id=exp_id) as run:
+        log_model_folder(folder, kind="engine", name="engine-fp32", run_id=run.info.run_id)
+    return register_engine(
+        folder,
+        registered_name="t-deploy-engine",
+        alias="deployed",
+        tags={"precision": "fp32"},
+        run_id=run.info.run_id,
+        experiment_id=exp_id,
+    )
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+@pytest.mark.parametrize("ref", ["@deployed", "/{version}"])
+def test_deploy_a_registered_engine_records_what_it_resolved_to(deploy_dir, registered_engine, ref):
+    """`edgeflow deploy --engine models:/...` through the CLI on the sim: deploy.json names the URI,
+    the registered model, the version (and alias) it resolved to and the cached folder that ran."""
+    from edgeflow.tracking.models import DIGEST_TAG
+
+    uri = "models:/t-deploy-engine" + ref.format(version=registered_engine.version)
+    cache = deploy_dir / "model-cache"
+    env = {**os.environ, "EDGEFLOW_TRACKING": "0", "EDGEFLOW_MODEL_CACHE": str(cache)}
+    proc = subprocess.run(
+        [EDGEFLOW, "deploy", "--engine", uri, "--max-steps", "2", "--log-dir", "logs", "--quiet"],
+        cwd=deploy_dir,
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env=env,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    meta = json.loads((deploy_dir / "logs" / "deploy.json").read_text())
+    folder = cache / "t-deploy-engine" / str(registered_engine.version)
+    assert meta["policy"] == str(folder) and meta["policy_kind"] == "engine"
+    assert meta["registered_model"] == {
+        "uri": uri,
+        "name": "t-deploy-engine",
+        "version": str(registered_engine.version),
+        "alias": "deployed" if ref.startswith("@") else None,
+        "digest": registered_engine.tags[DIGEST_TAG],
+    }
+    (episode,) = [
+        json.loads(line) for line in (deploy_dir / "logs" / "episodes.jsonl").read_text().splitlines()
+    ]
+    assert episode["steps"] == 2 and episode["stop_reason"] == "max_steps"

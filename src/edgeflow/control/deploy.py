@@ -247,18 +247,19 @@ def release_robot(robot: Any, hold: bool) -> None:
         robot.close()
 
 
-def _resolve_registered(uri: str) -> Path:
-    """The engine folder behind a Model Registry URI (needs mlflow: the host's side)."""
+def _resolve_registered(uri: str) -> Any:
+    """The registered version behind a Model Registry URI and its local engine folder
+    (:class:`edgeflow.tracking.models.ResolvedModel`; needs mlflow: the host's side)."""
     from edgeflow.core.errors import MissingDependencyError
     from edgeflow.core.optional import is_available
-    from edgeflow.tracking.models import resolve_model_uri
+    from edgeflow.tracking.models import resolve_registered_model
 
     if not is_available("mlflow"):
         raise MissingDependencyError(
             f"{uri}: resolving a registered model needs mlflow, which this machine (the device side) does not "
             f"have; on the host run 'edgeflow model fetch {uri} --host <device>' and deploy the folder it prints"
         )
-    return resolve_model_uri(uri)
+    return resolve_registered_model(uri)
 
 
 def _deploy(args: argparse.Namespace) -> int:
@@ -275,8 +276,11 @@ def _deploy(args: argparse.Namespace) -> int:
 
     ROBOTS.get(args.robot)  # an unknown target fails before anything is built
     task, control, render = load_deploy_config(args)
+    registered = None
     if str(args.engine).startswith("models:/"):
-        args.engine = str(_resolve_registered(args.engine))
+        resolved = _resolve_registered(args.engine)
+        registered = resolved.record()
+        args.engine = str(resolved.folder)
     kind = policy_kind(args.engine)
     limits = load_limits(control.safety.stats_path, control.safety)
     options = _robot_options(args.robot_option)
@@ -294,6 +298,9 @@ def _deploy(args: argparse.Namespace) -> int:
     meta = {
         "policy": str(args.engine),
         "policy_kind": kind,
+        # From the Model Registry (--engine models:/...): the URI, the name and version it resolved to,
+        # the alias it named and the version's digest; None for a folder or file given directly.
+        "registered_model": registered,
         "robot": args.robot,
         "task": task.name,
         "control": to_dict(control),

@@ -35,7 +35,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     ls.set_defaults(func=_list)
     f = msub.add_parser("fetch", help="download a registered engine (and send it to a device with --host)")
     f.add_argument("uri", help="models:/<name>/<version> or models:/<name>@<alias>")
-    f.add_argument("--cache-dir", help="where versions are kept (default ~/.cache/edgeflow/models)")
+    f.add_argument(
+        "--cache-dir",
+        help="where versions are kept (default $EDGEFLOW_MODEL_CACHE, else ~/.cache/edgeflow/models)",
+    )
     f.add_argument("--host", help="SSH host alias of the device to send the engine folder to")
     f.add_argument("--params", default="params.yaml", help="params file with the device section (for --host)")
     f.add_argument("--ssh-config", help="ssh config file (overrides device.ssh_config)")

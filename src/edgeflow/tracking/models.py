@@ -37,6 +37,8 @@ log = logging.getLogger(__name__)
 # Files of a stage folder that are bookkeeping, not part of the model.
 BOOKKEEPING = ("manifest.json", "metrics.json", "headline.json", "mlflow_run.json")
 DIGEST_TAG = "edgeflow.digest"
+# Overrides where downloaded registered versions are cached (default ~/.cache/edgeflow/models).
+MODEL_CACHE_ENV = "EDGEFLOW_MODEL_CACHE"
 ENGINE_FLAVOR = "edgeflow_engine"
 POLICY_FLAVOR = "lerobot_policy"
 
@@ -240,12 +242,51 @@ def is_model_uri(text: str) -> bool:
     return str(text).startswith("models:/")
 
 
+@dataclass(frozen=True)
+class ResolvedModel:
+    """What a ``models:/`` URI resolved to: the registered model version and its local folder."""
+
+    # The URI as given (models:/<name>/<version> or models:/<name>@<alias>).
+    uri: str
+    # Registered model name and the version the URI resolved to (an alias resolves to one version).
+    name: str
+    version: str
+    # The alias the URI named, None for a version URI.
+    alias: str | None
+    # The version's content digest tag (edgeflow.digest), None if it has none.
+    digest: str | None
+    # The local folder with the model's files (the download cache).
+    folder: Path
+
+    def record(self) -> dict[str, Any]:
+        """The JSON-able record (``deploy.json``'s ``registered_model``), without the folder."""
+        return {
+            "uri": self.uri,
+            "name": self.name,
+            "version": self.version,
+            "alias": self.alias,
+            "digest": self.digest,
+        }
+
+
+def model_cache_dir() -> Path:
+    """Where downloaded versions are kept: ``$EDGEFLOW_MODEL_CACHE``, else ``~/.cache/edgeflow/models``."""
+    return Path(os.environ.get(MODEL_CACHE_ENV) or Path.home() / ".cache" / "edgeflow" / "models")
+
+
 def resolve_model_uri(uri: str, cache_dir: str | os.PathLike[str] | None = None) -> Path:
+    """The local folder of the model behind ``models:/<name>/<version>`` or ``models:/<name>@<alias>``
+    (:func:`resolve_registered_model`'s ``folder``)."""
+    return resolve_registered_model(uri, cache_dir).folder
+
+
+def resolve_registered_model(uri: str, cache_dir: str | os.PathLike[str] | None = None) -> ResolvedModel:
     """Download the model behind ``models:/<name>/<version>`` or ``models:/<name>@<alias>`` (host side).
 
-    Returns a local folder holding the model's files (the engine folder as ``build-engine`` wrote it,
-    plus ``MLmodel``), cached by version under ``cache_dir`` (default ``~/.cache/edgeflow/models``):
-    a version never changes, so a cached one is reused; it is downloaded aside and renamed into place.
+    Returns the version it resolved to and a local folder holding the model's files (the engine folder
+    as ``build-engine`` wrote it, plus ``MLmodel``), cached by version under ``cache_dir`` (default
+    :func:`model_cache_dir`): a version never changes, so a cached one is reused; it is downloaded
+    aside and renamed into place.
     """
     from edgeflow.core.optional import require
 
@@ -278,10 +319,18 @@ def resolve_model_uri(uri: str, cache_dir: str | os.PathLike[str] | None = None)
             f"{uri}: no such registered model version in {default_tracking_uri()} "
             f"({type(exc).__name__}); registered models: {known} (dvc repro report registers one)"
         ) from exc
-    root = Path(cache_dir or Path.home() / ".cache" / "edgeflow" / "models")
+    root = Path(cache_dir) if cache_dir else model_cache_dir()
     dest = root / name / str(mv.version)
+    resolved = ResolvedModel(
+        uri=uri,
+        name=name,
+        version=str(mv.version),
+        alias=alias,
+        digest=(mv.tags or {}).get(DIGEST_TAG),
+        folder=dest,
+    )
     if (dest / "MLmodel").is_file():
-        return dest
+        return resolved
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{mv.version}-", dir=dest.parent))
     try:
@@ -302,4 +351,4 @@ def resolve_model_uri(uri: str, cache_dir: str | os.PathLike[str] | None = None)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     log.info("%s -> version %s, %s", uri, mv.version, dest)
-    return dest
+    return resolved
