@@ -1,12 +1,16 @@
 """The headline metrics DVC shows: declared in dvc.yaml for exactly the stages that write them, unique
-across the pipeline and never a params.yaml key (DVC would prefix either with a file path), a few dozen."""
+across the pipeline and never a params.yaml key (DVC would prefix either with a file path): a few per
+stage execution and one per eval condition, for every profile."""
 
 from __future__ import annotations
 
 import itertools
+import re
 
+import pytest
 import yaml
 
+from edgeflow.params.compose import compose_params
 from edgeflow.tracking.headline import HEADLINE, HEADLINE_FILE, headline_metrics
 from tests.conftest import REPO
 
@@ -32,22 +36,78 @@ def test_dvc_yaml_declares_each_headline_file_and_nothing_else():
     assert sorted(dvc["metrics"]) == sorted(expected)
 
 
-def test_headline_keys_are_unique_few_and_not_params():
-    params = set(_flat(yaml.safe_load((REPO / "params.yaml").read_text())))
-    conditions = yaml.safe_load((REPO / "params.yaml").read_text())["eval"]["conditions"]
+PROFILES = sorted(p.stem for p in (REPO / "conf" / "profile").glob("*.yaml"))
+# One headline.json is one row of `dvc metrics show`; the keys it holds that do not scale with the
+# config (a policy's or an eval condition's key is one each) stay this few per row and in all.
+MAX_FIXED_PER_FILE = 2
+FIXED_RANGE = (20, 40)
+
+
+def _headline_keys(conditions, policies):
+    """(fixed, scaled): stage execution -> its headline keys that do not / do scale with the config
+    (one per eval condition or train policy), as headline_metrics names them."""
     dvc = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
-    keys = []
+    fixed: dict[str, list[str]] = {}
+    scaled: dict[str, list[str]] = {}
     for stage, pairs in HEADLINE.items():
         matrix = dvc[stage].get("matrix") or {}
         items = [str(v[0]) for v in itertools.product(*matrix.values())] if matrix else [""]
         for item, (source, _) in itertools.product(items, pairs):
-            stars = list(conditions) if source.startswith("eval.") else ["act", "diffusion"]
+            stars = conditions if source.startswith("eval.") else policies
             flat = {source.replace("*", s): 1.0 for s in stars}
             name = f"{stage}@{item}" if item else stage
-            keys += list(headline_metrics(name, flat))
+            got = list(headline_metrics(name, flat))
+            if "*" in source:
+                assert len(got) == len(stars), (name, source, got)  # one key per condition / policy
+                scaled.setdefault(name, []).extend(got)
+            else:
+                fixed.setdefault(name, []).extend(got)
+    return fixed, scaled
+
+
+def _policies():
+    return [
+        str(p) for p in yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]["train"]["matrix"]["policy"]
+    ]
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_headline_keys_are_unique_few_and_not_params(profile):
+    """For each profile's composed params: keys unique, none a params key, at most two per stage
+    execution plus exactly one per train policy (select) and per eval condition (eval)."""
+    params_doc = yaml.safe_load(compose_params([f"profile={profile}"], conf_dir=REPO / "conf"))
+    params = set(_flat(params_doc))
+    conditions, policies = list(params_doc["eval"]["conditions"]), _policies()
+    fixed, scaled = _headline_keys(conditions, policies)
+    keys = [k for per in (fixed, scaled) for ks in per.values() for k in ks]
     assert len(keys) == len(set(keys)), "two stages write the same headline key"
     assert not set(keys) & params, set(keys) & params
-    assert 20 <= len(keys) <= 40, len(keys)
+    assert sorted(scaled["eval"]) == sorted(f"eval.{c}.success_rate" for c in conditions)
+    assert len(scaled["select"]) == len(policies)
+    wide = {n: ks for n, ks in fixed.items() if len(ks) > MAX_FIXED_PER_FILE}
+    assert not wide, wide
+    n_fixed = sum(map(len, fixed.values()))
+    assert FIXED_RANGE[0] <= n_fixed <= FIXED_RANGE[1], n_fixed
+    assert len(keys) == n_fixed + len(conditions) + len(policies)
+
+
+def test_readme_sweep_keeps_the_swept_params_and_the_deployed_point_metrics():
+    """README's `dvc exp show --keep REGEX`: DVC keeps the columns the regex matches from their start
+    (re.match; a column is a params.yaml key or a headline key, both unique): exactly the two swept
+    params and the deployed point's headline metrics, each alternative matching a column."""
+    (keep,) = re.findall(r"--keep '([^']+)'", (REPO / "README.md").read_text(encoding="utf-8"))
+    params_doc = yaml.safe_load((REPO / "params.yaml").read_text())
+    fixed, scaled = _headline_keys(list(params_doc["eval"]["conditions"]), _policies())
+    columns = set(_flat(params_doc)) | {k for per in (fixed, scaled) for ks in per.values() for k in ks}
+    for alt in keep.split("|"):
+        assert any(re.match(alt, c) for c in columns), f"--keep {alt!r} matches no column"
+    kept = {c for c in columns if re.match(keep, c)}
+    assert kept == {
+        "precision.name",
+        "control.n_action_steps",
+        "feasibility.duty_cycle",
+        "feasibility.verdict_code",
+    }
 
 
 def test_headline_selects_and_renames_by_item_and_wildcard():
