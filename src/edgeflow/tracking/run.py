@@ -177,14 +177,15 @@ def _tracking_enabled() -> bool:
 
 
 # MLflow's own record of what an experiment is for: edgeflow's runs are model development, not GenAI.
-# (MLflow 3.18's UI does not switch its layout on it — measured: it still opened on the GenAI overview —
-# so the links edgeflow prints also carry UI_TRAINING_VIEW.)
+# MLflow 3.18's UI never reads it for the landing page (its workflow-based navigation, always on,
+# takes the kind from the workflow type: results/ecosystem/README.md, "MLflow's landing page"), so
+# the links edgeflow prints also carry UI_TRAINING_VIEW; a later UI syncs the workflow type to it.
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
 EXPERIMENT_KIND = "custom_model_development"
 
 
-# MLflow 3's UI picks its GenAI or model-training layout from this query parameter (then remembers the
-# choice in the browser); the experiment kind alone does not switch it. Links edgeflow prints carry it.
+# MLflow 3's UI picks its GenAI or model-training layout from this query parameter, else the choice
+# the browser remembers from its sidebar switch, else GenAI. Links edgeflow prints carry it.
 UI_TRAINING_VIEW = "workflowType=machine_learning"
 
 
