@@ -121,3 +121,76 @@ def test_export_without_selection_or_checkpoint_is_one_line(tmp_path):
         export_onnx_stage(ExportOnnxStageConfig(base, paths, ExportOnnxConfig(policy="act")))
     assert "run train@act" in str(exc.value)
     assert not (tmp_path / "export-onnx").exists()
+
+
+def _tree(folder):
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
+    }
+
+
+def test_a_changed_checkpoint_or_exported_graph_stops_export_calibrate_and_build(
+    pipeline_artifacts, tmp_path
+):
+    """export-onnx (and the fidelity-golden / benchmark PyTorch reference) load the checkpoint through
+    load_checkpoint, calibrate and build-engine read export-onnx's model.onnx: each is checked against
+    the manifest of the stage that wrote it, a changed byte stops the stage with one line naming the
+    file, and the previous output is kept; a clean run's manifest records what it read."""
+    import shutil
+
+    from edgeflow.core.artifacts import read_json, sha256_file, stage_output
+    from edgeflow.core.integrity import IntegrityError
+    from edgeflow.engines.build import BuildEngineConfig, BuildEngineStageConfig, build_engine_stage
+    from edgeflow.measure.torch_ref import load_torch_reference
+    from tests.core.test_integrity import flip_a_weight_byte
+
+    arts = tmp_path / "arts"
+    shutil.copytree(
+        pipeline_artifacts, arts, ignore=shutil.ignore_patterns("export-onnx", "calibrate", "build-engine")
+    )
+    # The checkpoint as the train stage writes it: under a stage manifest.
+    staged = tmp_path / "act"
+    shutil.move(arts / "train" / "act", staged)
+    with stage_output(arts / "train" / "act", stage="train@act") as tmp:
+        shutil.copytree(staged, tmp, dirs_exist_ok=True)
+    weights = arts / "train" / "act" / "pretrained_model" / "model.safetensors"
+
+    base, paths = BaseConfig(profile="smoke"), PathsConfig(artifacts=str(arts))
+    export_cfg = ExportOnnxStageConfig(base, paths, ExportOnnxConfig(parity_frames=2))
+    calib_cfg = CalibrateStageConfig(base, paths, CalibrateConfig(samples=3))
+    build_cfg = BuildEngineStageConfig(base, paths, BuildEngineConfig(backend="onnxruntime"), DeviceConfig())
+    fp32 = argparse.Namespace(precision="fp32")
+    out = export_onnx_stage(export_cfg)
+    (loaded,) = read_json(out / "manifest.json")["loaded"]
+    assert loaded["verified"] and loaded["sha256"]["pretrained_model/model.safetensors"] == sha256_file(
+        weights
+    )
+    cal = calibrate_stage(calib_cfg)
+    eng = build_engine_stage(build_cfg, fp32)
+    for stage_out in (cal, eng):
+        (loaded,) = read_json(stage_out / "manifest.json")["loaded"]
+        assert loaded["verified"] and loaded["sha256"] == {"model.onnx": sha256_file(out / "model.onnx")}
+
+    good = weights.read_bytes()
+    data = bytearray(good)
+    data[len(data) // 2] ^= 0x01
+    weights.write_bytes(bytes(data))
+    before = _tree(out)
+    with pytest.raises(
+        IntegrityError, match=r"act/pretrained_model/model.safetensors: does not match"
+    ) as exc:
+        export_onnx_stage(export_cfg)
+    assert "\n" not in str(exc.value) and _tree(out) == before
+    # fidelity-golden's and the benchmark baseline's reference loads through the same check.
+    with pytest.raises(IntegrityError, match="pretrained_model/model.safetensors"):
+        load_torch_reference(weights.parent)
+    weights.write_bytes(good)
+
+    flip_a_weight_byte(out / "model.onnx")
+    kept = {d: _tree(d) for d in (cal, eng)}
+    with pytest.raises(IntegrityError, match=r"export-onnx/model.onnx: does not match") as exc:
+        calibrate_stage(calib_cfg)
+    assert "\n" not in str(exc.value)
+    with pytest.raises(IntegrityError, match=r"export-onnx/model.onnx: does not match"):
+        build_engine_stage(build_cfg, fp32)
+    assert {d: _tree(d) for d in (cal, eng)} == kept

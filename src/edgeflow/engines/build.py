@@ -378,6 +378,13 @@ def build_engine_stage(cfg: BuildEngineStageConfig, args: argparse.Namespace) ->
     out = engine_dir(paths, precision)
 
     def body(c: BuildEngineStageConfig, ctx: StageContext) -> None:
+        from edgeflow.core.integrity import verify_artifact
+
+        # What this build reads, checked against the manifests of the stages that wrote them (a
+        # changed byte stops it here, naming the file; the records go into this stage's manifest).
+        verify_artifact(export_dir / "model.onnx", what="exported ONNX graph")
+        if precision == "int8" and calib_dir.is_dir():
+            verify_artifact(calib_dir, what="calibration set")
         m = build_engine(
             export_dir / "model.onnx",
             precision,

@@ -197,11 +197,14 @@ def calibrate_stage(cfg: CalibrateStageConfig, args: argparse.Namespace | None =
     }
 
     def body(c: CalibrateStageConfig, ctx: StageContext) -> None:
+        from edgeflow.core.integrity import verify_artifact
         from edgeflow.engines.memory import MemorySampler
         from edgeflow.engines.policy import preprocess
         from edgeflow.export.frames import read_split, sample_observations
 
         cc = c.calibrate
+        # The graph the ranges are computed on, checked against export-onnx's manifest first.
+        verify_artifact(export_dir / MODEL_ONNX, what="exported ONNX graph")
         split = read_split(paths.stage_dir("dataset") / "split.json")
         keys = [i["name"] for i in spec["inputs"]]
         obs = sample_observations(

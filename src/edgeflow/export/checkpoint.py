@@ -35,6 +35,8 @@ class Checkpoint:
     # LeRobot's preprocessor / postprocessor pipelines saved with it.
     preprocessor: Any
     postprocessor: Any
+    # What was verified when it loaded (:func:`edgeflow.core.integrity.verify_artifact`'s record).
+    integrity: dict[str, Any] | None = None
 
     @property
     def policy_type(self) -> str:
@@ -78,13 +80,22 @@ def policy_summary(ck: Checkpoint) -> dict[str, Any]:
     }
 
 
-def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
-    """Load policy and processors from a ``pretrained_model/`` folder (one-line error if it is not one)."""
+def load_checkpoint(path: str | os.PathLike[str], allow_unverified: bool = False) -> Checkpoint:
+    """Load policy and processors from a ``pretrained_model/`` folder (one-line error if it is not one).
+
+    Its files are checked against the train stage's manifest first (like ``load_torch_policy``): a
+    changed file is a one-line :class:`~edgeflow.core.integrity.IntegrityError` naming it, unless
+    ``allow_unverified`` (or the entry point's ``--allow-unverified``); the record goes into the
+    stage's manifest (``loaded``).
+    """
+    from edgeflow.core.integrity import verify_artifact
+
     path = Path(path)
     if not (path / "config.json").is_file():
         raise DataError(
             f"{path}: not a LeRobot pretrained_model folder (no config.json); run the train stage"
         )
+    record = verify_artifact(path, what="checkpoint", allow_unverified=allow_unverified)
     require("lerobot", "loading the trained policy")
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class
@@ -110,7 +121,7 @@ def load_checkpoint(path: str | os.PathLike[str]) -> Checkpoint:
             f"{path}: cannot load the checkpoint ({str(exc).splitlines()[0][:200]}); re-run train"
         ) from exc
     policy.eval()
-    return Checkpoint(path=path, policy=policy, preprocessor=pre, postprocessor=post)
+    return Checkpoint(path=path, policy=policy, preprocessor=pre, postprocessor=post, integrity=record)
 
 
 def synthetic_stats(

@@ -25,6 +25,8 @@ class TorchReferencePolicy:
         cfg = checkpoint.policy.config
         self.chunk_size = int(getattr(cfg, "chunk_size", 0) or getattr(cfg, "horizon", 0))
         self.action_dim = int(cfg.action_feature.shape[0])
+        # What was verified when the checkpoint loaded.
+        self.integrity = getattr(checkpoint, "integrity", None)
 
     def reset(self) -> None:
         self._ck.policy.reset()
@@ -35,8 +37,11 @@ class TorchReferencePolicy:
         return torch_reference_chunk(self._ck, obs)
 
 
-def load_torch_reference(checkpoint_dir: str | os.PathLike[str], device: str = "cpu") -> TorchReferencePolicy:
-    """Open ``artifacts/train/<policy>/pretrained_model`` as the FP32 eager reference."""
+def load_torch_reference(
+    checkpoint_dir: str | os.PathLike[str], device: str = "cpu", allow_unverified: bool = False
+) -> TorchReferencePolicy:
+    """Open ``artifacts/train/<policy>/pretrained_model`` as the FP32 eager reference (checked against
+    the train stage's manifest first, see :func:`edgeflow.export.checkpoint.load_checkpoint`)."""
     from edgeflow.core.optional import require
     from edgeflow.export.checkpoint import load_checkpoint
 
@@ -45,4 +50,4 @@ def load_torch_reference(checkpoint_dir: str | os.PathLike[str], device: str = "
         from edgeflow.core.errors import ConfigError
 
         raise ConfigError("benchmark.torch_device=cuda but torch sees no CUDA device; use cpu")
-    return TorchReferencePolicy(load_checkpoint(checkpoint_dir), device)
+    return TorchReferencePolicy(load_checkpoint(checkpoint_dir, allow_unverified=allow_unverified), device)
