@@ -5,6 +5,7 @@ file, and ``--allow-unverified`` is the only way round it (logged and recorded).
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import shutil
 from pathlib import Path
@@ -133,3 +134,37 @@ def test_a_bare_file_no_manifest_covers_loads_with_its_hash_recorded(tmp_path, c
     assert rec["verified"] is False and rec["reason"] == "no manifest covers it"
     assert rec["sha256"] == {"hand-made.onnx": sha256_file(f)}
     assert "cannot be verified" in caplog.text
+
+
+@pytest.mark.skipif(importlib.util.find_spec("openvino") is None, reason="openvino is not installed")
+def test_an_openvino_engine_without_its_stage_manifest_checks_its_weights_too(tmp_path):
+    """An OpenVINO engine's weights live in model.bin, beside the model.xml engine.json names: a copy
+    without its stage manifest (fetched, or sent by hand) is checked on both of engine.json's hashes."""
+    import openvino as ov
+
+    from edgeflow.engines import load_engine_policy
+
+    onnx_dir = tiny.make_engines(tmp_path / "built", precisions=("fp32",))["fp32"]
+    engine = tmp_path / "ov"
+    engine.mkdir()
+    ov.save_model(
+        ov.convert_model(str(onnx_dir / "model.onnx")), str(engine / "model.xml"), compress_to_fp16=False
+    )
+    eng = read_json(onnx_dir / "engine.json")
+    eng.update(
+        backend="openvino",
+        model_file="model.xml",
+        model_sha256=sha256_file(engine / "model.xml"),
+        weights_file="model.bin",
+        weights_sha256=sha256_file(engine / "model.bin"),
+        runtime_config={},
+    )
+    (engine / "engine.json").write_text(json.dumps(eng))
+    ok = load_engine_policy(engine)
+    assert ok.integrity["verified"] and ok.integrity["sha256"]["model.bin"] == eng["weights_sha256"]
+    data = bytearray((engine / "model.bin").read_bytes())
+    data[len(data) // 2] ^= 0x01
+    (engine / "model.bin").write_bytes(bytes(data))
+    with pytest.raises(IntegrityError, match=r"ov/model.bin: does not match the sha256") as info:
+        load_engine_policy(engine)
+    assert "\n" not in str(info.value)

@@ -112,3 +112,61 @@ def test_register_then_resolve_by_alias_and_version(tmp_path, mlflow_uri):
     assert f"version {v1.version} @recommended  precision=fp16" in listed and "success=9/10 (90 %)" in listed
     with pytest.raises(DataError, match="registered models: .*t-engine"):
         resolve_model_uri("models:/t-engine@deployed", cache_dir=tmp_path / "cache")
+
+
+def test_a_fetched_engine_is_checked_at_every_resolve_and_load_and_cached_per_store(
+    tmp_path, mlflow_uri, monkeypatch
+):
+    """A registered engine downloaded into the cache carries a manifest of what was downloaded, so every
+    load checks all its files (engine.json too); every resolve checks the cached folder again; and
+    another store's "version 1" is another folder, never this one's."""
+    import mlflow
+
+    from edgeflow.core.integrity import IntegrityError, verify_artifact
+
+    def register(store: str, precision: str):
+        src = _engine_folder(tmp_path / f"src-{store}")
+        eng = read_json(src / "engine.json")
+        write_json(src / "engine.json", {**eng, "precision": precision})
+        folder = tmp_path / store / "build-engine" / precision
+        run_stage(
+            f"build-engine@{precision}",
+            {},
+            lambda cfg, ctx: [shutil.copy2(p, ctx.out_dir / p.name) for p in src.iterdir()],
+            out_dir=folder,
+            experiment=f"t-fetch-{store}",
+        )
+        exp_id = MlflowClient().get_experiment_by_name(f"t-fetch-{store}").experiment_id
+        v = register_engine(
+            folder, registered_name="t-fetch", alias="recommended", tags={}, run_id=None, experiment_id=exp_id
+        )
+        return v, folder
+
+    cache = tmp_path / "cache"
+    mlflow.set_tracking_uri(mlflow_uri)
+    v1, folder = register("a", "fp32")
+    got = resolve_model_uri(f"models:/t-fetch/{v1.version}", cache_dir=cache)
+    rec = verify_artifact(got, what="engine")
+    assert rec["verified"] and {"engine.json", "model.onnx"} <= set(rec["sha256"])
+
+    other = tmp_path / "other"
+    other.mkdir()
+    monkeypatch.chdir(other)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{other / 'mlflow.db'}")
+    try:
+        mlflow.set_tracking_uri(f"sqlite:///{other / 'mlflow.db'}")
+        w1, folder_b = register("b", "fp16")
+        assert str(w1.version) == str(v1.version)  # both stores' first version of "t-fetch"
+        got_b = resolve_model_uri(f"models:/t-fetch/{w1.version}", cache_dir=cache)
+    finally:
+        mlflow.set_tracking_uri(mlflow_uri)
+    assert got_b != got and model_digest(got_b) == model_digest(folder_b) != model_digest(folder)
+
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_uri)
+    eng = read_json(got / "engine.json")
+    write_json(got / "engine.json", {**eng, "precision": "int8"})
+    with pytest.raises(IntegrityError, match=r"engine.json: does not match the sha256"):
+        verify_artifact(got, what="engine")
+    with pytest.raises(IntegrityError, match=r"engine.json: the cached download of models:/t-fetch/") as exc:
+        resolve_model_uri(f"models:/t-fetch/{v1.version}", cache_dir=cache)
+    assert "\n" not in str(exc.value) and "fetch it again" in str(exc.value)

@@ -121,17 +121,28 @@ def verify_artifact(
         bad_root = root
     else:
         bad_root = p if p.is_dir() else p.parent
-    # An engine folder names its model's hash itself (copied without its stage manifest, it still checks).
+    # An engine folder names its model's (and OpenVINO's weights') hash itself: copied without its
+    # stage manifest, it still checks (a missing file is left to the runtime's own error).
     engine_json = p / "engine.json" if p.is_dir() else None
     if engine_json is not None and engine_json.is_file():
         try:
             eng = read_json(engine_json)
         except ValueError:
             eng = {}
-        model, digest = eng.get("model_file"), eng.get("model_sha256")
-        if isinstance(model, str) and isinstance(digest, str) and (p / model).is_file():
-            key = (p / model).resolve().relative_to(bad_root.resolve()).as_posix()
-            actual = record["sha256"].get(key) or sha256_file(p / model)
+        if not isinstance(eng, dict):
+            eng = {}
+        for file_key, sha_key in (("model_file", "model_sha256"), ("weights_file", "weights_sha256")):
+            name, digest = eng.get(file_key), eng.get(sha_key)
+            if not (isinstance(name, str) and isinstance(digest, str)):
+                continue
+            fp = p / name
+            if not fp.is_file():
+                continue
+            try:
+                key = fp.resolve().relative_to(bad_root.resolve()).as_posix()
+            except ValueError:  # names a file outside the folder: never what its manifest covers
+                key = name
+            actual = record["sha256"].get(key) or sha256_file(fp)
             record["sha256"][key] = actual
             if actual != digest and key not in bad:
                 bad.append(key)

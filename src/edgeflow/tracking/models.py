@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from edgeflow.core.artifacts import file_hashes
+from edgeflow.core.artifacts import MANIFEST, file_hashes, read_json, write_json
 from edgeflow.core.errors import ConfigError, DataError
 
 log = logging.getLogger(__name__)
@@ -240,12 +240,45 @@ def is_model_uri(text: str) -> bool:
     return str(text).startswith("models:/")
 
 
+def cache_folder(root: Path, tracking_uri: str, name: str, version: str, digest: str | None) -> Path:
+    """Where a downloaded version is kept under ``root``: ``<key>/<name>/<version>``, the key a hash of
+    the store it came from and of the version's digest, so another store's (another clone's, or a
+    recreated store's) "version 1" is never taken for this one's."""
+    key = hashlib.sha256(f"{tracking_uri}\0{digest or ''}".encode()).hexdigest()[:16]
+    return root / key / name / version
+
+
+def verify_cached_model(folder: Path, what: str, expected: str | None) -> None:
+    """Check a cached download again (it may have been changed since): its files against the
+    version's digest tag and the manifest written at download; one line naming the changed file."""
+    from edgeflow.core.integrity import IntegrityError
+
+    recorded: dict[str, Any] = {}
+    if (folder / MANIFEST).is_file():
+        try:
+            recorded = read_json(folder / MANIFEST).get("files", {}) or {}
+        except (ValueError, AttributeError):
+            recorded = {}
+    actual = file_hashes(folder, exclude=[MANIFEST])
+    changed = sorted(f for f in set(recorded) | set(actual) if recorded.get(f) != actual.get(f))
+    if expected and model_digest(folder) != expected and not changed:
+        changed = sorted(actual) or ["."]
+    if changed:
+        raise IntegrityError(
+            f"{folder / changed[0]}: the cached download of {what} was changed since it was "
+            f"downloaded ({len(changed)} file(s) differ from its {DIGEST_TAG}); delete {folder} and "
+            "fetch it again"
+        )
+
+
 def resolve_model_uri(uri: str, cache_dir: str | os.PathLike[str] | None = None) -> Path:
     """Download the model behind ``models:/<name>/<version>`` or ``models:/<name>@<alias>`` (host side).
 
     Returns a local folder holding the model's files (the engine folder as ``build-engine`` wrote it,
-    plus ``MLmodel``), cached by version under ``cache_dir`` (default ``~/.cache/edgeflow/models``):
-    a version never changes, so a cached one is reused; it is downloaded aside and renamed into place.
+    plus ``MLmodel`` and a ``manifest.json`` of the files as downloaded), cached under ``cache_dir``
+    (default ``~/.cache/edgeflow/models``) by store, name, version and digest (:func:`cache_folder`):
+    a cached one is reused after its files are checked again (:func:`verify_cached_model`); a new
+    one is downloaded aside, checked against its digest tag and renamed into place.
     """
     from edgeflow.core.optional import require
 
@@ -279,8 +312,10 @@ def resolve_model_uri(uri: str, cache_dir: str | os.PathLike[str] | None = None)
             f"({type(exc).__name__}); registered models: {known} (dvc repro report registers one)"
         ) from exc
     root = Path(cache_dir or Path.home() / ".cache" / "edgeflow" / "models")
-    dest = root / name / str(mv.version)
+    expected = (mv.tags or {}).get(DIGEST_TAG)
+    dest = cache_folder(root, default_tracking_uri(), name, str(mv.version), expected)
     if (dest / "MLmodel").is_file():
+        verify_cached_model(dest, f"models:/{name}/{mv.version}", expected)
         return dest
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{mv.version}-", dir=dest.parent))
@@ -292,12 +327,23 @@ def resolve_model_uri(uri: str, cache_dir: str | os.PathLike[str] | None = None)
         )
         if not (tmp / "MLmodel").is_file():
             raise DataError(f"{uri}: version {mv.version} has no MLmodel file; it is not an edgeflow model")
-        expected = (mv.tags or {}).get(DIGEST_TAG)
         if expected and model_digest(tmp) != expected:
             raise DataError(
                 f"{uri}: the downloaded files of version {mv.version} do not match its {DIGEST_TAG} tag; "
                 "the artifact store is corrupt or was changed: register the engine again (dvc repro report)"
             )
+        # A manifest of the files as downloaded (and checked against the digest): every later load of
+        # the folder (deploy, the device it is sent to) checks all of them, engine.json included.
+        write_json(
+            tmp / MANIFEST,
+            {
+                "stage": "registered model",
+                "source": f"models:/{name}/{mv.version}",
+                "tracking_uri": default_tracking_uri(),
+                DIGEST_TAG: expected,
+                "files": file_hashes(tmp, exclude=[MANIFEST]),
+            },
+        )
         os.replace(tmp, dest)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
