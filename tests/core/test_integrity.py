@@ -168,3 +168,46 @@ def test_an_openvino_engine_without_its_stage_manifest_checks_its_weights_too(tm
     with pytest.raises(IntegrityError, match=r"ov/model.bin: does not match the sha256") as info:
         load_engine_policy(engine)
     assert "\n" not in str(info.value)
+
+
+def test_benchmark_refuses_a_changed_engine_in_one_line_and_records_what_it_loaded(artifacts):
+    """The benchmark's workers load the engines in processes of their own: the stage verifies them in
+    its own process first, so a changed byte stops it with one line (exit 2, the previous output
+    kept) and a clean run's manifest lists each engine it loaded with its sha256."""
+    import sys
+
+    import yaml
+
+    from tests.conftest import REPO, run_cmd
+
+    root, engine = artifacts.parent, artifacts / "build-engine" / "int8"
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    params["benchmark"].update(
+        baseline="none",
+        warmup_iters=1,
+        min_duration_s=0.05,
+        min_iters=3,
+        repeats=1,
+        threads=1,
+        with_fp32_engine=False,
+        peak={"sizes": [64], "min_duration_s": 0.05},
+    )
+    (root / "params.yaml").write_text(yaml.safe_dump(params))
+    cmd = [sys.executable, "-m", "edgeflow.measure.stages.benchmark", "int8"]
+    env = {"EDGEFLOW_TRACKING": "0"}
+    run_cmd(cmd, cwd=root, env=env)
+    out = artifacts / "benchmark" / "int8"
+    (loaded,) = read_json(out / "manifest.json")["loaded"]
+    assert loaded["verified"] and loaded["path"].endswith("build-engine/int8")
+    assert loaded["sha256"]["model.onnx"] == sha256_file(engine / "model.onnx")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    flip_a_weight_byte(engine / "model.onnx")
+    proc = run_cmd(cmd, cwd=root, check=False, env=env)
+    lines = [ln for ln in proc.stderr.splitlines() if "error:" in ln]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert "build-engine/int8/model.onnx: does not match the sha256" in lines[0]
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    # --allow-unverified runs it; the record says so (the workers' loads inherit the flag).
+    run_cmd([*cmd, "--allow-unverified"], cwd=root, env=env)
+    (loaded,) = read_json(out / "manifest.json")["loaded"]
+    assert loaded["verified"] is False and loaded["allowed_unverified"] is True

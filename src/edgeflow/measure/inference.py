@@ -80,8 +80,17 @@ def benchmark_engines(
                 "benchmark.baseline=pytorch but torch is not installed here; install "
                 "'edgeflow[host]' or set benchmark.baseline=none"
             )
-    load_before = machine_load()
+    from edgeflow.core.integrity import verify_artifact
+
     manifests = {name: read_engine_manifest(folder) for name, folder in engines.items()}
+    # Verified here, in the stage's own process, before any worker starts: a changed engine or
+    # checkpoint stops the benchmark at once with one line, and the stage's manifest records what the
+    # workers load (with hashes; --allow-unverified reaches them through the environment).
+    for name, folder in engines.items():
+        verify_artifact(folder, what=f"engine ({name})")
+    if cfg.baseline == "pytorch":
+        verify_artifact(checkpoint, what="checkpoint (the eager baseline)")
+    load_before = machine_load()
     candidates: list[Candidate] = []
     if cfg.baseline == "pytorch":
         candidates.append(
