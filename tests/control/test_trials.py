@@ -164,3 +164,39 @@ def test_condition_chunking_and_lerobot_client_settings_are_checked_at_load():
             lerobot_client_episodes=5,
             lerobot_client_condition="nope",
         )
+
+
+@pytest.mark.sim
+def test_eval_refuses_a_changed_policy_in_one_line_and_keeps_its_previous_output(smoke_params, tmp_path):
+    """eval verifies every condition's policy in its own process before any trial (its workers load it
+    again): a changed byte stops the stage with one line naming the file, the previous output kept;
+    a clean run's manifest records what it loaded."""
+    import shutil
+
+    from edgeflow.core.artifacts import sha256_file, stage_output
+    from tests.core.test_integrity import flip_a_weight_byte
+
+    # The policy under a stage manifest, as a stage writes it.
+    made = tmp_path / "policy"
+    with stage_output(made, stage="build-engine@mlp") as tmp:
+        shutil.copy2(smoke_params["eval"]["conditions"]["mlp_a"]["policy"], tmp / "model.onnx")
+    policy = made / "model.onnx"
+    smoke_params["eval"]["conditions"] = {"mlp_a": {"policy": str(policy), "trials": 2}}
+    # Two spawned workers: the stage's manifest must still record what they loaded.
+    smoke_params["eval"].update(videos_per_condition=0, workers=2)
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(smoke_params))
+    cmd = [sys.executable, "-m", "edgeflow.control.stages.eval", "--params", str(tmp_path / "params.yaml")]
+    env = {**os.environ, "EDGEFLOW_TRACKING": "0"}
+    ok = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
+    assert ok.returncode == 0, ok.stderr
+    out = tmp_path / "artifacts" / "eval"
+    loaded = read_json(out / "manifest.json")["loaded"]
+    assert loaded and all(r["verified"] for r in loaded)
+    assert loaded[0]["sha256"]["model.onnx"] == sha256_file(policy)
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    flip_a_weight_byte(policy)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
+    err = [ln for ln in proc.stderr.splitlines() if "error" in ln]
+    assert proc.returncode == 2 and len(err) == 1, proc.stderr
+    assert f"{policy}: does not match the sha256" in err[0]
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
