@@ -1,8 +1,10 @@
-"""A clone is movable and copyable: after `cp -a` (or `mv`) its stage runs write their MLflow
-artifacts into its own mlartifacts/, never the original clone's (real MLflow, real SQLite store)."""
+"""A clone is movable and copyable: after `cp -a` (or `mv`, or `git clone`) its stage runs write their
+MLflow artifacts into its own mlartifacts/, and its readers (`edgeflow model list/fetch`, the report,
+`make ui`) read from there, never the original clone's (real MLflow, real SQLite store)."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -64,3 +66,114 @@ def test_a_copied_clone_writes_its_run_artifacts_into_its_own_folder(tmp_path):
     a.rename(c)
     third = run_stage_in(c, "from moved")
     assert {p.parent.parent.name for p in (c / "mlartifacts").rglob("note.txt")} == {first, third}
+
+
+REGISTER = """
+import shutil, sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+from tests.tracking.test_models import _engine_folder
+from edgeflow.stage import run_stage
+from edgeflow.tracking.models import register_engine
+import mlflow
+src = _engine_folder(Path("built"))
+folder = Path("artifacts/build-engine/int8")
+run_stage("build-engine@int8", {}, lambda cfg, ctx: [shutil.copy2(p, ctx.out_dir / p.name) for p in src.iterdir()],
+          out_dir=folder, experiment="movable")
+exp_id = mlflow.MlflowClient().get_experiment_by_name("movable").experiment_id
+register_engine(folder, registered_name="eng", alias="recommended", tags={}, run_id=None, experiment_id=exp_id)
+"""
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def own_store_env() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}  # the clone's own store
+    env["GIT_PYTHON_REFRESH"] = "quiet"
+    env["PATH"] = f"{Path(sys.executable).parent}:{env.get('PATH', '')}"
+    return env
+
+
+def tree_digest(folder: Path) -> dict[str, str]:
+    return {
+        p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+def locations(db: Path) -> list[str]:
+    """Every location the store holds: experiments (Default included), runs, logged models, model versions."""
+    con = sqlite3.connect(db)
+    try:
+        return [
+            loc
+            for q in (
+                "SELECT artifact_location FROM experiments",
+                "SELECT artifact_uri FROM runs",
+                "SELECT artifact_location FROM logged_models",
+                "SELECT source FROM model_versions",
+                "SELECT storage_location FROM model_versions",
+            )
+            for (loc,) in con.execute(q)
+        ]
+    finally:
+        con.close()
+
+
+def test_a_copied_clone_fetches_its_registered_engine_from_its_own_folder(tmp_path):
+    a = tmp_path / "clone-a"
+    a.mkdir()
+    (a / "dvc.yaml").write_text("stages: {}\n")
+    env = own_store_env()
+    proc = subprocess.run(
+        [sys.executable, "-c", REGISTER, str(REPO)],
+        cwd=a,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    before = tree_digest(a)
+    b = tmp_path / "clone-b"
+    shutil.copytree(a, b, symlinks=True)  # cp -a
+    gone = tmp_path / "original-elsewhere"
+    a.rename(gone)  # nothing in b may still point at a: reading a's files would fail now
+    try:
+        for args in (
+            ["edgeflow", "model", "fetch", "models:/eng@recommended", "--cache-dir", str(b / "cache")],
+            ["edgeflow", "model", "list"],
+        ):
+            proc = subprocess.run(args, cwd=b, env=env, capture_output=True, text=True, timeout=300)
+            assert proc.returncode == 0, proc.stderr[-3000:]
+        got = b / "cache" / "eng" / "1"
+        assert (got / "model.onnx").read_bytes() == (b / "built" / "model.onnx").read_bytes()
+        # Every location in b's store is under b: the Default experiment's plain mlruns path and the
+        # model version's source and storage location included (models:/m-… names no folder).
+        locs = locations(b / "mlflow.db")
+        assert len(locs) >= 6
+        bad = [u for u in locs if not u.startswith(("models:/", str(b.resolve()), b.resolve().as_uri()))]
+        assert not bad, bad
+    finally:
+        gone.rename(a)
+    assert tree_digest(a) == before, "the copy changed the original clone's folder"
+    assert all(str(b.resolve()) not in u and "clone-b" not in u for u in locations(a / "mlflow.db"))
+
+
+def test_a_git_clone_writes_its_runs_into_its_own_folder(tmp_path):
+    a = tmp_path / "repo-a"
+    a.mkdir()
+    (a / "dvc.yaml").write_text("stages: {}\n")
+    (a / ".gitignore").write_text("mlflow.db\nmlartifacts/\nnote.txt\n")
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t"]
+    subprocess.run([*git, "init", "-q", "-b", "main"], cwd=a, check=True)
+    subprocess.run([*git, "add", "-A"], cwd=a, check=True)
+    subprocess.run([*git, "commit", "-q", "-m", "init"], cwd=a, check=True)
+    first = run_stage_in(a, "from a")
+    before = tree_digest(a / "mlartifacts")
+    b = tmp_path / "repo-b"
+    subprocess.run(["git", "clone", "-q", str(a), str(b)], check=True)
+    second = run_stage_in(b, "from b")
+    assert {p.parent.parent.name for p in (b / "mlartifacts").rglob("note.txt")} == {second}
+    assert tree_digest(a / "mlartifacts") == before and first

@@ -219,9 +219,9 @@ class RunLinker:
         try:
             from mlflow.tracking import MlflowClient
 
-            from edgeflow.tracking import default_tracking_uri
+            from edgeflow.tracking import open_store
 
-            self._client = MlflowClient(tracking_uri=tracking_uri or default_tracking_uri())
+            self._client = MlflowClient(tracking_uri=tracking_uri or open_store())
         except ImportError:  # the report still renders; numbers just carry no link
             log.warning("mlflow is not installed: the report's numbers will not link to MLflow runs")
 

@@ -48,9 +48,9 @@ def _list(args: argparse.Namespace) -> int:
     require("mlflow", "listing registered models")
     import mlflow
 
-    from edgeflow.tracking.run import default_tracking_uri
+    from edgeflow.tracking.run import default_tracking_uri, open_store
 
-    client = mlflow.MlflowClient(tracking_uri=default_tracking_uri())
+    client = mlflow.MlflowClient(tracking_uri=open_store())
     models = [m for m in client.search_registered_models() if not args.name or m.name == args.name]
     if not models:
         print(

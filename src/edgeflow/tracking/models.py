@@ -252,7 +252,9 @@ def resolve_model_uri(uri: str, cache_dir: str | os.PathLike[str] | None = None)
     require("mlflow", f"resolving {uri}")
     import mlflow
 
-    from edgeflow.tracking.run import default_tracking_uri
+    from edgeflow.tracking.run import default_tracking_uri, open_store
+
+    open_store()  # a copied or moved clone reads its own mlartifacts/
 
     body = uri[len("models:/") :]
     if "@" in body:

@@ -8,6 +8,7 @@ import json
 import logging
 import math
 import os
+import re
 import subprocess
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -40,53 +41,76 @@ def default_tracking_uri(root: str | os.PathLike[str] | None = None) -> str:
 
 
 def relocate_store(db: str | os.PathLike[str], root: str | os.PathLike[str]) -> int:
-    """Point a clone's own MLflow store at its own ``mlartifacts/`` after the clone moved or was copied.
+    """Point a clone's own MLflow store at its own folder after the clone moved or was copied.
 
-    MLflow stores each experiment's artifact location (and each run's artifact URI) as an absolute
-    path; a clone copied with ``cp -a`` or moved would otherwise write its runs' artifacts into the
-    original clone. Every location of the form ``file://<elsewhere>/mlartifacts[/…]`` in the store at
-    ``db`` is rewritten to ``<root>/mlartifacts[/…]``. Returns the number of rows changed.
+    MLflow stores every artifact location as an absolute path: each experiment's (the Default
+    experiment's as a plain ``<clone>/mlruns/0``), each run's, each logged model's, each registered
+    model version's ``source`` and ``storage_location``. A clone copied with ``cp -a`` or moved would
+    otherwise read and write the original clone's ``mlartifacts/``. The clone the store was made in is
+    read from its locations (``file://<old>/mlartifacts…``, ``<old>/mlruns/<id>``); every location
+    under that folder, as a ``file://`` URI or a plain path, is rewritten to the same place under
+    ``root``. Locations elsewhere are left alone. Returns the number of rows changed (0 when the store
+    is already the clone's, or there is none).
     """
     import sqlite3
+    from urllib.parse import unquote, urlparse
 
     db = Path(db)
     if not db.is_file():
         return 0
-    new = (Path(root).resolve() / "mlartifacts").as_uri()
+    root = Path(root).resolve()
+    new_uri, new_path = root.as_uri(), str(root)
     changed = 0
     con = sqlite3.connect(str(db), timeout=30)
     try:
         tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
         if "experiments" not in tables:
             return 0
-        olds = set()
+        olds: set[str] = set()  # the old clone folders, as plain paths
         for (loc,) in con.execute("SELECT artifact_location FROM experiments"):
-            if isinstance(loc, str) and loc.startswith("file://") and "/mlartifacts" in loc:
-                base = loc[: loc.index("/mlartifacts") + len("/mlartifacts")]
-                if base != new:
-                    olds.add(base)
+            if not isinstance(loc, str):
+                continue
+            path = unquote(urlparse(loc).path) if loc.startswith("file://") else loc
+            if m := re.match(r"^(/.*?)/(mlartifacts|mlruns)(/|$)", path):
+                olds.add(m.group(1))
+        olds.discard(new_path)
         columns = [
             ("experiments", "artifact_location"),
             ("runs", "artifact_uri"),
             ("logged_models", "artifact_location"),
+            ("model_versions", "source"),
+            ("model_versions", "storage_location"),
         ]
         with con:
-            for old in sorted(olds):
-                for table, col in columns:
-                    if table not in tables:
-                        continue
-                    cur = con.execute(
-                        f"UPDATE {table} SET {col} = ? || substr({col}, ?) WHERE {col} = ? OR substr({col}, 1, ?) = ?",
-                        (new, len(old) + 1, old, len(old) + 1, old + "/"),
-                    )
-                    changed += cur.rowcount
+            for old in sorted(olds, key=len, reverse=True):  # a deeper folder before its parent
+                for prefix, to in ((Path(old).as_uri(), new_uri), (old, new_path)):
+                    for table, col in columns:
+                        if table not in tables:
+                            continue
+                        cur = con.execute(
+                            f"UPDATE {table} SET {col} = ? || substr({col}, ?) "
+                            f"WHERE {col} = ? OR substr({col}, 1, ?) = ?",
+                            (to, len(prefix) + 1, prefix, len(prefix) + 1, prefix + "/"),
+                        )
+                        changed += cur.rowcount
         if changed:
-            log.info(
-                "MLflow store %s: artifact locations moved to %s (%d rows; the clone moved)", db, new, changed
-            )
+            log.info("MLflow store %s: locations moved to %s (%d rows; the clone moved)", db, root, changed)
     finally:
         con.close()
     return changed
+
+
+def open_store(root: str | os.PathLike[str] | None = None) -> str:
+    """The tracking URI to open, after making the clone's own store the clone's: every opener of the
+    store (a stage's run, ``edgeflow model``, ``resolve_model_uri``, ``make ui``, the report) calls this
+    first, so a copied or moved clone reads and writes its own ``mlartifacts/`` from its first command.
+
+    ``MLFLOW_TRACKING_URI`` set: that store, untouched. Otherwise ``<repo>/mlflow.db`` is relocated
+    (:func:`relocate_store`) and its URI returned.
+    """
+    if not os.environ.get("MLFLOW_TRACKING_URI"):
+        relocate_store(repo_root(root) / "mlflow.db", repo_root(root))
+    return default_tracking_uri(root)
 
 
 def git_commit(root: str | os.PathLike[str] | None = None) -> str:
@@ -201,7 +225,7 @@ def runs_link(base: str, params_path: str = "params.yaml") -> str:
     from edgeflow.core.config import read_params
 
     name = read_params(params_path).get("base", {}).get("experiment", "edgeflow")
-    mlflow.set_tracking_uri(default_tracking_uri())
+    mlflow.set_tracking_uri(open_store())
     return ui_url(base, ensure_experiment(name))
 
 
@@ -308,9 +332,7 @@ def stage_run(
     if _tracking_enabled():
         import mlflow  # lazy: host side only
 
-        if not os.environ.get("MLFLOW_TRACKING_URI"):  # the clone's own store: keep it the clone's
-            relocate_store(repo_root() / "mlflow.db", repo_root())
-        mlflow.set_tracking_uri(default_tracking_uri())
+        mlflow.set_tracking_uri(open_store())  # the clone's own store: kept the clone's
         ensure_experiment(experiment)
         mlflow.set_experiment(experiment)
         active = mlflow.start_run(run_name=run_name or stage, tags=tags)
