@@ -36,6 +36,7 @@ from typing import Any, TypeVar
 from edgeflow.core.artifacts import stage_output
 from edgeflow.core.config import PARAMS_FILE, load_stage_config, to_dict
 from edgeflow.core.entry import main_module, run_main
+from edgeflow.core.sections import check_artifacts_root
 
 C = TypeVar("C")
 
@@ -100,6 +101,10 @@ def stage_main(
     """Entry point of a stage module: parse ``--params`` (and the matrix item ``item_arg``), load the
     typed config, call ``fn(cfg, args)``, and turn EdgeflowErrors into one line and exit code 2.
 
+    Run from a folder with a ``dvc.yaml`` (``dvc repro``, ``dvc exp run -S …``), a ``paths.artifacts``
+    other than where its outputs are is refused before anything is written (``edgeflow config check``'s
+    line).
+
     A device-bound stage (``device_bound``; default: its config reads the ``device`` section) runs on
     the device instead when ``device.kind`` is remote (``edgeflow.remote.dispatch``)."""
     if device_bound is None:
@@ -121,6 +126,10 @@ def stage_main(
 
             allow_unverified_everywhere()
         cfg = load_stage_config(cfg_cls, args.params)
+        paths = getattr(cfg, "paths", None)
+        if paths is not None and Path("dvc.yaml").is_file():  # started by dvc repro / dvc exp run
+            # Before anything is written: a stage writing outside dvc.yaml's outs loses them.
+            check_artifacts_root(paths.artifacts, "dvc.yaml")
         if device_bound:
             from edgeflow.remote.dispatch import maybe_run_on_device
 

@@ -70,6 +70,9 @@ def test_make_run_checks_the_config_before_dvc_repro():
 def test_paths_artifacts_must_be_where_dvc_yaml_puts_outputs():
     params = yaml.safe_load(compose_params(["profile=smoke"], conf_dir=REPO / "conf"))
     check_artifacts_root(params, REPO / "dvc.yaml")  # the default is fine
+    for same in ("./artifacts", "artifacts/", str(REPO / "artifacts")):  # and its other spellings
+        params["paths"]["artifacts"] = same
+        check_artifacts_root(params, REPO / "dvc.yaml")
     params["paths"]["artifacts"] = "/somewhere/else"
     with pytest.raises(ConfigError, match="valid: artifacts"):
         check_artifacts_root(params, REPO / "dvc.yaml")

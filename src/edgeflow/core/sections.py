@@ -6,12 +6,14 @@ dataclasses with one field per section they read; see :func:`edgeflow.core.confi
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 from edgeflow.core.config import require_finite, require_positive, validate_choice
+from edgeflow.core.errors import ConfigError
 
 ProfileName = Literal["smoke", "default", "paper", "reference", "reference-cpu", "reference-small"]
 RobotKind = Literal["sim_aloha", "so101_bimanual"]
@@ -35,6 +37,35 @@ class PathsConfig:
     def stage_dir(self, stage: str, *item: str) -> Path:
         """``artifacts/<stage>[/<item>…]`` (stage in its DVC spelling, e.g. ``build-engine``)."""
         return Path(self.artifacts, stage, *item)
+
+
+def check_artifacts_root(artifacts: str, dvc_yaml: str | os.PathLike[str]) -> None:
+    """``paths.artifacts`` must be where ``dvc_yaml``'s outputs are: a stage writing elsewhere leaves
+    DVC (which already deleted the real output) with "output does not exist". Spellings of the same
+    folder (``./artifacts``, ``artifacts/``, its absolute path) are that folder. One-line ConfigError.
+
+    ``edgeflow config compose/check`` and the stage frame (:func:`edgeflow.stage.stage_main`, for a
+    stage run from a folder with a ``dvc.yaml``: ``dvc repro``, ``dvc exp run -S …``) both call it."""
+    import yaml
+
+    dvc_yaml = Path(dvc_yaml)
+    stages = (yaml.safe_load(dvc_yaml.read_text(encoding="utf-8")) or {}).get("stages") or {}
+    fixed = set()
+    for stage in stages.values():
+        for out in stage.get("outs") or [] if isinstance(stage, dict) else []:
+            name = next(iter(out)) if isinstance(out, dict) else str(out)
+            if not name.startswith("${"):
+                fixed.add(os.path.normpath(name).split(os.sep)[0])
+    art = str(artifacts)
+    root = dvc_yaml.resolve().parent
+    where = os.path.normpath(root / art)  # an absolute art stays itself
+    wrong = sorted(f for f in fixed if os.path.normpath(root / f) != where)
+    if wrong:
+        shown = art.rstrip("/") or art
+        raise ConfigError(
+            f"paths.artifacts={shown!r}: dvc.yaml's outputs live under {wrong[0]}/, so the stages would "
+            f"write where DVC does not look (and DVC would lose the real outputs); valid: {wrong[0]}"
+        )
 
 
 @dataclass(frozen=True)

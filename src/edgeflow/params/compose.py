@@ -81,24 +81,11 @@ def validate_params(params: dict[str, Any], dvc_yaml: str | os.PathLike[str] | N
 
 
 def check_artifacts_root(params: dict[str, Any], dvc_yaml: Path) -> None:
-    """``paths.artifacts`` must be where dvc.yaml's outputs are: a stage writing elsewhere leaves
-    DVC (which already deleted the real output) with "output does not exist"."""
-    import yaml
+    """``paths.artifacts`` must be where dvc.yaml's outputs are (:func:`edgeflow.core.sections.check_artifacts_root`,
+    which the stage frame calls too)."""
+    from edgeflow.core.sections import check_artifacts_root as check
 
-    art = str((params.get("paths") or {}).get("artifacts", "artifacts")).rstrip("/")
-    stages = (yaml.safe_load(dvc_yaml.read_text(encoding="utf-8")) or {}).get("stages") or {}
-    fixed = set()
-    for stage in stages.values():
-        for out in stage.get("outs") or [] if isinstance(stage, dict) else []:
-            name = next(iter(out)) if isinstance(out, dict) else str(out)
-            if not name.startswith("${"):
-                fixed.add(name.split("/")[0])
-    wrong = sorted(fixed - {art})
-    if wrong:
-        raise ConfigError(
-            f"paths.artifacts={art!r}: dvc.yaml's outputs live under {wrong[0]}/, so the stages would "
-            f"write where DVC does not look (and DVC would lose the real outputs); valid: {wrong[0]}"
-        )
+    check(str((params.get("paths") or {}).get("artifacts", "artifacts")), dvc_yaml)
 
 
 def write_params(
