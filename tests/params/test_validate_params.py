@@ -77,3 +77,38 @@ def test_paths_artifacts_must_be_where_dvc_yaml_puts_outputs():
     with pytest.raises(ConfigError, match="valid: artifacts"):
         check_artifacts_root(params, REPO / "dvc.yaml")
     validate_params(params, dvc_yaml=None)  # the library (tests, tools) may still point elsewhere
+
+
+def test_config_check_validates_dvc_exp_run_overrides_without_writing(repo_copy):
+    before = (repo_copy / "params.yaml").read_bytes()
+    proc = edgeflow(["config", "check", "collect.episodes=-1"], repo_copy)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "episodes must be > 0" in lines[0], proc.stderr
+    proc = edgeflow(["config", "check", "collect.episodes=30"], repo_copy)
+    assert proc.returncode == 0 and "valid for every stage" in proc.stdout, proc.stderr
+    assert (repo_copy / "params.yaml").read_bytes() == before
+
+
+def test_a_bad_dvc_exp_run_value_loses_the_output_until_recompose_and_checkout(tmp_path):
+    """The documented limitation (README "Profiles and parameters"): DVC composes `-S` itself and
+    removes the stage's output before the stage refuses the value; `edgeflow config compose` and
+    `dvc checkout` bring both back."""
+    from tests.conftest import copy_project, run_cmd
+
+    proj = copy_project(tmp_path / "proj")
+    # One stage whose command validates the params as a stage does at its start, then writes.
+    (proj / "dvc.yaml").write_text(
+        "stages:\n  collect:\n    cmd: edgeflow config check && mkdir -p artifacts/collect"
+        " && echo v1 > artifacts/collect/out.txt\n    params: [collect]\n    outs: [artifacts/collect]\n"
+    )
+    run_cmd(["dvc", "repro", "-q"], proj)
+    run_cmd(["git", "add", "-A"], proj)
+    run_cmd(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "run"], proj)
+    bad = run_cmd(["dvc", "exp", "run", "-S", "collect.episodes=-1"], proj, check=False)
+    assert "episodes must be > 0" in bad.stdout + bad.stderr
+    assert not (proj / "artifacts/collect").exists()  # DVC removed it before the stage refused
+    assert "episodes: -1" in (proj / "params.yaml").read_text()
+    run_cmd(["edgeflow", "config", "compose"], proj)
+    run_cmd(["dvc", "checkout"], proj)
+    assert (proj / "artifacts/collect/out.txt").read_text() == "v1\n"
+    assert run_cmd(["dvc", "status", "-q"], proj, check=False).returncode == 0

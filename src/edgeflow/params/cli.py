@@ -20,6 +20,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="validate params.yaml as every stage would at its start (make run does this before dvc repro)",
     )
     k.add_argument("--params", default="params.yaml")
+    k.add_argument(
+        "overrides",
+        nargs="*",
+        help="check conf/ with these overrides instead (what `dvc exp run -S <override>` would run), "
+        "writing nothing; e.g. collect.episodes=30",
+    )
     k.set_defaults(func=_check)
     s = csub.add_parser("show", help="print one section of params.yaml")
     s.add_argument("section", help="top-level section, e.g. collect")
@@ -44,8 +50,14 @@ def _compose(args: argparse.Namespace) -> int:
 
 def _check(args: argparse.Namespace) -> int:
     from edgeflow.core.config import read_params
-    from edgeflow.params.compose import validate_params
+    from edgeflow.params.compose import compose_params, validate_params
 
+    if args.overrides:  # DVC composes `dvc exp run -S …` with no edgeflow check: check it here first
+        validate_params(yaml.safe_load(compose_params(args.overrides)))
+        print(
+            f"conf/ with {' '.join(args.overrides)}: valid for every stage (dvc exp run -S would compose it)"
+        )
+        return 0
     validate_params(read_params(args.params))
     print(f"{args.params}: valid for every stage")
     return 0
