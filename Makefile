@@ -8,7 +8,7 @@ export PYOPENGL_PLATFORM ?= egl
 export PYTHONUNBUFFERED := 1
 
 .DEFAULT_GOAL := help
-.PHONY: help setup params run test test-fast bench ui lint format clean device-env bench-remote
+.PHONY: help setup params config run test test-fast bench ui lint format clean device-env bench-remote
 
 help: ## list the targets
 	@awk 'BEGIN {FS = ":.*## "} /^[a-zA-Z_-]+:.*## / {printf "  \033[1m%-10s\033[0m %s\n", $$1, $$2}' $(MAKEFILE_LIST)
@@ -19,9 +19,11 @@ setup: ## create .venv with Python 3.12 and the pinned packages (idempotent, qui
 params: setup ## recompose params.yaml from conf/ (OVERRIDES="profile=smoke ...")
 	@$(BIN)/edgeflow config compose $(OVERRIDES)
 
-run: setup ## run the whole pipeline on the default profile (dvc repro) and print the report's path
-	@$(BIN)/edgeflow config compose --check || $(BIN)/edgeflow config compose
+config: setup ## make run's first step: compose params.yaml if missing, else check it as it is (a hand edit is kept)
+	@if [ -f params.yaml ]; then $(BIN)/edgeflow config compose --check || true; else $(BIN)/edgeflow config compose; fi
 	@$(BIN)/edgeflow config check  # before DVC deletes any output: a bad value costs nothing
+
+run: config ## run the whole pipeline on the default profile (dvc repro) and print the report's path
 	@PATH=$(abspath $(BIN)):$$PATH $(BIN)/dvc repro
 	@test -f artifacts/report/report.html && echo "report: $(abspath artifacts/report/report.html)" || true
 

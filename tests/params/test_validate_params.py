@@ -60,11 +60,44 @@ def test_config_check_validates_a_hand_edited_params_yaml(repo_copy):
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_make_run_checks_the_config_before_dvc_repro():
-    lines = (REPO / "Makefile").read_text().split("\nrun:")[1].split("\n\n")[0].splitlines()
-    check = next(i for i, ln in enumerate(lines) if "edgeflow config check" in ln)
-    repro = next(i for i, ln in enumerate(lines) if "$(BIN)/dvc repro" in ln)
-    assert check < repro
+def make_config(cwd):
+    """`make run`'s config step, the real target (`setup` taken as done: the venv is this one)."""
+    return subprocess.run(
+        ["make", "-s", "-f", str(REPO / "Makefile"), "-o", "setup", "config", f"VENV={VENV_BIN.parent}"],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def test_make_run_checks_the_config_before_dvc_repro(repo_copy):
+    run = (REPO / "Makefile").read_text().split("\nrun:")[1].split("\n\n")[0]
+    assert run.split("##")[0].split() == ["config"], "make run starts with make config"
+    assert "$(BIN)/dvc repro" in run
+    # A hand-edited params.yaml is kept: one line names the keys that differ, then it is checked as is.
+    params = yaml.safe_load((repo_copy / "params.yaml").read_text())
+    params["collect"]["episodes"] = 7
+    (repo_copy / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    edited = (repo_copy / "params.yaml").read_bytes()
+    proc = make_config(repo_copy)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert lines[0].startswith("params.yaml differs from conf/'s composition at collect.episodes;"), lines
+    assert "edgeflow config compose" in lines[0] and lines[1] == "params.yaml: valid for every stage"
+    assert (repo_copy / "params.yaml").read_bytes() == edited
+    # A bad hand edit fails there, in one line, before any dvc repro; the file stays as the user wrote it.
+    params["collect"]["episodes"] = -1
+    (repo_copy / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    edited = (repo_copy / "params.yaml").read_bytes()
+    proc = make_config(repo_copy)
+    assert proc.returncode != 0 and "episodes must be > 0" in proc.stderr
+    assert (repo_copy / "params.yaml").read_bytes() == edited
+    # No params.yaml: composed from conf/.
+    (repo_copy / "params.yaml").unlink()
+    proc = make_config(repo_copy)
+    assert proc.returncode == 0, proc.stderr
+    assert (repo_copy / "params.yaml").read_bytes() == (REPO / "params.yaml").read_bytes()
 
 
 def test_paths_artifacts_must_be_where_dvc_yaml_puts_outputs():

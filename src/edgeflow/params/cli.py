@@ -40,12 +40,34 @@ def _compose(args: argparse.Namespace) -> int:
 
     if args.check:
         current = Path(args.output).read_text(encoding="utf-8") if Path(args.output).exists() else ""
-        if current != compose_params(args.overrides):
-            print(f"{args.output} is out of date with conf/; run 'edgeflow config compose'")
+        composed = compose_params(args.overrides)
+        if current != composed:
+            keys = differing_keys(yaml.safe_load(current) or {}, yaml.safe_load(composed) or {})
+            where = f"at {shown_keys(keys)}" if keys else "in formatting only"
+            print(
+                f"{args.output} differs from conf/'s composition {where}; to keep it, put the values in "
+                f"conf/ (or run it as it is); to recompose it from conf/, run 'edgeflow config compose'"
+            )
             return 1
         return 0
     print(write_params(args.output, args.overrides))
     return 0
+
+
+def differing_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two params dicts (a section only one has: its name)."""
+    out = []
+    for k in sorted(set(a) | set(b), key=str):
+        x, y = a.get(k), b.get(k)
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += differing_keys(x, y, f"{prefix}{k}.")
+        elif k not in a or k not in b or x != y:
+            out.append(f"{prefix}{k}")
+    return out
+
+
+def shown_keys(keys: list[str], most: int = 6) -> str:
+    return ", ".join(keys[:most]) + (f" (and {len(keys) - most} more)" if len(keys) > most else "")
 
 
 def _check(args: argparse.Namespace) -> int:
