@@ -4,6 +4,7 @@ output kept, and the stage's MLflow run marked FAILED (a real ENOSPC on a small 
 from __future__ import annotations
 
 import errno
+import re
 import subprocess
 from pathlib import Path
 
@@ -66,7 +67,11 @@ def test_a_full_disk_is_one_line_keeps_the_old_output_and_fails_the_mlflow_run(t
         run_stage(stage, {}, full_body, out_dir=out, experiment="disk-full")
     msg = str(info.value)
     assert "\n" not in msg and msg.startswith(f"no space left on {tiny_disk} while writing ")
-    assert "free at least" in msg or "free some space" in msg
+    # How much to free: what the stage had staged when the 4 MB disk filled (about 4 MB), not "some space".
+    if where == "body":  # the file as the user knows it, not the staging folder
+        assert f" while writing {out / 'big.bin'} (" in msg, msg
+    need = re.search(r"; free at least (\d+) MB and rerun", msg)
+    assert need and 3 <= int(need.group(1)) <= 5, msg
     assert "the previous output is kept" in msg
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert sorted(p.name for p in out.parent.iterdir()) == ["collect"]  # no temporary folder left

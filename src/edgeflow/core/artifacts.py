@@ -209,7 +209,7 @@ def stage_output(
     try:
         tmp.mkdir()
     except OSError as exc:
-        raise _disk_error(exc, tmp) from None
+        raise _disk_error(exc, tmp, need_bytes=tree_bytes(out_dir)) from None
     started = time.time()
     loaded_before = len(integrity.loaded_records())
     try:
@@ -230,21 +230,55 @@ def stage_output(
         write_json(tmp / MANIFEST, manifest)
         swap_into_place(tmp, out_dir)
     except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
         if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-            raise _disk_error(exc, tmp) from None
+            # How much to free, read before the staged output goes: the new output needs at least as
+            # much again as it had staged when the disk filled (or as the previous output, if larger).
+            need = max(tree_bytes(tmp), tree_bytes(out_dir))
+            err = _disk_error(exc, _being_written(exc, tmp, out_dir), need_bytes=need)
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise err from None
+        shutil.rmtree(tmp, ignore_errors=True)
         raise
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 
-def _disk_error(exc: OSError, where: Path) -> Exception:
-    """ENOSPC / EDQUOT as the one-line DiskFullError (naming the file being written); else ``exc``."""
+def _being_written(exc: OSError, tmp: Path, out_dir: Path) -> Path:
+    """The file a failed write was writing, as the user knows it (under ``out_dir``, not the staging
+    folder): the error's file name, else the staged file written last."""
+    path = Path(exc.filename) if exc.filename else None
+    if path is None:
+        with contextlib.suppress(OSError, ValueError):
+            files = [p for p in tmp.rglob("*") if p.is_file()]
+            path = max(files, key=lambda p: p.stat().st_mtime_ns) if files else None
+    if path is None:
+        return out_dir
+    with contextlib.suppress(ValueError):
+        return out_dir / path.relative_to(tmp)
+    return path
+
+
+def tree_bytes(path: str | os.PathLike[str]) -> int:
+    """The bytes of the files under ``path`` (a file: its size; missing: 0)."""
+    p = Path(path)
+    if p.is_file():
+        return p.stat().st_size
+    total = 0
+    for dirpath, _, names in os.walk(p):
+        for name in names:
+            with contextlib.suppress(OSError):
+                total += os.lstat(os.path.join(dirpath, name)).st_size
+    return total
+
+
+def _disk_error(exc: OSError, where: Path, need_bytes: int | None = None) -> Exception:
+    """ENOSPC / EDQUOT as the one-line DiskFullError (naming ``where``, the file being written, and,
+    when ``need_bytes`` is known, how many MB to free); else ``exc``."""
     from edgeflow.core.errors import disk_full_error
 
     if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-        return disk_full_error(exc.filename or where, exc)
+        return disk_full_error(where, exc, need_bytes=need_bytes or None)
     return exc
 
 
