@@ -60,17 +60,88 @@ def test_config_check_validates_a_hand_edited_params_yaml(repo_copy):
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_make_run_checks_the_config_before_dvc_repro():
-    lines = (REPO / "Makefile").read_text().split("\nrun:")[1].split("\n\n")[0].splitlines()
-    check = next(i for i, ln in enumerate(lines) if "edgeflow config check" in ln)
-    repro = next(i for i, ln in enumerate(lines) if "$(BIN)/dvc repro" in ln)
-    assert check < repro
+def make_config(cwd):
+    """`make run`'s config step, the real target (`setup` taken as done: the venv is this one)."""
+    return subprocess.run(
+        ["make", "-s", "-f", str(REPO / "Makefile"), "-o", "setup", "config", f"VENV={VENV_BIN.parent}"],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def test_make_run_checks_the_config_before_dvc_repro(repo_copy):
+    run = (REPO / "Makefile").read_text().split("\nrun:")[1].split("\n\n")[0]
+    assert run.split("##")[0].split() == ["config"], "make run starts with make config"
+    assert "$(BIN)/dvc repro" in run
+    # A hand-edited params.yaml is kept: one line names the keys that differ, then it is checked as is.
+    params = yaml.safe_load((repo_copy / "params.yaml").read_text())
+    params["collect"]["episodes"] = 7
+    (repo_copy / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    edited = (repo_copy / "params.yaml").read_bytes()
+    proc = make_config(repo_copy)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert lines[0].startswith("params.yaml differs from conf/'s composition at collect.episodes;"), lines
+    assert "edgeflow config compose" in lines[0] and lines[1] == "params.yaml: valid for every stage"
+    assert (repo_copy / "params.yaml").read_bytes() == edited
+    # A bad hand edit fails there, in one line, before any dvc repro; the file stays as the user wrote it.
+    params["collect"]["episodes"] = -1
+    (repo_copy / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    edited = (repo_copy / "params.yaml").read_bytes()
+    proc = make_config(repo_copy)
+    assert proc.returncode != 0 and "episodes must be > 0" in proc.stderr
+    assert (repo_copy / "params.yaml").read_bytes() == edited
+    # No params.yaml: composed from conf/.
+    (repo_copy / "params.yaml").unlink()
+    proc = make_config(repo_copy)
+    assert proc.returncode == 0, proc.stderr
+    assert (repo_copy / "params.yaml").read_bytes() == (REPO / "params.yaml").read_bytes()
 
 
 def test_paths_artifacts_must_be_where_dvc_yaml_puts_outputs():
     params = yaml.safe_load(compose_params(["profile=smoke"], conf_dir=REPO / "conf"))
     check_artifacts_root(params, REPO / "dvc.yaml")  # the default is fine
+    for same in ("./artifacts", "artifacts/", str(REPO / "artifacts")):  # and its other spellings
+        params["paths"]["artifacts"] = same
+        check_artifacts_root(params, REPO / "dvc.yaml")
     params["paths"]["artifacts"] = "/somewhere/else"
     with pytest.raises(ConfigError, match="valid: artifacts"):
         check_artifacts_root(params, REPO / "dvc.yaml")
     validate_params(params, dvc_yaml=None)  # the library (tests, tools) may still point elsewhere
+
+
+def test_config_check_validates_dvc_exp_run_overrides_without_writing(repo_copy):
+    before = (repo_copy / "params.yaml").read_bytes()
+    proc = edgeflow(["config", "check", "collect.episodes=-1"], repo_copy)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "episodes must be > 0" in lines[0], proc.stderr
+    proc = edgeflow(["config", "check", "collect.episodes=30"], repo_copy)
+    assert proc.returncode == 0 and "valid for every stage" in proc.stdout, proc.stderr
+    assert (repo_copy / "params.yaml").read_bytes() == before
+
+
+def test_a_bad_dvc_exp_run_value_loses_the_output_until_recompose_and_checkout(tmp_path):
+    """The documented limitation (README "Profiles and parameters"): DVC composes `-S` itself and
+    removes the stage's output before the stage refuses the value; `edgeflow config compose` and
+    `dvc checkout` bring both back."""
+    from tests.conftest import copy_project, run_cmd
+
+    proj = copy_project(tmp_path / "proj")
+    # One stage whose command validates the params as a stage does at its start, then writes.
+    (proj / "dvc.yaml").write_text(
+        "stages:\n  collect:\n    cmd: edgeflow config check && mkdir -p artifacts/collect"
+        " && echo v1 > artifacts/collect/out.txt\n    params: [collect]\n    outs: [artifacts/collect]\n"
+    )
+    run_cmd(["dvc", "repro", "-q"], proj)
+    run_cmd(["git", "add", "-A"], proj)
+    run_cmd(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "run"], proj)
+    bad = run_cmd(["dvc", "exp", "run", "-S", "collect.episodes=-1"], proj, check=False)
+    assert "episodes must be > 0" in bad.stdout + bad.stderr
+    assert not (proj / "artifacts/collect").exists()  # DVC removed it before the stage refused
+    assert "episodes: -1" in (proj / "params.yaml").read_text()
+    run_cmd(["edgeflow", "config", "compose"], proj)
+    run_cmd(["dvc", "checkout"], proj)
+    assert (proj / "artifacts/collect/out.txt").read_text() == "v1\n"
+    assert run_cmd(["dvc", "status", "-q"], proj, check=False).returncode == 0

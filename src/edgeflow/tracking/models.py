@@ -326,7 +326,9 @@ def resolve_registered_model(uri: str, cache_dir: str | os.PathLike[str] | None 
     require("mlflow", f"resolving {uri}")
     import mlflow
 
-    from edgeflow.tracking.run import default_tracking_uri
+    from edgeflow.tracking.run import default_tracking_uri, open_store
+
+    open_store()  # a copied or moved clone reads its own mlartifacts/
 
     body = uri[len("models:/") :]
     if "@" in body:
