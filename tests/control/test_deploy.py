@@ -181,8 +181,11 @@ def test_deploy_a_registered_engine_records_what_it_resolved_to(deploy_dir, regi
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     meta = json.loads((deploy_dir / "logs" / "deploy.json").read_text())
-    folder = cache / "t-deploy-engine" / str(registered_engine.version)
-    assert meta["policy"] == str(folder) and meta["policy_kind"] == "engine"
+    # the download cache keys each version by its store and digest: <cache>/<key>/<name>/<version>
+    folder = Path(meta["policy"])
+    assert folder.parent.parent.parent == cache and meta["policy_kind"] == "engine"
+    assert folder.parts[-2:] == ("t-deploy-engine", str(registered_engine.version))
+    assert (folder / "engine.json").is_file()
     assert meta["registered_model"] == {
         "uri": uri,
         "name": "t-deploy-engine",
