@@ -168,7 +168,7 @@ def test_a_changed_checkpoint_or_exported_graph_stops_export_calibrate_and_build
 
     base, paths = BaseConfig(profile="smoke"), PathsConfig(artifacts=str(arts))
     export_cfg = ExportOnnxStageConfig(base, paths, ExportOnnxConfig(parity_frames=2))
-    calib_cfg = CalibrateStageConfig(base, paths, CalibrateConfig(samples=3))
+    calib_cfg = CalibrateStageConfig(base, paths, CalibrateConfig(samples=3, method="entropy", num_bins=128))
     build_cfg = BuildEngineStageConfig(base, paths, BuildEngineConfig(backend="onnxruntime"), DeviceConfig())
     fp32 = argparse.Namespace(precision="fp32")
     out = export_onnx_stage(export_cfg)

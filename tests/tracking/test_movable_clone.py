@@ -141,13 +141,17 @@ def test_a_copied_clone_fetches_its_registered_engine_from_its_own_folder(tmp_pa
     gone = tmp_path / "original-elsewhere"
     a.rename(gone)  # nothing in b may still point at a: reading a's files would fail now
     try:
+        printed = []
         for args in (
             ["edgeflow", "model", "fetch", "models:/eng@recommended", "--cache-dir", str(b / "cache")],
             ["edgeflow", "model", "list"],
         ):
             proc = subprocess.run(args, cwd=b, env=env, capture_output=True, text=True, timeout=300)
             assert proc.returncode == 0, proc.stderr[-3000:]
-        got = b / "cache" / "eng" / "1"
+            printed.append(proc.stdout)
+        # fetch prints the cached folder: <cache>/<store and digest key>/<name>/<version>
+        got = Path(printed[0].strip().splitlines()[-1])
+        assert got.parent.parent.parent == b / "cache" and got.parts[-2:] == ("eng", "1")
         assert (got / "model.onnx").read_bytes() == (b / "built" / "model.onnx").read_bytes()
         # Every location in b's store is under b: the Default experiment's plain mlruns path and the
         # model version's source and storage location included (models:/m-… names no folder).
