@@ -99,10 +99,12 @@ def test_readme_sweep_keeps_the_swept_params_and_the_deployed_point_metrics():
     params_doc = yaml.safe_load((REPO / "params.yaml").read_text())
     fixed, scaled = _headline_keys(list(params_doc["eval"]["conditions"]), _policies())
     columns = set(_flat(params_doc)) | {k for per in (fixed, scaled) for ks in per.values() for k in ks}
+    columns.add("Experiment")  # DVC's own first column, which --drop '.*' would drop too
     for alt in keep.split("|"):
         assert any(re.match(alt, c) for c in columns), f"--keep {alt!r} matches no column"
     kept = {c for c in columns if re.match(keep, c)}
     assert kept == {
+        "Experiment",
         "precision.name",
         "control.n_action_steps",
         "feasibility.duty_cycle",
