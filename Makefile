@@ -27,11 +27,16 @@ run: config ## run the whole pipeline on the default profile (dvc repro) and pri
 	@PATH=$(abspath $(BIN)):$$PATH $(BIN)/dvc repro
 	@test -f artifacts/report/report.html && echo "report: $(abspath artifacts/report/report.html)" || true
 
-test: setup device-env ## run the test suite (what CI runs)
-	@$(BIN)/pytest -q $(PYTEST_ARGS)
+# The suite in TEST_WORKERS processes (pytest-xdist; a test file stays in one process, so its
+# module fixtures are built once): 17 -> 10.5 min on this 2-core machine. TEST_WORKERS=0: one process.
+TEST_WORKERS ?= auto
+XDIST := $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
+
+test: setup device-env ## run the test suite (what CI runs; TEST_WORKERS=0 for one process)
+	@$(BIN)/pytest -q $(XDIST) $(PYTEST_ARGS)
 
 test-fast: setup device-env ## the tests not marked slow
-	@$(BIN)/pytest -q -m "not slow" $(PYTEST_ARGS)
+	@$(BIN)/pytest -q $(XDIST) -m "not slow" $(PYTEST_ARGS)
 
 device-env: setup ## the Jetson-like device env for the sshd tests: Python 3.10 venv, device extras only (.venv-device/)
 	@bash scripts/device/make_device_env.sh
