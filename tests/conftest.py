@@ -35,25 +35,6 @@ def mlflow_uri(_mlflow_store: str) -> str:
     return _mlflow_store
 
 
-# The files whose tests take longest (`pytest --durations=20`: 45-175 s each on 2 cores), run first:
-# with `make test`'s workers (pytest-xdist, a file at a time per worker) they start at once instead of
-# running alone at the end. A stale entry only costs wall time.
-LONGEST_FIRST = (
-    "measure/test_pipeline.py",
-    "training/test_distributed.py",
-    "remote/test_engines_remote.py",
-    "data/test_pipeline.py",
-    "remote/test_dvc_remote.py",
-    "training/test_train.py",
-)
-
-
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """The LONGEST_FIRST files first, in that order; every other test keeps its place."""
-    rank = {REPO / "tests" / f: i for i, f in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path, len(rank)))
-
-
 def copy_project(dest: Path) -> Path:
     """A copy of the project's pipeline definition (conf, src, dvc.yaml, params.yaml) as a fresh
     git + DVC repo, for tests that run real `dvc repro` / `dvc exp run`."""
