@@ -149,6 +149,38 @@ def run_sweep(proj: Path, env: dict, jobs: int, sweep: list[str]) -> dict[str, A
     }
 
 
+def baseline_project(work: Path, profile: str, pipeline: str = "full") -> tuple[Path, dict[str, str], float]:
+    """A fresh git + DVC copy of the pipeline in ``work/proj`` composed with ``profile`` (``minimal``:
+    the sweep test's dvc.yaml), its ``dvc repro`` run and ``dvc.lock`` committed: DVC's experiments
+    compare with HEAD, so without the commit every column would differ. Returns the project, the
+    environment to run DVC in, and the baseline's wall time in seconds."""
+    work.mkdir(parents=True, exist_ok=True)
+    proj = copy_project(work / "proj")
+    env = {
+        **os.environ,
+        **GIT_ENV,
+        "PATH": f"{BIN}:{os.environ.get('PATH', '')}",
+        "MLFLOW_TRACKING_URI": f"sqlite:///{work / 'mlflow.db'}",
+        "BENCH_PROFILE": profile,
+    }
+    if pipeline == "minimal":
+        from tests.measure.test_pipeline import _minimal_pipeline
+
+        _minimal_pipeline(proj)
+    config = proj / "conf" / "config.yaml"
+    config.write_text(config.read_text().replace("  - profile: default\n", f"  - profile: {profile}\n"))
+    sh([str(BIN / "edgeflow"), "config", "compose"], proj, env)
+    sh(["git", "add", "-A"], proj, env)
+    sh(["git", "commit", "-qm", f"{pipeline} pipeline, {profile} profile"], proj, env)
+    started = time.monotonic()
+    sh([str(BIN / "dvc"), "repro"], proj, env)
+    baseline_s = time.monotonic() - started
+    sh(["git", "add", "dvc.lock"], proj, env)
+    sh(["git", "commit", "-qm", "baseline"], proj, env)
+    log.info("baseline dvc repro: %.1f s", baseline_s)
+    return proj, env, baseline_s
+
+
 def compare(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     """Per point: how many metrics are equal, and each one that differs with both values."""
     out: dict[str, Any] = {}
@@ -179,30 +211,7 @@ def main() -> None:
     args = p.parse_args()
     setup_logging()
     work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(prefix="edgeflow-sweep-"))
-    work.mkdir(parents=True, exist_ok=True)
-    proj = copy_project(work / "proj")
-    env = {
-        **os.environ,
-        **GIT_ENV,
-        "PATH": f"{BIN}:{os.environ.get('PATH', '')}",
-        "MLFLOW_TRACKING_URI": f"sqlite:///{work / 'mlflow.db'}",
-        "BENCH_PROFILE": args.profile,
-    }
-    if args.pipeline == "minimal":
-        from tests.measure.test_pipeline import _minimal_pipeline
-
-        _minimal_pipeline(proj)
-    config = proj / "conf" / "config.yaml"
-    config.write_text(config.read_text().replace("  - profile: default\n", f"  - profile: {args.profile}\n"))
-    sh([str(BIN / "edgeflow"), "config", "compose"], proj, env)
-    sh(["git", "add", "-A"], proj, env)
-    sh(["git", "commit", "-qm", f"{args.pipeline} pipeline, {args.profile} profile"], proj, env)
-    started = time.monotonic()
-    sh([str(BIN / "dvc"), "repro"], proj, env)
-    baseline_s = time.monotonic() - started
-    sh(["git", "add", "dvc.lock"], proj, env)
-    sh(["git", "commit", "-qm", "baseline"], proj, env)
-    log.info("baseline dvc repro: %.1f s", baseline_s)
+    proj, env, baseline_s = baseline_project(work, args.profile, args.pipeline)
 
     sweep = sweep_args(yaml.safe_load((proj / "params.yaml").read_text()))
     log.info("sweep: %s", " ".join(sweep))

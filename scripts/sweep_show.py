@@ -11,8 +11,6 @@ size to ``--out`` (text) — the number a user compares with their screen.
 from __future__ import annotations
 
 import argparse
-import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -22,17 +20,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "scripts"))
 
-from bench_sweep import GIT_ENV, longest_common_chunk  # noqa: E402
-from tests.conftest import copy_project  # noqa: E402
+from bench_sweep import baseline_project, longest_common_chunk, sh  # noqa: E402
 
 BIN = Path(sys.executable).parent
-
-
-def sh(cmd: list[str], cwd: Path, env: dict[str, str]) -> str:
-    done = subprocess.run(cmd, cwd=cwd, env=env, text=True, capture_output=True)
-    if done.returncode != 0:
-        sys.exit(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stdout[-2000:]}{done.stderr[-3000:]}")
-    return done.stdout
 
 
 def main() -> None:
@@ -42,26 +32,8 @@ def main() -> None:
     ap.add_argument("--work-dir", default=None, help="keep the project here (default: a temp folder)")
     args = ap.parse_args()
     work = Path(args.work_dir or tempfile.mkdtemp(prefix="edgeflow-show-"))
-    work.mkdir(parents=True, exist_ok=True)
-    proj = copy_project(work / "proj")
-    env = {
-        **os.environ,
-        **GIT_ENV,
-        "PATH": f"{BIN}:{os.environ.get('PATH', '')}",
-        "MLFLOW_TRACKING_URI": f"sqlite:///{work / 'mlflow.db'}",
-    }
-    config = proj / "conf" / "config.yaml"
-    config.write_text(config.read_text().replace("  - profile: default\n", f"  - profile: {args.profile}\n"))
-    sh([str(BIN / "edgeflow"), "config", "compose"], proj, env)
-    sh(["git", "add", "-A"], proj, env)
-    sh(["git", "commit", "-qm", f"{args.profile} profile"], proj, env)
-    t0 = time.monotonic()
-    sh([str(BIN / "dvc"), "repro"], proj, env)
-    print(f"baseline dvc repro: {time.monotonic() - t0:.0f} s", flush=True)
-    # The baseline a user compares with is a commit (DVC's experiments are based on HEAD): without
-    # it every column differs from HEAD's "!" and --only-changed shows them all.
-    sh(["git", "add", "dvc.lock"], proj, env)
-    sh(["git", "commit", "-qm", "baseline: dvc repro"], proj, env)
+    proj, env, baseline_s = baseline_project(work, args.profile)
+    print(f"baseline dvc repro: {baseline_s:.0f} s", flush=True)
     import yaml
 
     k = longest_common_chunk(yaml.safe_load((proj / "params.yaml").read_text()))
