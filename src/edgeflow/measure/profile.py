@@ -69,25 +69,17 @@ def profile_ort(
             sess.run(None, feeds)
         trace = sess.end_profiling()
         events = json.loads(Path(trace).read_text())
-    # Drop the first run (warm-up): node events carry the run index implicitly by order; split on
-    # "model_run" events.
-    runs_seen = -1
-    by_op: dict[str, float] = defaultdict(float)
-    count: dict[str, int] = defaultdict(int)
-    model_run_us = []
-    for ev in events:
-        if ev.get("cat") == "Session" and ev.get("name") == "model_run":
-            runs_seen += 1
-            if runs_seen >= 1:
-                model_run_us.append(ev["dur"])
-            continue
-    # Node events are emitted before their model_run event; attribute by timestamp to runs.
+    # Node events are emitted before their model_run event: attribute them to runs by timestamp and
+    # drop the first run (warm-up).
     run_windows = [
         (ev["ts"], ev["ts"] + ev["dur"])
         for ev in events
         if ev.get("cat") == "Session" and ev.get("name") == "model_run"
     ]
     keep = run_windows[1:]
+    model_run_us = [hi - lo for lo, hi in keep]
+    by_op: dict[str, float] = defaultdict(float)
+    count: dict[str, int] = defaultdict(int)
     for ev in events:
         if ev.get("cat") != "Node" or not str(ev.get("name", "")).endswith("_kernel_time"):
             continue
@@ -98,31 +90,11 @@ def profile_ort(
         by_op[op] += ev["dur"]
         count[op] += 1
     n = max(1, len(keep))
-    total = sum(by_op.values())
-    rows = []
-    for op, us in sorted(by_op.items(), key=lambda kv: -kv[1]):
-        row = {
-            "op_type": op,
-            "ms_per_inference": us / n / 1000.0,
-            "share": us / total if total else 0.0,
-            "nodes": count[op] // n,
-        }
-        rows.append(row)
-    families = {}
-    for fam, ops in FAMILIES.items():
-        us = sum(by_op.get(o, 0.0) for o in ops)
-        entry = {"ms_per_inference": us / n / 1000.0, "share": us / total if total else 0.0}
-        if family_flops and family_flops.get(fam) and us > 0:
-            entry["gflops"] = family_flops[fam] / (us / n / 1e6) / 1e9
-        families[fam] = entry
-    other = total - sum(sum(by_op.get(o, 0.0) for o in ops) for ops in FAMILIES.values())
-    families["other"] = {"ms_per_inference": other / n / 1000.0, "share": other / total if total else 0.0}
+    summary = _summary(by_op, count, n, FAMILIES, family_flops)
     return {
         "runs": n,
         "model_run_ms": float(np.median(model_run_us)) / 1000.0 if model_run_us else None,
-        "kernel_ms_per_inference": total / n / 1000.0,
-        "families": families,
-        "by_op_type": rows,
+        **summary,
     }
 
 
@@ -181,36 +153,45 @@ def profile_openvino(
             by_kernel[f"{p.node_type}:{p.exec_type}"] += us
             count[p.node_type] += 1
     n = max(1, runs)
+    summary = _summary(by_op, count, n, OV_FAMILIES, family_flops)
     total = sum(by_op.values())
-    rows = [
-        {
-            "op_type": op,
-            "ms_per_inference": us / n / 1000.0,
-            "share": us / total if total else 0.0,
-            "nodes": count[op] // n,
-        }
-        for op, us in sorted(by_op.items(), key=lambda kv: -kv[1])
-    ]
-    families = {}
-    for fam, ops in OV_FAMILIES.items():
-        us = sum(by_op.get(o, 0.0) for o in ops)
-        entry = {"ms_per_inference": us / n / 1000.0, "share": us / total if total else 0.0}
-        if family_flops and family_flops.get(fam) and us > 0:
-            entry["gflops"] = family_flops[fam] / (us / n / 1e6) / 1e9
-        families[fam] = entry
-    other = total - sum(sum(by_op.get(o, 0.0) for o in ops) for ops in OV_FAMILIES.values())
-    families["other"] = {"ms_per_inference": other / n / 1000.0, "share": other / total if total else 0.0}
     return {
         "runs": n,
         "model_run_ms": float(np.median(wall)) * 1000.0,
-        "kernel_ms_per_inference": total / n / 1000.0,
-        "families": families,
-        "by_op_type": rows,
+        **summary,
         "by_kernel": [
             {"kernel": k, "ms_per_inference": us / n / 1000.0, "share": us / total if total else 0.0}
             for k, us in sorted(by_kernel.items(), key=lambda kv: -kv[1])[:15]
         ],
     }
+
+
+def _summary(
+    by_op: dict[str, float],
+    count: dict[str, int],
+    n: int,
+    families_of: dict[str, tuple[str, ...]],
+    family_flops: dict[str, int] | None,
+) -> dict[str, Any]:
+    """Per-op-type rows and per-family totals (conv, matmul, other) from kernel microseconds summed
+    over ``n`` inferences; a family's achieved GFLOP/s where its FLOPs per inference are given."""
+    total = sum(by_op.values())
+
+    def part(us: float) -> dict[str, float]:
+        return {"ms_per_inference": us / n / 1000.0, "share": us / total if total else 0.0}
+
+    families: dict[str, dict[str, float]] = {}
+    for fam, ops in families_of.items():
+        us = sum(by_op.get(o, 0.0) for o in ops)
+        families[fam] = part(us)
+        if family_flops and family_flops.get(fam) and us > 0:
+            families[fam]["gflops"] = family_flops[fam] / (us / n / 1e6) / 1e9
+    families["other"] = part(total - sum(sum(by_op.get(o, 0.0) for o in ops) for ops in families_of.values()))
+    rows = [
+        {"op_type": op, **part(us), "nodes": count[op] // n}
+        for op, us in sorted(by_op.items(), key=lambda kv: -kv[1])
+    ]
+    return {"kernel_ms_per_inference": total / n / 1000.0, "families": families, "by_op_type": rows}
 
 
 def profile_engine(
