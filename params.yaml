@@ -193,7 +193,7 @@ build_engine:
       method: default
       preset: performance
       model_type: transformer
-      float_precision: bf16
+      float_precision: auto
       ignored_scopes: []
       accuracy_control: blocks
       max_dim_deviation_pct: 4.0

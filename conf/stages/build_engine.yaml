@@ -33,8 +33,8 @@ build_engine:
       preset: performance
       # NNCF model type: transformer or none.
       model_type: transformer
-      # Precision of the layers left in float: bf16 (AMX) or fp32.
-      float_precision: bf16
+      # Precision of the layers left in float: auto (bf16 where the CPU has AMX-BF16/AVX512-BF16, else fp32), bf16 or fp32.
+      float_precision: auto
       # Regexes on ONNX node names never quantized, e.g. "/decoder/".
       ignored_scopes: []
       # Revert quantized layers to float until the fidelity bound holds: blocks (edgeflow's loop over

@@ -68,7 +68,20 @@ def test_stages_and_a_2x2_sweep_that_never_retrains(project, tmp_path, mlflow_ur
 
     run_cmd(["dvc", "repro"], cwd=project, env=env, timeout=1200)
     art = project / "artifacts"
+    from edgeflow.engines.build import unsupported_engine
+
+    # bf16 where this CPU runs it (AMX-BF16 / AVX512-BF16); elsewhere a recorded "not supported" result
+    # that fidelity and benchmark carry through and feasibility lists, with nothing failing
+    skipped = {"bf16"} if unsupported_engine("openvino", "bf16") is not None else set()
+    for p in sorted(skipped):
+        for stage in ("fidelity", "benchmark"):
+            rec = json.loads((art / stage / p / "unsupported.json").read_text())
+            assert rec["status"] == "unsupported" and rec["stage"] == stage and rec["precision"] == p
+            assert rec["reason"] and isinstance(rec["cpu"]["flags"], list)
+            assert not (art / stage / p / f"{stage}.json").exists()
     for p in ("fp32", "fp16", "bf16", "int8"):
+        if p in skipped:
+            continue
         fid = json.loads((art / "fidelity" / p / "fidelity.json").read_text())
         assert fid["frames"] == 4 and fid["output_shape"] == [10, 14] and len(fid["per_dim_max_pct"]) == 14
         bench = json.loads((art / "benchmark" / p / "benchmark.json").read_text())
@@ -95,7 +108,8 @@ def test_stages_and_a_2x2_sweep_that_never_retrains(project, tmp_path, mlflow_ur
     data = json.loads((art / "feasibility" / "feasibility.json").read_text())
     feas = FeasibilityResult.from_json(data)
     assert feas.to_json() == data
-    assert len(feas.rows) == 4 * 5 and {r.verdict for r in feas.rows} <= {
+    assert set(feas.extra.get("not_supported", {})) == skipped
+    assert len(feas.rows) == (4 - len(skipped)) * 5 and {r.verdict for r in feas.rows} <= {
         "feasible",
         "needs quantization",
         "infeasible",

@@ -102,10 +102,17 @@ def main() -> None:
         },
     )
     shutil.rmtree(art / ".standin", ignore_errors=True)
-    # bf16: the CPU's half type, OpenVINO only (the pipeline's build-engine@bf16 on this machine)
-    from edgeflow.core.artifacts import read_json
-    from edgeflow.engines.build import BuildEngineConfig, build_engine
+    # bf16: the CPU's half type, OpenVINO only, where the CPU has AMX-BF16 / AVX512-BF16; elsewhere the
+    # record build-engine@bf16 writes on such a CPU (the stages after it carry it through)
+    from edgeflow.core.artifacts import read_json, write_json
+    from edgeflow.engines.build import BuildEngineConfig, build_engine, unsupported_engine
+    from edgeflow.engines.manifest import UNSUPPORTED_JSON
 
+    unsupported = unsupported_engine("openvino", "bf16")
+    if unsupported is not None:
+        (art / "build-engine" / "bf16").mkdir(parents=True, exist_ok=True)
+        write_json(art / "build-engine" / "bf16" / UNSUPPORTED_JSON, unsupported.to_json())
+        return
     build_engine(
         art / "export-onnx" / "model.onnx",
         "bf16",

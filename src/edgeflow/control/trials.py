@@ -579,6 +579,33 @@ def log_condition_runs(
         client.set_terminated(rid)
 
 
+def skip_unsupported(cfg: EvalStageConfig) -> tuple[EvalStageConfig, dict[str, Any]]:
+    """``cfg`` without the conditions whose engine folder records a precision this machine cannot run
+    (build-engine's ``unsupported.json``), and those records by condition (the summary's
+    ``not_supported``: the report shows them as "not supported on this CPU" rows)."""
+    from edgeflow.engines.manifest import ENGINE_MANIFEST, read_unsupported
+
+    skipped: dict[str, Any] = {}
+    conditions = dict(cfg.eval.conditions)
+    for name, c in cfg.eval.conditions.items():
+        folder = Path(c.policy)
+        if not c.trials or not folder.is_dir() or (folder / ENGINE_MANIFEST).is_file():
+            continue
+        record = read_unsupported(folder)
+        if record is not None:
+            skipped[name] = {**record.for_stage("eval").to_json(), "trials_asked": c.trials}
+            conditions[name] = dataclasses.replace(c, trials=0)
+            log.warning("eval.conditions.%s: %s (recorded, not run)", name, record.message())
+    if not skipped:
+        return cfg, {}
+    if all(c.trials == 0 for c in conditions.values()):
+        raise ConfigError(
+            "eval: every condition's engine is not supported on this CPU "
+            f"({', '.join(skipped)}); add a supported one (engine_fp32, engine_int8)"
+        )
+    return dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, conditions=conditions)), skipped
+
+
 def eval_conditions(cfg: EvalStageConfig, out_dir: Path, tracker: Any = None) -> EvalSummary:
     """Run every condition's trials interleaved; write the outputs into ``out_dir``; returns the summary."""
     from edgeflow.control.policies import policy_kind
@@ -593,6 +620,7 @@ def eval_conditions(cfg: EvalStageConfig, out_dir: Path, tracker: Any = None) ->
         raise ConfigError(
             f"eval.video_camera: '{cfg.eval.video_camera}' is not a task camera; valid: {', '.join(cfg.task.cameras)}"
         )
+    cfg, not_supported = skip_unsupported(cfg)
     for name, c in cfg.eval.conditions.items():
         if c.trials:
             try:
@@ -619,6 +647,8 @@ def eval_conditions(cfg: EvalStageConfig, out_dir: Path, tracker: Any = None) ->
             on_late=cfg.control.on_late,
         ),
     )
+    if not_supported:
+        summary = dataclasses.replace(summary, extra={**summary.extra, "not_supported": not_supported})
     if cfg.eval.lerobot_client_episodes:
         summary = dataclasses.replace(summary, lerobot_client=lerobot_client_check(cfg, summary, out_dir))
     write_outputs(out_dir, records, summary, cfg.control)

@@ -22,8 +22,15 @@ from edgeflow.core.errors import ConfigError, DataError
 from edgeflow.core.registry import Registry
 from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
 from edgeflow.engines.build_openvino import OpenVINOConfig
+from edgeflow.engines.cpu import BACKEND_PRECISIONS
 from edgeflow.engines.layers import LAYERS_JSON, LayersReport
-from edgeflow.engines.manifest import ENGINE_MANIFEST, SCHEMA_VERSION, EngineManifest
+from edgeflow.engines.manifest import (
+    ENGINE_MANIFEST,
+    SCHEMA_VERSION,
+    UNSUPPORTED_JSON,
+    EngineManifest,
+    UnsupportedEngine,
+)
 from edgeflow.engines.memory import MemorySampler
 
 log = logging.getLogger(__name__)
@@ -36,12 +43,6 @@ PRECISIONS.add("fp16", "IEEE float16 compute, float32 I/O")
 PRECISIONS.add("bf16", "bfloat16 compute, float32 I/O (CPU matrix units: AMX-BF16, AVX512-BF16)")
 PRECISIONS.add("int8", "int8 matrix layers from calibration, the rest in float")
 BACKENDS: Registry = Registry("engine backend")
-# Which precisions each backend builds (a build asking for another fails, naming these).
-BACKEND_PRECISIONS: dict[str, tuple[str, ...]] = {
-    "onnxruntime": ("fp32", "fp16", "int8"),
-    "openvino": ("fp32", "bf16", "fp16", "int8"),
-    "tensorrt": ("fp32", "fp16", "int8"),
-}
 BACKEND_CHOICES = ("auto", "onnxruntime", "openvino", "tensorrt")
 
 
@@ -154,6 +155,24 @@ def _calibration(
     return info
 
 
+def unsupported_engine(backend: str, precision: str) -> UnsupportedEngine | None:
+    """What ``build_engine.backend=<backend>`` resolves to here, as an :class:`UnsupportedEngine` record
+    when that backend cannot run ``precision`` on this CPU (None: it can)."""
+    from edgeflow.engines.cpu import precision_support, resolve_backend
+
+    selection = resolve_backend(backend)
+    ok, reason = precision_support(selection["backend"], precision)
+    if ok:
+        return None
+    return UnsupportedEngine(
+        backend=selection["backend"],
+        precision=precision,
+        reason=reason,
+        cpu=selection["cpu"],
+        backend_selection=selection,
+    )
+
+
 def build_engine(
     onnx_path: str | os.PathLike[str],
     precision: str,
@@ -185,11 +204,12 @@ def build_engine(
     selection = resolve_backend(cfg.backend)
     backend = selection["backend"]
     builder = BACKENDS.get(backend)
-    if precision not in BACKEND_PRECISIONS[backend]:
+    unsupported = unsupported_engine(cfg.backend, precision)
+    if unsupported is not None:
+        # the library call is asked for an engine: refuse (the stage records the fact instead)
         raise ConfigError(
-            f"backend {backend} ({selection['reason']}) builds no {precision} engine; it builds "
-            f"{', '.join(BACKEND_PRECISIONS[backend])} (bf16 needs build_engine.backend=openvino on a CPU with "
-            "AMX-BF16 or AVX512-BF16)"
+            f"backend {backend} ({selection['reason']}): {unsupported.message()}; the other precisions "
+            f"it runs here: {', '.join(p for p in BACKEND_PRECISIONS[backend] if unsupported_engine(cfg.backend, p) is None)}"
         )
     onnx_path = Path(onnx_path)
     check_onnx_file(onnx_path)
@@ -376,6 +396,16 @@ def build_engine_stage(cfg: BuildEngineStageConfig, args: argparse.Namespace) ->
             {"calib_set": calib_dir / "calib_set.npz", "calib_table": calib_dir / "calibration_table.json"}
         )
     out = engine_dir(paths, precision)
+    unsupported = unsupported_engine(bc.backend, precision)
+
+    def record_unsupported(c: BuildEngineStageConfig, ctx: StageContext) -> None:
+        assert unsupported is not None
+        write_json(ctx.out_dir / UNSUPPORTED_JSON, unsupported.to_json())
+        log.warning("build-engine@%s: %s (recorded, not built)", precision, unsupported.message())
+        ctx.tracker.log_metrics({"build_engine": {"supported": 0}})
+        ctx.tracker.set_tags(
+            {"precision": precision, "backend": unsupported.backend, "engine_status": "unsupported"}
+        )
 
     def body(c: BuildEngineStageConfig, ctx: StageContext) -> None:
         from edgeflow.core.integrity import verify_artifact
@@ -402,6 +432,7 @@ def build_engine_stage(cfg: BuildEngineStageConfig, args: argparse.Namespace) ->
         ctx.tracker.log_metrics(
             {
                 "build_engine": {
+                    "supported": 1,
                     "model_mb": m["model_bytes"] / 1e6,
                     "build_s": m["build"]["build_s"],
                     **m["build"]["memory"],
@@ -431,5 +462,10 @@ def build_engine_stage(cfg: BuildEngineStageConfig, args: argparse.Namespace) ->
         )
 
     return run_stage(
-        f"build-engine@{precision}", cfg, body, out_dir=out, inputs=inputs, experiment=cfg.base.experiment
+        f"build-engine@{precision}",
+        cfg,
+        body if unsupported is None else record_unsupported,
+        out_dir=out,
+        inputs=inputs,
+        experiment=cfg.base.experiment,
     )

@@ -11,7 +11,7 @@
   ``validation_samples`` other calibration observations), it ranks groups of quantizers by their
   harm and reverts them to float, worst first, until the bound holds. The layers it reverted are in
   the layer report (``int8_reverted``), by component. Layers left in float run in
-  ``int8.float_precision`` (bf16 by default, fp32 on request).
+  ``int8.float_precision`` (auto: bf16 where the CPU has AMX-BF16 / AVX512-BF16, else fp32).
 
 Every build compiles the engine it wrote with the engine's own runtime configuration and reads the
 runtime graph back, so the report says what executes; a build whose compiled graph does not run in
@@ -69,8 +69,9 @@ class OpenVINOInt8Config:
     preset: Literal["performance", "mixed"] = "performance"
     # NNCF model type: transformer (keeps LayerNorm/Softmax-adjacent ops float, SmoothQuant) or none.
     model_type: Literal["transformer", "none"] = "transformer"
-    # Precision of the layers left in float (not quantized or reverted): bf16 (AMX) or fp32.
-    float_precision: Literal["bf16", "fp32"] = "bf16"
+    # Precision of the layers left in float (not quantized or reverted): auto (bf16 where the CPU
+    # has AMX-BF16 / AVX512-BF16, else fp32), bf16 or fp32.
+    float_precision: Literal["auto", "bf16", "fp32"] = "auto"
     # Regexes on ONNX node names NNCF never quantizes (e.g. "/decoder/"); empty: NNCF decides.
     ignored_scopes: list[str] = field(default_factory=list)
     # Keep the fidelity bound by reverting quantized layers to float: "blocks" (edgeflow's loop over
@@ -122,16 +123,22 @@ class OpenVINOConfig:
     int8: OpenVINOInt8Config = field(default_factory=OpenVINOInt8Config)
 
 
+def rest_precision(cfg: OpenVINOInt8Config, cpu: CpuInfo | None = None) -> str:
+    """The precision of an int8 engine's float layers: ``float_precision``, with auto resolved by the CPU."""
+    if cfg.float_precision != "auto":
+        return cfg.float_precision
+    return "bf16" if (cpu or cpu_info()).native("bf16") else "fp32"
+
+
 def check_native(precision: str, cpu: CpuInfo | None = None) -> None:
     """Refuse a precision this CPU has no native instructions for (OpenVINO would fall back quietly)."""
-    from edgeflow.engines.cpu import NATIVE_PRECISION_FLAGS
+    from edgeflow.engines.cpu import precision_support
 
-    cpu = cpu or cpu_info()
-    if not cpu.native(precision):
+    ok, reason = precision_support("openvino", precision, cpu or cpu_info())
+    if not ok:
         raise ConfigError(
-            f"build_engine.backend=openvino precision {precision}: this CPU ({cpu.machine}, flags "
-            f"{', '.join(cpu.flags) or 'none'}) has none of {', '.join(NATIVE_PRECISION_FLAGS[precision])}; "
-            "OpenVINO would compute it in FP32. Build fp32 or int8 here, or another backend"
+            f"build_engine.backend=openvino precision {precision}: {reason}. Build fp32 or int8 here, "
+            "or use another backend"
         )
 
 
@@ -297,7 +304,7 @@ def quantize_int8(
     info["quantized_layers"] = sorted(after)
     info["reverted_layers"] = sorted(before - after)
     worst = _validation_worst(
-        q, val_items, reference, post, act_range, runtime_config("int8", cfg.float_precision)
+        q, val_items, reference, post, act_range, runtime_config("int8", rest_precision(cfg))
     )
     info["validation_worst_dim_pct"] = worst
     info["met_bound"] = bool(worst <= cfg.max_dim_deviation_pct)
@@ -409,7 +416,7 @@ def _revert_blocks(
     adv.backend_params[BackendParameters.COMPRESS_WEIGHTS] = False  # keep weight quantizers revertible
     plain = {k: v for k, v in common.items() if k != "advanced_quantization_parameters"}
     q = nncf.quantize(model, nncf.Dataset(calib_items), advanced_parameters=adv, **plain)
-    config = runtime_config("int8", cfg.float_precision)
+    config = runtime_config("int8", rest_precision(cfg))
     blocks = sorted(_activation_quantizers(q))
     evals = 0
 
@@ -501,7 +508,7 @@ def build_openvino(
     ov = require("openvino", "building an OpenVINO engine")
     if precision not in OPENVINO_PRECISIONS:
         raise ConfigError(f"openvino has no precision '{precision}'; known: {', '.join(OPENVINO_PRECISIONS)}")
-    float_precision = cfg.int8.float_precision if precision == "int8" else precision
+    float_precision = rest_precision(cfg.int8) if precision == "int8" else precision
     check_native(float_precision)
     if precision == "int8":
         check_native("int8")

@@ -7,6 +7,13 @@ Unlike the other stage results the file carries its version, ``schema`` (:data:`
 an engine folder travels to the device on its own. :func:`read_engine_manifest` reads a folder's
 manifest for the runtimes (which take the plain dict) after also checking that its model file is
 there. Device-safe: Python 3.10, standard library only.
+
+A precision the machine cannot run is a result, not a crash: ``build-engine@<precision>`` then writes
+``unsupported.json`` (:class:`UnsupportedEngine`: backend, precision, reason, the CPU's facts) and no
+engine.json; :func:`read_unsupported` finds it in that folder, and each later stage that measures the
+engine (fidelity, benchmark, eval) writes the same record into its own output (with its stage name),
+so the report shows a "not supported on this CPU" row and nothing downstream fails or drops it.
+:func:`read_engine` on such a folder raises :class:`UnsupportedEngineError` with the reason.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ from edgeflow.core.errors import DataError
 from edgeflow.results import extra, maybe, need, need_object, put
 
 ENGINE_MANIFEST = "engine.json"
+UNSUPPORTED_JSON = "unsupported.json"
 SCHEMA_VERSION = 1
 BACKEND_NAMES = ("onnxruntime", "openvino", "tensorrt")
 PRECISION_NAMES = ("fp32", "fp16", "bf16", "int8")
@@ -140,10 +148,115 @@ class EngineManifest:
         )
 
 
+class UnsupportedEngineError(DataError):
+    """The folder records a precision this machine cannot run (``unsupported.json``), not an engine."""
+
+    def __init__(self, folder: Path, record: UnsupportedEngine) -> None:
+        super().__init__(f"{folder}: {record.message()}; nothing to load")
+        self.record = record
+
+
+@dataclass(frozen=True)
+class UnsupportedEngine:
+    """``unsupported.json``: a (backend, precision) this CPU cannot run, recorded instead of an engine."""
+
+    # The backend the build resolved to ("onnxruntime", "openvino", "tensorrt").
+    backend: str
+    # The precision asked for.
+    precision: str
+    # Why not, naming the flags that decide (edgeflow.engines.cpu.precision_support).
+    reason: str
+    # The CPU it was decided on: {machine, model, flags[, masked, detected_flags]}.
+    cpu: Mapping[str, Any]
+    # The stage that wrote this copy (build-engine, fidelity, benchmark …).
+    stage: str = "build-engine"
+    # How the backend was chosen: {requested, backend, reason, cpu}.
+    backend_selection: Mapping[str, Any] | None = None
+    status: str = "unsupported"
+
+    def message(self) -> str:
+        flags = ", ".join(str(f) for f in self.cpu.get("flags", [])) or "none"
+        return (
+            f"{self.precision} is not supported on this CPU ({self.cpu.get('model') or self.cpu.get('machine')}; "
+            f"flags {flags}): {self.reason}"
+        )
+
+    def for_stage(self, stage: str) -> UnsupportedEngine:
+        return UnsupportedEngine(**{**self.__dict__, "stage": stage})
+
+    def to_json(self) -> dict[str, Any]:
+        return put(
+            {
+                "status": self.status,
+                "stage": self.stage,
+                "backend": self.backend,
+                "precision": self.precision,
+                "reason": self.reason,
+                "cpu": dict(self.cpu),
+            },
+            backend_selection=None if self.backend_selection is None else dict(self.backend_selection),
+        )
+
+    @classmethod
+    def from_json(cls, data: Any, source: str = UNSUPPORTED_JSON) -> UnsupportedEngine:
+        data = need_object(data, source)
+        status = need(data, "status", str, source)
+        if status != "unsupported":
+            raise DataError(f"{source}: status {status!r}, expected 'unsupported'; rebuild the engine")
+        backend = need(data, "backend", str, source)
+        if backend not in BACKEND_NAMES:
+            raise DataError(f"{source}: unknown backend '{backend}'; known: {', '.join(BACKEND_NAMES)}")
+        precision = need(data, "precision", str, source)
+        if precision not in PRECISION_NAMES:
+            raise DataError(f"{source}: unknown precision '{precision}'; known: {', '.join(PRECISION_NAMES)}")
+        cpu = need(data, "cpu", Mapping, source)
+        if not isinstance(cpu.get("flags", []), list):
+            raise DataError(f"{source}: 'cpu.flags' must be a list")
+        return cls(
+            backend=backend,
+            precision=precision,
+            reason=need(data, "reason", str, source),
+            cpu=cpu,
+            stage=need(data, "stage", str, source),
+            backend_selection=maybe(data, "backend_selection", Mapping, source),
+        )
+
+
+def read_unsupported(folder: str | os.PathLike[str]) -> UnsupportedEngine | None:
+    """The folder's ``unsupported.json`` record (a stage output or an engine folder), or None."""
+    path = Path(folder) / UNSUPPORTED_JSON
+    if not path.is_file():
+        return None
+    try:
+        data = read_json(path)
+    except ValueError as exc:
+        raise DataError(f"{path}: not valid JSON ({exc}); rerun the stage that wrote it") from exc
+    return UnsupportedEngine.from_json(data, str(path))
+
+
+def carry_unsupported(
+    engine_folder: str | os.PathLike[str], out_dir: str | os.PathLike[str], stage: str
+) -> UnsupportedEngine | None:
+    """If ``engine_folder`` records an unsupported precision, write that record (as ``stage``'s) into
+    ``out_dir`` and return it; None when the folder holds an engine. A stage that measures an engine
+    calls this first, so "not supported on this CPU" reaches the report instead of a crash."""
+    from edgeflow.core.artifacts import write_json
+
+    record = read_unsupported(engine_folder)
+    if record is None or (Path(engine_folder) / ENGINE_MANIFEST).is_file():
+        return None
+    record = record.for_stage(stage)
+    write_json(Path(out_dir) / UNSUPPORTED_JSON, record.to_json())
+    return record
+
+
 def read_engine(folder: str | os.PathLike[str]) -> EngineManifest:
-    """Read and check ``<folder>/engine.json`` and that its model file is there; one-line DataError otherwise."""
+    """Read and check ``<folder>/engine.json`` and that its model file is there; one-line DataError otherwise
+    (:class:`UnsupportedEngineError` when the folder records a precision this machine cannot run)."""
     folder = Path(folder)
     path = folder / ENGINE_MANIFEST
+    if not path.is_file() and (record := read_unsupported(folder)) is not None:
+        raise UnsupportedEngineError(folder, record)
     if not path.is_file():
         raise DataError(f"{path}: not found; build the engine first (dvc repro build-engine)")
     try:

@@ -40,12 +40,17 @@ TARGETS = {
     # issue 5 (the seed): an fp32 engine ≥ 2× eager.
     "fp32_speedup_vs_eager_min": 2.0,
 }
+# Which CPUs each target is for: the int8 and half-precision ratios were set for x86 matrix units
+# (AMX-INT8 / AMX-BF16, Sapphire Rapids and later). On a CPU without them (AVX2 only: most laptops,
+# AMD Zen 3 servers; ARM64) int8 buys about 1.3x over the fp32 engine and bf16 does not run, so those
+# targets are reported but do not apply there.
+# (The fidelity bounds, the fp32 ratio and the control-loop target apply to every CPU.)
+TARGET_NEEDS_FLAGS: dict[str, tuple[str, ...]] = {
+    "best_int8_speedup_vs_eager": ("amx_int8",),
+    "bf16_speedup_vs_eager": ("amx_bf16", "avx512_bf16"),
+}
 # Engine backends the benchmark builds (every one in the same run).
 BENCH_BACKENDS = ("onnxruntime", "openvino")
-BACKEND_BENCH_PRECISIONS = {
-    "onnxruntime": ("fp32", "fp16", "int8"),
-    "openvino": ("fp32", "bf16", "fp16", "int8"),
-}
 
 
 def synthetic_observations(
@@ -99,8 +104,9 @@ def build_all(
         "golden": work / "golden",
         **(layout or {}),
     }
-    from edgeflow.engines.build import BuildEngineConfig, build_engine
+    from edgeflow.engines.build import BuildEngineConfig, build_engine, unsupported_engine
     from edgeflow.engines.build_openvino import OpenVINOConfig, OpenVINOInt8Config
+    from edgeflow.engines.cpu import BACKEND_PRECISIONS
     from edgeflow.engines.inputs import CALIB_TABLE
     from edgeflow.engines.memory import MemorySampler
     from edgeflow.engines.policy import preprocess
@@ -202,10 +208,16 @@ def build_all(
         validation_samples=max(1, calib_samples - half),
         ranking_subset_size=min(4, max(1, calib_samples - half)),
     )
+    not_supported: dict[str, dict[str, Any]] = {}
     for backend in backends:
         bcfg = BuildEngineConfig(backend=backend, openvino=OpenVINOConfig(int8=ov_int8))
-        for p in BACKEND_BENCH_PRECISIONS[backend]:
+        for p in BACKEND_PRECISIONS[backend]:
             name = f"{backend}_{p}"
+            if (u := unsupported_engine(backend, p)) is not None:
+                # a pair this CPU cannot run is a row of the result, not a crash of the benchmark
+                not_supported[name] = u.to_json()
+                log.warning("bench inference: %s %s", name, u.message())
+                continue
             d = where["engines"] / (p if backend == "onnxruntime" else name)
             t0 = time.perf_counter()
             manifests[name] = build_engine(onnx_path, p, d, export=export, cfg=bcfg, calib_dir=calib_dir)
@@ -219,6 +231,7 @@ def build_all(
         "engines": engines,
         "golden": golden_dir,
         "manifests": manifests,
+        "not_supported": not_supported,
         "params_total": int(n_params),
         "export": export,
         "timings": timings,
@@ -526,10 +539,17 @@ def run_inference_bench(
         "control_rate_hz": control_rate_hz,
         "budget_fraction": budget_fraction,
     }
-    for c in checks.values():
+    from edgeflow.engines.cpu import cpu_info
+
+    cpu = cpu_info()
+    for k, c in checks.items():
         c["met"] = (
             bool(c["value"] >= c["target_min"]) if "target_min" in c else bool(c["value"] <= c["target_max"])
         )
+        needs = TARGET_NEEDS_FLAGS.get(k, ())
+        c["applies"] = not needs or cpu.has_any(needs)
+        if needs:
+            c["applies_to"] = f"CPUs with {' or '.join(needs)}"
     result = {
         "model": {
             "size": size,
@@ -550,6 +570,10 @@ def run_inference_bench(
         },
         # What build_engine.backend=auto picks on this machine (every row here forces its backend).
         "backend_selection": resolve_backend("auto"),
+        # The CPU every number here was measured on (model, matrix flags), as the README labels it.
+        "cpu": {**cpu.as_dict(), "label": cpu.label()},
+        # (backend, precision) pairs this CPU cannot run: recorded, not measured.
+        "not_supported": built["not_supported"],
         "fidelity": {
             n: {k: v for k, v in r.items() if not isinstance(v, list) or k == "per_dim_max_pct"}
             for n, r in fidelity.items()
@@ -578,6 +602,11 @@ def run_inference_bench(
     md = [
         f"# Inference benchmark ({size} ACT, random weights, {msize.height_px}×{msize.width_px} × 3 cameras)",
         "",
+        f"Measured on {cpu.label()}; build_engine.backend=auto picks {result['backend_selection']['backend']} "
+        f"here ({result['backend_selection']['reason']}).",
+        "",
+        *[f"- {n}: not supported on this CPU ({u['reason']})" for n, u in built["not_supported"].items()],
+        "",
         markdown_benchmark(report),
         "## Fidelity vs PyTorch FP32",
         "",
@@ -585,10 +614,16 @@ def run_inference_bench(
     from edgeflow.measure.fidelity import markdown_fidelity
 
     md.append(markdown_fidelity(fidelity))
-    md += ["## Targets", "", "| target | value | bound | met |", "| --- | ---: | ---: | --- |"]
+    md += [
+        "## Targets",
+        "",
+        "| target | value | bound | met | applies to this CPU |",
+        "| --- | ---: | ---: | --- | --- |",
+    ]
     for k, c in checks.items():
         bound = f"≥ {c['target_min']}" if "target_min" in c else f"≤ {c['target_max']}"
-        md.append(f"| {k} | {c['value']:.3f} | {bound} | {'yes' if c['met'] else 'no'} |")
+        applies = "yes" if c["applies"] else f"no (set for {c['applies_to']})"
+        md.append(f"| {k} | {c['value']:.3f} | {bound} | {'yes' if c['met'] else 'no'} | {applies} |")
     md += [
         "",
         f"Control loop at n_action_steps = 1, {control_rate_hz:g} Hz, inference budget "

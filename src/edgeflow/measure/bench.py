@@ -86,8 +86,14 @@ def run(args: argparse.Namespace) -> int:
         min_iters=args.min_iters,
         with_diffusion=not args.no_diffusion,
     )
+    log.info("measured on %s", res["cpu"]["label"])
     for k, c in res["targets"].items():
-        log.info("target %s: %.3f (%s)", k, c["value"], "met" if c["met"] else "MISSED")
+        state = "met" if c["met"] else "MISSED"
+        if not c["applies"]:
+            state += f"; does not apply to this CPU, set for {c['applies_to']}"
+        log.info("target %s: %.3f (%s)", k, c["value"], state)
+    for name, u in res["not_supported"].items():
+        log.info("%s: not supported on this CPU (%s)", name, u["reason"])
     print(f"{args.out}/inference.json")
     return 0
 

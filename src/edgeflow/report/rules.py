@@ -142,7 +142,11 @@ def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, 
     admissible: dict[str, str] = {}
     reasons: list[str] = []
     cond_of: dict[str, str] = {}
+    unsupported = outs.unsupported("build-engine")
     for p in PRECISIONS:
+        if p in unsupported:
+            reasons.append(f"{p}: not supported on this CPU")
+            continue
         # The engine's own condition (engine_int8), not a PyTorch one that happens to be fp32.
         names = [n for n in conds if precision_of(n) == p and "torch" not in n and "diffusion" not in n]
         name = names[0] if names else None

@@ -34,7 +34,7 @@ from typing import Any
 from edgeflow.control.results import SUMMARY_JSON, TRIALS_CSV, EvalSummary, TrialRecord
 from edgeflow.core.errors import DataError
 from edgeflow.engines.layers import LAYERS_JSON, LayersReport
-from edgeflow.engines.manifest import ENGINE_MANIFEST, EngineManifest
+from edgeflow.engines.manifest import ENGINE_MANIFEST, UNSUPPORTED_JSON, EngineManifest, UnsupportedEngine
 from edgeflow.measure.results import (
     BENCHMARK_JSON,
     FEASIBILITY_JSON,
@@ -124,6 +124,9 @@ class PipelineOutputs:
     outputs: dict[str, StageOutput]
     # Stage names (with items) expected but not found, in pipeline order.
     missing: list[str]
+    # Stage outputs that record a precision this machine cannot run (unsupported.json), by name
+    # (``benchmark@bf16``): kept out of ``outputs``, shown as "not supported on this CPU" rows.
+    not_supported: dict[str, UnsupportedEngine] = field(default_factory=dict)
 
     def get(self, name: str) -> StageOutput | None:
         return self.outputs.get(name)
@@ -134,6 +137,14 @@ class PipelineOutputs:
 
     def has(self, name: str) -> bool:
         return name in self.outputs
+
+    def unsupported(self, stage: str) -> dict[str, UnsupportedEngine]:
+        """``stage``'s not-supported records by matrix item (``{"bf16": record}``)."""
+        return {
+            n.split("@", 1)[1]: r
+            for n, r in self.not_supported.items()
+            if n.split("@")[0] == stage and "@" in n
+        }
 
 
 def _read_json(path: Path) -> Any:
@@ -194,13 +205,24 @@ def discover(root: str | os.PathLike[str], exclude: Iterable[str] = ("report",))
                 if _is_output(sub):
                     name = f"{stage}@{sub.name}"
                     outputs[name] = load_stage_output(sub, name)
+    not_supported: dict[str, UnsupportedEngine] = {}
+    for name, o in list(outputs.items()):
+        if UNSUPPORTED_JSON in o.json and ENGINE_MANIFEST not in o.json:
+            not_supported[name] = UnsupportedEngine.from_json(
+                o.json[UNSUPPORTED_JSON], str(o.folder / UNSUPPORTED_JSON)
+            )
+            del outputs[name]
     missing = []
     for stage, items in EXPECTED.items():
         if items:
-            missing += [f"{stage}@{i}" for i in items if f"{stage}@{i}" not in outputs]
+            missing += [
+                f"{stage}@{i}"
+                for i in items
+                if f"{stage}@{i}" not in outputs and f"{stage}@{i}" not in not_supported
+            ]
         elif stage not in outputs and not any(o.stage == stage for o in outputs.values()):
             missing.append(stage)
-    return PipelineOutputs(root=root, outputs=outputs, missing=missing)
+    return PipelineOutputs(root=root, outputs=outputs, missing=missing, not_supported=not_supported)
 
 
 class RunLinker:

@@ -9,6 +9,7 @@ Device side: the PyTorch baseline runs in a worker process of its own, and only 
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 from edgeflow.core.artifacts import read_json, write_json
@@ -18,6 +19,8 @@ from edgeflow.measure.config import check_precision
 from edgeflow.stage import stage_main
 
 STAGE = "benchmark"
+
+log = logging.getLogger(__name__)
 
 
 def run(cfg: Config, args: Any) -> None:
@@ -35,6 +38,12 @@ def run(cfg: Config, args: Any) -> None:
     checkpoint = read_json(golden_dir / GOLDEN_JSON).get("checkpoint")
 
     def body(cfg: Config, ctx: Any) -> None:
+        from edgeflow.engines.manifest import carry_unsupported
+
+        if (u := carry_unsupported(engine_dir, ctx.out_dir, "benchmark")) is not None:
+            log.warning("benchmark@%s: %s (recorded, not measured)", precision, u.message())
+            ctx.tracker.log_metrics({"benchmark": {"supported": 0}})
+            return
         name = f"engine_{precision}"
         engines = {name: engine_dir}
         if cfg.benchmark.with_fp32_engine and precision != "fp32":

@@ -39,11 +39,22 @@ def run(cfg: Config, args: Any) -> None:
     from edgeflow.stage import run_stage
 
     f = cfg.feasibility
+    from edgeflow.engines.manifest import read_unsupported
+
     reports: dict[str, BenchmarkResult] = {}
+    # Precisions this machine cannot run (benchmark@p carried build-engine's record): kept as rows.
+    not_supported: dict[str, dict[str, Any]] = {}
     for p in PRECISIONS:
         path = cfg.paths.stage_dir("benchmark", p, BENCHMARK_JSON)
         if path.is_file():
             reports[p] = BenchmarkResult.from_json(read_json(path), str(path))
+        elif (u := read_unsupported(cfg.paths.stage_dir("benchmark", p))) is not None:
+            not_supported[p] = u.for_stage("feasibility").to_json()
+    if f.precision in not_supported:
+        raise DataError(
+            f"feasibility.precision={f.precision}: {not_supported[f.precision]['reason']}; deploy a "
+            f"precision this machine runs ({', '.join(reports) or 'none measured'}) with -S precision=<name>"
+        )
     if not reports:
         raise DataError(
             f"{cfg.paths.stage_dir('benchmark')}: no benchmark.json; run 'dvc repro benchmark' first"
@@ -109,7 +120,10 @@ def run(cfg: Config, args: Any) -> None:
             budget_fraction=f.budget_fraction,
             deployed=FeasibilityRow.from_json(deployed, "feasibility_table"),
             temporal_ensembling_affordable_with=temporal_ensembling_precisions(rows),
-            extra={"pytorch_eager_fp32_measured_with": eager},
+            extra={
+                "pytorch_eager_fp32_measured_with": eager,
+                **({"not_supported": not_supported} if not_supported else {}),
+            },
         )
         write_json(ctx.out_dir / FEASIBILITY_JSON, result.to_json())
         md = markdown_table(rows, f.control_rate_hz, f.execution)
@@ -117,6 +131,8 @@ def run(cfg: Config, args: Any) -> None:
             f"\nDeployed point: {f.precision}, n_action_steps = {n_dep}: **{deployed['verdict']}** "
             f"(duty cycle {deployed['duty_cycle']:.3f}, missed {100 * deployed['missed_fraction']:.2f} %).\n"
         )
+        for p, u in not_supported.items():
+            md += f"\n{p}: not supported on this CPU ({u['reason']}).\n"
         (ctx.out_dir / "feasibility.md").write_text(md)
         metrics: dict[str, Any] = {
             "deployed": {
@@ -141,7 +157,7 @@ def run(cfg: Config, args: Any) -> None:
         ctx.tracker.log_artifact(ctx.out_dir / "feasibility.md")
         ctx.tracker.log_artifact(ctx.out_dir / FEASIBILITY_JSON)
 
-    inputs = {f"benchmark_{p}": cfg.paths.stage_dir("benchmark", p) for p in reports}
+    inputs = {f"benchmark_{p}": cfg.paths.stage_dir("benchmark", p) for p in (*reports, *not_supported)}
     run_stage(
         "feasibility",
         cfg,

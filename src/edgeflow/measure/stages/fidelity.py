@@ -34,7 +34,12 @@ def run(cfg: Config, args: Any) -> None:
 
     def body(cfg: Config, ctx: Any) -> None:
         from edgeflow.engines import load_engine_policy
+        from edgeflow.engines.manifest import carry_unsupported
 
+        if (u := carry_unsupported(engine_dir, ctx.out_dir, "fidelity")) is not None:
+            log.warning("fidelity@%s: %s (recorded, not measured)", precision, u.message())
+            ctx.tracker.log_metrics({"fidelity": {"supported": 0}})
+            return
         policy = load_engine_policy(engine_dir, threads=cfg.fidelity.threads or None)
         rep = engine_fidelity(policy, golden, cfg.fidelity.max_dim_deviation_pct)
         rep.update(precision=precision, backend=policy.manifest["backend"], engine=str(engine_dir))

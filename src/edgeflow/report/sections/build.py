@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from edgeflow.report import paper
 from edgeflow.report.model import Table, cell, num
-from edgeflow.report.sections.common import order
+from edgeflow.report.sections.common import add_not_supported, order
 from edgeflow.report.sources import PipelineOutputs, as_float, engine_manifest, metric_root
 
 
@@ -25,7 +25,7 @@ def build_table(outs: PipelineOutputs) -> Table:
             "layers INT8 / total",
         ],
     )
-    if not engines:
+    if not engines and not outs.unsupported("build-engine"):
         t.missing.append("build-engine")
     for name in order(list(engines)):
         o = engines[name]
@@ -46,6 +46,7 @@ def build_table(outs: PipelineOutputs) -> Table:
             num(m.get("peak_swap_used_mb"), "{:.0f}", o),
             cell(layers, "{}", o),
         )
+    add_not_supported(t, outs, "build-engine")
     t.notes.append(
         f"Seed: engine building on the 8 GB Jetson swapped {paper.BUILD_SWAP_GB:g} GB — a larger memory "
         "event than inference."

@@ -5,8 +5,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from edgeflow.report.model import EMPTY, Cell, cell
-from edgeflow.report.sources import StageOutput, as_float
+from edgeflow.report.model import EMPTY, Cell, Table, cell
+from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float
 
 PRECISIONS = ("fp32", "fp16", "bf16", "int8")
 
@@ -54,3 +54,18 @@ def spread_cell(value: Any, src: StageOutput | None, fmt: str = "{:.3g}") -> Cel
 
 def yes_no(v: Any) -> str | None:
     return None if v is None else ("yes" if bool(v) else "no")
+
+
+NOT_SUPPORTED = "not supported on this CPU"
+
+
+def add_not_supported(t: Table, outs: PipelineOutputs, stage: str, label: str = "{backend} {item}") -> None:
+    """A "not supported on this CPU" row for each of ``stage``'s items that recorded one, and a note
+    with the reason and the CPU's flags (build-engine's unsupported.json, carried by each stage)."""
+    for item, rec in sorted(outs.unsupported(stage).items(), key=lambda kv: order([kv[0]])):
+        t.add(
+            label.format(backend=rec.backend, item=item).strip(),
+            Cell(NOT_SUPPORTED),
+            *[Cell(EMPTY)] * (len(t.columns) - 2),
+        )
+        t.notes.append(f"{rec.backend} {item}: {rec.message()}.")

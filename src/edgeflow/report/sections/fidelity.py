@@ -6,7 +6,7 @@ from __future__ import annotations
 from edgeflow.measure.results import FidelityResult
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import EMPTY, Table, num, text
-from edgeflow.report.sections.common import order
+from edgeflow.report.sections.common import add_not_supported, order
 from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, fidelity_result
 
 
@@ -35,7 +35,7 @@ def fidelity_table(outs: PipelineOutputs, cfg: ReportConfig) -> Table:
         ],
     )
     rows = fidelity_rows(outs)
-    if not rows:
+    if not rows and not outs.unsupported("fidelity"):
         t.missing.append("fidelity")
     for name, (o, r) in rows.items():
         worst = as_float(r.worst_dim_max_pct)
@@ -51,6 +51,7 @@ def fidelity_table(outs: PipelineOutputs, cfg: ReportConfig) -> Table:
             text(None if worst is None else ("yes" if worst <= cfg.max_dim_deviation_pct else "no")),
             EMPTY,
         )
+    add_not_supported(t, outs, "fidelity", "{item}")
     t.notes.append(
         "Deviation per action dimension = |engine − FP32 PyTorch| / (max − min of that dimension in the "
         "dataset statistics), over every frame and chunk step of the golden held-out observations."

@@ -10,7 +10,7 @@ from typing import Any
 from edgeflow.measure.results import CandidateResult
 from edgeflow.report import paper
 from edgeflow.report.model import EMPTY, Cell, Table, num
-from edgeflow.report.sections.common import PRECISIONS, order, spread_cell
+from edgeflow.report.sections.common import PRECISIONS, add_not_supported, order, spread_cell
 from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, benchmark_result, metric_root
 
 
@@ -105,7 +105,8 @@ def inference_table(outs: PipelineOutputs) -> Table:
     )
     if not engines:
         t.missing.append("benchmark")
-    t.missing += [f"benchmark@{p}" for p in PRECISIONS if engines and p not in engines]
+    skipped = outs.unsupported("benchmark")
+    t.missing += [f"benchmark@{p}" for p in PRECISIONS if engines and p not in engines and p not in skipped]
     base = eager.get("fp32") or next(iter(eager.values()), None)
     if base is not None:
         s = base.summary
@@ -153,6 +154,7 @@ def inference_table(outs: PipelineOutputs) -> Table:
             num(r.peak_rss_mb, "{:.0f}", r.src),
             f"{paper.SPEEDUP_VS_EAGER[prec]:g}×" if prec in paper.SPEEDUP_VS_EAGER else EMPTY,
         )
+    add_not_supported(t, outs, "benchmark")
     first = next(iter(outs.items("benchmark").values()), None)
     first_rep = benchmark_result(first)
     proto = first_rep.protocol if first_rep is not None else None

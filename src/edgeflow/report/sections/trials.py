@@ -3,6 +3,7 @@ stage's :class:`~edgeflow.control.results.EvalSummary` and its per-trial records
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from edgeflow.control.results import TrialRecord
@@ -10,7 +11,7 @@ from edgeflow.core.stats import mcnemar_exact, paired_table, two_sided_z, wilson
 from edgeflow.report import paper
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import EMPTY, Cell, Table, cell, num
-from edgeflow.report.sections.common import PRECISIONS
+from edgeflow.report.sections.common import NOT_SUPPORTED, PRECISIONS
 from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, eval_summary, trial_records
 
 
@@ -146,6 +147,13 @@ def trials_table(outs: PipelineOutputs, cfg: ReportConfig) -> Table:
             num(c.achieved_rate_hz, "{:.3g}", c.src),
             s,
         )
+    for o in eval_outputs(outs).values():
+        summary = eval_summary(o)
+        skipped = summary.extra.get("not_supported", {}) if summary is not None else {}
+        for name, rec in (skipped if isinstance(skipped, Mapping) else {}).items():
+            why = rec.get("reason", "") if isinstance(rec, Mapping) else ""
+            t.add(str(name), Cell(NOT_SUPPORTED), *[Cell(EMPTY)] * (len(t.columns) - 2))
+            t.notes.append(f"{name}: {NOT_SUPPORTED} ({why}); its trials were not run.")
     t.notes.append(
         "Conditions interleaved by a seeded schedule over the same initial states (paired design). "
         "Wilson score interval; McNemar exact two-sided test on the discordant pairs "
