@@ -25,7 +25,9 @@ MASK = {"EDGEFLOW_CPU_FLAGS": "avx2"}
 def test_smoke_pipeline_runs_end_to_end_with_an_avx2_only_cpu(project):
     edgeflow = str(Path(sys.executable).parent / "edgeflow")
     bf16 = "{policy: ${paths.artifacts}/build-engine/bf16, trials: 1}"
-    run_cmd([edgeflow, "config", "compose", "profile=smoke", f"+eval.conditions.engine_bf16={bf16}"], cwd=project)
+    run_cmd(
+        [edgeflow, "config", "compose", "profile=smoke", f"+eval.conditions.engine_bf16={bf16}"], cwd=project
+    )
     run_cmd(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qam", "smoke"], cwd=project)
 
     run_cmd(["dvc", "repro"], cwd=project, env=MASK, timeout=1500)
@@ -42,7 +44,11 @@ def test_smoke_pipeline_runs_end_to_end_with_an_avx2_only_cpu(project):
         carried = json.loads((art / stage / "bf16" / "unsupported.json").read_text())
         assert carried["stage"] == stage and carried["reason"] == rec["reason"]
     feas = json.loads((art / "feasibility" / "feasibility.json").read_text())
-    assert set(feas["not_supported"]) == {"bf16"} and {r["precision"] for r in feas["rows"]} == {"fp32", "fp16", "int8"}
+    assert set(feas["not_supported"]) == {"bf16"} and {r["precision"] for r in feas["rows"]} == {
+        "fp32",
+        "fp16",
+        "int8",
+    }
     summary = json.loads((art / "eval" / "summary.json").read_text())
     assert set(summary["not_supported"]) == {"engine_bf16"} and "engine_bf16" not in summary["conditions"]
     assert summary["conditions"]["engine_int8"]["trials"] >= 1
