@@ -124,7 +124,7 @@ def test_onnxruntime_has_no_bf16_and_says_which_backend_does(small_export, tmp_p
     with pytest.raises(ConfigError) as exc:
         build_engine(small_export["onnx"], "bf16", out, export=small_export["export"], cfg=ORT)
     _assert_one_line_nothing_written(
-        exc, out, "builds no bf16 engine", "fp32, fp16, int8", "backend=openvino"
+        exc, out, "builds no bf16 engine", "fp32, fp16, int8", "backend=openvino", "not supported on this CPU"
     )
 
 

@@ -137,6 +137,7 @@ def test_the_library_build_refuses_an_unsupported_pair_in_one_line(small_export,
             )
         msg = str(exc.value)
         assert "\n" not in msg and "bf16 is not supported on this CPU" in msg and "fp32, fp16, int8" in msg
+        assert "needs build_engine.backend=openvino on a CPU with amx_bf16 or avx512_bf16" in msg
         assert not (tmp_path / "bf16").exists()
     finally:
         if old is None:
@@ -159,7 +160,7 @@ def test_unsupported_record_round_trips_and_is_carried_and_refused_on_load(tmp_p
     assert UnsupportedEngine.from_json(rec.to_json()) == rec
     with pytest.raises(UnsupportedEngineError) as exc:
         read_engine(engine)
-    assert "bf16 is not supported on this CPU (AMD EPYC; flags avx2)" in str(exc.value)
+    assert "bf16 is not supported on this CPU by onnxruntime (AMD EPYC; flags avx2)" in str(exc.value)
     out = tmp_path / "benchmark" / "bf16"
     out.mkdir(parents=True)
     carried = carry_unsupported(engine, out, "benchmark")

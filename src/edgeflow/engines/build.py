@@ -22,7 +22,6 @@ from edgeflow.core.errors import ConfigError, DataError
 from edgeflow.core.registry import Registry
 from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
 from edgeflow.engines.build_openvino import OpenVINOConfig
-from edgeflow.engines.cpu import BACKEND_PRECISIONS
 from edgeflow.engines.layers import LAYERS_JSON, LayersReport
 from edgeflow.engines.manifest import (
     ENGINE_MANIFEST,
@@ -173,6 +172,19 @@ def unsupported_engine(backend: str, precision: str) -> UnsupportedEngine | None
     )
 
 
+def _elsewhere(precision: str) -> str:
+    """Where ``precision`` does run: the CPU backends that run it here, else what it needs."""
+    from edgeflow.engines.cpu import NATIVE_PRECISION_FLAGS, precision_support
+
+    here = [b for b in ("onnxruntime", "openvino") if precision_support(b, precision)[0]]
+    if here:
+        return f"build_engine.backend={' or '.join(here)} runs {precision} here"
+    return (
+        f"no CPU backend runs {precision} here: it needs build_engine.backend=openvino on a CPU with "
+        f"{' or '.join(NATIVE_PRECISION_FLAGS[precision])}, or tensorrt on a Jetson"
+    )
+
+
 def build_engine(
     onnx_path: str | os.PathLike[str],
     precision: str,
@@ -208,8 +220,7 @@ def build_engine(
     if unsupported is not None:
         # the library call is asked for an engine: refuse (the stage records the fact instead)
         raise ConfigError(
-            f"backend {backend} ({selection['reason']}): {unsupported.message()}; the other precisions "
-            f"it runs here: {', '.join(p for p in BACKEND_PRECISIONS[backend] if unsupported_engine(cfg.backend, p) is None)}"
+            f"backend {backend} ({selection['reason']}): {unsupported.message()}; {_elsewhere(precision)}"
         )
     onnx_path = Path(onnx_path)
     check_onnx_file(onnx_path)

@@ -177,8 +177,8 @@ class UnsupportedEngine:
     def message(self) -> str:
         flags = ", ".join(str(f) for f in self.cpu.get("flags", [])) or "none"
         return (
-            f"{self.precision} is not supported on this CPU ({self.cpu.get('model') or self.cpu.get('machine')}; "
-            f"flags {flags}): {self.reason}"
+            f"{self.precision} is not supported on this CPU by {self.backend} "
+            f"({self.cpu.get('model') or self.cpu.get('machine')}; flags {flags}): {self.reason}"
         )
 
     def for_stage(self, stage: str) -> UnsupportedEngine:
