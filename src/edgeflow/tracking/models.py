@@ -161,6 +161,8 @@ def log_stage_models(tracker: Any, stage: str, out_dir: str | os.PathLike[str]) 
     folder = Path(out_dir) / spec.subdir
     if not folder.is_dir():
         return None
+    if spec.kind == "engine" and not (folder / "engine.json").is_file():
+        return None  # a precision this CPU cannot run: unsupported.json, no model to log
     name = f"{spec.kind}-{item}" if item else spec.kind
     model_id = log_model_folder(folder, kind=spec.kind, name=name, run_id=tracker.run_id)
     tracker.set_tags({"edgeflow.model_id": model_id})
