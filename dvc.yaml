@@ -246,6 +246,8 @@ stages:
       - src/edgeflow/core
       - src/edgeflow/results.py
       - src/edgeflow/measure
+      # build-engine's unsupported-precision record (a CPU that cannot run one), carried by benchmark
+      - src/edgeflow/engines
       - artifacts/benchmark/fp32
       - artifacts/benchmark/fp16
       - artifacts/benchmark/bf16
