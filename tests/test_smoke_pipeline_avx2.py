@@ -25,8 +25,11 @@ MASK = {"EDGEFLOW_CPU_FLAGS": "avx2"}
 def test_smoke_pipeline_runs_end_to_end_with_an_avx2_only_cpu(project):
     edgeflow = str(Path(sys.executable).parent / "edgeflow")
     bf16 = "{policy: ${paths.artifacts}/build-engine/bf16, trials: 1}"
+    # The smoke profile with fewer training steps: what the CPU flags change starts after training.
+    overrides = ["policy.act.steps=4", "policy.diffusion.steps=4", "train.checkpoint_every_steps=2"]
     run_cmd(
-        [edgeflow, "config", "compose", "profile=smoke", f"+eval.conditions.engine_bf16={bf16}"], cwd=project
+        [edgeflow, "config", "compose", "profile=smoke", *overrides, f"+eval.conditions.engine_bf16={bf16}"],
+        cwd=project,
     )
     run_cmd(["git", "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qam", "smoke"], cwd=project)
 
