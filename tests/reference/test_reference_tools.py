@@ -189,10 +189,12 @@ def test_round_to_bf16_is_round_to_nearest_even():
 def test_adopt_publishes_a_packed_policy_as_the_train_stage_output(project, mlflow_uri, monkeypatch):
     """pack adopt writes artifacts/train/act through the stage frame, loadable, and refuses a foreign train.json."""
     import json
+    import shutil
 
     from edgeflow.core.artifacts import verify_manifest
     from edgeflow.export.checkpoint import load_checkpoint
     from edgeflow.reference.pack import adopt, pack
+    from tests.reference.test_pack_untrusted import edit_json, repack
     from tests.training.results_fixtures import train_summary
 
     monkeypatch.chdir(project)
@@ -207,6 +209,16 @@ def test_adopt_publishes_a_packed_policy_as_the_train_stage_output(project, mlfl
     assert not (project / "artifacts" / "train" / "act").exists()
 
     (parts / "act.train.json").write_text(json.dumps(train_summary("act", device="cuda").to_json()))
+    # A pack whose config.json is another policy's is refused, nothing published.
+    other = project / "other-parts"
+    shutil.copytree(parts, other)
+    repack(
+        other, "act", lambda f: edit_json(f / "files" / "config.json", lambda d: d.update(type="diffusion"))
+    )
+    with pytest.raises(DataError, match="the packed policy is a 'diffusion' policy, not 'act'"):
+        adopt(other, "act")
+    assert not (project / "artifacts" / "train" / "act").exists()
+
     out = adopt(parts, "act")
     assert verify_manifest(out) == []
     summary = json.loads((out / "train.json").read_text())

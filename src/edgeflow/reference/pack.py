@@ -19,6 +19,13 @@ checkpoint step folder, or a run folder with ``last.json``) writes ``OUT/act.par
 ``train.json`` and loss curve, through the stage frame: manifest, MLflow run), after which
 ``dvc commit train@act`` records it and ``dvc repro`` goes on from there without retraining.
 Pack and unpack are pure numpy and safetensors: no torch on either side.
+
+Parts that come back from another machine are untrusted: ``unpack`` (and so ``adopt``) checks every
+field of ``pack.json`` (types, ranges, that the tensor shapes add up to the declared value count),
+inflates each plane no further than its declared size, and accepts in ``files/`` only the file names a
+LeRobot ``pretrained_model/`` holds (:data:`MODEL_FILES`, :data:`STATE_FILE`) and, in the processor
+files, only steps named by their LeRobot registry name from :data:`PROCESSOR_STEPS` (a step naming an
+importable ``"class"`` would be imported and called with the pack's arguments at the next load).
 """
 
 from __future__ import annotations
@@ -26,7 +33,9 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import math
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -44,6 +53,30 @@ META = "pack.json"
 # Parameter-name prefixes used only in training (ACT's conditional VAE encoder).
 TRAINING_ONLY_PREFIXES = ("model.vae_encoder",)
 FORMAT = 1
+# The files of a pretrained_model/ folder, besides the weights, that a pack may carry (files/).
+MODEL_FILES = frozenset(
+    {"config.json", "train_config.json", "README.md", "policy_preprocessor.json", "policy_postprocessor.json"}
+)
+PROCESSOR_FILES = ("policy_preprocessor.json", "policy_postprocessor.json")
+# A processor step's saved state, as LeRobot's save_pretrained names it.
+STATE_FILE = re.compile(r"policy_(pre|post)processor_step_\d{1,3}_[a-z0-9_]{1,64}\.safetensors")
+# LeRobot 0.6.1's registry names of the steps ACT's and Diffusion's processors are made of
+# (lerobot.processor.factory.make_default_policy_processor_steps). A step must name one of these as
+# its "registry_name"; a "class" (an import path LeRobot imports and calls) is never accepted.
+PROCESSOR_STEPS = frozenset(
+    {
+        "rename_observations_processor",
+        "to_batch_processor",
+        "device_processor",
+        "normalizer_processor",
+        "unnormalizer_processor",
+    }
+)
+POLICY_TYPES = ("act", "diffusion")
+# Upper bound on a pack's float values (2^31: 8 GiB of float32, far above any policy here).
+MAX_FLOAT_VALUES = 2**31
+# zlib cannot expand data by more than about 1032x: a declared size beyond that is a lie.
+ZLIB_MAX_RATIO = 1100
 
 
 def round_to_bf16(x: np.ndarray) -> np.ndarray:
@@ -131,6 +164,160 @@ def pack(src: str | os.PathLike[str], out: str | os.PathLike[str], name: str, pa
     return meta
 
 
+def _read_json_object(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise DataError(f"{path}: not readable JSON ({exc}); pack the policy again") from exc
+    if not isinstance(data, dict):
+        raise DataError(f"{path}: expected a JSON object, got {type(data).__name__}; pack the policy again")
+    return data
+
+
+def _is_int(x: object) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def check_pack_meta(meta: dict, where: str | os.PathLike[str]) -> dict:
+    """``pack.json`` checked field by field (it comes from another machine); returns it unchanged.
+
+    Raises :class:`DataError` naming the first bad field.
+    """
+
+    def bad(field: str, want: str) -> DataError:
+        return DataError(
+            f"{where}: {field} is {meta.get(field)!r:.80}, expected {want}; pack the policy again"
+        )
+
+    if meta.get("format") != FORMAT or not _is_int(meta.get("format")):
+        raise DataError(f"{where}: pack format {meta.get('format')!r:.40}, this edgeflow reads {FORMAT}")
+    if meta.get("dtype") != "bfloat16":
+        raise bad("dtype", "'bfloat16'")
+    if not isinstance(meta.get("name"), str):
+        raise bad("name", "a string")
+    if meta.get("step") is not None and not (_is_int(meta["step"]) and meta["step"] >= 0):
+        raise bad("step", "a step number >= 0 or null")
+    sha = meta.get("source_sha256")
+    if not (isinstance(sha, str) and re.fullmatch(r"[0-9a-f]{64}", sha)):
+        raise bad("source_sha256", "64 hex digits")
+    n = meta.get("n_float_values")
+    if not (_is_int(n) and 0 <= n <= MAX_FLOAT_VALUES):
+        raise bad("n_float_values", f"an integer in [0, {MAX_FLOAT_VALUES}]")
+    for field in ("other_tensors", "dropped_training_only"):
+        names = meta.get(field)
+        if not (isinstance(names, list) and all(isinstance(k, str) for k in names)):
+            raise bad(field, "a list of tensor names")
+    entries = meta.get("float_tensors")
+    if not isinstance(entries, list):
+        raise bad("float_tensors", "a list of [name, shape]")
+    total, seen = 0, set(meta["other_tensors"])
+    for entry in entries:
+        ok = (
+            isinstance(entry, list)
+            and len(entry) == 2
+            and isinstance(entry[0], str)
+            and isinstance(entry[1], list)
+            and len(entry[1]) <= 8
+            and all(_is_int(d) and 0 <= d <= MAX_FLOAT_VALUES for d in entry[1])
+        )
+        if not ok:
+            raise DataError(
+                f"{where}: float_tensors entry {entry!r:.80} is not [name, shape of non-negative "
+                "integers]; pack the policy again"
+            )
+        if entry[0] in seen:
+            raise DataError(f"{where}: tensor {entry[0]!r:.80} is listed twice; pack the policy again")
+        seen.add(entry[0])
+        total += math.prod(entry[1])
+        if total > n:
+            break
+    if total != n:
+        raise DataError(
+            f"{where}: float_tensors hold {total}{'+' if total > n else ''} values, n_float_values says {n}; "
+            "pack the policy again"
+        )
+    return meta
+
+
+def inflate(path: Path, size: int) -> bytes:
+    """The zlib stream in ``path``, decompressed to exactly ``size`` bytes and never further: a stream
+    that would inflate beyond its declared size (a decompression bomb) stops there, refused."""
+    data = path.read_bytes()
+    if size > len(data) * ZLIB_MAX_RATIO + 1024:
+        raise DataError(
+            f"{path}: {len(data)} compressed bytes cannot hold the {size} values pack.json declares; "
+            "pack the policy again"
+        )
+    d = zlib.decompressobj()
+    try:
+        out = d.decompress(data, size + 1)
+    except zlib.error as exc:
+        raise DataError(f"{path}: not a zlib stream ({exc}); fetch the parts again") from exc
+    if len(out) != size or not d.eof:
+        got = f"more than {size}" if len(out) > size or not d.eof else str(len(out))
+        raise DataError(f"{path}: inflates to {got} bytes, pack.json declares {size}; refusing the pack")
+    return out
+
+
+def check_processor_file(path: Path, files: set[str]) -> None:
+    """A LeRobot processor file whose steps are only the known registry names (:data:`PROCESSOR_STEPS`),
+    each with a config object and, if any, a state file of its own folder (``files``)."""
+    spec = _read_json_object(path)
+    steps = spec.get("steps")
+    if not isinstance(steps, list):
+        raise DataError(f"{path}: 'steps' is not a list; not a LeRobot processor file")
+    for i, step in enumerate(steps):
+        if not isinstance(step, dict):
+            raise DataError(f"{path}: step {i} is not an object; not a LeRobot processor file")
+        name = step.get("registry_name")
+        if "class" in step or name not in PROCESSOR_STEPS:
+            what = f"class {step['class']!r:.80}" if "class" in step else f"registry_name {name!r:.80}"
+            raise DataError(
+                f"{path}: step {i} names {what}; a pack's processor steps must be LeRobot registry names "
+                f"({', '.join(sorted(PROCESSOR_STEPS))}): refusing the pack"
+            )
+        if not isinstance(step.get("config", {}), dict):
+            raise DataError(f"{path}: step {i} ({name}): 'config' is not an object; refusing the pack")
+        state = step.get("state_file")
+        if state is not None and not (
+            isinstance(state, str) and STATE_FILE.fullmatch(state) and state in files
+        ):
+            raise DataError(
+                f"{path}: step {i} ({name}): state_file {state!r:.80} is not a state file of this folder; "
+                "refusing the pack"
+            )
+
+
+def check_model_files(folder: Path) -> None:
+    """The ``files/`` of a pack: plain files with known names only (:data:`MODEL_FILES`, processor state
+    files), a ``config.json`` of a known policy type, and processor files with known steps only."""
+    if not folder.is_dir() or folder.is_symlink():
+        raise DataError(f"{folder}: missing; not a pack of a pretrained_model folder")
+    names = set()
+    for p in sorted(folder.iterdir()):
+        if p.is_symlink() or not p.is_file():
+            raise DataError(
+                f"{p}: not a plain file; a pack's files/ holds only plain files: refusing the pack"
+            )
+        if p.name not in MODEL_FILES and not STATE_FILE.fullmatch(p.name):
+            raise DataError(
+                f"{p}: {p.name!r:.80} is not a file of a pretrained_model folder "
+                f"({', '.join(sorted(MODEL_FILES))}, processor state files): refusing the pack"
+            )
+        names.add(p.name)
+    for need in ("config.json", *PROCESSOR_FILES):
+        if need not in names:
+            raise DataError(f"{folder / need}: missing; not a pack of a LeRobot pretrained_model folder")
+    cfg = _read_json_object(folder / "config.json")
+    if cfg.get("type") not in POLICY_TYPES:
+        raise DataError(
+            f"{folder / 'config.json'}: policy type {cfg.get('type')!r:.40}, expected one of "
+            f"{', '.join(POLICY_TYPES)}: refusing the pack"
+        )
+    for proc in PROCESSOR_FILES:
+        check_processor_file(folder / proc, names)
+
+
 def unpack(parts_dir: str | os.PathLike[str], dest: str | os.PathLike[str], name: str) -> Path:
     """Rebuild a loadable ``pretrained_model/`` at ``dest`` (float32 weights equal to the bf16 values)."""
     from safetensors.numpy import load_file, save_file
@@ -138,28 +325,43 @@ def unpack(parts_dir: str | os.PathLike[str], dest: str | os.PathLike[str], name
     dest = Path(dest)
     with tempfile.TemporaryDirectory() as tmp:
         folder = slices.join(parts_dir, Path(tmp, name), name=name)
-        meta = json.loads((folder / META).read_text())
-        if meta.get("format") != FORMAT:
+        meta = check_pack_meta(_read_json_object(folder / META), folder / META)
+        if meta["name"] != name:
             raise DataError(
-                f"{folder / META}: pack format {meta.get('format')!r}, this edgeflow reads {FORMAT}"
+                f"{folder / META}: a pack of {meta['name']!r:.80}, not of {name!r}; fetch the right parts"
             )
-        lo = np.frombuffer(zlib.decompress((folder / "lo.zlib").read_bytes()), np.uint8)
-        hi = np.frombuffer(zlib.decompress((folder / "hi.zlib").read_bytes()), np.uint8)
-        if lo.size != meta["n_float_values"] or hi.size != lo.size:
-            raise DataError(f"{name}: pack holds {lo.size} values, its meta says {meta['n_float_values']}")
+        check_model_files(folder / "files")
+        n = meta["n_float_values"]
+        lo = np.frombuffer(inflate(folder / "lo.zlib", n), np.uint8)
+        hi = np.frombuffer(inflate(folder / "hi.zlib", n), np.uint8)
         bits = np.stack([lo, hi], axis=1).reshape(-1).view(np.uint16)
         flat = bf16_to_f32(bits)
         tensors: dict[str, np.ndarray] = {}
         at = 0
         for key, shape in meta["float_tensors"]:
-            n = int(np.prod(shape, dtype=np.int64))
-            tensors[key] = flat[at : at + n].reshape(shape).copy()
-            at += n
+            size = int(np.prod(shape, dtype=np.int64))
+            tensors[key] = flat[at : at + size].reshape(shape).copy()
+            at += size
         if (folder / "other.safetensors").is_file():
-            tensors.update(load_file(str(folder / "other.safetensors")))
+            try:
+                others = load_file(str(folder / "other.safetensors"))
+            except Exception as exc:  # safetensors raises its own error types on a malformed header
+                raise DataError(
+                    f"{folder / 'other.safetensors'}: not a safetensors file ({exc}); pack again"
+                ) from exc
+            if sorted(others) != meta["other_tensors"] or set(others) & set(tensors):
+                raise DataError(
+                    f"{folder / 'other.safetensors'}: holds {sorted(others)[:5]}, its pack.json lists "
+                    f"{meta['other_tensors'][:5]}; pack again"
+                )
+            tensors.update(others)
+        elif meta["other_tensors"]:
+            raise DataError(f"{folder}: pack.json lists other tensors but the pack has no other.safetensors")
         tmp_dest = dest.with_name(f".{dest.name}.tmp-{os.getpid()}")
         shutil.rmtree(tmp_dest, ignore_errors=True)
-        shutil.copytree(folder / "files", tmp_dest)
+        tmp_dest.mkdir(parents=True)
+        for p in sorted((folder / "files").iterdir()):
+            shutil.copyfile(p, tmp_dest / p.name)
         save_file(tensors, str(tmp_dest / WEIGHTS))
         cfg_path = tmp_dest / "config.json"
         if meta["dropped_training_only"] and cfg_path.is_file():
@@ -203,6 +405,11 @@ def adopt(
     def body(_: TrainRunConfig, ctx: StageContext) -> None:
         unpack(parts_dir, ctx.out_dir / "pretrained_model", policy)
         meta = read_json(ctx.out_dir / "pretrained_model" / "edgeflow_pack.json")
+        kind = read_json(ctx.out_dir / "pretrained_model" / "config.json").get("type")
+        if kind != policy:
+            raise DataError(
+                f"{parts_dir}: the packed policy is a {kind!r:.40} policy, not {policy!r}; fetch the right pack"
+            )
         shutil.copy2(loss_csv, ctx.out_dir / "loss.csv")
         adopted = {
             "adopted_from": str(parts_dir),
