@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import pytest
 import yaml
@@ -33,3 +34,40 @@ def test_engine_folder_lands_whole_under_the_device_workdir(sshd, tmp_path):
     send_folder(folder, args)  # a resend replaces the folder whole
     assert (got / "engine.json").read_text() == '{"precision": "fp16"}'
     assert not (workdir / "models" / "edgeflow-engine" / "3.tmp").exists()
+
+
+def test_a_workdir_under_the_login_home_is_expanded_there_not_made_a_folder_named_tilde(sshd, tmp_path):
+    """device.workdir: ~/edgeflow names the device login's home; the folder goes there."""
+    import shutil
+    import subprocess
+    import uuid
+
+    from edgeflow.remote.session import DeviceSession
+
+    folder = tmp_path / "cache" / "edgeflow-engine" / "4"
+    folder.mkdir(parents=True)
+    (folder / "engine.json").write_text('{"precision": "int8"}')
+    name = f"edgeflow-test-{uuid.uuid4().hex[:8]}"
+    params = tmp_path / "params.yaml"
+    section = device_section(sshd, tmp_path / "unused", tmp_path / "venv", "python3")
+    params.write_text(yaml.safe_dump({"device": {**section, "workdir": f"~/{name}", "venv": "venv"}}))
+    args = argparse.Namespace(params=str(params), host=None, ssh_config=None)
+    from edgeflow.remote.cli import _device
+
+    client = DeviceSession(_device(args)).client
+    home = subprocess.run(
+        client.command(["sh", "-c", 'cd && printf %s "$PWD"']), capture_output=True, text=True, check=True
+    ).stdout
+    assert home.startswith("/")
+    home = Path(home)
+    try:
+        dest = send_folder(folder, args)
+        assert dest == f"~/{name}/models/edgeflow-engine/4"
+        assert (home / name / "models" / "edgeflow-engine" / "4" / "engine.json").is_file()
+        assert not (home / "~").exists(), "a folder literally named ~ was made in the login's home"
+    finally:
+        shutil.rmtree(home / name, ignore_errors=True)
+        if (home / "~" / name).exists():
+            shutil.rmtree(home / "~" / name, ignore_errors=True)
+            if not any((home / "~").iterdir()):
+                (home / "~").rmdir()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 from mlflow.tracking import MlflowClient
@@ -170,3 +171,111 @@ def test_a_fetched_engine_is_checked_at_every_resolve_and_load_and_cached_per_st
     with pytest.raises(IntegrityError, match=r"engine.json: the cached download of models:/t-fetch/") as exc:
         resolve_model_uri(f"models:/t-fetch/{v1.version}", cache_dir=cache)
     assert "\n" not in str(exc.value) and "fetch it again" in str(exc.value)
+
+
+def _loose_version(tmp_path, name: str, extra: dict[str, str]):
+    """A registered version made straight from a folder (no LoggedModel, no edgeflow.digest tag)."""
+    src = _engine_folder(tmp_path / f"loose-{name}")
+    (src / "MLmodel").write_text("flavors: {}\n")
+    for file, text in extra.items():
+        (src / file).write_text(text)
+    client = MlflowClient()
+    client.create_registered_model(name)
+    return src, client.create_model_version(name, source=str(src))
+
+
+def test_a_version_without_a_digest_is_refused_unless_allowed_and_only_engine_files_are_accepted(
+    tmp_path, mlflow_uri
+):
+    """A version with no edgeflow.digest tag cannot be checked: refused (``--allow-unverified`` takes it,
+    logged); a version holding a file no engine folder holds is refused even then."""
+    import mlflow
+
+    from edgeflow.core.integrity import IntegrityError
+
+    mlflow.set_tracking_uri(mlflow_uri)
+    cache = tmp_path / "cache"
+    src, v = _loose_version(tmp_path, "t-untagged", {"run-me.sh": "rm -rf ~\n"})
+    uri = f"models:/t-untagged/{v.version}"
+    with pytest.raises(
+        IntegrityError, match="has no edgeflow.digest tag, so its files cannot be checked"
+    ) as err:
+        resolve_model_uri(uri, cache_dir=cache)
+    assert "--allow-unverified" in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(DataError, match="holds 'run-me.sh', which is no file of an engine folder"):
+        resolve_model_uri(uri, cache_dir=cache, allow_unverified=True)
+    assert not list(cache.rglob("MLmodel")), "a refused version was cached"
+    proc = run_cmd(["edgeflow", "model", "fetch", uri, "--cache-dir", str(cache)], cwd=tmp_path, check=False)
+    assert proc.returncode == 2 and "has no edgeflow.digest tag" in proc.stderr
+
+    (src / "run-me.sh").unlink()
+    proc = run_cmd(
+        ["edgeflow", "model", "fetch", uri, "--cache-dir", str(cache), "--allow-unverified"], cwd=tmp_path
+    )
+    got = Path(proc.stdout.strip().splitlines()[-1])
+    assert sorted(p.name for p in got.iterdir()) == ["MLmodel", "engine.json", "manifest.json", "model.onnx"]
+
+    # engine.json naming a model file outside its folder is refused too
+    eng = read_json(src / "engine.json")
+    _, w = _loose_version(tmp_path, "t-outside", {})
+    write_json(tmp_path / "loose-t-outside" / "engine.json", {**eng, "model_file": "/etc/passwd"})
+    with pytest.raises(DataError, match="engine.json names the model file '/etc/passwd'"):
+        resolve_model_uri(f"models:/t-outside/{w.version}", cache_dir=cache, allow_unverified=True)
+
+
+def test_a_cache_folder_without_mlmodel_or_a_concurrent_resolve_ends_in_the_engine_folder(
+    tmp_path, mlflow_uri
+):
+    """A cached folder left without its MLmodel is downloaded again (it was an OSError at every resolve);
+    several resolves of one version at once all get the same checked folder."""
+    import threading
+
+    import mlflow
+
+    from edgeflow.tracking.models import cache_folder
+    from edgeflow.tracking.run import default_tracking_uri
+
+    mlflow.set_tracking_uri(mlflow_uri)
+    folder = tmp_path / "artifacts" / "build-engine" / "fp32"
+    run_stage(
+        "build-engine@fp32",
+        {},
+        lambda cfg, ctx: [
+            shutil.copy2(p, ctx.out_dir / p.name) for p in _engine_folder(tmp_path / "e").iterdir()
+        ],
+        out_dir=folder,
+        experiment="t-cache",
+    )
+    exp_id = MlflowClient(mlflow_uri).get_experiment_by_name("t-cache").experiment_id
+    v = register_engine(
+        folder, registered_name="t-cache", alias=None, tags={}, run_id=None, experiment_id=exp_id
+    )
+    cache = tmp_path / "cache"
+    dest = cache_folder(cache, default_tracking_uri(), "t-cache", str(v.version), model_digest(folder))
+    dest.mkdir(parents=True)
+    (dest / "model.onnx").write_bytes(b"half a download")
+    got = resolve_model_uri(f"models:/t-cache/{v.version}", cache_dir=cache)
+    assert got == dest and (got / "MLmodel").is_file() and model_digest(got) == model_digest(folder)
+
+    results: list[object] = []
+    barrier = threading.Barrier(6)
+
+    def resolve(root):
+        barrier.wait()
+        try:
+            results.append(resolve_model_uri(f"models:/t-cache/{v.version}", cache_dir=root))
+        except Exception as exc:  # noqa: BLE001 - the test reports every failure
+            results.append(exc)
+
+    for attempt in range(3):
+        root = tmp_path / f"cache-{attempt}"
+        threads = [threading.Thread(target=resolve, args=(root,)) for _ in range(6)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    errors = [r for r in results if isinstance(r, Exception)]
+    assert not errors, errors[0]
+    assert len({str(r) for r in results}) == 3 and all(
+        model_digest(r) == model_digest(folder) for r in results
+    )

@@ -181,3 +181,30 @@ def test_a_git_clone_writes_its_runs_into_its_own_folder(tmp_path):
     second = run_stage_in(b, "from b")
     assert {p.parent.parent.name for p in (b / "mlartifacts").rglob("note.txt")} == {second}
     assert tree_digest(a / "mlartifacts") == before and first
+
+
+def test_a_clone_under_a_folder_named_mlruns_or_mlartifacts_keeps_its_store(tmp_path):
+    """The old clone is read from the end of a location (``<clone>/mlartifacts``): a clone under a folder
+    itself named ``mlruns`` is not taken for a clone at that folder's parent, moved on every command."""
+    from edgeflow.tracking.run import relocate_store
+
+    a = tmp_path / "mlruns" / "proj"
+    a.mkdir(parents=True)
+    (a / "dvc.yaml").write_text("stages: {}\n")
+    first = run_stage_in(a, "one")
+    before = locations(a / "mlflow.db")
+    second = run_stage_in(a, "two")
+    assert relocate_store(a / "mlflow.db", a) == 0
+    after = locations(a / "mlflow.db")
+    assert after[: len(before)] == before, "a command moved the clone's own store"
+    assert all(u.startswith((str(a.resolve()), a.resolve().as_uri())) for u in after), after
+    assert {p.parent.parent.name for p in (a / "mlartifacts").rglob("note.txt")} == {first, second}
+    # Copied under a folder named mlartifacts: its store follows it once, then stays.
+    b = tmp_path / "mlartifacts" / "copy"
+    b.parent.mkdir()
+    shutil.copytree(a, b, symlinks=True)
+    third = run_stage_in(b, "three")
+    assert relocate_store(b / "mlflow.db", b) == 0
+    locs = locations(b / "mlflow.db")
+    assert all(u.startswith((str(b.resolve()), b.resolve().as_uri())) for u in locs), locs
+    assert third in {p.parent.parent.name for p in (b / "mlartifacts").rglob("note.txt")}

@@ -247,7 +247,7 @@ def release_robot(robot: Any, hold: bool) -> None:
         robot.close()
 
 
-def _resolve_registered(uri: str) -> Any:
+def _resolve_registered(uri: str, allow_unverified: bool = False) -> Any:
     """The registered version behind a Model Registry URI and its local engine folder
     (:class:`edgeflow.tracking.models.ResolvedModel`; needs mlflow: the host's side)."""
     from edgeflow.core.errors import MissingDependencyError
@@ -259,7 +259,7 @@ def _resolve_registered(uri: str) -> Any:
             f"{uri}: resolving a registered model needs mlflow, which this machine (the device side) does not "
             f"have; on the host run 'edgeflow model fetch {uri} --host <device>' and deploy the folder it prints"
         )
-    return resolve_registered_model(uri)
+    return resolve_registered_model(uri, allow_unverified=allow_unverified)
 
 
 def _deploy(args: argparse.Namespace) -> int:
@@ -278,7 +278,7 @@ def _deploy(args: argparse.Namespace) -> int:
     task, control, render = load_deploy_config(args)
     registered = None
     if str(args.engine).startswith("models:/"):
-        resolved = _resolve_registered(args.engine)
+        resolved = _resolve_registered(args.engine, args.allow_unverified)
         registered = resolved.record()
         args.engine = str(resolved.folder)
     kind = policy_kind(args.engine)

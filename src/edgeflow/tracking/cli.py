@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import shlex
 import subprocess
 import tarfile
 import tempfile
@@ -42,6 +41,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     f.add_argument("--host", help="SSH host alias of the device to send the engine folder to")
     f.add_argument("--params", default="params.yaml", help="params file with the device section (for --host)")
     f.add_argument("--ssh-config", help="ssh config file (overrides device.ssh_config)")
+    f.add_argument(
+        "--allow-unverified",
+        action="store_true",
+        help="fetch a version that has no edgeflow.digest tag (its files cannot be checked; logged)",
+    )
     f.set_defaults(func=_fetch)
 
 
@@ -79,7 +83,7 @@ def _fetch(args: argparse.Namespace) -> int:
         from edgeflow.core.errors import ConfigError
 
         raise ConfigError(f"{args.uri}: expected models:/<name>/<version> or models:/<name>@<alias>")
-    folder = resolve_model_uri(args.uri, cache_dir=args.cache_dir)
+    folder = resolve_model_uri(args.uri, cache_dir=args.cache_dir, allow_unverified=args.allow_unverified)
     if not args.host:
         print(folder)
         return 0
@@ -93,16 +97,17 @@ def send_folder(folder: Path, args: argparse.Namespace) -> str:
     """Copy ``folder`` to ``<device.workdir>/models/<name>/<version>`` on the device (tar over ssh, unpacked
     aside and renamed into place, so a cut connection leaves no half folder); returns the remote path."""
     from edgeflow.remote.cli import _device
-    from edgeflow.remote.ssh import DeviceError, SshClient, classify_ssh_failure
+    from edgeflow.remote.ssh import DeviceError, SshClient, classify_ssh_failure, remote_word
 
     device = _device(argparse.Namespace(params=args.params, host=args.host, ssh_config=args.ssh_config))
     client = SshClient(device)
     name, version = folder.parent.name, folder.name
     dest = f"{device.workdir.rstrip('/')}/models/{name}/{version}"
     tmp = f"{dest}.tmp"
+    # remote_word: quoted, but a leading ~/ (device.workdir: ~/edgeflow) stays the login's home
+    q_tmp, q_dest = remote_word(tmp), remote_word(dest)
     script = (
-        f"set -e; rm -rf {shlex.quote(tmp)}; mkdir -p {shlex.quote(tmp)}; tar -x -C {shlex.quote(tmp)}; "
-        f"rm -rf {shlex.quote(dest)}; mv {shlex.quote(tmp)} {shlex.quote(dest)}"
+        f"set -e; rm -rf {q_tmp}; mkdir -p {q_tmp}; tar -x -C {q_tmp}; rm -rf {q_dest}; mv {q_tmp} {q_dest}"
     )
     with tempfile.TemporaryFile() as buf:
         with tarfile.open(fileobj=buf, mode="w") as tar:

@@ -305,13 +305,54 @@ def verify_cached_model(folder: Path, what: str, expected: str | None) -> None:
         )
 
 
-def resolve_model_uri(uri: str, cache_dir: str | os.PathLike[str] | None = None) -> Path:
+# The files a downloaded engine version may hold besides the files its engine.json names.
+ENGINE_FOLDER_FILES = frozenset({"MLmodel", "engine.json", "layers.json"})
+
+
+def _plain_name(name: object) -> bool:
+    return isinstance(name, str) and name not in ("", ".", "..") and "/" not in name and "\\" not in name
+
+
+def check_engine_files(folder: Path, uri: str, also: tuple[str, ...] = ()) -> None:
+    """A downloaded version holds an engine folder and nothing else: ``MLmodel``, ``engine.json``,
+    ``layers.json`` and the model and weights files its ``engine.json`` names, all plain files
+    (``model fetch --host`` sends the whole folder to the device)."""
+    try:
+        meta = json.loads((folder / "engine.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise DataError(
+            f"{uri}: the version has no readable engine.json ({exc}); it is not an engine"
+        ) from exc
+    if not isinstance(meta, dict):
+        raise DataError(f"{uri}: its engine.json is not an object; it is not an engine")
+    named = {meta.get("model_file"), meta.get("weights_file")} - {None}
+    bad_names = sorted(str(n) for n in named if not _plain_name(n))
+    if bad_names or meta.get("model_file") is None:
+        raise DataError(
+            f"{uri}: engine.json names the model file {(bad_names or [None])[0]!r:.80}; expected a file name "
+            "in the engine folder: register the engine again (dvc repro report)"
+        )
+    allowed = ENGINE_FOLDER_FILES | named | set(also)
+    for p in sorted(folder.rglob("*")):
+        rel = p.relative_to(folder).as_posix()
+        if p.is_symlink() or not p.is_file() or rel not in allowed:
+            raise DataError(
+                f"{uri}: the version holds {rel!r:.80}, which is no file of an engine folder "
+                f"({', '.join(sorted(allowed))}); refusing it: register the engine again (dvc repro report)"
+            )
+
+
+def resolve_model_uri(
+    uri: str, cache_dir: str | os.PathLike[str] | None = None, allow_unverified: bool = False
+) -> Path:
     """The local folder of the model behind ``models:/<name>/<version>`` or ``models:/<name>@<alias>``
     (:func:`resolve_registered_model`'s ``folder``)."""
-    return resolve_registered_model(uri, cache_dir).folder
+    return resolve_registered_model(uri, cache_dir, allow_unverified=allow_unverified).folder
 
 
-def resolve_registered_model(uri: str, cache_dir: str | os.PathLike[str] | None = None) -> ResolvedModel:
+def resolve_registered_model(
+    uri: str, cache_dir: str | os.PathLike[str] | None = None, allow_unverified: bool = False
+) -> ResolvedModel:
     """Download the model behind ``models:/<name>/<version>`` or ``models:/<name>@<alias>`` (host side).
 
     Returns the version it resolved to and a local folder holding the model's files (the engine folder
@@ -319,7 +360,9 @@ def resolve_registered_model(uri: str, cache_dir: str | os.PathLike[str] | None 
     cached under ``cache_dir`` (default :func:`model_cache_dir`) by store, name, version and digest
     (:func:`cache_folder`): a cached one is reused after its files are checked again
     (:func:`verify_cached_model`); a new one is downloaded aside, checked against its digest tag and
-    renamed into place.
+    renamed into place. A version without an ``edgeflow.digest`` tag cannot be checked and is refused
+    unless ``allow_unverified`` (logged); a version holding any file an engine folder does not
+    (:func:`check_engine_files`) is refused always.
     """
     from edgeflow.core.optional import require
 
@@ -354,15 +397,34 @@ def resolve_registered_model(uri: str, cache_dir: str | os.PathLike[str] | None 
             f"{uri}: no such registered model version in {default_tracking_uri()} "
             f"({type(exc).__name__}); registered models: {known} (dvc repro report registers one)"
         ) from exc
+    from edgeflow.core.integrity import IntegrityError
+
     root = Path(cache_dir) if cache_dir else model_cache_dir()
     expected = (mv.tags or {}).get(DIGEST_TAG)
+    if not expected:
+        if not allow_unverified:
+            raise IntegrityError(
+                f"{uri}: version {mv.version} has no {DIGEST_TAG} tag, so its files cannot be checked; "
+                "register the engine again (dvc repro report) or pass --allow-unverified"
+            )
+        log.warning(
+            "%s: version %s has no %s tag: its files are not verified (--allow-unverified)",
+            uri,
+            mv.version,
+            DIGEST_TAG,
+        )
     dest = cache_folder(root, default_tracking_uri(), name, str(mv.version), expected)
     resolved = ResolvedModel(
         uri=uri, name=name, version=str(mv.version), alias=alias, digest=expected, folder=dest
     )
+    what = f"models:/{name}/{mv.version}"
     if (dest / "MLmodel").is_file():
-        verify_cached_model(dest, f"models:/{name}/{mv.version}", expected)
+        verify_cached_model(dest, what, expected)
+        check_engine_files(dest, uri, also=(MANIFEST,))  # the manifest: the cache's own file
         return resolved
+    if dest.exists():  # an earlier resolve left it incomplete (a folder lands whole, with its MLmodel)
+        log.warning("%s: the cached folder %s has no MLmodel (incomplete): downloading it again", uri, dest)
+        _remove_aside(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{mv.version}-", dir=dest.parent))
     try:
@@ -373,6 +435,7 @@ def resolve_registered_model(uri: str, cache_dir: str | os.PathLike[str] | None 
         )
         if not (tmp / "MLmodel").is_file():
             raise DataError(f"{uri}: version {mv.version} has no MLmodel file; it is not an edgeflow model")
+        check_engine_files(tmp, uri)
         if expected and model_digest(tmp) != expected:
             raise DataError(
                 f"{uri}: the downloaded files of version {mv.version} do not match its {DIGEST_TAG} tag; "
@@ -390,8 +453,26 @@ def resolve_registered_model(uri: str, cache_dir: str | os.PathLike[str] | None 
                 "files": file_hashes(tmp, exclude=[MANIFEST]),
             },
         )
-        os.replace(tmp, dest)
+        try:
+            os.replace(tmp, dest)
+        except OSError:
+            if not (dest / "MLmodel").is_file():
+                raise DataError(
+                    f"{uri}: cannot put the download in place at {dest}; delete that folder and fetch again"
+                ) from None
+            # another resolve of the same version put its download in place first: use that one, checked
+            verify_cached_model(dest, what, expected)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     log.info("%s -> version %s, %s", uri, mv.version, dest)
     return resolved
+
+
+def _remove_aside(folder: Path) -> None:
+    """Rename ``folder`` aside, then delete it (a concurrent reader never sees it half deleted)."""
+    aside = folder.with_name(f".{folder.name}.stale-{os.getpid()}")
+    try:
+        os.replace(folder, aside)
+    except OSError:
+        return  # already gone (another resolve removed or replaced it)
+    shutil.rmtree(aside, ignore_errors=True)

@@ -71,7 +71,11 @@ def relocate_store(db: str | os.PathLike[str], root: str | os.PathLike[str]) -> 
             if not isinstance(loc, str):
                 continue
             path = unquote(urlparse(loc).path) if loc.startswith("file://") else loc
-            if m := re.match(r"^(/.*?)/(mlartifacts|mlruns)(/|$)", path):
+            # The clone is what comes before the location's own last folder (``<clone>/mlartifacts``,
+            # ``<clone>/mlruns/<id>``): a clone under a folder itself named mlruns or mlartifacts
+            # keeps its whole path (the first match would take its parent for the old clone, and
+            # every command would move the store one level deeper).
+            if m := re.match(r"^(/.*)/(?:mlartifacts|mlruns)(?:/[^/]+)?/*$", path):
                 olds.add(m.group(1))
         olds.discard(new_path)
         columns = [
