@@ -285,3 +285,80 @@ def test_a_declared_size_the_compressed_plane_cannot_hold_is_refused_before_infl
     repack(parts, "act", change)
     with pytest.raises(DataError, match=r"compressed bytes cannot hold the 1073741824 values"):
         unpack(parts, tmp_path / "dest", "act")
+
+
+def _manifest_for(blob: bytes, name: str, **extra) -> dict:
+    import hashlib
+
+    h = hashlib.sha256(blob).hexdigest()
+    return {"name": name, "parts": 1, "bytes": len(blob), "sha256": h, "part_sha256": [h], **extra}
+
+
+def test_join_refuses_a_manifest_naming_parts_outside_its_folder_or_of_the_wrong_types(tmp_path):
+    """join's manifest comes back from another machine: its name must be a plain folder name (a
+    ``../outside/evil`` read parts outside the folder), its counts and hashes of the right types."""
+    import io
+    import tarfile
+
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w") as tar:
+        info = tarfile.TarInfo("secret.txt")
+        info.size = 6
+        tar.addfile(info, io.BytesIO(b"secret"))
+    blob = buf.getvalue()
+    (tmp_path / "outside").mkdir()
+    (tmp_path / "outside" / "evil.part000").write_bytes(blob)
+    parts = tmp_path / "parts"
+    parts.mkdir()
+    (parts / "x.slices.json").write_text(json.dumps(_manifest_for(blob, "../outside/evil")))
+    with pytest.raises(DataError, match="name '../outside/evil' is not a plain folder name"):
+        join(parts, tmp_path / "dest")
+    assert not (tmp_path / "dest").exists()
+    for manifest, message in [
+        ({**_manifest_for(blob, "x"), "parts": "3"}, "parts '3' is not a count"),
+        ({**_manifest_for(blob, "x"), "parts": True}, "parts True is not a count"),
+        ({**_manifest_for(blob, "x"), "part_sha256": "ab"}, "part_sha256 is not a list of 1"),
+        ([1, 2], "a JSON list, expected an object"),
+    ]:
+        (parts / "x.slices.json").write_text(json.dumps(manifest))
+        with pytest.raises(DataError, match=message):
+            join(parts, tmp_path / "dest")
+
+
+def test_join_refuses_an_archive_the_data_filter_rejects_and_leaves_no_staging_folder(tmp_path):
+    import io
+    import tarfile
+
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w") as tar:
+        info = tarfile.TarInfo("../escape.txt")
+        info.size = 2
+        tar.addfile(info, io.BytesIO(b"hi"))
+    blob = buf.getvalue()
+    parts = tmp_path / "parts"
+    parts.mkdir()
+    (parts / "x.part000").write_bytes(blob)
+    (parts / "x.slices.json").write_text(json.dumps(_manifest_for(blob, "x")))
+    with pytest.raises(DataError, match="the joined archive is refused"):
+        join(parts, tmp_path / "out" / "dest")
+    assert not (tmp_path / "escape.txt").exists() and not (tmp_path / "out" / "escape.txt").exists()
+    assert list((tmp_path / "out").iterdir()) == [], "a .tmp-* staging folder was left behind"
+
+
+def test_join_takes_the_newest_of_two_leases_by_step_not_by_name(tmp_path):
+    """Two leases' parts side by side: 10000 is newer than 9000 (names compare numbers as numbers), and
+    a manifest's recorded step decides over folder names."""
+    parts = tmp_path / "parts"
+    for step in (9000, 10000):
+        src = tmp_path / f"src-{step}" / "act"
+        src.mkdir(parents=True)
+        (src / "step.txt").write_text(str(step))
+        split(src, parts / f"lease-{step}")
+    assert (join(parts, tmp_path / "d1", name="act") / "step.txt").read_text() == "10000"
+    later = tmp_path / "later"
+    for folder, step in (("a-second", 12000), ("b-first", 11000)):
+        src = tmp_path / f"src-{step}" / "act"
+        src.mkdir(parents=True)
+        (src / "step.txt").write_text(str(step))
+        split(src, later / folder, step=step)
+    assert (join(later, tmp_path / "d2", name="act") / "step.txt").read_text() == "12000"

@@ -158,7 +158,7 @@ def pack(src: str | os.PathLike[str], out: str | os.PathLike[str], name: str, pa
             if p.is_file() and p.name != WEIGHTS:
                 shutil.copy2(p, folder / "files" / p.name)
         (folder / META).write_text(json.dumps(meta, indent=1))
-        manifest = slices.split(folder, out, part_mib=part_mib)
+        manifest = slices.split(folder, out, part_mib=part_mib, step=step)
     meta["packed_bytes"] = manifest["bytes"]
     meta["parts"] = manifest["parts"]
     return meta
