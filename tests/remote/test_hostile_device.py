@@ -268,3 +268,36 @@ def test_stage_timeout_must_be_finite():
             DeviceConfig, {"kind": "ssh", "host": "j", "stage_timeout_s": float("inf")}, prefix="device"
         )
     assert sys.version_info >= (3, 10)
+
+
+PROBE_EDITS = [
+    ('"python": platform.python_version(),', '"python": "3.x",'),
+    ('"python": platform.python_version(),', '"python": 3.10,'),
+    ('        "memory": _meminfo(),', '        "memory": "lots",'),
+    ('        "edgeflow": _version("edgeflow"),', '        "edgeflow": 7,'),
+    ("    return info\n\n\n# ---", "    return {}\n\n\n# ---"),
+]
+
+
+def test_a_probe_reply_of_the_wrong_types_is_one_line(make_echo_project, monkeypatch):
+    """`edgeflow device check` / `setup` read the probe's answer only after checking its types
+    (``{"python": "3.x"}``, ``3.10`` as a number, ``{}`` were tracebacks)."""
+    from edgeflow.remote.provision import check_device
+    from edgeflow.remote.session import ProtocolError
+
+    device = device_of(make_echo_project())
+    source = ssh_module.AGENT_SOURCE
+    for old, new in PROBE_EDITS:
+        hostile = source.replace(old, new, 1)
+        assert hostile != source, old
+        monkeypatch.setattr(ssh_module, "AGENT_SOURCE", hostile)
+        with pytest.raises(ProtocolError, match=r"device '.*' answered the probe with \w+=") as err:
+            check_device(device)
+        assert "\n" not in str(err.value), new
+    # A probe without a packages table is no error: the summary says none.
+    monkeypatch.setattr(
+        ssh_module,
+        "AGENT_SOURCE",
+        source.replace('        "packages": {', '        "packages": None and {', 1),
+    )
+    assert check_device(device)["summary"]["onnxruntime"] is None

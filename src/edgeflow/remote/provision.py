@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import shutil
 import subprocess
 import sys
@@ -15,7 +16,7 @@ from typing import Any
 import edgeflow
 from edgeflow.core.artifacts import sha256_file
 from edgeflow.core.sections import DeviceConfig
-from edgeflow.remote.session import AgentError, AgentStream, DeviceSession, LogTail
+from edgeflow.remote.session import AgentError, AgentStream, DeviceSession, LogTail, ProtocolError
 from edgeflow.remote.ssh import DeviceError
 
 log = logging.getLogger("edgeflow.remote")
@@ -70,12 +71,71 @@ def build_wheel(dest: Path) -> Path:
     return wheels[-1]
 
 
+_VERSION_RE = re.compile(r"\d+\.\d+(\.\d+)?[0-9A-Za-z.+-]*")
+# Probe keys whose value is a text or null (versions, paths, names).
+_PROBE_TEXT = ("edgeflow", "tensorrt", "gstreamer", "gst_launch", "tegrastats", "jetson_model", "platform")
+# Probe keys whose value is a true/false answer.
+_PROBE_FLAGS = ("torch_importable", "lerobot_importable")
+
+
+def _number(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def check_probe_reply(info: object, host: str) -> dict[str, Any]:
+    """The probe's answer checked before anything reads it (the device is an untrusted peer): one
+    :class:`ProtocolError` line naming the first key of the wrong type; returns ``info``."""
+
+    def bad(key: str, want: str) -> ProtocolError:
+        got = info.get(key) if isinstance(info, dict) else info
+        return ProtocolError(
+            f"device '{host}' answered the probe with {key}={got!r:.60} (expected {want}); "
+            "check device.python is a Python 3 and rerun `edgeflow device check`"
+        )
+
+    if not isinstance(info, dict):
+        raise bad("reply", "an object")
+    if not (isinstance(info.get("python"), str) and _VERSION_RE.fullmatch(info["python"])):
+        raise bad("python", "a version such as '3.10.13'")
+    for key in _PROBE_TEXT:
+        if info.get(key) is not None and not isinstance(info[key], str):
+            raise bad(key, "a text or null")
+    for key in _PROBE_FLAGS:
+        if info.get(key) is not None and not isinstance(info[key], bool):
+            raise bad(key, "true or false")
+    mem = info.get("memory")
+    if mem is not None and not (isinstance(mem, dict) and all(v is None or _number(v) for v in mem.values())):
+        raise bad("memory", "an object of sizes in MB")
+    pkgs = info.get("packages")
+    if pkgs is not None and not (
+        isinstance(pkgs, dict)
+        and all(isinstance(k, str) and (v is None or isinstance(v, str)) for k, v in pkgs.items())
+    ):
+        raise bad("packages", "an object of package versions")
+    providers = info.get("onnxruntime_providers")
+    if providers is not None and not (
+        isinstance(providers, list) and all(isinstance(x, str) for x in providers)
+    ):
+        raise bad("onnxruntime_providers", "a list of provider names")
+    if info.get("disk_free_mb") is not None and not _number(info["disk_free_mb"]):
+        raise bad("disk_free_mb", "a number")
+    return info
+
+
+def python_version(info: dict[str, Any]) -> tuple[int, int]:
+    """(major, minor) of a checked probe answer's Python."""
+    major, minor = info["python"].split(".")[:2]
+    return int(major), int(re.match(r"\d+", minor).group())  # type: ignore[union-attr]
+
+
 def probe(device: DeviceConfig, python: str | None = None) -> dict[str, Any]:
-    """The device agent's probe, run with ``python`` (default: the device venv's)."""
+    """The device agent's probe, run with ``python`` (default: the device venv's), checked
+    (:func:`check_probe_reply`)."""
     session = DeviceSession(device, python=python)
-    return session.client.retrying(
+    reply = session.client.retrying(
         "probing the device", lambda _: session.call("probe", {"workdir": device.workdir})
     )
+    return check_probe_reply(reply, device.host)
 
 
 def check_device(device: DeviceConfig) -> dict[str, Any]:
@@ -88,10 +148,10 @@ def check_device(device: DeviceConfig) -> dict[str, Any]:
         report["venv"] = None
         report["venv_error"] = str(exc)
     venv = report["venv"] or {}
-    mem = system.get("memory", {})
+    mem = system.get("memory") or {}
     report["summary"] = {
         "python": system.get("python"),
-        "python_ok": tuple(int(x) for x in str(system.get("python", "0.0")).split(".")[:2]) >= MIN_PYTHON,
+        "python_ok": python_version(system) >= MIN_PYTHON,
         "edgeflow": venv.get("edgeflow"),
         "onnxruntime": (venv.get("packages") or {}).get("onnxruntime"),
         "onnxruntime_providers": venv.get("onnxruntime_providers"),
@@ -124,7 +184,7 @@ def setup_device(
         online: let the device's pip reach its package index for what the wheelhouse lacks.
     """
     system = probe(device, python=device.python)
-    version = tuple(int(x) for x in system["python"].split(".")[:2])
+    version = python_version(system)
     if version < MIN_PYTHON:
         raise DeviceError(
             f"device.python {device.python!r} is Python {system['python']}; edgeflow needs >= 3.10 "
@@ -182,7 +242,7 @@ def setup_device(
         device.host,
         after["python"],
         after.get("edgeflow"),
-        after["packages"].get("onnxruntime"),
+        (after.get("packages") or {}).get("onnxruntime"),
         ", ".join(after.get("onnxruntime_providers") or []),
     )
     return after
