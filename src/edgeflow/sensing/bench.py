@@ -43,7 +43,7 @@ from edgeflow.core.config import require_positive, validate_choice
 from edgeflow.core.errors import EdgeflowError
 from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
 from edgeflow.sensing.camera import CameraError, CameraStatus, ThreadedCamera
-from edgeflow.sensing.config import CameraConfig
+from edgeflow.sensing.config import CameraConfig, check_device_string
 from edgeflow.sensing.monitor import ResourceSampler, summarize_samples
 from edgeflow.sensing.registry import CAMERAS, make_camera
 from edgeflow.sensing.results import RUNS_JSON, CameraBenchResult
@@ -103,6 +103,8 @@ class CameraBenchConfig:
             raise ValueError(
                 f"devices lists {len(self.devices)} entries for cameras={self.cameras}; give one per camera or none"
             )
+        for device in self.devices:
+            check_device_string(device, None, "devices")
         if not 1 <= self.source_jpeg_quality <= 100:
             raise ValueError(f"source_jpeg_quality must be in 1..100, got {self.source_jpeg_quality}")
         for b in self.backends:

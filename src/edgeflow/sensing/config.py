@@ -10,6 +10,7 @@ tests/sensing/test_config.py fails when the two differ.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import Literal
 
@@ -84,22 +85,40 @@ class CameraConfig:
             raise ValueError(
                 "reconnect_attempts, reconnect_interval_ms and reconnect_after_stall_ms must be >= 0"
             )
-        if (
-            self.source in ("v4l2", "jetson_nvmm", "jetson_mjpeg")
-            and self.device
-            and not self.device.startswith("/dev/")
-        ):
-            raise ValueError(
-                f"device for source={self.source} must be a /dev/video* path, got {self.device!r}"
-            )
-        if (
-            self.source == "http_mjpeg"
-            and self.device
-            and not self.device.startswith(("http://", "https://"))
-        ):
-            raise ValueError(f"device for source=http_mjpeg must be an http:// URL, got {self.device!r}")
+        if self.device and self.source != "test":
+            check_device_string(self.device, self.source, "device")
 
     @property
     def period_s(self) -> float:
         """Nominal frame period (s)."""
         return 1.0 / self.fps
+
+
+# A V4L2 device path, and an http(s) URL, as the GStreamer pipeline text takes them unquoted: no
+# spaces, '!', quotes, commas or parentheses, which would end the property and start another
+# element (``/dev/video0 ! multifilesink location=…``).
+_DEVICE_PATH = re.compile(r"/dev/[A-Za-z0-9_][A-Za-z0-9_./-]*")
+_URL = re.compile(r"https?://[A-Za-z0-9._~:/?#\[\]@%&=+;-]+")
+PATH_SOURCES = ("v4l2", "jetson_nvmm", "jetson_mjpeg")
+
+
+def check_device_string(device: str, source: str | None, key: str) -> str:
+    """``device`` checked for ``source`` (None: either kind): a ``/dev/…`` path for the V4L2 sources,
+    an ``http(s)://`` URL for ``http_mjpeg``, nothing a pipeline description would read as more
+    elements or properties. Raises ``ValueError`` naming ``key``; returns ``device``."""
+    if not isinstance(device, str):
+        raise ValueError(f"{key} must be a device path or URL, got {device!r}")
+    path_ok = bool(_DEVICE_PATH.fullmatch(device)) and "/../" not in f"{device}/"
+    url_ok = bool(_URL.fullmatch(device))
+    if source in PATH_SOURCES and not path_ok:
+        raise ValueError(
+            f"{key} for source={source} must be a /dev/video* path (letters, digits, '_./-'), got {device!r}"
+        )
+    if source == "http_mjpeg" and not url_ok:
+        raise ValueError(
+            f"{key} for source=http_mjpeg must be an http:// URL without spaces, quotes, '!', ',' or "
+            f"parentheses, got {device!r}"
+        )
+    if source is None and not (path_ok or url_ok):
+        raise ValueError(f"{key} entry {device!r} is neither a /dev/video* path nor an http:// URL")
+    return device

@@ -31,7 +31,7 @@ import numpy as np
 
 from edgeflow.core.optional import require
 from edgeflow.sensing.camera import CameraError, RawFrame, StreamEnded, ThreadedCamera
-from edgeflow.sensing.config import CameraConfig
+from edgeflow.sensing.config import CameraConfig, check_device_string
 from edgeflow.sensing.registry import CAMERAS
 
 log = logging.getLogger(__name__)
@@ -78,6 +78,10 @@ def pipeline_description(cfg: CameraConfig, device: str = "") -> str:
         return f"{head} ! {raw_out} ! {_appsink(cfg)}"
     if cfg.source in ("v4l2", "jetson_nvmm", "jetson_mjpeg", "http_mjpeg") and not device:
         raise CameraError(f"source={cfg.source} needs a device (path or URL); set camera.device")
+    try:  # also a device given here (camera_bench.devices), not only camera.device
+        check_device_string(device, cfg.source, "device")
+    except ValueError as exc:
+        raise CameraError(str(exc)) from None
     if cfg.source == "v4l2":
         src = f"v4l2src device={device} do-timestamp=true"
         if cfg.pixel_format == "mjpeg":
