@@ -176,3 +176,31 @@ def test_blocks_follow_the_exporters_scopes():
     assert block_of("/backbone/layer3/layer3.0/conv1/Conv") == "vision_backbone.layer3"
     assert block_of("/backbone/conv1/Conv") == "vision_backbone.stem"
     assert block_of("/action_head/MatMul") == "heads"
+
+
+def test_the_openvino_weights_that_load_are_the_ones_engine_json_names_and_hashes(ov_engines, tmp_path):
+    """engine.json's weights_file is hashed; OpenVINO read <model>.bin whatever it named. Now the named
+    (and checked) file is the one loaded, and a model or weights file outside the folder is refused."""
+    import shutil
+
+    from edgeflow.core.errors import DataError
+
+    out, ms = ov_engines
+    original = load_engine_policy(out / "fp32").predict_chunk(observation(3))
+    eng = tmp_path / "fp32"
+    shutil.copytree(out / "fp32", eng)
+    (eng / "model.bin").rename(eng / "weights.bin")
+    (eng / "model.bin").write_bytes(bytes((eng / "weights.bin").stat().st_size))  # zeros: other weights
+    manifest = json.loads((eng / "engine.json").read_text())
+    (eng / "engine.json").write_text(json.dumps({**manifest, "weights_file": "weights.bin"}))
+    got = load_engine_policy(eng).predict_chunk(observation(3))
+    np.testing.assert_array_equal(got, original)
+
+    for key, name in (
+        ("model_file", str(out / "fp32" / "model.xml")),
+        ("model_file", "../fp32/model.xml"),
+        ("weights_file", "/etc/hostname"),
+    ):
+        (eng / "engine.json").write_text(json.dumps({**manifest, key: name}))
+        with pytest.raises(DataError, match=f"{key} '{name}' is not a file name inside the engine folder"):
+            load_engine_policy(eng)

@@ -140,6 +140,17 @@ class EngineManifest:
         )
 
 
+def engine_file(folder: str | os.PathLike[str], name: object, key: str) -> Path:
+    """``folder / name`` for a file ``engine.json`` names (``key``): a plain file name inside the
+    folder, never an absolute path or one through ``..`` (the folder travels and is checked alone)."""
+    if not isinstance(name, str) or name in ("", ".", "..") or "/" in name or "\\" in name or "\0" in name:
+        raise DataError(
+            f"{Path(folder) / ENGINE_MANIFEST}: {key} {name!r:.80} is not a file name inside the engine folder; "
+            "rebuild the engine"
+        )
+    return Path(folder) / name
+
+
 def read_engine(folder: str | os.PathLike[str]) -> EngineManifest:
     """Read and check ``<folder>/engine.json`` and that its model file is there; one-line DataError otherwise."""
     folder = Path(folder)
@@ -151,6 +162,9 @@ def read_engine(folder: str | os.PathLike[str]) -> EngineManifest:
     except ValueError as exc:
         raise DataError(f"{path}: not valid JSON ({exc}); rebuild the engine") from exc
     manifest = EngineManifest.from_json(data, str(path))
+    engine_file(folder, manifest.model_file, "model_file")
+    if manifest.weights_file is not None:
+        engine_file(folder, manifest.weights_file, "weights_file")
     if not (folder / manifest.model_file).is_file():
         raise DataError(
             f"{folder / manifest.model_file}: model file named by engine.json is missing; rebuild"

@@ -23,6 +23,7 @@ import numpy as np
 
 from edgeflow.core.errors import DataError
 from edgeflow.core.optional import require
+from edgeflow.engines.manifest import engine_file
 
 # edgeflow precision → OpenVINO's INFERENCE_PRECISION_HINT for the float part of the graph.
 FLOAT_HINTS: dict[str, str] = {"fp32": "f32", "bf16": "bf16", "fp16": "f16"}
@@ -104,12 +105,22 @@ class OpenVINORunner:
     """feeds → outputs for one OpenVINO engine (one infer request, reused: batch 1, one stream)."""
 
     def __init__(
-        self, model: str | os.PathLike[str] | Any, config: Mapping[str, str], threads: int | None = None
+        self,
+        model: str | os.PathLike[str] | Any,
+        config: Mapping[str, str],
+        threads: int | None = None,
+        weights: str | os.PathLike[str] | None = None,
     ):
         ov = require("openvino", "running an OpenVINO engine")
         if isinstance(model, (str, os.PathLike)):
             try:
-                model = ov.Core().read_model(os.fspath(model))
+                # the weights named explicitly: OpenVINO would otherwise read <model>.bin, whatever
+                # file engine.json names (and the integrity check hashed)
+                model = (
+                    ov.Core().read_model(os.fspath(model), os.fspath(weights))
+                    if weights is not None
+                    else ov.Core().read_model(os.fspath(model))
+                )
             except RuntimeError as exc:
                 raise DataError(
                     f"{model}: OpenVINO cannot read the IR ({str(exc)[:160]}); rebuild it"
@@ -125,15 +136,17 @@ class OpenVINORunner:
 
 def make_runner(folder: Path, manifest: Mapping[str, Any], threads: int | None = None) -> OpenVINORunner:
     """Runner for an ``openvino`` engine folder, compiled with the configuration it was built with."""
-    path = folder / manifest["model_file"]
+    path = engine_file(folder, manifest["model_file"], "model_file")
     if path.suffix != ".xml":
         raise DataError(f"{path}: an openvino engine needs an OpenVINO IR (.xml + .bin) model file")
-    weights = folder / manifest.get("weights_file", path.with_suffix(".bin").name)
+    weights = engine_file(
+        folder, manifest.get("weights_file") or path.with_suffix(".bin").name, "weights_file"
+    )
     if not weights.is_file():
         raise DataError(f"{weights}: the IR's weights file is missing; rebuild the engine")
     if "runtime_config" not in manifest:
         raise DataError(f"{folder}/engine.json: no runtime_config; rebuild the engine with this edgeflow")
-    return OpenVINORunner(path, manifest["runtime_config"], threads)
+    return OpenVINORunner(path, manifest["runtime_config"], threads, weights=weights)
 
 
 # ------------------------------------------------------------------------------------- the report

@@ -133,7 +133,10 @@ def profile_openvino(
     ov = require("openvino", "profiling an OpenVINO engine")
     folder = Path(folder)
     manifest = read_engine_manifest(folder)
-    model = ov.Core().read_model(str(folder / manifest["model_file"]))
+    xml = folder / manifest["model_file"]  # read_engine_manifest checked both names
+    model = ov.Core().read_model(
+        str(xml), str(folder / (manifest.get("weights_file") or xml.with_suffix(".bin").name))
+    )
     compiled = compile_model(model, manifest["runtime_config"], threads or None, profile=True)
     req = compiled.create_infer_request()
     req.infer(feeds)
