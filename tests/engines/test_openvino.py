@@ -204,3 +204,39 @@ def test_the_openvino_weights_that_load_are_the_ones_engine_json_names_and_hashe
         (eng / "engine.json").write_text(json.dumps({**manifest, key: name}))
         with pytest.raises(DataError, match=f"{key} '{name}' is not a file name inside the engine folder"):
             load_engine_policy(eng)
+
+
+def test_an_engines_size_counts_every_file_it_loads(ov_engines, tmp_path):
+    """The benchmark's and the report's engine size: OpenVINO's model.xml and model.bin, an ONNX
+    model's external data; not the model file alone (model.xml is the graph, a small part)."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    from edgeflow.core.errors import DataError
+    from edgeflow.engines.manifest import engine_bytes, read_engine_manifest
+
+    out, ms = ov_engines
+    folder = out / "fp32"
+    xml, weights = (folder / "model.xml").stat().st_size, (folder / "model.bin").stat().st_size
+    assert weights > xml
+    assert engine_bytes(folder, read_engine_manifest(folder)) == xml + weights == ms["fp32"]["model_bytes"]
+
+    w = numpy_helper.from_array(np.ones((256, 256), np.float32), "w")
+    x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 256])
+    y = helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 256])
+    graph = helper.make_graph([helper.make_node("MatMul", ["x", "w"], ["y"])], "g", [x], [y], [w])
+    ort = tmp_path / "ort"
+    ort.mkdir()
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    onnx.save(
+        model, ort / "model.onnx", save_as_external_data=True, location="model.onnx.data", size_threshold=0
+    )
+    total = (ort / "model.onnx").stat().st_size + (ort / "model.onnx.data").stat().st_size
+    assert (ort / "model.onnx.data").stat().st_size >= 256 * 256 * 4
+    assert engine_bytes(ort, {"model_file": "model.onnx"}) == total
+    hostile = onnx.load(str(ort / "model.onnx"), load_external_data=False)
+    entry = next(e for e in hostile.graph.initializer[0].external_data if e.key == "location")
+    entry.value = "../outside.data"
+    onnx.save(hostile, str(ort / "model.onnx"))
+    with pytest.raises(DataError, match="external data '../outside.data' lies outside the engine folder"):
+        engine_bytes(ort, {"model_file": "model.onnx"})

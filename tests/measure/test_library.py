@@ -168,3 +168,43 @@ def test_device_half_is_python_310_syntax():
 
     for f in Path(edgeflow.measure.__file__).parent.rglob("*.py"):
         ast.parse(f.read_text(), feature_version=(3, 10))
+
+
+def test_the_benchmarks_engine_size_counts_every_file_the_engine_loads(tmp_path):
+    """An ONNX Runtime engine whose weights are external data: the benchmark's file size (the report's
+    size column) is model.onnx and its data file, not the graph file alone (nor OpenVINO's model.xml:
+    engines/test_openvino.py)."""
+    import onnx
+
+    from edgeflow.core.artifacts import read_json, sha256_file, write_json
+    from edgeflow.measure.config import BenchmarkSectionConfig, PeakConfig
+    from edgeflow.measure.inference import benchmark_engines
+
+    eng = tiny.make_engines(tmp_path / "engines", precisions=("fp32",))["fp32"]
+    model = onnx.load(str(eng / "model.onnx"))
+    onnx.save(
+        model,
+        str(eng / "model.onnx"),
+        save_as_external_data=True,
+        location="model.onnx.data",
+        size_threshold=256,
+    )
+    write_json(
+        eng / "engine.json",
+        {**read_json(eng / "engine.json"), "model_sha256": sha256_file(eng / "model.onnx")},
+    )
+    golden = tiny.make_golden(tmp_path / "golden", eng, frames=2)
+    cfg = BenchmarkSectionConfig(
+        baseline="none",
+        warmup_iters=1,
+        min_duration_s=0.01,
+        min_iters=2,
+        repeats=1,
+        threads=1,
+        peak=PeakConfig(sizes=[16], min_duration_s=0.01),
+    )
+    res = benchmark_engines({"engine_fp32": eng}, golden, cfg, checkpoint=None, progress=False)
+    size = res["results"]["engine_fp32"]["file_size_bytes"]
+    data = (eng / "model.onnx.data").stat().st_size
+    assert data >= 4 * 108  # the conv weights at least
+    assert size == (eng / "model.onnx").stat().st_size + data

@@ -23,7 +23,7 @@ from edgeflow.core.registry import Registry
 from edgeflow.core.sections import BaseConfig, DeviceConfig, PathsConfig
 from edgeflow.engines.build_openvino import OpenVINOConfig
 from edgeflow.engines.layers import LAYERS_JSON, LayersReport
-from edgeflow.engines.manifest import ENGINE_MANIFEST, SCHEMA_VERSION, EngineManifest
+from edgeflow.engines.manifest import ENGINE_MANIFEST, SCHEMA_VERSION, EngineManifest, engine_bytes
 from edgeflow.engines.memory import MemorySampler
 
 log = logging.getLogger(__name__)
@@ -220,7 +220,7 @@ def build_engine(
             backend_selection=selection,
             precision=precision,
             model_file=built["model_file"],
-            model_bytes=model_file.stat().st_size + (weights.stat().st_size if weights else 0),
+            model_bytes=engine_bytes(tmp, built),  # every file it loads (ONNX external data too)
             model_sha256=sha256_file(model_file),
             weights_file=weights.name if weights else None,
             weights_sha256=sha256_file(weights) if weights else None,

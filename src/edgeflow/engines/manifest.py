@@ -151,6 +151,62 @@ def engine_file(folder: str | os.PathLike[str], name: object, key: str) -> Path:
     return Path(folder) / name
 
 
+def onnx_external_files(model: str | os.PathLike[str]) -> list[Path]:
+    """The external-data files an ONNX model's tensors name (ONNX Runtime reads them beside it)."""
+    import onnx
+
+    model = Path(model)
+    graph_model = onnx.load(str(model), load_external_data=False)
+    names: set[str] = set()
+
+    def tensors_of(graph: Any) -> Any:
+        yield from graph.initializer
+        for node in graph.node:
+            for attr in node.attribute:
+                if attr.HasField("t"):
+                    yield attr.t
+                yield from attr.tensors
+                if attr.HasField("g"):
+                    yield from tensors_of(attr.g)
+                for sub in attr.graphs:
+                    yield from tensors_of(sub)
+
+    for t in tensors_of(graph_model.graph):
+        if t.data_location == onnx.TensorProto.EXTERNAL:
+            loc = next((e.value for e in t.external_data if e.key == "location"), None)
+            if loc is not None:
+                names.add(loc)
+    out = []
+    for loc in sorted(names):
+        path = (model.parent / loc).resolve()
+        if Path(loc).is_absolute() or model.parent.resolve() not in path.parents:
+            raise DataError(
+                f"{model}: external data {loc!r:.80} lies outside the engine folder; rebuild the engine"
+            )
+        out.append(path)
+    return out
+
+
+def engine_files(folder: str | os.PathLike[str], manifest: Mapping[str, Any]) -> list[Path]:
+    """Every file the engine's runtime loads: the model file, OpenVINO's weights (the named
+    ``weights_file``, else ``<model>.bin``) and an ONNX model's external-data files."""
+    model = engine_file(folder, manifest["model_file"], "model_file")
+    files = [model]
+    if manifest.get("weights_file"):
+        files.append(engine_file(folder, manifest["weights_file"], "weights_file"))
+    elif model.suffix == ".xml":
+        files.append(model.with_suffix(".bin"))
+    if model.suffix == ".onnx" and model.is_file():
+        files += onnx_external_files(model)
+    return [f for f in dict.fromkeys(files) if f.is_file()]
+
+
+def engine_bytes(folder: str | os.PathLike[str], manifest: Mapping[str, Any]) -> int:
+    """The engine's size on disk: every file it loads (:func:`engine_files`), not the model file alone
+    (an OpenVINO ``model.xml`` is the graph; its ``model.bin`` holds the weights)."""
+    return sum(f.stat().st_size for f in engine_files(folder, manifest))
+
+
 def read_engine(folder: str | os.PathLike[str]) -> EngineManifest:
     """Read and check ``<folder>/engine.json`` and that its model file is there; one-line DataError otherwise."""
     folder = Path(folder)

@@ -69,6 +69,7 @@ def benchmark_engines(
             shapes ONNX cannot infer). Without it, each engine's own graph is counted.
     """
     from edgeflow.engines import read_engine_manifest
+    from edgeflow.engines.manifest import engine_bytes
 
     if cfg.baseline == "pytorch":
         if checkpoint is None:
@@ -115,7 +116,7 @@ def benchmark_engines(
                 ENGINE_FACTORY,
                 (str(folder),),
                 {"threads": cfg.threads or None},
-                file_size_bytes=model.stat().st_size,
+                file_size_bytes=engine_bytes(folder, m),  # model.bin, external data included
             )
         )
         if source_onnx is None and model.suffix == ".onnx":
