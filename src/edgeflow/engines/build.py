@@ -29,6 +29,7 @@ from edgeflow.engines.manifest import (
     UNSUPPORTED_JSON,
     EngineManifest,
     UnsupportedEngine,
+    engine_bytes,
 )
 from edgeflow.engines.memory import MemorySampler
 
@@ -251,7 +252,7 @@ def build_engine(
             backend_selection=selection,
             precision=precision,
             model_file=built["model_file"],
-            model_bytes=model_file.stat().st_size + (weights.stat().st_size if weights else 0),
+            model_bytes=engine_bytes(tmp, built),  # every file it loads (ONNX external data too)
             model_sha256=sha256_file(model_file),
             weights_file=weights.name if weights else None,
             weights_sha256=sha256_file(weights) if weights else None,
