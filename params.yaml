@@ -270,7 +270,7 @@ control:
   safety:
     stats_path: artifacts/dataset/stats.json
     joint_margin_fraction: 0.05
-    max_step_change_fraction: 0.1
+    max_joint_speed_fraction_per_s: 1.0
 eval:
   conditions:
     act_torch_fp32:

@@ -43,6 +43,9 @@ camera_bench:
   runs: 3
 control:
   rate_hz: 50.0
+  safety:
+    # 0.1 of a joint's range per tick at 50 Hz: the speed limit this profile's results were run with
+    max_joint_speed_fraction_per_s: 5.0
 feasibility:
   control_rate_hz: 50.0
 eval:

@@ -43,6 +43,9 @@ build_engine:
 control:
   # 20 Hz keeps a smoke trial to about a second (the sim step is ~25 ms here)
   rate_hz: 20.0
+  safety:
+    # 0.1 of a joint's range per tick at 20 Hz, as at the default rate
+    max_joint_speed_fraction_per_s: 2.0
 eval:
   conditions:
     act_torch_fp32: {trials: 2}

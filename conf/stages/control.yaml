@@ -22,5 +22,6 @@ control:
     stats_path: ${paths.artifacts}/dataset/stats.json
     # Margin beyond the dataset's min/max, as a fraction of each joint's range.
     joint_margin_fraction: 0.05
-    # Largest change of a joint's command per step, as a fraction of its range; null: no limit.
-    max_step_change_fraction: 0.1
+    # Fastest a joint's command may move, as a fraction of its range per second (each tick: this /
+    # rate_hz; 1.0 is 0.1 of the range per tick at 10 Hz); valid (0, 10]; null: no limit.
+    max_joint_speed_fraction_per_s: 1.0

@@ -64,7 +64,10 @@ WIDE_STATS = {"action": {"min": [-4.0] * DIM, "max": [4.0] * DIM}}
 
 def wide_safety(cfg: ControlConfig | None = None) -> SafetyFilter:
     """Limits that never bind (for tests about timing and ensembling)."""
-    return SafetyFilter(limits_from_stats(WIDE_STATS, SafetyConfig(max_step_change_fraction=None)))
+    rate_hz = cfg.rate_hz if cfg is not None else 10.0  # no speed limit: the rate changes nothing
+    return SafetyFilter(
+        limits_from_stats(WIDE_STATS, SafetyConfig(max_joint_speed_fraction_per_s=None), rate_hz=rate_hz)
+    )
 
 
 @pytest.fixture(scope="module")

@@ -52,7 +52,7 @@ class Integrator:
 if __name__ == "__main__":
     path = build_mlp_policy_onnx(sys.argv[1], state_dim=6, action_dim=6, chunk_size=8)
     cfg = ControlConfig(rate_hz=50, n_action_steps=1, temporal_ensemble_coeff=0.01)
-    lim = limits_from_stats({"action": {"min": [-1] * 6, "max": [1] * 6}}, cfg.safety)
+    lim = limits_from_stats({"action": {"min": [-1] * 6, "max": [1] * 6}}, cfg.safety, rate_hz=cfg.rate_hz)
     with ControlLoop(load_policy(path), cfg, SafetyFilter(lim)) as loop:
         res = loop.run_episode(Integrator(), max_steps=15, seed=0)
     # The lockstep loop (the evaluation harness's runner): one on-time inference per tick.

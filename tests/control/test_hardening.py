@@ -96,15 +96,27 @@ def test_nan_state_mid_episode_stops_before_any_nan_command():
     assert len(robot.commands) == 4 and all(np.isfinite(c).all() for c in robot.commands)
 
 
-def test_every_command_is_finite_and_inside_the_limits_whatever_its_source():
-    # A state outside the limits (the hold source) and a policy far outside them.
-    robot = ScriptedRobot([np.full(DIM, 5.0)])
+def test_every_command_is_finite_and_inside_the_limits_or_speed_limited_toward_them():
+    # A policy far outside the limits: every command inside them.
+    robot = ScriptedRobot([np.zeros(DIM)])
     control = ControlConfig(rate_hz=100.0, n_action_steps=2, on_late="hold")
     with ControlLoop(ConstantPolicy(value=50.0), control, SafetyFilter(LIMITS)) as loop:
         res = loop.run_episode(robot, max_steps=10, seed=0)
     assert res.n_steps == 10
     for c in robot.commands:
         assert np.isfinite(c).all() and (c >= -1.0).all() and (c <= 1.0).all()
+    # A robot that starts (and holds at tick 0) at 5.0, outside the limits [-1, 1], with a policy
+    # far outside them: it is brought toward the range one max_step (0.1) a tick, never put at the
+    # limit in one tick (that was a jump of 4.0).
+    robot = ScriptedRobot([np.full(DIM, 5.0)])
+    with ControlLoop(ConstantPolicy(value=50.0), control, SafetyFilter(LIMITS)) as loop:
+        res = loop.run_episode(robot, max_steps=10, seed=0)
+    assert res.n_steps == 10
+    previous = np.full(DIM, 5.0)
+    for c in robot.commands:
+        assert np.isfinite(c).all()
+        np.testing.assert_allclose(c, previous - 0.1, rtol=1e-5)
+        previous = c
 
 
 def test_the_safety_filter_refuses_a_non_finite_state_and_names_the_source():
@@ -132,8 +144,14 @@ def test_a_robot_io_error_is_a_fault_with_a_hold_not_a_traceback():
         ("safety", "joint_margin_fraction", float("inf"), "joint_margin_fraction must be in"),
         ("safety", "joint_margin_fraction", float("nan"), "joint_margin_fraction must be in"),
         ("safety", "joint_margin_fraction", 5.0, "joint_margin_fraction must be in"),
-        ("safety", "max_step_change_fraction", float("inf"), "max_step_change_fraction must be in"),
-        ("safety", "max_step_change_fraction", 3.0, "max_step_change_fraction must be in"),
+        (
+            "safety",
+            "max_joint_speed_fraction_per_s",
+            float("inf"),
+            "max_joint_speed_fraction_per_s must be in",
+        ),
+        ("safety", "max_joint_speed_fraction_per_s", 30.0, "max_joint_speed_fraction_per_s must be in"),
+        ("safety", "max_step_change_fraction", 0.1, "no longer read; it was per control tick"),
         ("control", "camera_timeout_s", float("inf"), "camera_timeout_s must be a finite number"),
         ("control", "camera_timeout_s", 3600.0, "camera_timeout_s must be in"),
         ("control", "rate_hz", float("inf"), "rate_hz must be a finite number"),
@@ -150,7 +168,7 @@ def test_unsafe_settings_are_refused_at_load_in_one_line(section, key, value, me
     with pytest.raises(ConfigError, match=message) as info:
         from_dict(ControlConfig, data, prefix="control")
     assert "\n" not in str(info.value)
-    SafetyConfig(joint_margin_fraction=0.05, max_step_change_fraction=0.1)  # the defaults pass
+    SafetyConfig(joint_margin_fraction=0.05, max_joint_speed_fraction_per_s=1.0)  # the defaults pass
 
 
 def test_an_eval_condition_with_a_bad_ensemble_coefficient_is_refused_at_load():

@@ -53,10 +53,10 @@ def test_compose_refuses_to_write_an_invalid_params_yaml(repo_copy, override, me
 def test_config_check_validates_a_hand_edited_params_yaml(repo_copy):
     assert edgeflow(["config", "check"], repo_copy).returncode == 0
     params = yaml.safe_load((repo_copy / "params.yaml").read_text())
-    params["control"]["safety"]["max_step_change_fraction"] = float("inf")
+    params["control"]["safety"]["max_joint_speed_fraction_per_s"] = float("inf")
     (repo_copy / "params.yaml").write_text(yaml.safe_dump(params))
     proc = edgeflow(["config", "check"], repo_copy)
-    assert proc.returncode == 2 and "max_step_change_fraction must be in" in proc.stderr
+    assert proc.returncode == 2 and "max_joint_speed_fraction_per_s must be in" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
 
 

@@ -4,7 +4,7 @@
   worker thread → act, deadline accounting, safe stops), also in lockstep on a simulated clock
   (``ControlLoop.lockstep``), which is how :mod:`edgeflow.evaluation` runs its episodes.
 - :mod:`edgeflow.control.ensemble`: ACT temporal ensembling (LeRobot's arithmetic, numpy).
-- :mod:`edgeflow.control.safety`: joint limits from the dataset, per-step change limit.
+- :mod:`edgeflow.control.safety`: joint limits from the dataset, a joint speed limit (per second).
 - :mod:`edgeflow.control.robots`: the ``sim`` and ``so101`` targets behind one interface.
 - :mod:`edgeflow.control.deploy`: ``edgeflow deploy``; :mod:`edgeflow.control.eval`: the ``eval`` stage.
 

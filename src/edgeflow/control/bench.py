@@ -227,12 +227,14 @@ def run_control_bench(args: argparse.Namespace) -> dict[str, Any]:
         source = f"engines: {args.engines}"
     try:
         limits_src = control.safety.stats_path
-        limits = load_limits(limits_src, control.safety)
+        limits = load_limits(limits_src, control.safety, rate_hz=control.rate_hz)
     except DataError:
         limits_src = "none (no dataset statistics: limits wide open, rate limit off)"
         dim = task.action_dim
         limits = limits_from_stats(
-            {"action": {"min": [-1e6] * dim, "max": [1e6] * dim}}, SafetyConfig(max_step_change_fraction=None)
+            {"action": {"min": [-1e6] * dim, "max": [1e6] * dim}},
+            SafetyConfig(max_joint_speed_fraction_per_s=None),
+            rate_hz=control.rate_hz,
         )
     load_before = list(os.getloadavg())
     overhead = (

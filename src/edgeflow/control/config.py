@@ -6,7 +6,7 @@ Kept free of numpy-heavy or optional imports so it loads anywhere a config is va
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import ClassVar, Literal
 
 from edgeflow.core.config import require_finite, require_positive, require_range
 
@@ -18,6 +18,9 @@ OnLate = Literal["continue", "hold"]
 # weighed more, which LeRobot allows but warns against) overflow the float32 weights of a long chunk
 # (exp(99) > 3.4e38) into inf/NaN, so they are refused.
 TEMPORAL_ENSEMBLE_COEFF_RANGE = (0.0, 1.0)
+
+# control.safety.max_joint_speed_fraction_per_s's valid range (fractions of a joint's range per second).
+MAX_JOINT_SPEED_FRACTION_PER_S_RANGE = (0.0, 10.0)
 
 
 def check_temporal_ensemble_coeff(value: float | None, name: str = "temporal_ensemble_coeff") -> None:
@@ -35,16 +38,32 @@ class SafetyConfig:
     stats_path: str = "artifacts/dataset/stats.json"
     # Margin beyond the dataset's min/max, as a fraction of each joint's range (0.05: 5 % each side).
     joint_margin_fraction: float = 0.05
-    # Largest change of one joint's command per control step, as a fraction of its dataset range
-    # (LeRobot's max_relative_target idea, made unit-free); null turns the rate limit off.
-    max_step_change_fraction: float | None = 0.1
+    # Fastest a joint's command may move, as a fraction of its dataset range per second (LeRobot's
+    # max_relative_target idea, made unit-free and independent of the rate): each control tick may
+    # change a command by this / control.rate_hz. 1.0 (the whole range in one second) is 0.1 of the
+    # range per tick at the default 10 Hz. null turns the rate limit off.
+    max_joint_speed_fraction_per_s: float | None = 1.0
+
+    # A key an older params.yaml may hold → what to write instead (from_dict names it in one line).
+    RENAMED_KEYS: ClassVar[dict[str, str]] = {
+        "max_step_change_fraction": (
+            "it was per control tick; the limit is now per second: set "
+            "max_joint_speed_fraction_per_s = max_step_change_fraction × control.rate_hz "
+            "(0.1 at 10 Hz is 1.0)"
+        )
+    }
 
     def __post_init__(self) -> None:
         # Finite and bounded: a YAML .inf or a huge value would switch a limit off without a word.
         require_range("joint_margin_fraction", self.joint_margin_fraction, 0.0, 1.0)
-        if self.max_step_change_fraction is not None:
-            require_positive(max_step_change_fraction=self.max_step_change_fraction)
-            require_range("max_step_change_fraction", self.max_step_change_fraction, 0.0, 1.0)
+        if self.max_joint_speed_fraction_per_s is not None:
+            require_positive(max_joint_speed_fraction_per_s=self.max_joint_speed_fraction_per_s)
+            # 10 ranges per second is a full-range move in 0.1 s: beyond that it is no limit.
+            require_range(
+                "max_joint_speed_fraction_per_s",
+                self.max_joint_speed_fraction_per_s,
+                *MAX_JOINT_SPEED_FRACTION_PER_S_RANGE,
+            )
 
 
 @dataclass(frozen=True)
@@ -70,7 +89,7 @@ class ControlConfig:
     camera_timeout_s: float = 0.5
     # Seconds to wait for a running inference to finish before an episode can start or the loop close.
     inference_drain_timeout_s: float = 30.0
-    # Command limits (joint limits from the dataset, per-step change).
+    # Command limits (joint limits from the dataset, joint speed per second).
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def __post_init__(self) -> None:

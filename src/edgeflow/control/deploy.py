@@ -20,7 +20,8 @@ is refused with one line naming the file; ``--allow-unverified`` runs it anyway,
 ``deploy.json`` records the sha256 of what ran.
 
 Safety: every command is clamped to the joint range of the demonstrations (``--stats``, the
-dataset's ``stats.json``) plus a margin, and its change per step is limited. The loop stops and
+dataset's ``stats.json``) plus a margin, and its speed is limited
+(``control.safety.max_joint_speed_fraction_per_s``, per second whatever the rate). The loop stops and
 holds position on Ctrl-C (exit 130), on a camera that stops delivering, or on a NaN/Inf action
 (exit 2, with the reason).
 """
@@ -282,7 +283,7 @@ def _deploy(args: argparse.Namespace) -> int:
         registered = resolved.record()
         args.engine = str(resolved.folder)
     kind = policy_kind(args.engine)
-    limits = load_limits(control.safety.stats_path, control.safety)
+    limits = load_limits(control.safety.stats_path, control.safety, rate_hz=control.rate_hz)
     options = _robot_options(args.robot_option)
     if args.robot == "sim":
         options.setdefault("render", render)

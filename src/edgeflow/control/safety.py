@@ -1,18 +1,30 @@
-"""What every command passes through: joint limits from the dataset, a per-step change limit, and
-a refusal of anything non-finite.
+"""What every command passes through: joint limits from the dataset, a joint speed limit, and a
+refusal of anything non-finite.
 
 The limits come from the demonstrations (``artifacts/dataset/stats.json``, key ``action``: per-joint
 ``min``/``max``), widened by a margin: a policy should never command what no demonstration did.
-The per-step limit is LeRobot's ``max_relative_target`` idea (``lerobot/robots/utils.py``,
-``ensure_safe_goal_position``), but relative to the previous *command* rather than the measured
-position: a gripper squeezing an object never reaches its commanded closure, and capping relative
-to the measured position would stop it from ever gripping harder. The first command of an episode
-is capped relative to the measured state. On the SO-101 LeRobot's own ``max_relative_target`` is
-also passed to the follower, so the hardware keeps its own guard.
+The speed limit is per second (``control.safety.max_joint_speed_fraction_per_s``, a fraction of each
+joint's range): each tick may change a command by that divided by ``control.rate_hz``, so a faster
+loop does not move the arm faster. A tick is one period whatever the clock says: a late tick does
+not earn a larger step. The per-tick cap is LeRobot's ``max_relative_target`` idea
+(``lerobot/robots/utils.py``, ``ensure_safe_goal_position``), but relative to the previous *command*
+rather than the measured position: a gripper squeezing an object never reaches its commanded
+closure, and capping relative to the measured position would stop it from ever gripping harder. The
+first command of an episode is capped relative to the measured state.
+
+A robot that starts (or holds at tick 0) outside the joint limits is moved toward them at the speed
+limit, never put at the limit in one tick: the arm is physically where it was measured, and the
+smallest motion that makes the command safe is one step toward the range per tick (each such
+command lies between the arm and the range). Refusing to start instead would leave the operator to
+move a powered arm by hand; the start outside the range is logged, naming the joints. With the
+speed limit off (null) the joint limits alone apply, and a start outside them jumps to the limit.
+On the SO-101 LeRobot's own ``max_relative_target`` is also passed to the follower, so the hardware
+keeps its own guard.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 from collections.abc import Mapping
@@ -24,6 +36,8 @@ import numpy as np
 from edgeflow.control.config import SafetyConfig
 from edgeflow.core.artifacts import read_json
 from edgeflow.core.errors import DataError, EdgeflowError
+
+log = logging.getLogger(__name__)
 
 
 class UnsafeActionError(EdgeflowError):
@@ -43,7 +57,8 @@ class JointLimits:
     low: np.ndarray
     # Highest allowed command per joint.
     high: np.ndarray
-    # Largest change per control step per joint (None: no rate limit).
+    # Largest change of a command per control tick per joint, robot units (the speed limit divided by
+    # control.rate_hz; None: no speed limit).
     max_step: np.ndarray | None
 
     def __post_init__(self) -> None:
@@ -55,7 +70,8 @@ class JointLimits:
             np.all(np.isfinite(self.max_step)) and np.all(self.max_step >= 0)
         ):
             raise DataError(
-                "the per-step change limit must be finite and >= 0 (control.safety.max_step_change_fraction)"
+                "the per-tick change limit must be finite and >= 0 "
+                "(control.safety.max_joint_speed_fraction_per_s / control.rate_hz)"
             )
 
     @property
@@ -63,8 +79,20 @@ class JointLimits:
         return int(self.low.shape[0])
 
 
-def limits_from_stats(stats: Mapping[str, Any], cfg: SafetyConfig, key: str = "action") -> JointLimits:
-    """Joint limits from dataset statistics (``stats[key]["min"|"max"]``) and the safety config."""
+def limits_from_stats(
+    stats: Mapping[str, Any], cfg: SafetyConfig, *, rate_hz: float, key: str = "action"
+) -> JointLimits:
+    """Joint limits from dataset statistics (``stats[key]["min"|"max"]``) and the safety config.
+
+    Args:
+        stats: the dataset statistics (``artifacts/dataset/stats.json``).
+        cfg: the safety config (margin, speed limit per second).
+        rate_hz: the control rate the limits are for (``control.rate_hz``): the per-tick step is the
+            speed limit divided by it.
+        key: the statistics' key whose min/max bound the commands.
+    """
+    if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
+        raise DataError(f"rate_hz must be a positive finite number (control.rate_hz), got {rate_hz!r}")
     if key not in stats or "min" not in stats[key] or "max" not in stats[key]:
         raise DataError(
             f"dataset statistics lack '{key}' min/max; rerun the dataset stage (dvc repro dataset)"
@@ -77,15 +105,18 @@ def limits_from_stats(stats: Mapping[str, Any], cfg: SafetyConfig, key: str = "a
         )
     span = hi - lo
     margin = cfg.joint_margin_fraction * span
-    max_step = None if cfg.max_step_change_fraction is None else cfg.max_step_change_fraction * span
+    speed = cfg.max_joint_speed_fraction_per_s
+    max_step = None if speed is None else speed * span / float(rate_hz)
     return JointLimits(low=lo - margin, high=hi + margin, max_step=max_step)
 
 
-def load_limits(path: str | os.PathLike[str], cfg: SafetyConfig, key: str = "action") -> JointLimits:
+def load_limits(
+    path: str | os.PathLike[str], cfg: SafetyConfig, *, rate_hz: float, key: str = "action"
+) -> JointLimits:
     """:func:`limits_from_stats` of a ``stats.json`` file; a missing file is a one-line DataError."""
     if not os.path.isfile(path):
         raise DataError(f"{path}: dataset statistics not found; run 'dvc repro dataset' or pass --stats PATH")
-    return limits_from_stats(read_json(path), cfg, key)
+    return limits_from_stats(read_json(path), cfg, rate_hz=rate_hz, key=key)
 
 
 @dataclass
@@ -96,12 +127,12 @@ class SafeCommand:
     action: np.ndarray
     # Joints clipped to the joint limits.
     clamped_joints: int
-    # Joints slowed by the per-step change limit.
+    # Joints slowed by the speed limit (per-tick change).
     rate_limited_joints: int
 
 
 class SafetyFilter:
-    """Clamp to joint limits, then limit the change from the previous command."""
+    """Clamp to joint limits, then limit the change from the previous command (the speed limit)."""
 
     def __init__(self, limits: JointLimits) -> None:
         self.limits = limits
@@ -111,13 +142,23 @@ class SafetyFilter:
         """Start an episode; the first command is limited relative to ``measured_state``.
 
         Raises UnsafeStateError if the state has a NaN or Inf (a rate limit around NaN would pass NaN
-        to every command of the episode).
+        to every command of the episode). A state outside the joint limits is logged: the commands
+        then move it toward them at the speed limit (the module docstring says why).
         """
         self._last = None
         if measured_state is not None:
             state = self._check_dim(measured_state)
             check_finite_state(state)
             self._last = state.astype(np.float64)
+            outside = np.flatnonzero((self._last < self.limits.low) | (self._last > self.limits.high))
+            if outside.size:
+                how = "one speed-limited step per tick" if self.limits.max_step is not None else "at once"
+                log.warning(
+                    "the robot starts outside the demonstrations' joint range (+ margin) at joints %s; "
+                    "the commands move it toward the range %s",
+                    outside.tolist(),
+                    how,
+                )
 
     @property
     def last_command(self) -> np.ndarray | None:
@@ -136,7 +177,8 @@ class SafetyFilter:
         """The command to send for ``action``; raises UnsafeActionError on NaN/Inf (nothing is sent).
 
         ``source`` names where the action came from (policy, ensemble, hold, state) for the message.
-        Whatever the source, the command returned is finite and inside the joint limits.
+        Whatever the source, the command returned is finite, and inside the joint limits or (a robot
+        that started outside them) one speed-limited step closer to them than the previous command.
         """
         a = self._check_dim(action)
         if not math.isfinite(a.sum()):  # NaN/Inf in any joint (cheaper per tick than isfinite().all())
@@ -150,10 +192,12 @@ class SafetyFilter:
         n_clamped = int(np.count_nonzero(clipped != a))
         n_rate = 0
         if lim.max_step is not None and self._last is not None:
+            # No clamp after this one: when the previous command (the measured state at tick 0) lies
+            # outside the joint limits, clamping again would put the command at the limit in one tick.
+            # The step toward the clamped target brings it closer to the range by max_step instead.
             limited = np.minimum(np.maximum(clipped, self._last - lim.max_step), self._last + lim.max_step)
             n_rate = int(np.count_nonzero(limited != clipped))
-            # Joint limits win over the rate limit (only matters if the robot starts outside them).
-            clipped = np.minimum(np.maximum(limited, lim.low), lim.high)
+            clipped = limited
         self._last = clipped
         return SafeCommand(
             action=clipped.astype(np.float32), clamped_joints=n_clamped, rate_limited_joints=n_rate

@@ -214,7 +214,7 @@ class TrialRunner:
         from edgeflow.control.safety import load_limits
 
         self.task, self.control, self.cfg = task, control, cfg
-        self.limits = load_limits(control.safety.stats_path, control.safety)
+        self.limits = load_limits(control.safety.stats_path, control.safety, rate_hz=control.rate_hz)
         camera = cfg.video_camera if cfg.videos_per_condition else None
         self.robot = SimRobot(task, cfg.render, record_camera=camera)
         self.loops: dict[str, Any] = {}
@@ -599,7 +599,8 @@ def eval_conditions(cfg: EvalStageConfig, out_dir: Path, tracker: Any = None) ->
                 policy_kind(c.policy)
             except EdgeflowError as exc:
                 raise type(exc)(f"eval.conditions.{name}: {exc}") from None
-    load_limits(cfg.control.safety.stats_path, cfg.control.safety)  # fail before any simulator starts
+    # fail before any simulator starts
+    load_limits(cfg.control.safety.stats_path, cfg.control.safety, rate_hz=cfg.control.rate_hz)
     specs = plan_trials(cfg.eval, out_dir)
     log.info(
         "eval: %d trials over %d conditions, %s worker(s), %g Hz",

@@ -114,6 +114,10 @@ def from_dict(cls: type[T], data: dict[str, Any], prefix: str = "") -> T:
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     where = f"{prefix}." if prefix else ""
     unknown = sorted(set(data) - set(fields))
+    # A class may name keys an older params.yaml holds (``RENAMED_KEYS``: old key → what to write).
+    renamed = [k for k in unknown if k in getattr(cls, "RENAMED_KEYS", {})]
+    if renamed:
+        raise ConfigError(f"{where}{renamed[0]}: no longer read; {cls.RENAMED_KEYS[renamed[0]]}")
     if unknown:
         valid = ", ".join(sorted(fields))
         raise ConfigError(f"{where}{unknown[0]}: unknown key; valid keys: {valid}")
