@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -94,6 +96,7 @@ def test_deploy_runs_episodes_on_the_sim_and_logs_each(deploy_dir, onnx_policy_p
     assert meta["registered_model"] is None  # a folder or file given directly, not a models:/ URI
     assert (deploy_dir / "logs" / "episode_000.mp4").stat().st_size > 1000
     assert "episode 2: max_steps after 12 steps" in proc.stderr
+    assert meta["robot_closed"] == {"mode": "release", "after": "done"}  # a normal end: the normal close
 
 
 @pytest.mark.parametrize(
@@ -197,3 +200,75 @@ def test_deploy_a_registered_engine_records_what_it_resolved_to(deploy_dir, regi
         json.loads(line) for line in (deploy_dir / "logs" / "episodes.jsonl").read_text().splitlines()
     ]
     assert episode["steps"] == 2 and episode["stop_reason"] == "max_steps"
+
+
+def _deploy_until_ctrl_c(args, cwd):
+    """Start deploy, wait until an episode is under way (its first steps ran), send SIGINT (Ctrl-C)."""
+    env = {**os.environ, "EDGEFLOW_TRACKING": "0"}
+    # A process started by a non-interactive shell may inherit SIGINT ignored: give the child the
+    # default, so that Python installs its own Ctrl-C handler as in a terminal.
+    proc = subprocess.Popen(
+        [EDGEFLOW, "deploy", *args],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    lines = []
+    for line in proc.stderr:
+        lines.append(line)
+        if "deploy: " in line and "logs in" in line:
+            break
+    # The sim starts at the episode's first observation; give it time to run a few ticks.
+    time.sleep(5.0)
+    proc.send_signal(signal.SIGINT)
+    _, rest = proc.communicate(timeout=120)
+    return proc.returncode, "".join(lines) + rest
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize(("release_flag", "mode"), [([], "hold"), (["--release-on-stop"], "release")])
+def test_ctrl_c_in_an_episode_closes_the_robot_holding_unless_release_on_stop(
+    deploy_dir, onnx_policy_path, release_flag, mode
+):
+    rc, err = _deploy_until_ctrl_c(
+        [
+            "--engine",
+            str(onnx_policy_path),
+            "--robot",
+            "sim",
+            "--max-steps",
+            "100000",
+            "--rate-hz",
+            "4",  # the smoke task's 100 steps take 25 s: Ctrl-C comes inside the episode
+            "--log-dir",
+            "logs",
+            "--quiet",
+            *release_flag,
+        ],
+        deploy_dir,
+    )
+    assert rc == 130, err[-2000:]
+    (episode,) = [
+        json.loads(line) for line in (deploy_dir / "logs" / "episodes.jsonl").read_text().splitlines()
+    ]
+    assert episode["stop_reason"] == "interrupted" and episode["steps"] > 0  # stopped inside the episode
+    meta = json.loads((deploy_dir / "logs" / "deploy.json").read_text())
+    # The operator's stop holds like a fault (on the SO-101: torque on, the last goal kept); releasing
+    # is the explicit --release-on-stop.
+    assert meta["robot_closed"] == {"mode": mode, "after": "interrupted"}
+    said = "holding (torque on, the last goal kept)" if mode == "hold" else "releasing it"
+    assert f"closing the robot after the operator's stop: {said}" in err
+
+
+def test_the_close_mode_holds_after_anything_but_a_normal_end():
+    from edgeflow.control.deploy import close_mode
+
+    assert close_mode("done") == "release" and close_mode("done", release_on_stop=True) == "release"
+    assert (
+        close_mode("interrupted") == "hold" and close_mode("interrupted", release_on_stop=True) == "release"
+    )
+    for ended in ("fault", "error"):  # --release-on-stop is about the operator's stop only
+        assert close_mode(ended) == "hold" and close_mode(ended, release_on_stop=True) == "hold"

@@ -344,6 +344,21 @@ def test_so101_after_a_fault_the_arms_keep_torque_on_unless_asked(so101):
     assert getattr(robot, "limp", False)
 
 
+def test_so101_after_the_operators_stop_the_arms_keep_torque_on_unless_release_on_stop(so101):
+    from edgeflow.control.deploy import close_mode, release_robot
+
+    robot, _ = so101()
+    robot.robot.disconnect = lambda: setattr(robot, "limp", True)  # LeRobot's close: torque off
+    release_robot(robot, hold=close_mode("interrupted") == "hold")
+    assert robot.robot.left_arm.bus.disconnected_with_torque_off is False
+    assert robot.robot.right_arm.bus.disconnected_with_torque_off is False
+    assert not getattr(robot, "limp", False)
+    robot, _ = so101()
+    robot.robot.disconnect = lambda: setattr(robot, "limp", True)
+    release_robot(robot, hold=close_mode("interrupted", release_on_stop=True) == "hold")
+    assert getattr(robot, "limp", False)
+
+
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), None])
 def test_so101_hold_never_writes_a_non_finite_present_position(so101, caplog, bad):
     robot, _ = so101()

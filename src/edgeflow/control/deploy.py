@@ -24,6 +24,13 @@ dataset's ``stats.json``) plus a margin, and its speed is limited
 (``control.safety.max_joint_speed_fraction_per_s``, per second whatever the rate). The loop stops and
 holds position on Ctrl-C (exit 130), on a camera that stops delivering, or on a NaN/Inf action
 (exit 2, with the reason).
+
+Closing: after every episode ended on its own the robot is closed normally (the SO-101 releases
+torque when ``disable_torque_on_disconnect`` is set, LeRobot's default). After a fault, and after
+the operator's stop (Ctrl-C), it is closed holding: the SO-101's arms keep the hold's goal with
+torque on, so they do not drop (``--release-on-stop`` releases them after Ctrl-C instead;
+``--robot-option release_torque_on_fault=true`` after either). ``deploy.json``'s ``robot_closed``
+records which (``hold`` or ``release``) and why.
 """
 
 from __future__ import annotations
@@ -35,7 +42,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +56,9 @@ what happens each control period (1/rate):
 
 stops (the arm holds its position):
   Ctrl-C (exit 130); a camera with no new frame for control.camera_timeout_s; a NaN/Inf action
-  (exit 2 with the reason). For the SO-101, LeRobot's own max_relative_target also applies
+  (exit 2 with the reason). After Ctrl-C or a fault the robot is closed holding (SO-101: torque
+  stays on, the arms keep their pose: support them before powering down); --release-on-stop
+  releases torque after Ctrl-C instead. For the SO-101, LeRobot's own max_relative_target also applies
   (--robot-option max_relative_target=DEG).
 
 SO-101: calibrate both arms with lerobot-calibrate first (deploy never starts a calibration),
@@ -132,6 +141,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--video", action="store_true", help="sim: save each episode's first camera as an mp4 in the log dir"
     )
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument(
+        "--release-on-stop",
+        action="store_true",
+        help="after Ctrl-C close the robot as after a normal end (SO-101: torque released when "
+        "disable_torque_on_disconnect is set, LeRobot's default: the arms drop); without it Ctrl-C "
+        "holds like a fault: torque on, the last goal kept",
+    )
     p.add_argument(
         "--allow-unverified",
         action="store_true",
@@ -238,6 +254,22 @@ def _write_jsonl(path: Path, rows: list[dict[str, Any]]) -> None:
     os.replace(tmp, path)
 
 
+# How a deploy run ended, as close_mode reads it: every episode ended on its own (done), the operator
+# stopped it (interrupted: Ctrl-C, in an episode or between them), a fault stopped an episode, or an
+# error left the run (error).
+RunEnd = Literal["done", "interrupted", "fault", "error"]
+CloseMode = Literal["hold", "release"]
+
+
+def close_mode(ended: RunEnd, release_on_stop: bool = False) -> CloseMode:
+    """How the robot is closed after a run that ``ended`` so: ``release`` (its normal close) only
+    after a normal end, or after the operator's stop when ``release_on_stop`` was asked for;
+    ``hold`` otherwise (an operator's stop holds like a fault: the arms must not drop)."""
+    if ended == "done" or (ended == "interrupted" and release_on_stop):
+        return "release"
+    return "hold"
+
+
 def release_robot(robot: Any, hold: bool) -> None:
     """Close the robot; after a fault (``hold``) a target that can keep its pose does so (torque on)
     rather than going limp (:meth:`SO101Robot.close_holding`)."""
@@ -246,6 +278,13 @@ def release_robot(robot: Any, hold: bool) -> None:
         closer()
     else:
         robot.close()
+
+
+def _write_deploy_json(log_dir: Path, meta: dict[str, Any]) -> None:
+    """``deploy.json`` written aside and renamed into place (a kill leaves the old one or the new one)."""
+    tmp = log_dir / f".deploy.json.tmp-{os.getpid()}"
+    tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    os.replace(tmp, log_dir / "deploy.json")
 
 
 def _resolve_registered(uri: str) -> Any:
@@ -311,7 +350,9 @@ def _deploy(args: argparse.Namespace) -> int:
         "policy_integrity": getattr(policy, "integrity", None),
         "allow_unverified": bool(args.allow_unverified),
     }
-    (log_dir / "deploy.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    # robot_closed: how the robot was closed (hold | release) and after what; written at the end.
+    meta["robot_closed"] = None
+    _write_deploy_json(log_dir, meta)
     log.info(
         "deploy: %s (%s) on %s at %g Hz, %d episode(s) of %d steps; logs in %s",
         args.engine,
@@ -325,7 +366,7 @@ def _deploy(args: argparse.Namespace) -> int:
     status = StatusLine(not args.quiet, control.period_s)
     fault: str | None = None
     interrupted = False
-    clean = False
+    ended: RunEnd = "error"  # until the episodes loop finishes (an exception leaves it so)
     try:
         with ControlLoop(policy, control, SafetyFilter(limits)) as loop:
             for ep in range(args.episodes):
@@ -364,10 +405,25 @@ def _deploy(args: argparse.Namespace) -> int:
                 if res.stop_reason in FAULT_REASONS:
                     fault = f"episode {ep + 1} stopped ({res.stop_reason}): {res.detail}; the robot holds. Log: {log_dir}"
                     break
-        clean = fault is None
+        ended = "interrupted" if interrupted else "fault" if fault else "done"
+    except KeyboardInterrupt:  # Ctrl-C outside an episode (loading, between episodes, a video)
+        ended = "interrupted"
+        raise
     finally:
         status.end()
-        release_robot(robot, hold=not clean)
+        mode = close_mode(ended, args.release_on_stop)
+        log.info(
+            "closing the robot after %s: %s",
+            {"done": "the last episode", "interrupted": "the operator's stop", "fault": "a fault"}.get(
+                ended, "an error"
+            ),
+            "holding (torque on, the last goal kept)" if mode == "hold" else "releasing it",
+        )
+        try:
+            release_robot(robot, hold=mode == "hold")
+        finally:
+            meta["robot_closed"] = {"mode": mode, "after": ended}
+            _write_deploy_json(log_dir, meta)
     if interrupted:
         raise KeyboardInterrupt
     if fault:

@@ -16,8 +16,10 @@ Calibrate first: ``connect`` never starts LeRobot's interactive calibration; it 
 uncalibrated arm. A safe stop holds the present position with torque on (an arm whose reading is
 not finite gets no goal: it keeps its last one, logged). After a normal end torque
 is released on close when ``disable_torque_on_disconnect`` is set (LeRobot's default: the arms go
-limp); after a fault (stale camera, robot error, NaN) the arms keep holding their pose with torque
-on (:meth:`SO101Robot.close_holding`) unless ``release_torque_on_fault=true`` is given.
+limp); after a fault (stale camera, robot error, NaN) or the operator's stop (Ctrl-C) the arms keep
+holding their pose with torque on (:meth:`SO101Robot.close_holding`, chosen by
+:func:`edgeflow.control.deploy.close_mode`) unless ``release_torque_on_fault=true`` (or, for Ctrl-C,
+deploy's ``--release-on-stop``) is given.
 
 Cameras are read here, not through LeRobot's ``get_observation``: each frame keeps the capture time
 LeRobot's reader thread stamped it with (on the loop's clock, ``time.perf_counter``), so the loop's
@@ -318,8 +320,9 @@ class SO101Robot:
             self._connected = False
 
     def close_holding(self) -> None:
-        """Close after a fault: the buses disconnect with torque ON, so the arms keep the pose the
-        loop's hold commanded instead of dropping (unless ``release_torque_on_fault`` was given)."""
+        """Close after a fault or the operator's stop: the buses disconnect with torque ON, so the arms
+        keep the pose the loop's hold commanded instead of dropping (unless ``release_torque_on_fault``
+        was given)."""
         if not self._connected:
             return
         if self.release_torque_on_fault:
@@ -336,6 +339,7 @@ class SO101Robot:
                     cam.disconnect()
         self._connected = False
         log.warning(
-            "the SO-101 arms keep holding their pose with torque on after the fault; support them "
-            "before powering down (--robot-option release_torque_on_fault=true releases torque instead)"
+            "the SO-101 arms keep holding their pose with torque on after the stop; support them "
+            "before powering down (--release-on-stop after Ctrl-C, or --robot-option "
+            "release_torque_on_fault=true, releases torque instead)"
         )
