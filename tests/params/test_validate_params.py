@@ -145,3 +145,66 @@ def test_a_bad_dvc_exp_run_value_loses_the_output_until_recompose_and_checkout(t
     run_cmd(["dvc", "checkout"], proj)
     assert (proj / "artifacts/collect/out.txt").read_text() == "v1\n"
     assert run_cmd(["dvc", "status", "-q"], proj, check=False).returncode == 0
+
+
+POLICY_EDITS = [
+    (
+        ("policy", "act", "batch_size", 0),
+        "policy.act: batch_size must be > 0, got 0 (read by stage train@act)",
+    ),
+    (
+        ("policy", "act", "dropout", 2.0),
+        "policy.act: dropout must be in [0, 1), got 2.0 (read by stage train@act)",
+    ),
+    (("policy", "act", "lr", float("inf")), "policy.act: lr must be a finite number"),
+    (("policy", "diffusion", "weight_decay", -1.0), "policy.diffusion: weight_decay must be in [0, 1]"),
+    (("policy", "diffusion", "lr", 5.0), "policy.diffusion: lr must be in (0, 1], got 5.0"),
+    (("policy", "diffusion", "warmup_steps", -1), "warmup_steps must be >= 0"),
+    (("policy", "act", "n_heads", 7), "n_heads (7) must divide dim_model"),
+    (("policy", "act", "bogus", 1), "policy.act.bogus: unknown key"),
+    (("policy", "acts", {}), "policy.acts: not a policy edgeflow trains; valid: act, diffusion"),
+    (
+        ("precision", "name", "int3"),
+        "precision.name: 'int3' is not a valid choice; valid: fp32, fp16, bf16, int8",
+    ),
+    (("contorl", {"rate_hz": 10}), "contorl: a section no stage reads (a typo?)"),
+]
+
+
+def _edited(params, edit):
+    *where, key, value = edit
+    node = params
+    for k in where:
+        node = node[k]
+    node[key] = value
+    return params
+
+
+def test_every_section_is_validated_policy_and_precision_included():
+    committed = yaml.safe_load((REPO / "params.yaml").read_text())
+    validate_params(committed, None)  # what is committed passes
+    for edit, message in POLICY_EDITS:
+        params = _edited(yaml.safe_load((REPO / "params.yaml").read_text()), edit)
+        with pytest.raises(ConfigError) as info:
+            validate_params(params, None)
+        assert message in str(info.value) and "\n" not in str(info.value), (edit, str(info.value))
+
+
+def test_config_check_and_compose_refuse_a_bad_policy_value_before_dvc_runs(repo_copy):
+    before = (repo_copy / "params.yaml").read_bytes()
+    for argv in (
+        ["config", "compose", "policy.act.dropout=2.0"],
+        ["config", "check", "policy.act.dropout=2.0"],
+    ):
+        proc = edgeflow(argv, repo_copy)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+        assert "dropout must be in [0, 1), got 2.0 (read by stage train@act)" in lines[0]
+    assert (repo_copy / "params.yaml").read_bytes() == before
+    # A hand-edited params.yaml (what `make run` checks before dvc repro).
+    (repo_copy / "params.yaml").write_text(
+        yaml.safe_dump(_edited(yaml.safe_load(before), ("policy", "act", "batch_size", 0)))
+    )
+    proc = edgeflow(["config", "check"], repo_copy)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "batch_size must be > 0" in lines[0], proc.stderr

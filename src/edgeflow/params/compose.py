@@ -68,16 +68,56 @@ def validate_params(params: dict[str, Any], dvc_yaml: str | os.PathLike[str] | N
         params: the composed params (``yaml.safe_load`` of params.yaml).
         dvc_yaml: the pipeline whose outputs ``paths.artifacts`` must match (None: skip that check).
     """
-    from edgeflow.core.config import load_stage_config
+    from edgeflow.core.config import load_stage_config, stage_sections
     from edgeflow.pipeline import STAGES, stage_config_class
+    from edgeflow.training.config import POLICY_NAMES, policy_config
 
+    read: set[str] = set()
     for stage in STAGES:
+        cls = stage_config_class(stage)
+        read.update(stage_sections(cls))
         try:
-            load_stage_config(stage_config_class(stage), params)
+            load_stage_config(cls, params)
         except ConfigError as exc:
             raise ConfigError(f"{exc} (read by stage {stage})") from None
+    # Sections no stage Config declares: train@<policy> reads its policy.<name> itself at its start
+    # (after DVC deleted its output), and precision is the deployed precision's name.
+    for name in POLICY_NAMES:
+        try:
+            policy_config(name, params)
+        except ConfigError as exc:
+            raise ConfigError(f"{exc} (read by stage train@{name})") from None
+    check_precision_section(params.get("precision"))
+    known = read | {"policy", "precision"}
+    unknown = sorted(str(k) for k in params if k not in known)
+    if unknown:
+        raise ConfigError(
+            f"{unknown[0]}: a section no stage reads (a typo?); valid sections: {', '.join(sorted(known))}"
+        )
+    extra = sorted(str(k) for k in (params.get("policy") or {}) if k not in POLICY_NAMES)
+    if extra:
+        raise ConfigError(
+            f"policy.{extra[0]}: not a policy edgeflow trains; valid: {', '.join(POLICY_NAMES)}"
+        )
     if dvc_yaml is not None and Path(dvc_yaml).is_file():
         check_artifacts_root(params, Path(dvc_yaml))
+
+
+def check_precision_section(section: Any) -> None:
+    """``precision`` (conf/precision/<name>.yaml): one key, ``name``, a precision edgeflow builds."""
+    from edgeflow.engines.manifest import PRECISION_NAMES
+
+    if not isinstance(section, dict):
+        raise ConfigError(
+            "precision: section missing or not a mapping; recompose with 'edgeflow config compose'"
+        )
+    unknown = sorted(str(k) for k in section if k != "name")
+    if unknown:
+        raise ConfigError(f"precision.{unknown[0]}: unknown key; valid keys: name")
+    if section.get("name") not in PRECISION_NAMES:
+        raise ConfigError(
+            f"precision.name: {section.get('name')!r} is not a valid choice; valid: {', '.join(PRECISION_NAMES)}"
+        )
 
 
 def check_artifacts_root(params: dict[str, Any], dvc_yaml: Path) -> None:

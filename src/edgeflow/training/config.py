@@ -16,13 +16,29 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from edgeflow.core.config import from_dict, require_positive, validate_choice
+from edgeflow.core.config import from_dict, require_finite, require_positive, require_range, validate_choice
 from edgeflow.core.errors import ConfigError
 from edgeflow.core.sections import BaseConfig, PathsConfig
 
 PolicyName = Literal["act", "diffusion"]
 POLICY_NAMES: tuple[str, ...] = ("act", "diffusion")
 _BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
+# Learning rates and weight decay beyond 1 make no sense for Adam/AdamW (every step would overshoot,
+# or the decay would wipe the weights each step); 0 < lr and 0 <= weight_decay.
+_LR_MAX = 1.0
+_WEIGHT_DECAY_MAX = 1.0
+# The KL weight of ACT's CVAE loss (the seed: 10); beyond this the reconstruction term stops counting.
+_KL_WEIGHT_MAX = 1000.0
+
+
+def _check_optimizer(**rates: float) -> None:
+    """Learning rates in (0, 1], weight decays in [0, 1] (``weight_decay`` in the name), all finite."""
+    for name, value in rates.items():
+        require_finite(**{name: value})
+        if "weight_decay" in name:
+            require_range(name, value, 0.0, _WEIGHT_DECAY_MAX)
+        elif not 0 < value <= _LR_MAX:
+            raise ValueError(f"{name} must be in (0, {_LR_MAX:g}], got {value}")
 
 
 def _check_backbone(vision_backbone: str, backbone_weights_path: str | None) -> None:
@@ -96,6 +112,12 @@ class ACTPolicyConfig:
             raise ValueError(
                 f"n_action_steps ({self.n_action_steps}) must be <= chunk_size ({self.chunk_size})"
             )
+        # Dropout is a probability; 1 drops every activation (nothing would train).
+        if not (isinstance(self.dropout, (int, float)) and 0 <= self.dropout < 1):
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        require_finite(kl_weight=self.kl_weight)
+        require_range("kl_weight", self.kl_weight, 0.0, _KL_WEIGHT_MAX)
+        _check_optimizer(lr=self.lr, lr_backbone=self.lr_backbone, weight_decay=self.weight_decay)
         if self.dim_model % self.n_heads:
             raise ValueError(f"n_heads ({self.n_heads}) must divide dim_model ({self.dim_model})")
         _check_backbone(self.vision_backbone, self.backbone_weights_path)
@@ -210,6 +232,7 @@ class DiffusionPolicyConfig:
             )
         if self.warmup_steps < 0:
             raise ValueError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
+        _check_optimizer(lr=self.lr, weight_decay=self.weight_decay)
         _check_backbone(self.vision_backbone, self.backbone_weights_path)
 
     @property
