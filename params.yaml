@@ -91,6 +91,7 @@ device:
   backoff_max_s: 30.0
   keep_runs: 3
   stage_timeout_s: 14400.0
+  orphan_timeout_s: 0
 camera:
   backend: gstreamer
   source: http_mjpeg

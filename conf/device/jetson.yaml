@@ -40,3 +40,7 @@ keep_runs: 3
 # Longest a stage may run on the device (s); past it the device stops it and the run fails in one line.
 # The host itself gives up on a device that has not answered by this plus max(90 s, 10 %).
 stage_timeout_s: 14400.0
+# Seconds a stage keeps running on the device once no host follows it (its host process was killed,
+# or the connection dropped and no retry came back) before the device stops it; 0: the host's whole
+# reconnect window (about 4 minutes with these retries and timeouts). Valid: 0 or 1 to 86400.
+orphan_timeout_s: 0

@@ -23,3 +23,4 @@ backoff_s: 1.0
 backoff_max_s: 30.0
 keep_runs: 3
 stage_timeout_s: 14400.0
+orphan_timeout_s: 0

@@ -208,3 +208,26 @@ def test_config_check_and_compose_refuse_a_bad_policy_value_before_dvc_runs(repo
     proc = edgeflow(["config", "check"], repo_copy)
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and "batch_size must be > 0" in lines[0], proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        # Every step's reward is >= 0, so -1 (or 0) counted every episode as a success (eval: 100 %).
+        (("task", "success_reward", -1.0), "task: success_reward must be > 0, got -1.0"),
+        (("task", "success_reward", 0.0), "task: success_reward must be > 0"),
+        (("task", "success_reward", 5.0), "success_reward must be <= 4 in the ALOHA sim"),
+        # Refused only when the simulator started, before.
+        (("task", "sim_fps", 0), "task: sim_fps must be in [1, 1000], got 0"),
+        (("task", "sim_fps", -50), "task: sim_fps must be in [1, 1000], got -50"),
+        (("task", "sim_fps", 25), "sim_fps must be 50 in the ALOHA sim"),
+        (("report", "plot_dpi", 100000), "report: plot_dpi must be in [50, 600], got 100000"),
+        (("device", "stage_timeout_s", 0.001), "device: stage_timeout_s must be in [1, 604800], got 0.001"),
+        (("device", "orphan_timeout_s", 0.5), "device: orphan_timeout_s must be in [1, 86400], got 0.5"),
+    ],
+)
+def test_values_that_make_no_physical_sense_are_refused_at_config_check(edit, message):
+    params = _edited(yaml.safe_load((REPO / "params.yaml").read_text()), edit)
+    with pytest.raises(ConfigError) as info:
+        validate_params(params, None)
+    assert message in str(info.value) and "(read by stage" in str(info.value) and "\n" not in str(info.value)

@@ -145,3 +145,37 @@ def test_pool_settings_are_checked_in_one_line():
         DeviceConfig(kind="ssh", host="a", pool_wait_s=-1)
     with pytest.raises(ValueError, match="host is required for kind=ssh"):
         DeviceConfig(kind="ssh")
+
+
+@pytest.mark.sshd
+@pytest.mark.slow
+def test_a_lone_stage_fails_over_to_the_next_device_when_the_first_is_down(
+    tmp_path, two_devices, device_venv, device_python, pool_env
+):
+    from edgeflow.remote.testing import free_port
+
+    a, b, config = two_devices
+    # A first device of the pool that is down: its alias names a port nothing listens on.
+    down = "edgeflow-dev-down"
+    text = (
+        a.ssh_config.read_text()
+        .replace(f"Host {a.alias}", f"Host {down}")
+        .replace(f"Port {a.port}", f"Port {free_port()}")
+    )
+    pool_config = tmp_path / "ssh_config"
+    pool_config.write_text(text + config.read_text())
+    (proj,) = _projects(tmp_path, two_devices, device_venv, device_python, 1, retries=1, backoff_s=0.2)
+    proj.device.update(hosts=[down, b.alias], ssh_config=str(pool_config))
+    proj.write_params()
+    got = proj.run(env=pool_env)
+    assert got.returncode == 0, got.stdout + got.stderr
+    out = got.stdout + got.stderr
+    assert f"device {down} is unreachable" in out and "trying the next device of the pool" in out
+    assert TAKEN.findall(out)[-1] == b.alias
+    assert (proj.out / "copy.bin").is_file()
+    # Every device of the pool down: the last one's line, once.
+    proj.device.update(hosts=[down])
+    proj.write_params()
+    failed = proj.run(env=pool_env)
+    assert failed.returncode == 2
+    assert f"the connection to device '{down}' failed" in failed.stderr.strip().splitlines()[-1]

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from edgeflow.core.config import require_finite, require_positive, validate_choice
+from edgeflow.core.config import require_finite, require_positive, require_range, validate_choice
 from edgeflow.core.errors import ConfigError
 
 ProfileName = Literal["smoke", "default", "paper", "reference", "reference-cpu", "reference-small"]
@@ -68,6 +68,13 @@ def check_artifacts_root(artifacts: str, dvc_yaml: str | os.PathLike[str]) -> No
         )
 
 
+# task.sim_fps's valid range (Hz): the simulator steps this often; 0 or less cannot step at all.
+SIM_FPS_RANGE = (1, 1000)
+# gym-aloha's max_reward for both bimanual tasks (transfer cube, insertion), and its control rate.
+ALOHA_MAX_REWARD = 4.0
+ALOHA_SIM_FPS = 50
+
+
 @dataclass(frozen=True)
 class TaskConfig:
     # Short name of the task (the conf/task option).
@@ -91,9 +98,11 @@ class TaskConfig:
     episode_length_s: float
     # gym-aloha joint-space env id (sim only), e.g. gym_aloha/AlohaTransferCube-v0.
     env_id: str = ""
-    # Simulator physics/control rate (ALOHA sim: 50 Hz); must be a multiple of record_fps.
+    # Simulator physics/control rate (ALOHA sim: 50 Hz); must be a multiple of record_fps. Valid: 1-1000.
     sim_fps: int = 50
     # Reward at which an episode counts as a success (gym-aloha's max_reward: 4 for both sim tasks).
+    # Must be > 0 (every step's reward is >= 0: 0 or less would count every episode as a success) and,
+    # in the ALOHA sim, at most its max reward (above it no episode could succeed).
     success_reward: float = 4.0
     # Extra task parameters (robot ports, placement zone …) for the real-robot path.
     extra: dict[str, str] = field(default_factory=dict)
@@ -107,6 +116,18 @@ class TaskConfig:
             record_fps=self.record_fps,
             episode_length_s=self.episode_length_s,
         )
+        require_range("sim_fps", self.sim_fps, *SIM_FPS_RANGE)
+        require_finite(success_reward=self.success_reward)
+        if not self.success_reward > 0:
+            raise ValueError(
+                f"success_reward must be > 0, got {self.success_reward} (rewards are >= 0: every episode "
+                "would count as a success)"
+            )
+        if self.robot == "sim_aloha" and self.success_reward > ALOHA_MAX_REWARD:
+            raise ValueError(
+                f"success_reward must be <= {ALOHA_MAX_REWARD:g} in the ALOHA sim (its max reward), "
+                f"got {self.success_reward}: no episode could succeed"
+            )
         if not self.cameras:
             raise ValueError("cameras must name at least one camera")
         if len(set(self.cameras)) != len(self.cameras):
@@ -114,6 +135,10 @@ class TaskConfig:
         if self.robot == "sim_aloha":
             if not self.env_id:
                 raise ValueError("env_id is required for robot=sim_aloha")
+            if self.sim_fps != ALOHA_SIM_FPS:
+                raise ValueError(
+                    f"sim_fps must be {ALOHA_SIM_FPS} in the ALOHA sim (its control rate), got {self.sim_fps}"
+                )
             if self.sim_fps % self.record_fps:
                 raise ValueError(
                     f"sim_fps ({self.sim_fps}) must be a multiple of record_fps ({self.record_fps})"
@@ -133,6 +158,10 @@ class TaskConfig:
 # --- device: where device-bound stages run (edgeflow.remote reaches it; the device reads it too) ---
 
 DeviceKind = Literal["local", "ssh"]
+# device.stage_timeout_s's valid range in seconds (a second to start the stage's Python; a week).
+STAGE_TIMEOUT_S_RANGE = (1.0, 7 * 86400.0)
+# device.orphan_timeout_s's valid range when set (0 is "the reconnect window").
+ORPHAN_TIMEOUT_S_RANGE = (1.0, 86400.0)
 
 # An SSH destination as ~/.ssh/config names it: an alias, or user@host. No leading '-' (it would be
 # read as an ssh option) and nothing a shell or ssh_config token expansion would interpret.
@@ -202,6 +231,10 @@ class DeviceConfig:
     hosts: list[str] = field(default_factory=list)
     # Seconds a stage waits for a free device of the pool before it fails (0: as long as it takes).
     pool_wait_s: float = 0.0
+    # Seconds a remote stage keeps running on the device with no host following it (the host's process
+    # was killed, or its connection dropped and no retry came back) before the device stops it;
+    # 0: the host's whole reconnect window (reconnect_window_s: retries, backoff, connection timeouts).
+    orphan_timeout_s: float = 0.0
 
     def __post_init__(self) -> None:
         validate_choice("kind", self.kind, ("local", "ssh"))
@@ -222,6 +255,11 @@ class DeviceConfig:
         )
         if self.retries < 0 or self.retries > 100:
             raise ValueError(f"retries must be in 0..100, got {self.retries}")
+        # A stage needs at least a second to start its Python; a week is no timeout at all.
+        require_range("stage_timeout_s", self.stage_timeout_s, *STAGE_TIMEOUT_S_RANGE)
+        require_finite(orphan_timeout_s=self.orphan_timeout_s)
+        if self.orphan_timeout_s != 0:
+            require_range("orphan_timeout_s", self.orphan_timeout_s, *ORPHAN_TIMEOUT_S_RANGE)
         if self.kind == "ssh":
             if not self.host and not self.hosts:
                 raise ValueError(
@@ -263,6 +301,22 @@ class DeviceConfig:
         if path.startswith("/"):
             return path
         return f"{self.workdir.rstrip('/')}/{path}"
+
+    @property
+    def reconnect_window_s(self) -> float:
+        """The longest a live host can go without following its remote run: a dropped connection
+        noticed after 3 keepalives, then every retry's backoff and connection attempt."""
+        backoffs = sum(min(self.backoff_s * 2**i, self.backoff_max_s) for i in range(self.retries))
+        return (
+            3 * self.keepalive_s
+            + backoffs
+            + (self.retries + 1) * (self.connect_timeout_s + 3 * self.keepalive_s)
+        )
+
+    @property
+    def orphan_after_s(self) -> float:
+        """Seconds the device lets a stage run with no host (``orphan_timeout_s``, 0: the reconnect window)."""
+        return self.orphan_timeout_s or self.reconnect_window_s
 
     @property
     def venv_python(self) -> str:

@@ -17,6 +17,14 @@ follow its log), ``ls`` / ``get`` (list and send a finished run's outputs, resum
 ``install`` (create the device venv and pip-install wheels from the store), ``gc`` (free the store
 of blobs no kept run uses, and optionally of old runs).
 
+A run's host is attached while an agent ``run`` follows its log for it: that agent keeps its stdin
+open (the host's end of the SSH channel) and touches ``<run>/attached`` twice a second. When the host
+goes away (its process killed, Ctrl-C, the connection closed) stdin reaches EOF and the follower ends.
+The supervisor stops a stage that has had no host attached for the request's ``orphan_timeout_s``
+(the host's whole reconnect window), and a new run for the same device first stops any run of that
+device left without a host (the pool on the host handed the device on, so its old holder is gone),
+so no stage ever shares a device with an orphan.
+
 Runs on Python 3.10 with nothing but the standard library; it never imports edgeflow, torch or mlflow.
 """
 
@@ -26,6 +34,7 @@ import hashlib
 import json
 import os
 import platform
+import select
 import shutil
 import signal
 import subprocess
@@ -43,6 +52,10 @@ class AgentError(Exception):
     def __init__(self, kind, message):
         super().__init__(message)
         self.kind = kind
+
+
+class HostGone(Exception):
+    """The host's end of the connection closed while the agent followed a run (nobody to answer)."""
 
 
 def _emit(tag, payload):
@@ -344,10 +357,18 @@ def run(req):
         _materialise(store, req["tree"], run_dir)
         _write_json(
             os.path.join(run_dir, "spec.json"),
-            {"argv": req["argv"], "env": req.get("env", {}), "timeout_s": req.get("timeout_s")},
+            {
+                "argv": req["argv"],
+                "env": req.get("env", {}),
+                "timeout_s": req.get("timeout_s"),
+                # The device (host alias) the run was sent to, and how long it may run with no host.
+                "device": req.get("device", ""),
+                "orphan_timeout_s": req.get("orphan_timeout_s"),
+            },
         )
         _write_json(os.path.join(run_dir, "tree.json"), req["tree"])  # what `gc` keeps for this run
         _prune_runs(runs, req["stage_prefix"], req.get("keep_runs", 3), req["run"])
+    _touch(os.path.join(run_dir, "attached"))  # this connection is the run's host now
     while True:
         state = _supervisor_state(run_dir)
         if state in ("done", "alive"):
@@ -356,7 +377,9 @@ def run(req):
             time.sleep(0.05)
             continue
         # Never started, or its starter or supervisor died (a connection cut at the wrong moment, a
-        # reboot): start it (again). Outputs are written atomically, so a restart is safe.
+        # reboot): start it (again). Outputs are written atomically, so a restart is safe. First, no
+        # stage left running on this device by a host that went away may share it.
+        _stop_orphans(runs, req["run"], req.get("device", ""), run_dir)
         with contextlib.suppress(FileNotFoundError):
             os.unlink(os.path.join(run_dir, "started"))
         with contextlib.suppress(FileNotFoundError):
@@ -370,6 +393,66 @@ def run(req):
 
 # A run marked started whose supervisor has not written its pid within this time has lost its starter.
 _START_GRACE_S = 5.0
+# A follower touches <run>/attached this often; a run whose file is older than _DETACHED_S has no host.
+_HEARTBEAT_S = 0.5
+_DETACHED_S = 3.0
+# How long a new run waits for another run's follower to notice its host is gone before it calls
+# the device busy, and for a stopped orphan to end (the supervisor's SIGTERM, then SIGKILL, grace).
+_ATTACHED_WAIT_S = 10.0
+_ORPHAN_END_WAIT_S = 60.0
+
+
+def _touch(path):
+    with contextlib.suppress(OSError):
+        with open(path, "a", encoding="ascii"):
+            pass
+        os.utime(path)
+
+
+def _last_attached(run_dir):
+    """When a host last followed the run (its ``attached`` file's time; else when it was started)."""
+    for name in ("attached", "started", "spec.json"):
+        with contextlib.suppress(OSError):
+            return os.path.getmtime(os.path.join(run_dir, name))
+    return 0.0
+
+
+def _attached(run_dir):
+    return time.time() - _last_attached(run_dir) < _DETACHED_S
+
+
+def _stop_orphans(runs, current, device, run_dir):
+    """Stop every live run of ``device`` (other than ``current``) whose host is gone; wait for each to
+    end. A run whose host is still attached makes the device busy (one line, not retried)."""
+    for name in sorted(os.listdir(runs)):
+        other = os.path.join(runs, name)
+        if name == current or ".tmp-" in name or _supervisor_state(other) != "alive":
+            continue
+        try:
+            with open(os.path.join(other, "spec.json"), encoding="utf-8") as f:
+                spec = json.load(f)
+        except (OSError, ValueError):
+            spec = {}
+        if spec.get("device", "") != device:
+            continue  # another alias's run (a test's shared work folder; a real device has one alias)
+        waited = time.time()
+        while _attached(other) and time.time() - waited < _ATTACHED_WAIT_S:
+            time.sleep(0.1)
+        if _attached(other):
+            raise AgentError(
+                "device_busy",
+                f"device '{device}' is running {name} for a host that is still connected; the pool's "
+                "lock dir (EDGEFLOW_DEVICE_LOCK_DIR) must be shared by every host that uses this device",
+            )
+        _write_text(os.path.join(other, "stop"), f"{current} took the device: this run's host is gone\n")
+        deadline = time.time() + _ORPHAN_END_WAIT_S
+        while _supervisor_state(other) == "alive" and time.time() < deadline:
+            time.sleep(0.1)
+        with contextlib.suppress(OSError), open(os.path.join(run_dir, "stage.log"), "ab") as log:
+            log.write(
+                f"edgeflow device agent: stopped {name}, left running on this device by a host that went "
+                "away, before starting this stage\n".encode()
+            )
 
 
 def _supervisor_state(run_dir):
@@ -423,8 +506,9 @@ def _supervise(run_dir):
     env.update(spec.get("env", {}))
     env["PYTHONPATH"] = os.path.join(run_dir, "src")
     rc = 127
-    timed_out = False
+    stopped = None  # why the agent stopped the stage: timeout, orphaned (no host), replaced
     timeout = spec.get("timeout_s")
+    orphan_timeout = spec.get("orphan_timeout_s")
     with open(os.path.join(run_dir, "stage.log"), "ab", buffering=0) as log:
         try:
             proc = subprocess.Popen(
@@ -439,14 +523,29 @@ def _supervise(run_dir):
         except OSError as exc:
             log.write(f"edgeflow device agent: cannot start {spec['argv'][0]}: {exc}\n".encode())
         else:
-            try:
-                rc = proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                timed_out = True
-                log.write(
-                    f"edgeflow device agent: the stage ran past device.stage_timeout_s={timeout:g} s; "
-                    "stopping it\n".encode()
-                )
+            _write_text(os.path.join(run_dir, "stage.pid"), str(proc.pid))
+            deadline = time.monotonic() + timeout if timeout else None
+            while True:
+                try:
+                    rc = proc.wait(timeout=0.25)
+                    break
+                except subprocess.TimeoutExpired:
+                    pass
+                if deadline is not None and time.monotonic() >= deadline:
+                    stopped = "timeout"
+                    why = f"the stage ran past device.stage_timeout_s={timeout:g} s"
+                elif os.path.exists(os.path.join(run_dir, "stop")):
+                    stopped = "replaced"
+                    why = _read_text(os.path.join(run_dir, "stop")) or "asked to stop"
+                elif orphan_timeout and time.time() - _last_attached(run_dir) > orphan_timeout:
+                    stopped = "orphaned"
+                    why = (
+                        f"no host has followed the stage for {orphan_timeout:g} s "
+                        "(device.orphan_timeout_s): its host is gone"
+                    )
+                else:
+                    continue
+                log.write(f"edgeflow device agent: {why}; stopping it\n".encode())
                 for sig, grace in ((signal.SIGTERM, 10), (signal.SIGKILL, 30)):
                     with contextlib.suppress(ProcessLookupError):
                         os.killpg(proc.pid, sig)
@@ -455,14 +554,22 @@ def _supervise(run_dir):
                         break
                     except subprocess.TimeoutExpired:
                         continue
-        if rc < 0 and not timed_out:
+                break
+        timed_out = stopped == "timeout"
+        if rc < 0 and stopped is None:
             with contextlib.suppress(ValueError):
                 log.write(
                     f"edgeflow device agent: the stage was killed by {signal.Signals(-rc).name}\n".encode()
                 )
     _write_json(
         os.path.join(run_dir, "exit.json"),
-        {"returncode": rc, "finished_unix_s": time.time(), "timed_out": timed_out},
+        {
+            "returncode": rc,
+            "finished_unix_s": time.time(),
+            "timed_out": timed_out,
+            # The stage lost its host (no follower for orphan_timeout_s, or a new run took the device).
+            "orphaned": stopped in ("orphaned", "replaced"),
+        },
     )
 
 
@@ -471,9 +578,15 @@ def _follow(run_dir, offset):
     log_path = os.path.join(run_dir, "stage.log")
     exit_path = os.path.join(run_dir, "exit.json")
     out = sys.stdout.buffer
+    attached = os.path.join(run_dir, "attached")
     pending = b""
     dead_checks = 0
+    beat = 0.0
     while True:
+        if time.monotonic() - beat >= _HEARTBEAT_S:
+            _check_host(run_dir)
+            _touch(attached)
+            beat = time.monotonic()
         finished = os.path.exists(exit_path)
         with contextlib.suppress(FileNotFoundError), open(log_path, "rb") as f:
             f.seek(offset + len(pending))
@@ -511,6 +624,20 @@ def _follow(run_dir, offset):
         else:
             dead_checks = 0
         time.sleep(0.05)
+
+
+def _check_host(run_dir):
+    """Raise HostGone when the host's end of stdin is closed (the host kept it open while it waits)."""
+    try:
+        fd = sys.stdin.fileno()
+    except (AttributeError, OSError, ValueError):
+        return  # no stdin to watch (the agent's functions called in-process): nothing tells
+    try:
+        readable, _, _ = select.select([fd], [], [], 0)
+        if readable and not os.read(fd, 65536):
+            raise HostGone(run_dir)
+    except OSError:
+        raise HostGone(run_dir) from None
 
 
 # ------------------------------------------------------------------------------------------- outputs
@@ -696,8 +823,8 @@ def main(argv):
     except AgentError as exc:
         _emit("X", {"kind": exc.kind, "message": str(exc)})
         return 3
-    except BrokenPipeError:
-        return 4  # the host went away; it retries and resumes
+    except (BrokenPipeError, HostGone):
+        return 4  # the host went away; it retries and resumes (or the run's supervisor stops the stage)
     except OSError as exc:
         if exc.errno == errno.ENOSPC:
             _emit("X", {"kind": "disk_full", "message": f"the device's disk is full: {exc}"})

@@ -50,7 +50,7 @@ from edgeflow.core.entry import main_module
 from edgeflow.core.errors import ConfigError, DataError, disk_full_error
 from edgeflow.core.sections import DeviceConfig
 from edgeflow.remote.session import DeviceSession, LogTail, blob_index
-from edgeflow.remote.ssh import RemoteStageError
+from edgeflow.remote.ssh import DeviceUnreachable, RemoteStageError
 from edgeflow.remote.untrusted import check_listing, check_remote_manifest, safe_member
 
 log = logging.getLogger("edgeflow.remote")
@@ -195,13 +195,40 @@ def _slug(address: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in address)
 
 
+class _DeviceDown(Exception):
+    """The device could not be reached before anything was sent to it (the pool may try another)."""
+
+    def __init__(self, error: DeviceUnreachable) -> None:
+        super().__init__(str(error))
+        self.error = error
+
+
 def run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: Path, argv: list[str]) -> None:
     """Take a free device of ``device.pool`` (:mod:`edgeflow.remote.pool`: one stage per device at a
-    time), then send, run, fetch, verify and promote one stage execution on it (see module docs)."""
+    time), then send, run, fetch, verify and promote one stage execution on it (see module docs).
+
+    Failover: a device that cannot be reached at all (every retry of the first connection failed,
+    before anything was sent) is skipped and the next free device of the pool is taken; the stage
+    fails with that device's one line only when every device of the pool was unreachable. A device
+    that fails later (mid-run) is not failed over: the stage may have run there."""
     from edgeflow.remote.pool import take_device
 
-    with take_device(device, stage) as taken:
-        _run_on_device(stage, cfg, taken, params_path=params_path, argv=argv)
+    down: list[str] = []
+    while True:
+        with take_device(device, stage, exclude=down) as taken:
+            try:
+                _run_on_device(stage, cfg, taken, params_path=params_path, argv=argv)
+                return
+            except _DeviceDown as exc:
+                down.append(taken.host)
+                if len(down) >= len(device.pool):
+                    raise exc.error from None
+                log.warning(
+                    "%s: device %s is unreachable (%s); trying the next device of the pool",
+                    stage,
+                    taken.host,
+                    exc,
+                )
 
 
 def _run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: Path, argv: list[str]) -> None:
@@ -229,7 +256,12 @@ def _run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: P
         with stage_run(spec.address, experiment=experiment, params=params, inputs=data_inputs) as tracker:
             tracker.set_tags({"device.kind": device.kind, "device.host": device.host})
             log.info("running %s on device %s", spec.address, device.host)
-            session.push(blobs)
+            try:
+                session.push(blobs)
+            except DeviceUnreachable as exc:
+                if session.bytes_sent:
+                    raise
+                raise _DeviceDown(exc) from None
             pushed = time.time()
             run_name = f"{_slug(spec.address)}-{time.strftime('%Y%m%dT%H%M%S')}-{secrets.token_hex(4)}"
             run_dir = f"{device.workdir.rstrip('/')}/runs/{run_name}"
@@ -254,6 +286,9 @@ def _run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: P
                     "keep_runs": device.keep_runs,
                     "outs": list(spec.outs),
                     "timeout_s": device.stage_timeout_s,
+                    # The device stops the stage once no host has followed it this long.
+                    "device": device.host,
+                    "orphan_timeout_s": device.orphan_after_s,
                 },
                 tail,
             )
@@ -265,6 +300,12 @@ def _run_on_device(stage: str, cfg: Any, device: DeviceConfig, *, params_path: P
                     f"{spec.address} ran past device.stage_timeout_s={device.stage_timeout_s:g} s on device "
                     f"'{device.host}' and was stopped; raise device.stage_timeout_s if it is only slow "
                     f"(remote run folder: {run_dir})"
+                )
+            if status.get("orphaned"):
+                raise RemoteStageError(
+                    f"{spec.address} was stopped on device '{device.host}': no host followed it for "
+                    f"{device.orphan_after_s:g} s (device.orphan_timeout_s), or another stage took the device "
+                    f"after this host lost it; rerun (remote run folder: {run_dir})"
                 )
             if status.get("returncode") != 0:
                 for line in list(tail.lines)[-12:]:

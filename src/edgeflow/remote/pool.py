@@ -84,14 +84,17 @@ def _describe(host: str, info: dict) -> str:
 
 
 @contextlib.contextmanager
-def take_device(device: DeviceConfig, stage: str, *, poll_s: float = 0.5) -> Iterator[DeviceConfig]:
+def take_device(
+    device: DeviceConfig, stage: str, *, poll_s: float = 0.5, exclude: list[str] | None = None
+) -> Iterator[DeviceConfig]:
     """Hold a free device of ``device.pool`` for the body; yields ``device`` with ``host`` set to it.
 
-    Devices are tried in the pool's order, so a lone stage always gets the first one. When all are
-    taken it waits (polling every ``poll_s``) up to ``device.pool_wait_s`` (0: for ever), then fails
-    in one line naming the holders.
+    Devices are tried in the pool's order, so a lone stage gets the first one that is up (``exclude``:
+    devices found unreachable, which :func:`edgeflow.remote.dispatch.run_on_device` skips). When all
+    are taken it waits (polling every ``poll_s``) up to ``device.pool_wait_s`` (0: for ever), then
+    fails in one line naming the holders.
     """
-    pool = device.pool
+    pool = [h for h in device.pool if h not in (exclude or [])]
     root = lock_dir()
     root.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
@@ -107,12 +110,12 @@ def take_device(device: DeviceConfig, stage: str, *, poll_s: float = 0.5) -> Ite
                 os.pwrite(
                     fd, json.dumps({"pid": os.getpid(), "stage": stage, "since": time.time()}).encode(), 0
                 )
-                if waited or len(pool) > 1:
+                if waited or len(device.pool) > 1:
                     log.info(
                         "device %s taken for %s (pool of %d%s)",
                         host,
                         stage,
-                        len(pool),
+                        len(device.pool),
                         f", after {time.monotonic() - started:.1f} s waiting" if waited else "",
                     )
                 yield dataclasses.replace(device, host=host)
@@ -120,7 +123,7 @@ def take_device(device: DeviceConfig, stage: str, *, poll_s: float = 0.5) -> Ite
                 with contextlib.suppress(OSError):
                     os.ftruncate(fd, 0)
                 os.close(fd)  # releases the flock (as the process's end would)
-                if len(pool) > 1:
+                if len(device.pool) > 1:
                     log.info("device %s released by %s", host, stage)
             return
         elapsed = time.monotonic() - started

@@ -338,8 +338,11 @@ class DeviceSession:
             if time.monotonic() >= deadline:
                 raise AnswerTimeoutError(late)
             s = AgentStream(self.client, self.python, "run", deadline=deadline, on_deadline=late)
+            # stdin stays open while the host waits: its EOF tells the device that this host is gone
+            # (killed, interrupted), and the device stops the stage (edgeflow.remote.agent).
             s.send(json.dumps({**request, "offset": offset}).encode() + b"\n")
-            s.close_input()
+            with contextlib.suppress(BrokenPipeError, OSError):
+                s.proc.stdin.flush()
             try:
                 return s.result(on_line)
             except AgentError as exc:

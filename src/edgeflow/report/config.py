@@ -5,8 +5,11 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from edgeflow.core.config import require_positive
+from edgeflow.core.config import require_positive, require_range
 from edgeflow.core.sections import BaseConfig, PathsConfig
+
+# report.plot_dpi's valid range: 50 dpi is already coarse on screen, 600 is print quality.
+PLOT_DPI_RANGE = (50, 600)
 
 
 @dataclass(frozen=True)
@@ -40,6 +43,8 @@ class ReportConfig:
         if self.camera_cpu_tolerance_pct < 0:
             raise ValueError(f"camera_cpu_tolerance_pct must be >= 0, got {self.camera_cpu_tolerance_pct}")
         require_positive(max_dim_deviation_pct=self.max_dim_deviation_pct, plot_dpi=self.plot_dpi)
+        # A 10-inch figure at 100000 dpi is a million pixels wide (terabytes of pixels in memory).
+        require_range("plot_dpi", self.plot_dpi, *PLOT_DPI_RANGE)
         if self.registered_model and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.\-]*", self.registered_model):
             raise ValueError(
                 f"registered_model must be letters, digits, '_', '.', '-' (or empty for none), got {self.registered_model!r}"
