@@ -91,6 +91,7 @@ device:
   backoff_max_s: 30.0
   keep_runs: 3
   stage_timeout_s: 14400.0
+  orphan_timeout_s: 0
 camera:
   backend: gstreamer
   source: http_mjpeg
@@ -270,7 +271,7 @@ control:
   safety:
     stats_path: artifacts/dataset/stats.json
     joint_margin_fraction: 0.05
-    max_step_change_fraction: 0.1
+    max_joint_speed_fraction_per_s: 1.0
 eval:
   conditions:
     act_torch_fp32:
