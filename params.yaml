@@ -17,7 +17,7 @@ task:
   - right_wrist
   image_height_px: 96
   image_width_px: 128
-  record_fps: 50
+  record_fps: 10
   sim_fps: 50
   episode_length_s: 8.0
   success_reward: 4.0
@@ -225,7 +225,7 @@ benchmark:
     - 1024
     min_duration_s: 0.5
 feasibility:
-  control_rate_hz: 10.0
+  control_rate_hz: 10
   n_action_steps_grid:
   - 1
   - 10
@@ -260,13 +260,15 @@ report:
   registered_model: edgeflow-engine
   registry_alias: recommended
 control:
-  rate_hz: 10.0
+  rate_hz: 10
   n_action_steps: null
   temporal_ensemble_coeff: null
   on_late: continue
   inference_budget_fraction: 0.7
   camera_timeout_s: 0.5
   inference_drain_timeout_s: 30.0
+  prefetch_threshold: 0.0
+  aggregate: weighted_average
   safety:
     stats_path: artifacts/dataset/stats.json
     joint_margin_fraction: 0.05
@@ -291,6 +293,15 @@ eval:
   first_seed: 100000
   schedule_seed: 0
   max_steps: null
+  clock: sim
+  latency:
+    model: measured
+    fixed_ms: 0.0
+    trace_path: null
+    trace_candidate: null
+    precision: null
+    paper_device: orin_nano
+    seed: 0
   workers: 0
   videos_per_condition: 1
   video_camera: top

@@ -5,6 +5,9 @@ base:
 task:
   image_height_px: 96
   image_width_px: 128
+  # The paper's 10 Hz control, consistently: the sim task is recorded at 10 fps over its 50 Hz
+  # physics (each action held for 5 physics steps), so the loop's 10 Hz is the policy's own rate.
+  record_fps: 10
 collect:
   episodes: 20
 fidelity_golden:
@@ -29,7 +32,7 @@ calibrate:
   # entropy threshold search is O(bins^2) per tensor: 512 bins keeps it to minutes on 2 cores
   num_bins: 512
 eval:
-  # a few paired trials per condition: ~40 s each at 10 Hz (400 commands of the 8 s episode)
+  # a few paired trials per condition: 80 commands of the 8 s episode at 10 Hz, on simulated time
   conditions:
     act_torch_fp32: {trials: 2}
     engine_fp32: {trials: 2}

@@ -5,6 +5,8 @@ base:
 task:
   image_height_px: 480
   image_width_px: 640
+  # the seed's 10 Hz loop at the policy's own rate: the sim task recorded at 10 fps (50 Hz physics)
+  record_fps: 10
 collect:
   episodes: 50
 fidelity_golden:

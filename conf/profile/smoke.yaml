@@ -40,9 +40,6 @@ build_engine:
       subset_size: 4
       validation_samples: 4
       ranking_subset_size: 2
-control:
-  # 20 Hz keeps a smoke trial to about a second (the sim step is ~25 ms here)
-  rate_hz: 20.0
 eval:
   conditions:
     act_torch_fp32: {trials: 2}

@@ -25,6 +25,26 @@ eval:
   schedule_seed: ${base.seed}
   # Commands per trial; null: the task's episode length at its record rate.
   max_steps: null
+  # sim: simulated time is the master clock (the world advances one control period per tick; each
+  # inference is computed for real and lands after eval.latency; deterministic, no sleeping);
+  # wall: real time, the deployment's loop (a late tick costs the world the frames that passed).
+  clock: sim
+  # Inference latency on the simulated clock (a condition may set its own `latency:`).
+  latency:
+    # measured (this host's compute time per call), fixed (fixed_ms), trace (a benchmark.json's
+    # per-call latencies, any machine's), paper (the paper's Jetson Orin Nano TensorRT latencies).
+    model: measured
+    # ms per inference (model=fixed).
+    fixed_ms: 0.0
+    # benchmark.json (or its folder) to draw from (model=trace), and its candidate (null: its engine).
+    trace_path: null
+    trace_candidate: null
+    # Precision of the paper's latencies (model=paper; null: the condition's engine precision).
+    precision: null
+    # Device profile of model=paper.
+    paper_device: orin_nano
+    # Seed of the draws (each trial draws from this and its initial-state seed).
+    seed: ${base.seed}
   # Simulator processes running trials in parallel (0: one per two CPU cores).
   workers: 0
   # Trials per condition saved as video, and the camera shown.

@@ -70,7 +70,7 @@ def test_eval_stage_on_the_smoke_profile_writes_the_trial_table_with_intervals(
     smoke_params, tmp_path, mlflow_uri
 ):
     cfg = load_stage_config(EvalStageConfig, smoke_params)
-    assert cfg.control.rate_hz == 20.0 and cfg.eval.max_steps == 20
+    assert cfg.control.rate_hz == 50.0 and cfg.eval.max_steps == 20 and cfg.eval.clock == "sim"
     out = eval_stage(cfg)
     assert out == tmp_path / "artifacts" / "eval" and not verify_manifest(out)
     trials = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
@@ -89,7 +89,7 @@ def test_eval_stage_on_the_smoke_profile_writes_the_trial_table_with_intervals(
         assert (t["outcome"], t["max_reward"]) == ("never_grasped", 0.0) and abs(t["final_lift_m"]) < 0.01
     data = read_json(out / "summary.json")
     summary = EvalSummary.from_json(data)
-    assert summary.to_json() == data and summary.control is not None and summary.control.rate_hz == 20.0
+    assert summary.to_json() == data and summary.control is not None and summary.control.rate_hz == 50.0
     a = summary.conditions["mlp_a"]
     assert (a.trials, a.successes, a.ci95_low) == (3, 0, 0.0) and a.ci95_high == pytest.approx(
         0.5615, abs=1e-3

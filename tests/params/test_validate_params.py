@@ -145,3 +145,17 @@ def test_a_bad_dvc_exp_run_value_loses_the_output_until_recompose_and_checkout(t
     run_cmd(["dvc", "checkout"], proj)
     assert (proj / "artifacts/collect/out.txt").read_text() == "v1\n"
     assert run_cmd(["dvc", "status", "-q"], proj, check=False).returncode == 0
+
+
+@pytest.mark.parametrize(
+    ("override", "fps"),
+    [("control.rate_hz=20", 10), ("profile=smoke control.rate_hz=10", 50)],
+)
+def test_config_check_refuses_a_control_rate_other_than_the_tasks_record_rate(repo_copy, override, fps):
+    proc = edgeflow(["config", "check", *override.split()], repo_copy)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert f"differs from task.record_fps={fps}" in lines[0] and "(read by stage eval)" in lines[0]
+    # Consistent rates pass: the loop follows the task's rate unless told otherwise.
+    ok = edgeflow(["config", "check", "task.record_fps=50"], repo_copy)
+    assert ok.returncode == 0, ok.stderr

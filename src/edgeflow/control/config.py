@@ -11,6 +11,14 @@ from typing import Literal
 from edgeflow.core.config import require_finite, require_positive, require_range
 
 OnLate = Literal["continue", "hold"]
+# How a prefetched chunk's actions merge with the queued ones for the same ticks (LeRobot's async
+# inference aggregate functions: weighted_average = 0.3 old + 0.7 new; latest = LeRobot's latest_only).
+Aggregate = Literal["weighted_average", "latest"]
+# Where an inference's latency comes from on the simulated clock (edgeflow.control.latency).
+LatencyModelName = Literal["measured", "fixed", "trace", "paper"]
+# The clock an evaluation runs on: simulated time (the world advances one control period per tick,
+# inference lands after a modelled latency) or the wall clock (real time, deployment's loop).
+EvalClock = Literal["sim", "wall"]
 
 # control.temporal_ensemble_coeff's valid range. Weights are w_i = exp(-coeff * i), w_0 on the oldest
 # chunk (ACT's paper: 0.01). 0 weighs all chunks alike; at 1 an action one step newer already counts
@@ -48,6 +56,33 @@ class SafetyConfig:
 
 
 @dataclass(frozen=True)
+class LatencyConfig:
+    """How long an inference takes on the simulated clock (edgeflow.control.latency)."""
+
+    # measured: the call's own compute time here; fixed: fixed_ms; trace: draws from a benchmark.json's
+    # per-call latencies (any machine's); paper: the paper's Jetson Orin Nano TensorRT latencies.
+    model: LatencyModelName = "measured"
+    # Latency of every inference in ms (model=fixed).
+    fixed_ms: float = 0.0
+    # A benchmark stage's benchmark.json (or its folder) whose per-call latencies are drawn (model=trace).
+    trace_path: str | None = None
+    # Candidate of that benchmark.json to draw from (null: its engine).
+    trace_candidate: str | None = None
+    # Precision whose paper latencies apply (model=paper; null: the condition's engine precision).
+    precision: str | None = None
+    # Named device profile of model=paper (edgeflow.control.latency.PAPER_DEVICES).
+    paper_device: str = "orin_nano"
+    # Seed of the latency draws; each episode draws from (seed, the episode's initial-state seed).
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        require_finite(fixed_ms=self.fixed_ms)
+        require_range("fixed_ms", self.fixed_ms, 0.0, 60_000.0)
+        if self.model == "trace" and not self.trace_path:
+            raise ValueError("latency.model=trace needs latency.trace_path (a benchmark.json)")
+
+
+@dataclass(frozen=True)
 class ControlConfig:
     """The fixed-rate loop: observe → infer (when due) → act, with deadlines and safety."""
 
@@ -72,6 +107,12 @@ class ControlConfig:
     inference_drain_timeout_s: float = 30.0
     # Command limits (joint limits from the dataset, per-step change).
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    # Asynchronous chunk prefetch (LeRobot's async inference chunk_size_threshold): a new chunk is
+    # asked for once the queue holds at most this fraction of n_action_steps; 0: only when it is
+    # empty (LeRobot's synchronous queue). In [0, 1); not with temporal ensembling.
+    prefetch_threshold: float = 0.0
+    # How a prefetched chunk merges with the queued actions it overlaps (weighted_average, latest).
+    aggregate: Aggregate = "weighted_average"
 
     def __post_init__(self) -> None:
         require_positive(
@@ -98,6 +139,14 @@ class ControlConfig:
                 f"got n_action_steps={self.n_action_steps}: set control.n_action_steps=1 or "
                 "control.temporal_ensemble_coeff=null"
             )
+        require_finite(prefetch_threshold=self.prefetch_threshold)
+        if not 0 <= self.prefetch_threshold < 1:
+            raise ValueError(f"prefetch_threshold must be in [0, 1), got {self.prefetch_threshold}")
+        if self.prefetch_threshold and self.temporal_ensemble_coeff is not None:
+            raise ValueError(
+                "prefetch_threshold is for the action queue; temporal ensembling already infers every "
+                "step: set control.prefetch_threshold=0 or control.temporal_ensemble_coeff=null"
+            )
         if not 0 < self.inference_budget_fraction < 1:
             raise ValueError(
                 f"inference_budget_fraction must be in (0, 1), got {self.inference_budget_fraction}"
@@ -111,3 +160,18 @@ class ControlConfig:
     @property
     def ensembling(self) -> bool:
         return self.temporal_ensemble_coeff is not None
+
+
+def check_rates(rate_hz: float, record_fps: float) -> None:
+    """ValueError (one line) unless the loop runs at the rate the policy's actions were recorded at.
+
+    A policy's chunk row i is meant for ``i / record_fps`` after its observation; a loop at another
+    rate plays the trajectory faster or slower than it was demonstrated (and, in the simulator, the
+    world runs slow or fast against the policy). Nothing resamples actions, so the rates must agree.
+    """
+    if abs(float(rate_hz) - float(record_fps)) > 1e-9:
+        raise ValueError(
+            f"control.rate_hz={rate_hz:g} differs from task.record_fps={record_fps:g} (the rate the "
+            f"policy's actions were recorded at); set control.rate_hz={record_fps:g} or record the "
+            f"task at {rate_hz:g} fps (task.record_fps={rate_hz:g})"
+        )

@@ -153,7 +153,7 @@ def _robot_options(pairs: list[str]) -> dict[str, str]:
 
 def load_deploy_config(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     """(task, control, render) from params.yaml and the flags."""
-    from edgeflow.control.config import ControlConfig
+    from edgeflow.control.config import ControlConfig, check_rates
     from edgeflow.core.config import from_dict, read_params
     from edgeflow.core.errors import ConfigError
     from edgeflow.core.sections import TaskConfig
@@ -173,6 +173,10 @@ def load_deploy_config(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     if args.stats:
         control_dict["safety"] = {**control_dict.get("safety", {}), "stats_path": args.stats}
     control = from_dict(ControlConfig, control_dict, prefix="control")
+    try:
+        check_rates(control.rate_hz, task.record_fps)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     render_dict = params.get("eval", {}).get("render") or params.get("collect", {}).get("render") or {}
     render = from_dict(RenderConfig, render_dict, prefix="render")
     return task, control, render

@@ -272,6 +272,100 @@ class LockstepInference:
         pass
 
 
+class SimClock(LockstepClock):
+    """Simulated time as the master clock: like :class:`LockstepClock` it stands still while a tick
+    works and jumps to the next tick's start, but inference is not free on it. Every inference is
+    computed at once on real compute (:class:`VirtualInference`) and its chunk becomes available
+    ``latency.sample(compute_s)`` seconds of simulated time later; the world (one ``robot.act`` per
+    tick) advances exactly one control period per tick whatever the host does, and nothing sleeps."""
+
+    def __init__(self, latency: Any) -> None:
+        super().__init__()
+        # An edgeflow.control.latency.LatencyModel (seeded per episode by the loop).
+        self.latency = latency
+
+
+# Slack when comparing simulated times: ticks are sums of float periods, latencies whole periods.
+_SIM_EPS_S = 1e-9
+
+
+class VirtualInference:
+    """:class:`InferenceWorker`'s interface on a :class:`SimClock`: ``submit`` computes the chunk at
+    once in the caller's thread and holds it back until the clock reaches ``t_submit + L``.
+
+    One job at a time, as on the robot's single inference worker: :attr:`busy` until its chunk has
+    been handed out. A policy that raises gives an error result at once (the loop stops with
+    ``inference_error``, as in real time). The compute time of every call since the last
+    :meth:`drain` is in :attr:`compute_s`, the modelled latencies in :attr:`latency_s`.
+    """
+
+    def __init__(self, policy: ChunkPolicy, clock: SimClock) -> None:
+        self.policy = policy
+        self.clock = clock
+        self._observe = getattr(policy, "observe", None)
+        self._pending: InferenceResult | None = None
+        self.compute_s: list[float] = []
+        self.latency_s: list[float] = []
+
+    @property
+    def busy(self) -> bool:
+        return self._pending is not None
+
+    @property
+    def wants_every_observation(self) -> bool:
+        return self._observe is not None
+
+    def submit(self, tick: int, obs: Observation) -> bool:
+        if self._pending is not None:
+            return False
+        t = self.clock.now()
+        t_wall = time.perf_counter()
+        try:
+            chunk = np.asarray(self.policy.predict_chunk(obs), dtype=np.float32)
+        except Exception as exc:  # any engine error; reported to the loop, which stops safely
+            self._pending = InferenceResult(tick, None, t, t, error=f"{type(exc).__name__}: {exc}")
+            return True
+        compute = time.perf_counter() - t_wall
+        latency = float(self.clock.latency.sample(compute))
+        if not (math.isfinite(latency) and latency >= 0):
+            raise ValueError(f"latency model {self.clock.latency.describe()} gave {latency} s")
+        self.compute_s.append(compute)
+        self.latency_s.append(latency)
+        self._pending = InferenceResult(tick, chunk, t, t + latency)
+        return True
+
+    def observe(self, obs: Observation) -> bool:
+        if self._observe is None or self._pending is not None:
+            return False
+        self._observe(obs)
+        return True
+
+    def get(self, timeout_s: float | None) -> InferenceResult | None:
+        res = self._pending
+        if res is None or self.clock.now() + _SIM_EPS_S < res.t_done_s:
+            return None
+        self._pending = None
+        return res
+
+    def drain(self, timeout_s: float) -> None:
+        self._pending = None
+        self.compute_s = []
+        self.latency_s = []
+
+    def close(self) -> None:
+        pass
+
+
+def aggregate_actions(old: np.ndarray, new: np.ndarray, rule: str) -> np.ndarray:
+    """Merge a queued action with a newer chunk's action for the same tick (LeRobot's async
+    inference aggregate functions): ``weighted_average`` 0.3 old + 0.7 new, ``latest`` the new one."""
+    if rule == "latest":
+        return new
+    if rule == "weighted_average":
+        return (np.float32(0.3) * old + np.float32(0.7) * new).astype(np.float32)
+    raise ValueError(f"unknown aggregate rule {rule!r}; valid: weighted_average, latest")
+
+
 @dataclass
 class StepRecord:
     """What happened in one tick (times in seconds since the episode's first scheduled tick)."""
@@ -304,6 +398,9 @@ class StepRecord:
     success: bool = False
     # How long the robot took to take the command (sim: physics and the next frame's rendering).
     act_ms: float = 0.0
+    # Real time only: recorded frames the world advanced before this tick, holding the last command,
+    # because the previous tick overran (the world does not wait for a late loop).
+    missed_frames: int = 0
 
     @property
     def overrun(self) -> bool:
@@ -372,6 +469,8 @@ class EpisodeResult:
             "act_ms_mean": float(np.mean([s.act_ms for s in acted])) if acted else None,
             "late_chunks": sum(1 for s in self.steps for d in s.chunk_delay_ticks if d > 0),
             "held_steps": sum(1 for s in acted if s.source == "hold"),
+            "start_steps": sum(1 for s in acted if s.source == "start"),
+            "missed_frames": sum(s.missed_frames for s in self.steps),
             "tail_steps": sum(1 for s in acted if s.source == "tail"),
             "clamped_steps": sum(1 for s in acted if s.clamped_joints),
             "rate_limited_steps": sum(1 for s in acted if s.rate_limited_joints),
@@ -391,7 +490,7 @@ class ControlLoop:
         cfg: ControlConfig,
         safety: SafetyFilter | None,
         *,
-        clock: WallClock | LockstepClock | None = None,
+        clock: WallClock | LockstepClock | SimClock | None = None,
     ) -> None:
         """A real-time loop (``clock`` None: the wall clock, inference on a worker thread, ``safety``
         required), or a lockstep one (``clock`` a :class:`LockstepClock`; see :meth:`lockstep`)."""
@@ -414,11 +513,13 @@ class ControlLoop:
                 f"the policy acts on {policy.action_dim} joints but the dataset limits have "
                 f"{safety.limits.dim}; use the statistics of the dataset it was trained on"
             )
-        self.worker: InferenceWorker | LockstepInference = (
-            InferenceWorker(policy)
-            if isinstance(self.clock, WallClock)
-            else LockstepInference(policy, self.clock)
-        )
+        self.worker: InferenceWorker | LockstepInference | VirtualInference
+        if isinstance(self.clock, WallClock):
+            self.worker = InferenceWorker(policy)
+        elif isinstance(self.clock, SimClock):
+            self.worker = VirtualInference(policy, self.clock)
+        else:
+            self.worker = LockstepInference(policy, self.clock)
 
     @classmethod
     def lockstep(
@@ -436,6 +537,15 @@ class ControlLoop:
             rate_hz=rate_hz, n_action_steps=n_action_steps, temporal_ensemble_coeff=temporal_ensemble_coeff
         )
         return cls(policy, cfg, None, clock=LockstepClock())
+
+    @classmethod
+    def simulated(
+        cls, policy: ChunkPolicy, cfg: ControlConfig, latency: Any, safety: SafetyFilter | None = None
+    ) -> ControlLoop:
+        """A loop on a :class:`SimClock` whose inferences land after ``latency`` (an
+        :class:`edgeflow.control.latency.LatencyModel`); ``safety`` optional (the eval stage passes
+        the deployment's filter; without one the actions are the policy's own, as in lockstep)."""
+        return cls(policy, cfg, safety, clock=SimClock(latency))
 
     def close(self) -> None:
         self.worker.close()
@@ -470,6 +580,9 @@ class ControlLoop:
         apply_safety = self.safety.apply if self.safety is not None else unfiltered
         period = cfg.period_s
         self.worker.drain(cfg.inference_drain_timeout_s)
+        if isinstance(clock, SimClock):
+            clock.t = 0.0
+            clock.latency.start_episode(seed)
         self.policy.reset()
         robot.start_episode(seed)
         # The first reading decides where the rate limit starts: a stale camera, a robot error or a
@@ -503,6 +616,12 @@ class ControlLoop:
         t0 = now()
         next_t = t0
         obs_cache: RobotObservation | None = first
+        # Real time on a simulator: frames the world has advanced, so a late tick can catch it up.
+        elapse = getattr(robot, "elapse", None) if clock.realtime else None
+        world_frames = 0
+        n_exec = self.n_action_steps
+        refill_at = cfg.prefetch_threshold * n_exec  # queue length at or below which a chunk is asked for
+        landed = False  # a chunk (or ensemble step) has arrived this episode
 
         def rel(t: float) -> float:
             return t - t0
@@ -528,6 +647,31 @@ class ControlLoop:
                 if stop_event is not None and stop_event.is_set():
                     stop_reason = "stop_requested"
                     break
+                # ---- the world does not wait: frames that passed while the loop was late ----
+                if elapse is not None:
+                    missed = math.floor((t_start - t0) / period + 1e-6) - world_frames
+                    if missed > 0:
+                        try:
+                            out_missed = elapse(missed)
+                        except Exception as exc:
+                            stop_reason, detail, t_fault = (
+                                "robot_error",
+                                f"{type(exc).__name__}: {exc}",
+                                rel(now()),
+                            )
+                            steps.append(rec)
+                            break
+                        world_frames += missed
+                        rec.missed_frames = missed
+                        obs_cache = None
+                        if out_missed.success:
+                            success, stop_reason = True, "success"
+                            steps.append(rec)
+                            break
+                        if out_missed.done:
+                            stop_reason = "robot_done"
+                            steps.append(rec)
+                            break
                 # ---- observe ----
                 try:
                     ro = obs_cache if obs_cache is not None else robot.observe()
@@ -558,7 +702,7 @@ class ControlLoop:
                         steps.append(rec)
                         break
                 # ---- infer (on the worker) ----
-                need = ens is not None or not action_queue
+                need = ens is not None or len(action_queue) <= refill_at
                 if need and pending_tick is None and self.worker.submit(tick, ro.obs):
                     pending_tick = tick
                     rec.requested = True
@@ -601,11 +745,20 @@ class ControlLoop:
                         )
                         break
                     delay = tick - res.tick
+                    landed = True
                     if ens is not None:
                         ens.add(chunk, res.tick)
                     else:
-                        action_queue = deque(chunk[delay : self.n_action_steps])
-                        tail = deque(chunk[max(delay, self.n_action_steps) :])
+                        # Row delay + j is meant for this tick + j; rows still queued from the previous
+                        # chunk (a prefetch) are merged with the new rows for the same ticks.
+                        fresh = chunk[delay:n_exec]
+                        overlap = min(len(action_queue), len(fresh))
+                        merged = [
+                            aggregate_actions(action_queue[j], fresh[j], cfg.aggregate)
+                            for j in range(overlap)
+                        ]
+                        action_queue = deque([*merged, *fresh[overlap:]])
+                        tail = deque(chunk[max(delay, n_exec) :])
                 if fault is not None:
                     stop_reason, detail, t_fault = fault
                     steps.append(rec)
@@ -623,7 +776,9 @@ class ControlLoop:
                 else:
                     action = None
                 if action is None:
-                    source = "hold"
+                    # Before the episode's first chunk the robot waits at its start pose ("start");
+                    # afterwards a missing action is a stall ("hold").
+                    source = "hold" if landed else "start"
                     action = last_cmd if last_cmd is not None else ro.obs[STATE_KEY]
                 # ---- act ----
                 try:
@@ -640,6 +795,7 @@ class ControlLoop:
                     steps.append(rec)
                     break
                 t_done = now()
+                world_frames += 1
                 rec.act_ms = (t_done - t_act) * 1e3
                 last_cmd = cmd.action
                 rec.t_act_s = rel(t_act)

@@ -49,7 +49,14 @@ from itertools import combinations
 from pathlib import Path
 from typing import Any
 
-from edgeflow.control.config import ControlConfig, check_temporal_ensemble_coeff
+from edgeflow.control.config import (
+    Aggregate,
+    ControlConfig,
+    EvalClock,
+    LatencyConfig,
+    check_rates,
+    check_temporal_ensemble_coeff,
+)
 from edgeflow.control.failures import FAILURE_MODES, classify_trial, failure_counts
 from edgeflow.control.results import SUMMARY_JSON, TRIALS_CSV, ConditionSummary, EvalSummary, LoopSetting
 from edgeflow.control.stats import interleaved_schedule
@@ -78,6 +85,12 @@ class ConditionConfig:
     # Temporal ensembling coefficient for this condition (needs n_action_steps=1); used only when
     # n_action_steps is set here.
     temporal_ensemble_coeff: float | None = None
+    # This condition's inference latency on the simulated clock; null: eval.latency.
+    latency: LatencyConfig | None = None
+    # This condition's chunk prefetch (control.prefetch_threshold; 0: off); null: control's.
+    prefetch_threshold: float | None = None
+    # How its prefetched chunks merge with the queue (control.aggregate); null: control's.
+    aggregate: Aggregate | None = None
 
     def __post_init__(self) -> None:
         if self.trials < 0:
@@ -93,11 +106,21 @@ class ConditionConfig:
 
     def control(self, base: ControlConfig) -> ControlConfig:
         """The control config this condition runs with."""
-        if self.n_action_steps is None:
+        changes: dict[str, Any] = {}
+        if self.n_action_steps is not None:
+            changes.update(
+                n_action_steps=self.n_action_steps, temporal_ensemble_coeff=self.temporal_ensemble_coeff
+            )
+        if self.prefetch_threshold is not None:
+            changes["prefetch_threshold"] = self.prefetch_threshold
+        if self.aggregate is not None:
+            changes["aggregate"] = self.aggregate
+        if not changes:
             return base
-        return dataclasses.replace(
-            base, n_action_steps=self.n_action_steps, temporal_ensemble_coeff=self.temporal_ensemble_coeff
-        )
+        try:
+            return dataclasses.replace(base, **changes)
+        except ValueError as exc:
+            raise ConfigError(f"eval condition with policy {self.policy}: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -112,6 +135,12 @@ class EvalConfig:
     schedule_seed: int = 0
     # Commands per trial; null: the task's episode length at its record rate.
     max_steps: int | None = None
+    # sim: simulated time is the master clock (the world advances one control period per tick, each
+    # inference lands after eval.latency; deterministic, as fast as the compute allows); wall: real
+    # time, the deployment's loop (a late tick costs the world the frames that passed).
+    clock: EvalClock = "sim"
+    # Inference latency on the simulated clock (clock=sim), unless a condition sets its own.
+    latency: LatencyConfig = field(default_factory=LatencyConfig)
     # Simulator worker processes running trials in parallel (0: one per two CPU cores).
     workers: int = 0
     # Trials per condition saved as video (the first ones of the schedule).
@@ -173,6 +202,14 @@ class EvalStageConfig:
     # Where device-bound work runs (local, or a Jetson over SSH): switching it reruns the stage.
     device: DeviceConfig
 
+    def __post_init__(self) -> None:
+        check_rates(self.control.rate_hz, self.task.record_fps)
+        for name, c in self.eval.conditions.items():
+            try:
+                c.control(self.control)
+            except ConfigError as exc:
+                raise ValueError(f"eval.conditions.{name}: {str(exc).split(': ', 1)[-1]}") from None
+
 
 @dataclass(frozen=True)
 class TrialSpec:
@@ -187,6 +224,20 @@ class TrialSpec:
     seed: int
     # Save this trial's video here (None: no video).
     video_path: str | None = None
+
+
+def condition_precision(path: str | Path) -> str:
+    """The precision a condition's policy runs in: an engine folder's (engine.json), else fp32."""
+    p = Path(path)
+    manifest = p / "engine.json"
+    if manifest.is_file():
+        try:
+            prec = json.loads(manifest.read_text(encoding="utf-8")).get("precision")
+        except (OSError, ValueError):
+            prec = None
+        if isinstance(prec, str):
+            return prec
+    return "fp32"
 
 
 def resolve_workers(workers: int) -> int:
@@ -218,6 +269,7 @@ class TrialRunner:
         camera = cfg.video_camera if cfg.videos_per_condition else None
         self.robot = SimRobot(task, cfg.render, record_camera=camera)
         self.loops: dict[str, Any] = {}
+        self.latency: dict[str, str] = {}
         self.max_steps = cfg.max_steps or task.episode_frames
 
     def loop(self, condition: str) -> Any:
@@ -233,8 +285,18 @@ class TrialRunner:
                     f"eval.conditions.{condition}: {path} acts on {policy.action_dim} joints, "
                     f"the task on {self.task.action_dim}"
                 )
-            control = self.cfg.conditions[condition].control(self.control)
-            self.loops[condition] = ControlLoop(policy, control, SafetyFilter(self.limits))
+            cond = self.cfg.conditions[condition]
+            control = cond.control(self.control)
+            if self.cfg.clock == "sim":
+                from edgeflow.control.latency import make_latency
+
+                latency = make_latency(cond.latency or self.cfg.latency, condition_precision(path))
+                self.latency[condition] = latency.describe()
+                self.loops[condition] = ControlLoop.simulated(
+                    policy, control, latency, SafetyFilter(self.limits)
+                )
+            else:
+                self.loops[condition] = ControlLoop(policy, control, SafetyFilter(self.limits))
         return self.loops[condition]
 
     def run(self, spec: TrialSpec) -> dict[str, Any]:
@@ -263,7 +325,14 @@ class TrialRunner:
         ensemble = loop.cfg.ensembling
         executed = 1 if ensemble else loop.n_action_steps
         inf_p50 = s["inference_ms_p50"]
+        compute = getattr(loop.worker, "compute_s", None)
         return {
+            "clock": self.cfg.clock,
+            "latency_model": self.latency.get(spec.condition, "wall clock"),
+            "compute_ms_p50": _median([c * 1e3 for c in compute]) if compute else None,
+            "start_steps": s["start_steps"],
+            "missed_frames": s["missed_frames"],
+            "prefetch_threshold": loop.cfg.prefetch_threshold,
             "order": spec.order,
             "condition": spec.condition,
             "trial": spec.trial,
@@ -397,6 +466,12 @@ def summarize(records: list[dict[str, Any]], cfg: EvalConfig) -> EvalSummary:
                 "inference_ms_max": max((r["inference_ms_max"] or 0.0) for r in rs),
                 "late_chunks": sum(r["late_chunks"] for r in rs),
                 "steps_mean": sum(r["steps"] for r in rs) / n if n else 0.0,
+                "clock": rs[0].get("clock") if rs else None,
+                "latency_model": rs[0].get("latency_model") if rs else None,
+                "prefetch_threshold": rs[0].get("prefetch_threshold") if rs else None,
+                "start_steps": sum(r.get("start_steps", 0) for r in rs),
+                "missed_frames": sum(r.get("missed_frames", 0) for r in rs),
+                "wall_s_per_trial": sum(r["wall_s"] for r in rs) / n if n else None,
             },
         )
     paired = []
@@ -435,6 +510,12 @@ _CSV_COLUMNS = (
     "outcome",
     "max_reward",
     "final_lift_m",
+    "clock",
+    "latency_model",
+    "compute_ms_p50",
+    "start_steps",
+    "missed_frames",
+    "prefetch_threshold",
 )
 
 

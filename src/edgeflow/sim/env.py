@@ -169,8 +169,11 @@ class SimEnv:
         self._reward_max = 0.0
         return self._observe()
 
-    def step(self, action: np.ndarray) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
-        """Apply ``action`` for one recorded frame.
+    def step(
+        self, action: np.ndarray, *, render: bool = True
+    ) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
+        """Apply ``action`` for one recorded frame (``render`` False: the observation holds the
+        joint state only, for frames nobody looks at).
 
         Returns ``(obs, reward, terminated, truncated, info)``: ``reward`` is the task's reward,
         the highest over the frame's control steps; ``info["is_success"]`` is whether the episode
@@ -193,10 +196,21 @@ class SimEnv:
         self._reward_max = max(self._reward_max, reward)
         success = self._reward_max >= self.success_reward
         info = {"is_success": success, "reward_max": self._reward_max, "step": self._steps}
-        return self._observe(), reward, success, self._steps >= self.max_steps, info
+        return self._observe(render), reward, success, self._steps >= self.max_steps, info
 
-    def _observe(self) -> Observation:
+    def observe(self) -> Observation:
+        """The current observation (joint state and the task's cameras, rendered now)."""
+        return self._observe()
+
+    @property
+    def sim_time_s(self) -> float:
+        """Simulated time since :meth:`reset` (the physics' own clock)."""
+        return float(self.physics.data.time)
+
+    def _observe(self, render: bool = True) -> Observation:
         obs: Observation = {STATE_KEY: self.joint_state()}
+        if not render:
+            return obs
         for cam, img in self._renderer.render().items():
             obs[IMAGE_PREFIX + cam] = img
         return obs

@@ -1,9 +1,10 @@
 """The ``sim`` robot target: gym-aloha through :func:`edgeflow.sim.make_sim_env`.
 
 One command = one ``SimEnv.step`` (``1 / task.record_fps`` of simulated time, gym-aloha's 50 Hz
-physics underneath); the control loop paces the commands at its own rate in wall-clock time, so
-inference latency counts in control periods exactly as on the robot, while the simulated world
-advances one recorded frame per command (the policy was trained on frames at ``record_fps``).
+physics underneath; the loop runs at ``record_fps``, which the eval config checks). On the simulated
+clock that is the whole story: one tick, one period of world. In real time the world does not wait
+either: a tick that starts late first calls :meth:`SimRobot.elapse` for the frames that passed,
+holding the last command, as an arm would.
 Frames are rendered synchronously in ``act``, so they are always fresh; the camera-timeout path is
 exercised by the SO-101 target and by the fault tests. The lockstep loop that
 :mod:`edgeflow.evaluation` runs drives the same target around the harness's own env (``env=``).
@@ -18,7 +19,7 @@ import numpy as np
 
 from edgeflow.control.robots.base import ActResult, RobotObservation, now_s
 from edgeflow.core.errors import ConfigError
-from edgeflow.core.policy import IMAGE_PREFIX, Observation
+from edgeflow.core.policy import IMAGE_PREFIX, STATE_KEY, Observation
 from edgeflow.core.sections import TaskConfig
 
 
@@ -117,6 +118,31 @@ class SimRobot:
             done=bool(terminated or truncated),
             info={"reward": float(reward), "step": int(info["step"])},
         )
+
+    def elapse(self, frames: int) -> ActResult:
+        """Advance the world ``frames`` recorded frames holding the last command (the start pose before
+        the first): the time a late real-time tick let pass. Only the frame the world ends on is
+        rendered (the next observation); the video repeats it, so that it keeps the world's time."""
+        if self._obs is None:
+            raise RuntimeError("start_episode() before elapse()")
+        command = self._last_command if self._last_command is not None else self._obs[STATE_KEY]
+        success = done = False
+        reward, stepped = 0.0, 0
+        for _ in range(int(frames)):
+            _, reward, terminated, truncated, info = self.env.step(command, render=False)
+            stepped += 1
+            self.rewards.append(float(reward))
+            self.object_z_m.append(self._object_z())
+            success = success or bool(info["is_success"])
+            done = bool(terminated or truncated)
+            if done:
+                break
+        if stepped:
+            self._obs = self.env.observe()
+            self._t_frame = now_s()
+            for _ in range(stepped):
+                self._keep_frame()
+        return ActResult(success=success, done=done, info={"reward": float(reward), "frames": stepped})
 
     def hold(self) -> None:
         # The sim's position actuators keep the last target; nothing advances until the next step.
