@@ -48,3 +48,69 @@ def test_mcnemar_exact_is_the_two_sided_binomial_on_discordant_pairs():
     assert mcnemar_exact(8, 0) == pytest.approx(2 / 256)
     with pytest.raises(ValueError, match="differ in length"):
         paired_table([True], [True, False])
+
+
+# Cavo et al. (2012), complete response before and after consolidation therapy: the paired 2x2 table
+# [[59, 6], [16, 80]] of Fagerland, Lydersen and Laake, "Statistical Analysis of Contingency Tables"
+# (2017), chapter 8 (and Stat Med 2014; 33: 2850-75), whose published 95 % intervals for
+# p_1+ - p_+1 (estimate -0.0621) are these.
+CAVO = {"both": 59, "only_a": 6, "only_b": 16, "neither": 80}
+
+
+def test_tango_interval_matches_the_published_value():
+    from edgeflow.core.stats import tango_interval
+
+    low, high = tango_interval(CAVO["only_a"], CAVO["only_b"], 161)
+    assert (round(low, 4), round(high, 4)) == (-0.1240, -0.0054)
+
+
+def test_newcombe_paired_interval_matches_the_published_value():
+    from edgeflow.core.stats import newcombe_paired_interval
+
+    low, high = newcombe_paired_interval(**CAVO)
+    assert (round(low, 4), round(high, 4)) == (-0.1186, -0.0046)
+
+
+def test_mcnemar_exact_matches_the_published_value():
+    assert round(mcnemar_exact(6, 16), 6) == 0.052479  # the book's exact conditional McNemar test
+
+
+def test_noninferiority_needs_evidence_not_the_absence_of_a_difference():
+    from edgeflow.core.stats import paired_noninferiority
+
+    # 20 pairs, identical outcomes: no difference seen, but 20 trials cannot exclude -10 points.
+    small = paired_noninferiority(0, 0, 20, margin=0.10)
+    assert small["diff"] == 0 and not small["noninferior"] and small["low"] < -0.10
+    # the same agreement over 100 pairs does exclude it
+    big = paired_noninferiority(0, 0, 100, margin=0.10)
+    assert big["noninferior"] and big["p_value"] < 0.05 and big["low"] > -0.10
+    # a candidate 12 points worse is never non-inferior at a 10-point margin
+    worse = paired_noninferiority(0, 12, 100, margin=0.10)
+    assert not worse["noninferior"] and worse["p_value"] > 0.5
+    # test and interval agree: p < alpha exactly when the one-sided bound clears the margin
+    for b, c, n in ((3, 5, 60), (1, 4, 50), (6, 2, 40), (0, 3, 80)):
+        r = paired_noninferiority(b, c, n)
+        assert r["noninferior"] == (r["p_value"] < 0.05)
+
+
+def test_exact_power_agrees_with_simulation_and_the_trials_needed_reach_it():
+    import numpy as np
+
+    from edgeflow.core.stats import (
+        paired_noninferiority,
+        paired_noninferiority_power,
+        paired_trials_needed,
+    )
+
+    rng = np.random.default_rng(0)
+    n, pa, pb = 40, 0.06, 0.04
+    draws = rng.multinomial(n, [pa, pb, 1 - pa - pb], size=4000)
+    sim = np.mean([paired_noninferiority(int(b), int(c), n)["noninferior"] for b, c, _ in draws])
+    exact = paired_noninferiority_power(n, pa, pb)
+    assert abs(sim - exact) < 3 * np.sqrt(exact * (1 - exact) / 4000) + 1e-3
+    need = paired_trials_needed(0.05, 0.05, margin=0.10, power=0.80)
+    assert need is not None and 50 <= need <= 120
+    assert paired_noninferiority_power(need, 0.05, 0.05) >= 0.80 > paired_noninferiority_power(20, 0.05, 0.05)
+    # the asymptotic size (Lu and Bean) is the right order: (z_.95 + z_.8)^2 psi / margin^2 = 62
+    assert abs(need - 62) < 25
+    assert paired_trials_needed(0.0, 0.15, margin=0.10) is None  # truly 15 points worse
