@@ -267,6 +267,8 @@ stages:
       - src/edgeflow/core
       - src/edgeflow/results.py
       - src/edgeflow/control
+      - src/edgeflow/measure/__init__.py
+      - src/edgeflow/measure/results.py
       - src/edgeflow/sim
       - src/edgeflow/engines
       - src/edgeflow/training
@@ -302,6 +304,7 @@ stages:
       - src/edgeflow/control/__init__.py
       - src/edgeflow/control/config.py
       - src/edgeflow/control/failures.py
+      - src/edgeflow/control/latency.py
       - src/edgeflow/control/results.py
       - src/edgeflow/sensing/__init__.py
       - src/edgeflow/sensing/camera.py

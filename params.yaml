@@ -252,6 +252,8 @@ camera_bench:
 report:
   mlflow_ui_url: http://127.0.0.1:5000
   alpha: 0.05
+  noninferiority_margin: 0.1
+  power: 0.8
   reference_condition: act_torch_fp32
   camera_cpu_tolerance_pct: 0.0
   max_dim_deviation_pct: 5.0
@@ -302,6 +304,30 @@ eval:
     precision: null
     paper_device: orin_nano
     seed: 0
+  grid:
+    policies:
+      fp32: artifacts/build-engine/fp32
+      fp16: artifacts/build-engine/fp16
+      int8: artifacts/build-engine/int8
+    latency_ms:
+    - 0
+    - 20
+    - 50
+    - 100
+    - 200
+    - 400
+    paper: true
+    measured: false
+    n_action_steps:
+    - 1
+    - 10
+    - 25
+    - 50
+    - 100
+    temporal_ensemble_coeff: 0.01
+    prefetch_thresholds:
+    - 0.0
+    trials: 0
   workers: 0
   videos_per_condition: 1
   video_camera: top

@@ -45,6 +45,26 @@ eval:
     paper_device: orin_nano
     # Seed of the draws (each trial draws from this and its initial-state seed).
     seed: ${base.seed}
+  # The deployability envelope: a precision x latency x n_action_steps x prefetch grid of conditions
+  # (grid_<precision>_<latency>_<n>[_pfNN]), paired with the others; trials 0 turns it off.
+  grid:
+    # precision -> policy (engine folder or checkpoint).
+    policies:
+      fp32: ${paths.artifacts}/build-engine/fp32
+      fp16: ${paths.artifacts}/build-engine/fp16
+      int8: ${paths.artifacts}/build-engine/int8
+    # Fixed latencies (ms) of the envelope's x axis.
+    latency_ms: [0, 20, 50, 100, 200, 400]
+    # Each precision at the paper's Jetson Orin Nano latency, and at this host's measured compute time.
+    paper: true
+    measured: false
+    # n_action_steps of the grid (1 runs with temporal ensembling at this coefficient).
+    n_action_steps: [1, 10, 25, 50, 100]
+    temporal_ensemble_coeff: 0.01
+    # Prefetch thresholds (0: off).
+    prefetch_thresholds: [0.0]
+    # Paired trials per cell; 0: no grid.
+    trials: 0
   # Simulator processes running trials in parallel (0: one per two CPU cores).
   workers: 0
   # Trials per condition saved as video, and the camera shown.

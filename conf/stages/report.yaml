@@ -2,8 +2,12 @@
 report:
   # Base URL of the MLflow UI that every number links to (`make ui` serves this one).
   mlflow_ui_url: http://127.0.0.1:5000
-  # Significance level of the paired success test (McNemar); intervals cover 1 - alpha.
+  # Significance level of the one-sided paired non-inferiority test; intervals cover 1 - alpha.
   alpha: 0.05
+  # Non-inferiority margin (fraction: 0.10 = 10 points) a precision's success must be shown to be within.
+  noninferiority_margin: 0.10
+  # Power the report sizes a cell for (the paired trials a cell needs).
+  power: 0.80
   # Eval condition every other is compared against: the PyTorch FP32 reference (an eval.conditions key).
   reference_condition: act_torch_fp32
   # Peak single-core CPU (percentage points) a camera backend may exceed the cheapest by and still win on drops.

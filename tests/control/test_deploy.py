@@ -29,7 +29,10 @@ def _deploy(args, cwd, timeout=180):
 
 @pytest.fixture
 def deploy_dir(tmp_path, onnx_policy_path):
-    params = yaml.safe_load(compose_params(["profile=smoke"], conf_dir=REPO / "conf"))
+    # 10 fps over the 50 Hz physics (the loop's --rate-hz must be the task's record rate), 8 s of
+    # world: a real-time loop stalled by a loaded host loses world time, not commands
+    overrides = ["profile=smoke", "task.record_fps=10", "task.episode_length_s=8.0"]
+    params = yaml.safe_load(compose_params(overrides, conf_dir=REPO / "conf"))
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     write_json(
         tmp_path / "artifacts" / "dataset" / "stats.json",
@@ -67,7 +70,7 @@ def test_deploy_runs_episodes_on_the_sim_and_logs_each(deploy_dir, onnx_policy_p
             "--max-steps",
             "12",
             "--rate-hz",
-            "20",
+            "10",
             "--ensemble",
             "0.01",
             "--log-dir",
@@ -82,13 +85,13 @@ def test_deploy_runs_episodes_on_the_sim_and_logs_each(deploy_dir, onnx_policy_p
     ]
     assert [e["episode"] for e in episodes] == [0, 1] and [e["seed"] for e in episodes] == [0, 1]
     for e in episodes:
-        assert e["steps"] == 12 and e["stop_reason"] == "max_steps" and e["inferences"] >= 10
+        assert e["steps"] == 12 and e["stop_reason"] == "max_steps" and e["inferences"] >= 10, e
         assert {"achieved_rate_hz", "overruns", "worst_lateness_ms", "inference_ms_p50"} <= set(e)
     steps = [
         json.loads(line)
         for line in (deploy_dir / "logs" / "episode_001.steps.jsonl").read_text().splitlines()
     ]
-    assert len(steps) == 12 and {s["source"] for s in steps} <= {"ensemble", "hold"}
+    assert len(steps) == 12 and {s["source"] for s in steps} <= {"ensemble", "hold", "start"}
     meta = json.loads((deploy_dir / "logs" / "deploy.json").read_text())
     assert meta["control"]["temporal_ensemble_coeff"] == 0.01 and meta["control"]["n_action_steps"] == 1
     assert meta["registered_model"] is None  # a folder or file given directly, not a models:/ URI

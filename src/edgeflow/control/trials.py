@@ -124,6 +124,83 @@ class ConditionConfig:
 
 
 @dataclass(frozen=True)
+class EvalGridConfig:
+    """A grid of conditions: precision x latency x n_action_steps x prefetch (the deployability envelope).
+
+    Each cell becomes a condition named ``grid_<precision>_<latency>_<n>[_pf<threshold %>]`` (``n``
+    ``te`` for 1 with temporal ensembling), paired with every other condition on the same seeds.
+    Runs on the simulated clock only (``eval.clock: sim``): a latency is a model, not this host's.
+    """
+
+    # Precision (fp32, fp16, int8, ...) -> the policy that runs it (engine folder or checkpoint).
+    policies: dict[str, str] = field(default_factory=dict)
+    # Fixed latencies in ms, each a column of the envelope (model=fixed).
+    latency_ms: list[float] = field(default_factory=list)
+    # Also each precision at the paper's Jetson Orin Nano latency (model=paper).
+    paper: bool = False
+    # Also each precision at this host's measured compute time (model=measured).
+    measured: bool = False
+    # Deploy-time n_action_steps of the grid; 1 runs with temporal ensembling.
+    n_action_steps: list[int] = field(default_factory=lambda: [1, 10, 25, 50, 100])
+    # Temporal ensembling coefficient of the n_action_steps=1 cells.
+    temporal_ensemble_coeff: float = 0.01
+    # Prefetch thresholds of the grid (0: off; LeRobot's chunk_size_threshold otherwise).
+    prefetch_thresholds: list[float] = field(default_factory=lambda: [0.0])
+    # Paired trials per cell (0: the grid is off).
+    trials: int = 0
+
+    def __post_init__(self) -> None:
+        if self.trials < 0:
+            raise ValueError(f"grid.trials must be >= 0, got {self.trials}")
+        for n in self.n_action_steps:
+            require_positive(n_action_steps=n)
+        for ms in self.latency_ms:
+            if not 0 <= ms <= 60_000:
+                raise ValueError(f"grid.latency_ms must be in [0, 60000], got {ms}")
+        for t in self.prefetch_thresholds:
+            if not 0 <= t < 1:
+                raise ValueError(f"grid.prefetch_thresholds must be in [0, 1), got {t}")
+        check_temporal_ensemble_coeff(self.temporal_ensemble_coeff)
+        for prec in self.policies:
+            if not _NAME.match(prec):
+                raise ValueError(f"grid.policies key '{prec}' must be lower_snake_case (a precision name)")
+
+    def conditions(self) -> dict[str, ConditionConfig]:
+        """The grid's cells as conditions (none when ``trials`` is 0)."""
+        if not self.trials:
+            return {}
+        latencies: list[tuple[str, LatencyConfig | None]] = [
+            (f"l{ms:g}".replace(".", "p"), LatencyConfig(model="fixed", fixed_ms=float(ms)))
+            for ms in self.latency_ms
+        ]
+        if self.paper:
+            latencies.append(("paper", None))
+        if self.measured:
+            latencies.append(("measured", LatencyConfig(model="measured")))
+        out: dict[str, ConditionConfig] = {}
+        for prec, policy in self.policies.items():
+            for lat_name, lat in latencies:
+                latency = LatencyConfig(model="paper", precision=prec) if lat is None else lat
+                for n in self.n_action_steps:
+                    for thr in self.prefetch_thresholds:
+                        te = n == 1
+                        if te and thr:  # ensembling infers every tick: prefetch does not apply
+                            continue
+                        name = f"grid_{prec}_{lat_name}_{'te' if te else n}" + (
+                            f"_pf{round(thr * 100)}" if thr else ""
+                        )
+                        out[name] = ConditionConfig(
+                            policy=policy,
+                            trials=self.trials,
+                            n_action_steps=n,
+                            temporal_ensemble_coeff=self.temporal_ensemble_coeff if te else None,
+                            latency=latency,
+                            prefetch_threshold=thr,
+                        )
+        return out
+
+
+@dataclass(frozen=True)
 class EvalConfig:
     """Closed-loop trials (the ``eval`` section)."""
 
@@ -141,6 +218,8 @@ class EvalConfig:
     clock: EvalClock = "sim"
     # Inference latency on the simulated clock (clock=sim), unless a condition sets its own.
     latency: LatencyConfig = field(default_factory=LatencyConfig)
+    # A precision x latency x n_action_steps x prefetch grid added to the conditions (clock=sim).
+    grid: EvalGridConfig = field(default_factory=EvalGridConfig)
     # Simulator worker processes running trials in parallel (0: one per two CPU cores).
     workers: int = 0
     # Trials per condition saved as video (the first ones of the schedule).
@@ -168,6 +247,14 @@ class EvalConfig:
                 f"lerobot_client_condition '{self.lerobot_client_condition}' is not a condition; "
                 f"valid: {', '.join(self.conditions)}"
             )
+        grid = self.grid.conditions()
+        if grid:
+            if self.clock != "sim":
+                raise ValueError("eval.grid runs on simulated time: set eval.clock=sim or eval.grid.trials=0")
+            clash = sorted(set(grid) & set(self.conditions))
+            if clash:
+                raise ValueError(f"condition '{clash[0]}' is also a grid cell; rename it")
+            object.__setattr__(self, "conditions", {**self.conditions, **grid})
         if not self.conditions:
             raise ValueError("conditions must name at least one policy")
         for name in self.conditions:

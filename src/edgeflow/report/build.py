@@ -27,6 +27,12 @@ from edgeflow.report.rules import recommend, recommendation_table
 from edgeflow.report.sections.build import build_table
 from edgeflow.report.sections.camera import camera_table
 from edgeflow.report.sections.convergence import convergence_table
+from edgeflow.report.sections.envelope import (
+    decisions_table,
+    envelope_plot,
+    envelope_table,
+    paper_latency_table,
+)
 from edgeflow.report.sections.export import export_table
 from edgeflow.report.sections.feasibility import feasibility_table
 from edgeflow.report.sections.fidelity import fidelity_rows, fidelity_table
@@ -89,6 +95,12 @@ def build_report(
             "Closed-loop trial results",
             tables=[trials_table(outs, cfg), lerobot_client_table(outs)],
             plots=[draw(success_plot)],
+        ),
+        Section(
+            "envelope",
+            "Deployability envelope: success against latency, and decisions with power",
+            tables=[envelope_table(outs, cfg), paper_latency_table(outs, cfg), decisions_table(outs, cfg)],
+            plots=[draw(envelope_plot)],
         ),
         Section(
             "chunking",

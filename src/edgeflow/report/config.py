@@ -13,8 +13,13 @@ from edgeflow.core.sections import BaseConfig, PathsConfig
 class ReportConfig:
     # Base URL of the MLflow UI that every number links to (`make ui` serves this one).
     mlflow_ui_url: str = "http://127.0.0.1:5000"
-    # Significance level of the paired success test (McNemar) and 1 - coverage of every interval.
+    # Significance level of the one-sided paired non-inferiority test and 1 - coverage of every interval.
     alpha: float = 0.05
+    # Non-inferiority margin: a precision is admissible when the data show its success is less than
+    # this much (a fraction: 0.10 = 10 percentage points) below the reference's.
+    noninferiority_margin: float = 0.10
+    # Power the report sizes a cell for (the paired trials a cell needs to show non-inferiority).
+    power: float = 0.80
     # Eval condition (an eval.conditions key) every other is compared against: the PyTorch FP32 reference.
     reference_condition: str = "act_torch_fp32"
     # Tolerated increase of peak single-core CPU (percentage points) before a camera backend with
@@ -37,6 +42,10 @@ class ReportConfig:
             raise ValueError(f"mlflow_ui_url must start with http:// or https://, got {self.mlflow_ui_url!r}")
         if not 0.0 < self.alpha < 0.5:
             raise ValueError(f"alpha must be in (0, 0.5), got {self.alpha}")
+        if not 0.0 < self.noninferiority_margin < 1.0:
+            raise ValueError(f"noninferiority_margin must be in (0, 1), got {self.noninferiority_margin}")
+        if not 0.5 < self.power < 1.0:
+            raise ValueError(f"power must be in (0.5, 1), got {self.power}")
         if self.camera_cpu_tolerance_pct < 0:
             raise ValueError(f"camera_cpu_tolerance_pct must be >= 0, got {self.camera_cpu_tolerance_pct}")
         require_positive(max_dim_deviation_pct=self.max_dim_deviation_pct, plot_dpi=self.plot_dpi)

@@ -11,9 +11,9 @@ Rules (in order; later ones use earlier choices):
    small ARM core), then lowest peak all-core CPU.
 2. **policy**: the policy ``select`` chose (its own rule: converged within budget, fits memory,
    ties on success).
-3. **n_action_steps and precision**: a precision is *admissible* when its closed-loop success is not
-   worse than the reference's at the measured confidence (exact McNemar on paired trials:
-   not [p < alpha and fewer successes]) and its worst per-dimension deviation is within
+3. **n_action_steps and precision**: a precision is *admissible* when its closed-loop success is shown
+   non-inferior to the reference's (one-sided paired test, Tango's score, margin
+   ``noninferiority_margin``: absence of evidence is not equivalence) and its worst per-dimension deviation is within
    ``max_dim_deviation_pct``. Take the smallest ``n_action_steps`` of the feasibility grid at which
    some admissible precision is ``feasible`` (re-planning more often reacts faster; ``n = 1`` allows
    temporal ensembling), and at it the admissible feasible precision with the lowest mean latency.
@@ -31,11 +31,12 @@ from edgeflow.report.config import ReportConfig
 from edgeflow.report.model import EMPTY, Cell, Table, cell
 from edgeflow.report.sections.camera import camera_stat
 from edgeflow.report.sections.common import PRECISIONS, precision_of
+from edgeflow.report.sections.envelope import noninferiority_vs
 from edgeflow.report.sections.feasibility import feasibility
 from edgeflow.report.sections.fidelity import fidelity_rows
 from edgeflow.report.sections.inference import bench_rows
 from edgeflow.report.sections.select import select_table, selected
-from edgeflow.report.sections.trials import conditions, mcnemar_vs
+from edgeflow.report.sections.trials import conditions
 from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, eval_summary
 
 
@@ -123,7 +124,8 @@ def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, 
     rule_n = "smallest n_action_steps of the feasibility grid at which an admissible precision is feasible"
     rule_p = (
         f"cheapest (lowest mean latency) precision feasible at that n_action_steps whose success is not worse "
-        f"than {cfg.reference_condition}'s (exact McNemar, alpha = {cfg.alpha:g}) and whose worst "
+        f"than {cfg.reference_condition}'s by {100 * cfg.noninferiority_margin:g} points (paired non-inferiority, "
+        f"Tango's score test, one-sided alpha = {cfg.alpha:g}) and whose worst "
         f"per-dimension deviation is ≤ {cfg.max_dim_deviation_pct:g} % of range"
     )
     fo, feas = feasibility(outs)
@@ -156,12 +158,16 @@ def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, 
             continue
         why = []
         if c is not ref:
-            m = mcnemar_vs(ref, c)
+            m = noninferiority_vs(ref, c, cfg)
             if m is None:
                 reasons.append(f"{p}: trials not paired with the reference")
                 continue
-            worse = m[3] < cfg.alpha and m[1] > m[2]
-            why.append(f"McNemar b/c = {m[1]}/{m[2]}, p = {m[3]:.3g}" + (" (worse)" if worse else ""))
+            worse = not m["noninferior"]
+            why.append(
+                f"non-inferiority {m['pairs']} pairs, lower bound {100 * m['low']:+.1f} pts, p = {m['p_value']:.3g}, "
+                f"power {100 * m['power']:.0f} %, {m['trials_needed'] or '> 400'} pairs needed"
+                + (" (not shown)" if worse else "")
+            )
             if worse:
                 reasons.append(f"{p}: " + "; ".join(why))
                 continue
