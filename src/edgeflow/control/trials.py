@@ -666,7 +666,7 @@ def write_outputs(
         w = csv.DictWriter(f, fieldnames=_CSV_COLUMNS)
         w.writeheader()
         for r in records:
-            w.writerow({k: r[k] for k in _CSV_COLUMNS})
+            w.writerow({k: r.get(k) for k in _CSV_COLUMNS})
     for cond, s in summary.conditions.items():
         d = out_dir / cond
         d.mkdir(parents=True, exist_ok=True)
