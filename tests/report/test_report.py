@@ -54,9 +54,13 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
         "outcomes",
         "fidelity_success",
         "lerobot_client",
+        "envelope",
+        "paper_latency",
+        "decisions",
     }
-    # Stages this smoke tree ran fill their tables; collect/dataset/export are reported missing.
-    for key in keys - {"int4", "export", "lerobot_client"}:
+    # Stages this smoke tree ran fill their tables; collect/dataset/export are reported missing, and
+    # its eval ran no grid (the envelope's cells).
+    for key in keys - {"int4", "export", "lerobot_client", "envelope", "paper_latency"}:
         assert report.table(key).filled, key
     assert report.table("lerobot_client").missing == ["eval (eval.lerobot_client_episodes)"]
     lo8, hi8 = wilson_interval(7, 10, two_sided_z(CFG.alpha))
@@ -151,25 +155,31 @@ def test_changing_a_metric_changes_the_table(smoke_artifacts: Path) -> None:
 
 
 def test_precision_rule_follows_paired_success(smoke_artifacts: Path) -> None:
+    # 10 pairs cannot show non-inferiority at a 10-point margin: nothing is admissible
+    report, _ = _report(smoke_artifacts)
+    assert report.table("recommendation").row("precision")[1].endswith("(not derivable)")
+    assert "power" in report.table("recommendation").row("precision")[3]
+    write_eval(smoke_artifacts, trial_outcomes(n=60, int8_failures=1))
     report, _ = _report(smoke_artifacts)
     rec = report.table("recommendation")
-    # int8 (11 ms) is the only precision within the 20 ms period at n = 1, its one extra failure is not
-    # significant and its fidelity is within 5 %: the smallest n and the cheapest precision.
+    # int8 (11 ms) is the only precision within the 20 ms period at n = 1, 60 pairs show its success
+    # within 10 points of the reference's and its fidelity is within 5 %: the smallest n and the
+    # cheapest precision.
     assert report.table("feasibility").rows[0][0].text == "fp32"
     assert [c.text for c in report.table("feasibility").rows[0][:2]] + [
         report.table("feasibility").rows[0][6].text
     ] == ["fp32", "1", "needs quantization"]
     assert rec.row("precision")[1] == "int8"
     assert rec.row("n_action_steps")[1] == "1"
-    assert rec.row("task success")[1] == "7/10 (70 %)"
-    assert "McNemar" in rec.row("precision")[2]
-    # Eight int8 failures on states the reference solved: significantly worse → excluded.
-    write_eval(smoke_artifacts, trial_outcomes(n=10, int8_failures=8))
+    assert rec.row("task success")[1] == "57/60 (95 %)"
+    assert "non-inferiority" in rec.row("precision")[2] and "10 points" in rec.row("precision")[2]
+    # Eight int8 failures on states the reference solved: 13 points worse, not shown → excluded.
+    write_eval(smoke_artifacts, trial_outcomes(n=60, int8_failures=8))
     worse, _ = _report(smoke_artifacts)
     rec = worse.table("recommendation")
     # Without int8 nothing else is feasible before n = 100 (22 ms > 20 ms misses 1 step in n), where fp32 is.
     assert (rec.row("n_action_steps")[1], rec.row("precision")[1]) == ("100", "fp32")
-    assert "int8: McNemar b/c = 8/0" in rec.row("precision")[3]
+    assert "int8: non-inferiority 60 pairs, lower bound -22.2 pts" in rec.row("precision")[3]
 
 
 def test_missing_stages_are_reported_not_crashed_on(tmp_path: Path) -> None:
@@ -215,6 +225,7 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
     from edgeflow.report.stage import report_stage
 
     monkeypatch.chdir(tmp_path)
+    write_eval(smoke_artifacts, trial_outcomes(n=60))  # enough pairs to show int8 non-inferior
     cfg = load_stage_config(
         ReportStageConfig,
         {
@@ -249,7 +260,9 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
     }
     rec = {r["setting"]: r for r in read_json(out / "recommendation.json")}
     assert rec["precision"]["choice"] == "int8" and rec["precision"]["rule"]
-    assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 14
+    assert (
+        json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 15
+    )  # + decisions (no grid: no envelope)
     assert (out / "manifest.json").is_file() and (out / "mlflow_run.json").is_file()
     # The recommended engine is a Model Registry version, tagged with what it was chosen on.
     from mlflow.tracking import MlflowClient
