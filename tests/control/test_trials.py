@@ -127,6 +127,47 @@ def test_eval_stage_on_the_smoke_profile_writes_the_trial_table_with_intervals(
     }
 
 
+@pytest.mark.sim
+@pytest.mark.slow
+def test_eval_grid_runs_paired_cells_on_simulated_time_with_their_latencies(smoke_params, tmp_path):
+    pol = smoke_params["eval"]["conditions"]["mlp_a"]["policy"]
+    smoke_params["eval"]["conditions"] = {"mlp_a": {"policy": pol, "trials": 2}}
+    smoke_params["eval"]["videos_per_condition"] = 0
+    smoke_params["eval"]["grid"].update(
+        policies={"fp32": pol}, latency_ms=[0, 40], paper=True, n_action_steps=[1, 5], trials=2
+    )
+    cfg = load_stage_config(EvalStageConfig, smoke_params)
+    grid = sorted(c for c in cfg.eval.conditions if c.startswith("grid_"))
+    assert grid == [f"grid_fp32_{lat}_{n}" for lat in ("l0", "l40", "paper") for n in ("5", "te")]
+    out = eval_stage(cfg)
+    trials = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    by = {(t["condition"], t["trial"]): t for t in trials}
+    assert len(trials) == 2 * 7 and all(t["clock"] == "sim" for t in trials)
+    # paired: trial 1 of every cell starts from the same seed
+    assert {t["seed"] for t in trials if t["trial"] == 1} == {100_001}
+    # 40 ms = 2 periods at 50 Hz: every chunk lands two ticks late; at 0 ms none is late
+    assert by[("grid_fp32_l40_5", 0)]["inference_ms_p50"] == pytest.approx(40.0)
+    assert by[("grid_fp32_l40_5", 0)]["late_chunks"] == by[("grid_fp32_l40_5", 0)]["inferences"] > 0
+    assert by[("grid_fp32_l0_5", 0)]["late_chunks"] == 0 and by[("grid_fp32_l0_5", 0)]["start_steps"] == 0
+    assert by[("grid_fp32_l40_5", 0)]["start_steps"] == 2
+    assert by[("grid_fp32_paper_te", 0)]["latency_model"].startswith("paper orin_nano fp32")
+    assert by[("grid_fp32_l40_te", 1)]["ensemble"] is True
+    # the same seed and latency model give the same trial on a second run
+    again = eval_stage(cfg)
+    rerun = [json.loads(line) for line in (again / "trials.jsonl").read_text().splitlines()]
+    keys = (
+        "condition",
+        "seed",
+        "steps",
+        "inferences",
+        "late_chunks",
+        "held_steps",
+        "max_reward",
+        "final_lift_m",
+    )
+    assert [{k: t[k] for k in keys} for t in rerun] == [{k: t[k] for k in keys} for t in trials]
+
+
 def test_a_missing_policy_is_one_line_exit_2_and_nothing_written(smoke_params, tmp_path):
     smoke_params["eval"]["conditions"]["mlp_b"]["policy"] = str(
         tmp_path / "artifacts" / "build-engine" / "int8"

@@ -35,6 +35,21 @@ freshness is not checked in lockstep (the simulator renders each frame in ``act`
 on the wall clock, not the lockstep one), and a policy that raises ends the episode with its own
 exception instead of an ``inference_error`` stop (evaluation wants the traceback).
 
+**Simulated time** (``ControlLoop.simulated``): the same ticks on a :class:`SimClock`, the eval
+stage's default. Each tick advances the world one control period whatever the host does; each
+inference is computed for real (:class:`VirtualInference`) but its chunk becomes available only a
+modelled latency ``L`` later (``edgeflow.control.latency``), at the first tick at or after
+``t_k + L``, its first ``ceil(L / period)`` actions stale and dropped (or merged by the ensembler).
+With ``L = 0`` the actions are exactly the lockstep ones. Seeded, deterministic, no sleeping.
+
+**The world does not wait** in real time either: on a target that can advance its world
+(``robot.elapse``, the simulator), a tick that starts late first advances it by the frames that
+passed since the last command, holding that command (``StepRecord.missed_frames``).
+
+**Prefetch** (``control.prefetch_threshold``, LeRobot's async inference ``chunk_size_threshold``):
+the next chunk is asked for once the queue holds at most that fraction of ``n_action_steps``; its
+rows for ticks still queued merge with the queued actions by ``control.aggregate``.
+
 Device side: numpy and the standard library only.
 """
 

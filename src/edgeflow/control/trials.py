@@ -4,7 +4,9 @@ Conditions (``eval.conditions``) are policies: the PyTorch reference (a LeRobot 
 engine (``artifacts/build-engine/<precision>``), Diffusion Policy — anything
 :func:`edgeflow.control.policies.load_policy` opens. Every trial runs on the fixed-rate control
 loop (:class:`~edgeflow.control.loop.ControlLoop`, ``control`` section: the same rate, ensembling,
-late-chunk policy and safety filter as ``edgeflow deploy``), in the simulator.
+late-chunk policy and safety filter as ``edgeflow deploy``), in the simulator, on simulated time by
+default (``eval.clock: sim``: the world advances one period per tick and each chunk lands after
+``eval.latency``'s latency) or in real time (``eval.clock: wall``).
 
 Design:
 
