@@ -159,6 +159,12 @@ def test_the_real_time_loop_advances_the_world_by_the_frames_an_injected_stall_m
         # The world's time tracks the wall clock's (within a period), not the count of commands.
         assert sim.env.sim_time_s == pytest.approx(res.steps[-1].t_start_s + 0.1, abs=0.1 + 1e-6)
         assert res.summary()["missed_frames"] == sum(missed)
+        # A stall longer than what is left of the episode: the world ends inside the gap.
+        stall_s = 3.2
+        with ControlLoop(onnx_policy, cfg, wide_safety(cfg)) as loop:
+            res = loop.run_episode(sim, max_steps=25, seed=1, on_step=stall)
+        assert res.stop_reason == "robot_done" and res.n_steps == stall_tick + 1
+        assert sim.env._steps == 30 == res.n_steps + res.summary()["missed_frames"]
     finally:
         sim.close()
 

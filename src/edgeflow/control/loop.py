@@ -676,6 +676,8 @@ class ControlLoop:
                             )
                             steps.append(rec)
                             break
+                        # The world may end inside the gap (the episode's length reached).
+                        missed = int(out_missed.info.get("frames", missed))
                         world_frames += missed
                         rec.missed_frames = missed
                         obs_cache = None
