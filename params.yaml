@@ -17,7 +17,7 @@ task:
   - right_wrist
   image_height_px: 96
   image_width_px: 128
-  record_fps: 50
+  record_fps: 10
   sim_fps: 50
   episode_length_s: 8.0
   success_reward: 4.0
@@ -226,7 +226,7 @@ benchmark:
     - 1024
     min_duration_s: 0.5
 feasibility:
-  control_rate_hz: 10.0
+  control_rate_hz: 10
   n_action_steps_grid:
   - 1
   - 10
@@ -253,6 +253,8 @@ camera_bench:
 report:
   mlflow_ui_url: http://127.0.0.1:5000
   alpha: 0.05
+  noninferiority_margin: 0.1
+  power: 0.8
   reference_condition: act_torch_fp32
   camera_cpu_tolerance_pct: 0.0
   max_dim_deviation_pct: 5.0
@@ -261,13 +263,15 @@ report:
   registered_model: edgeflow-engine
   registry_alias: recommended
 control:
-  rate_hz: 10.0
+  rate_hz: 10
   n_action_steps: null
   temporal_ensemble_coeff: null
   on_late: continue
   inference_budget_fraction: 0.7
   camera_timeout_s: 0.5
   inference_drain_timeout_s: 30.0
+  prefetch_threshold: 0.0
+  aggregate: weighted_average
   safety:
     stats_path: artifacts/dataset/stats.json
     joint_margin_fraction: 0.05
@@ -292,6 +296,39 @@ eval:
   first_seed: 100000
   schedule_seed: 0
   max_steps: null
+  clock: sim
+  latency:
+    model: measured
+    fixed_ms: 0.0
+    trace_path: null
+    trace_candidate: null
+    precision: null
+    paper_device: orin_nano
+    seed: 0
+  grid:
+    policies:
+      fp32: artifacts/build-engine/fp32
+      fp16: artifacts/build-engine/fp16
+      int8: artifacts/build-engine/int8
+    latency_ms:
+    - 0
+    - 20
+    - 50
+    - 100
+    - 200
+    - 400
+    paper: true
+    measured: false
+    n_action_steps:
+    - 1
+    - 10
+    - 25
+    - 50
+    - 100
+    temporal_ensemble_coeff: 0.01
+    prefetch_thresholds:
+    - 0.0
+    trials: 0
   workers: 0
   videos_per_condition: 1
   video_camera: top

@@ -4,7 +4,9 @@ Conditions (``eval.conditions``) are policies: the PyTorch reference (a LeRobot 
 engine (``artifacts/build-engine/<precision>``), Diffusion Policy — anything
 :func:`edgeflow.control.policies.load_policy` opens. Every trial runs on the fixed-rate control
 loop (:class:`~edgeflow.control.loop.ControlLoop`, ``control`` section: the same rate, ensembling,
-late-chunk policy and safety filter as ``edgeflow deploy``), in the simulator.
+late-chunk policy and safety filter as ``edgeflow deploy``), in the simulator, on simulated time by
+default (``eval.clock: sim``: the world advances one period per tick and each chunk lands after
+``eval.latency``'s latency) or in real time (``eval.clock: wall``).
 
 Design:
 
@@ -49,7 +51,14 @@ from itertools import combinations
 from pathlib import Path
 from typing import Any
 
-from edgeflow.control.config import ControlConfig, check_temporal_ensemble_coeff
+from edgeflow.control.config import (
+    Aggregate,
+    ControlConfig,
+    EvalClock,
+    LatencyConfig,
+    check_rates,
+    check_temporal_ensemble_coeff,
+)
 from edgeflow.control.failures import FAILURE_MODES, classify_trial, failure_counts
 from edgeflow.control.results import SUMMARY_JSON, TRIALS_CSV, ConditionSummary, EvalSummary, LoopSetting
 from edgeflow.control.stats import interleaved_schedule
@@ -78,6 +87,12 @@ class ConditionConfig:
     # Temporal ensembling coefficient for this condition (needs n_action_steps=1); used only when
     # n_action_steps is set here.
     temporal_ensemble_coeff: float | None = None
+    # This condition's inference latency on the simulated clock; null: eval.latency.
+    latency: LatencyConfig | None = None
+    # This condition's chunk prefetch (control.prefetch_threshold; 0: off); null: control's.
+    prefetch_threshold: float | None = None
+    # How its prefetched chunks merge with the queue (control.aggregate); null: control's.
+    aggregate: Aggregate | None = None
 
     def __post_init__(self) -> None:
         if self.trials < 0:
@@ -93,11 +108,98 @@ class ConditionConfig:
 
     def control(self, base: ControlConfig) -> ControlConfig:
         """The control config this condition runs with."""
-        if self.n_action_steps is None:
+        changes: dict[str, Any] = {}
+        if self.n_action_steps is not None:
+            changes.update(
+                n_action_steps=self.n_action_steps, temporal_ensemble_coeff=self.temporal_ensemble_coeff
+            )
+        if self.prefetch_threshold is not None:
+            changes["prefetch_threshold"] = self.prefetch_threshold
+        if self.aggregate is not None:
+            changes["aggregate"] = self.aggregate
+        if not changes:
             return base
-        return dataclasses.replace(
-            base, n_action_steps=self.n_action_steps, temporal_ensemble_coeff=self.temporal_ensemble_coeff
-        )
+        try:
+            return dataclasses.replace(base, **changes)
+        except ValueError as exc:
+            raise ConfigError(f"eval condition with policy {self.policy}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class EvalGridConfig:
+    """A grid of conditions: precision x latency x n_action_steps x prefetch (the deployability envelope).
+
+    Each cell becomes a condition named ``grid_<precision>_<latency>_<n>[_pf<threshold %>]`` (``n``
+    ``te`` for 1 with temporal ensembling), paired with every other condition on the same seeds.
+    Runs on the simulated clock only (``eval.clock: sim``): a latency is a model, not this host's.
+    """
+
+    # Precision (fp32, fp16, int8, ...) -> the policy that runs it (engine folder or checkpoint).
+    policies: dict[str, str] = field(default_factory=dict)
+    # Fixed latencies in ms, each a column of the envelope (model=fixed).
+    latency_ms: list[float] = field(default_factory=list)
+    # Also each precision at the paper's Jetson Orin Nano latency (model=paper).
+    paper: bool = False
+    # Also each precision at this host's measured compute time (model=measured).
+    measured: bool = False
+    # Deploy-time n_action_steps of the grid; 1 runs with temporal ensembling.
+    n_action_steps: list[int] = field(default_factory=lambda: [1, 10, 25, 50, 100])
+    # Temporal ensembling coefficient of the n_action_steps=1 cells.
+    temporal_ensemble_coeff: float = 0.01
+    # Prefetch thresholds of the grid (0: off; LeRobot's chunk_size_threshold otherwise).
+    prefetch_thresholds: list[float] = field(default_factory=lambda: [0.0])
+    # Paired trials per cell (0: the grid is off).
+    trials: int = 0
+
+    def __post_init__(self) -> None:
+        if self.trials < 0:
+            raise ValueError(f"grid.trials must be >= 0, got {self.trials}")
+        for n in self.n_action_steps:
+            require_positive(n_action_steps=n)
+        for ms in self.latency_ms:
+            if not 0 <= ms <= 60_000:
+                raise ValueError(f"grid.latency_ms must be in [0, 60000], got {ms}")
+        for t in self.prefetch_thresholds:
+            if not 0 <= t < 1:
+                raise ValueError(f"grid.prefetch_thresholds must be in [0, 1), got {t}")
+        check_temporal_ensemble_coeff(self.temporal_ensemble_coeff)
+        for prec in self.policies:
+            if not _NAME.match(prec):
+                raise ValueError(f"grid.policies key '{prec}' must be lower_snake_case (a precision name)")
+
+    def conditions(self) -> dict[str, ConditionConfig]:
+        """The grid's cells as conditions (none when ``trials`` is 0)."""
+        if not self.trials:
+            return {}
+        latencies: list[tuple[str, LatencyConfig | None]] = [
+            (f"l{ms:g}".replace(".", "p"), LatencyConfig(model="fixed", fixed_ms=float(ms)))
+            for ms in self.latency_ms
+        ]
+        if self.paper:
+            latencies.append(("paper", None))
+        if self.measured:
+            latencies.append(("measured", LatencyConfig(model="measured")))
+        out: dict[str, ConditionConfig] = {}
+        for prec, policy in self.policies.items():
+            for lat_name, lat in latencies:
+                latency = LatencyConfig(model="paper", precision=prec) if lat is None else lat
+                for n in self.n_action_steps:
+                    for thr in self.prefetch_thresholds:
+                        te = n == 1
+                        if te and thr:  # ensembling infers every tick: prefetch does not apply
+                            continue
+                        name = f"grid_{prec}_{lat_name}_{'te' if te else n}" + (
+                            f"_pf{round(thr * 100)}" if thr else ""
+                        )
+                        out[name] = ConditionConfig(
+                            policy=policy,
+                            trials=self.trials,
+                            n_action_steps=n,
+                            temporal_ensemble_coeff=self.temporal_ensemble_coeff if te else None,
+                            latency=latency,
+                            prefetch_threshold=thr,
+                        )
+        return out
 
 
 @dataclass(frozen=True)
@@ -112,6 +214,14 @@ class EvalConfig:
     schedule_seed: int = 0
     # Commands per trial; null: the task's episode length at its record rate.
     max_steps: int | None = None
+    # sim: simulated time is the master clock (the world advances one control period per tick, each
+    # inference lands after eval.latency; deterministic, as fast as the compute allows); wall: real
+    # time, the deployment's loop (a late tick costs the world the frames that passed).
+    clock: EvalClock = "sim"
+    # Inference latency on the simulated clock (clock=sim), unless a condition sets its own.
+    latency: LatencyConfig = field(default_factory=LatencyConfig)
+    # A precision x latency x n_action_steps x prefetch grid added to the conditions (clock=sim).
+    grid: EvalGridConfig = field(default_factory=EvalGridConfig)
     # Simulator worker processes running trials in parallel (0: one per two CPU cores).
     workers: int = 0
     # Trials per condition saved as video (the first ones of the schedule).
@@ -139,6 +249,14 @@ class EvalConfig:
                 f"lerobot_client_condition '{self.lerobot_client_condition}' is not a condition; "
                 f"valid: {', '.join(self.conditions)}"
             )
+        grid = self.grid.conditions()
+        if grid:
+            if self.clock != "sim":
+                raise ValueError("eval.grid runs on simulated time: set eval.clock=sim or eval.grid.trials=0")
+            clash = sorted(set(grid) & set(self.conditions))
+            if clash:
+                raise ValueError(f"condition '{clash[0]}' is also a grid cell; rename it")
+            object.__setattr__(self, "conditions", {**self.conditions, **grid})
         if not self.conditions:
             raise ValueError("conditions must name at least one policy")
         for name in self.conditions:
@@ -173,6 +291,14 @@ class EvalStageConfig:
     # Where device-bound work runs (local, or a Jetson over SSH): switching it reruns the stage.
     device: DeviceConfig
 
+    def __post_init__(self) -> None:
+        check_rates(self.control.rate_hz, self.task.record_fps)
+        for name, c in self.eval.conditions.items():
+            try:
+                c.control(self.control)
+            except ConfigError as exc:
+                raise ValueError(f"eval.conditions.{name}: {str(exc).split(': ', 1)[-1]}") from None
+
 
 @dataclass(frozen=True)
 class TrialSpec:
@@ -187,6 +313,20 @@ class TrialSpec:
     seed: int
     # Save this trial's video here (None: no video).
     video_path: str | None = None
+
+
+def condition_precision(path: str | Path) -> str:
+    """The precision a condition's policy runs in: an engine folder's (engine.json), else fp32."""
+    p = Path(path)
+    manifest = p / "engine.json"
+    if manifest.is_file():
+        try:
+            prec = json.loads(manifest.read_text(encoding="utf-8")).get("precision")
+        except (OSError, ValueError):
+            prec = None
+        if isinstance(prec, str):
+            return prec
+    return "fp32"
 
 
 def resolve_workers(workers: int) -> int:
@@ -218,6 +358,7 @@ class TrialRunner:
         camera = cfg.video_camera if cfg.videos_per_condition else None
         self.robot = SimRobot(task, cfg.render, record_camera=camera)
         self.loops: dict[str, Any] = {}
+        self.latency: dict[str, str] = {}
         self.max_steps = cfg.max_steps or task.episode_frames
 
     def loop(self, condition: str) -> Any:
@@ -233,8 +374,18 @@ class TrialRunner:
                     f"eval.conditions.{condition}: {path} acts on {policy.action_dim} joints, "
                     f"the task on {self.task.action_dim}"
                 )
-            control = self.cfg.conditions[condition].control(self.control)
-            self.loops[condition] = ControlLoop(policy, control, SafetyFilter(self.limits))
+            cond = self.cfg.conditions[condition]
+            control = cond.control(self.control)
+            if self.cfg.clock == "sim":
+                from edgeflow.control.latency import make_latency
+
+                latency = make_latency(cond.latency or self.cfg.latency, condition_precision(path))
+                self.latency[condition] = latency.describe()
+                self.loops[condition] = ControlLoop.simulated(
+                    policy, control, latency, SafetyFilter(self.limits)
+                )
+            else:
+                self.loops[condition] = ControlLoop(policy, control, SafetyFilter(self.limits))
         return self.loops[condition]
 
     def run(self, spec: TrialSpec) -> dict[str, Any]:
@@ -263,7 +414,14 @@ class TrialRunner:
         ensemble = loop.cfg.ensembling
         executed = 1 if ensemble else loop.n_action_steps
         inf_p50 = s["inference_ms_p50"]
+        compute = getattr(loop.worker, "compute_s", None)
         return {
+            "clock": self.cfg.clock,
+            "latency_model": self.latency.get(spec.condition, "wall clock"),
+            "compute_ms_p50": _median([c * 1e3 for c in compute]) if compute else None,
+            "start_steps": s["start_steps"],
+            "missed_frames": s["missed_frames"],
+            "prefetch_threshold": loop.cfg.prefetch_threshold,
             "order": spec.order,
             "condition": spec.condition,
             "trial": spec.trial,
@@ -397,6 +555,12 @@ def summarize(records: list[dict[str, Any]], cfg: EvalConfig) -> EvalSummary:
                 "inference_ms_max": max((r["inference_ms_max"] or 0.0) for r in rs),
                 "late_chunks": sum(r["late_chunks"] for r in rs),
                 "steps_mean": sum(r["steps"] for r in rs) / n if n else 0.0,
+                "clock": rs[0].get("clock") if rs else None,
+                "latency_model": rs[0].get("latency_model") if rs else None,
+                "prefetch_threshold": rs[0].get("prefetch_threshold") if rs else None,
+                "start_steps": sum(r.get("start_steps", 0) for r in rs),
+                "missed_frames": sum(r.get("missed_frames", 0) for r in rs),
+                "wall_s_per_trial": sum(r["wall_s"] for r in rs) / n if n else None,
             },
         )
     paired = []
@@ -435,6 +599,12 @@ _CSV_COLUMNS = (
     "outcome",
     "max_reward",
     "final_lift_m",
+    "clock",
+    "latency_model",
+    "compute_ms_p50",
+    "start_steps",
+    "missed_frames",
+    "prefetch_threshold",
 )
 
 
@@ -498,7 +668,7 @@ def write_outputs(
         w = csv.DictWriter(f, fieldnames=_CSV_COLUMNS)
         w.writeheader()
         for r in records:
-            w.writerow({k: r[k] for k in _CSV_COLUMNS})
+            w.writerow({k: r.get(k) for k in _CSV_COLUMNS})
     for cond, s in summary.conditions.items():
         d = out_dir / cond
         d.mkdir(parents=True, exist_ok=True)
