@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -272,6 +273,38 @@ def test_publish_copies_the_small_outputs_with_hashes_and_refuses_a_tree_without
         == sha256_file(root / "eval" / "summary.json")
     )
     assert json.loads((out / "published.json").read_text())["files"] == index["files"]
+    assert "camera-bench/legacy/manifest.json" in index["files"]  # the report reads its host and params
+
+
+def test_a_published_report_is_rebuilt_from_the_published_outputs_alone(tmp_path):
+    """The committed reference report is rebuilt by today's report code from the folder's own files
+    (no artifacts, engines or MLflow runs), and published.json's entries follow the new files."""
+    import shutil
+
+    from edgeflow.core.artifacts import sha256_file
+    from edgeflow.params.compose import compose_params
+    from edgeflow.reference.publish import main as publish_main
+    from edgeflow.report.sources import discover
+
+    repo = Path(__file__).resolve().parents[2]
+    folder = tmp_path / "reference-cpu"
+    shutil.copytree(repo / "results" / "reference" / "reference-cpu", folder)
+    (folder / "report" / "report.md").write_text("stale")
+    params = tmp_path / "params.yaml"
+    params.write_text(
+        compose_params(["profile=reference-cpu", "report.probe_int4=false"], conf_dir=repo / "conf")
+    )
+    with pytest.raises(SystemExit):  # --rebuild-report without --params: argparse's one-line error
+        publish_main(["--rebuild-report", str(folder)])
+    assert publish_main(["--rebuild-report", str(folder), "--params", str(params)]) == 0
+    md = (folder / "report" / "report.md").read_text()
+    assert md.startswith("# edgeflow report") and "profile `reference-cpu`" in md
+    index = json.loads((folder / "published.json").read_text())
+    for rel in ("report/report.md", "report/report.html", "report/metrics.json", "report/series/success.csv"):
+        assert index["files"][rel]["sha256"] == sha256_file(folder / rel), rel
+    assert index["report_rebuilt"]["profile"] == "reference-cpu"
+    assert index["files"]["eval/summary.json"]["sha256"] == sha256_file(folder / "eval" / "summary.json")
+    assert "report" not in {o.stage for o in discover(folder).outputs.values()}
 
 
 def test_a_checkpoint_trained_on_a_gpu_loads_on_this_cpu_for_export_and_eval(tmp_path):

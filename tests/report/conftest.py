@@ -459,8 +459,14 @@ def write_eval(root: Path, outcomes: dict[str, list[bool]] | None = None) -> Pat
             return f"artifacts/build-engine/{c.split('_')[1]}"
         return f"artifacts/train/{c.split('_')[0]}/pretrained_model"
 
+    def chunk(c: str) -> int:  # a condition named …_n1 executes one action per inference
+        return 1 if c.endswith("_n1") else 100
+
     cfg = EvalConfig(
-        conditions={c: ConditionConfig(policy=policy(c), trials=len(v)) for c, v in outcomes.items()}
+        conditions={
+            c: ConditionConfig(policy=policy(c), trials=len(v), n_action_steps=1 if chunk(c) == 1 else None)
+            for c, v in outcomes.items()
+        }
     )
 
     def body(out: Path, tracker: Any) -> None:
@@ -489,7 +495,7 @@ def write_eval(root: Path, outcomes: dict[str, list[bool]] | None = None) -> Pat
                             "rate_limited_steps": 0,
                             "wall_s": 8.0,
                             "video": None,
-                            "n_action_steps": 100,
+                            "n_action_steps": chunk(c),
                             "ensemble": False,
                             "duty_cycle": 0.01,
                             "outcome": "success" if v[i] else ("dropped" if i % 2 else "never_grasped"),

@@ -76,8 +76,11 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
     assert sel.row("diffusion")[1] == "no" and "< the 80 % threshold" in sel.row("diffusion")[6]
     conv = report.table("convergence")
     assert conv.row("act")[1:4] == ["200", "200", f"{loss_history('act')[-1]['loss']:.4g}"]
-    assert conv.row("diffusion")[4] == "no" and conv.row("diffusion")[9] == "0/10 at 200k steps"
-    assert report.table("recommendation").row("policy")[1] == "act"
+    assert conv.row("diffusion")[4] == "no" and conv.row("diffusion")[10] == "0/10 at 200k steps"
+    # Competence by success against select's 80 % bar, beside the loss test.
+    assert conv.row("act")[5] == "competent (9/10 = 90 % [60–98 %] vs the 80 % bar)"
+    assert conv.row("diffusion")[5].startswith("not competent (0/10 = 0 % [0–")
+    assert report.table("recommendation").row("policy")[1].startswith("act: competent (9/10")
 
     cam = report.table("camera")
     legacy = read_json(smoke_artifacts / "camera-bench/legacy/metrics.json")["camera_bench"]
@@ -153,23 +156,35 @@ def test_changing_a_metric_changes_the_table(smoke_artifacts: Path) -> None:
 def test_precision_rule_follows_paired_success(smoke_artifacts: Path) -> None:
     report, _ = _report(smoke_artifacts)
     rec = report.table("recommendation")
-    # int8 (11 ms) is the only precision within the 20 ms period at n = 1, its one extra failure is not
-    # significant and its fidelity is within 5 %: the smallest n and the cheapest precision.
-    assert report.table("feasibility").rows[0][0].text == "fp32"
+    # int8 (11 ms) is the only precision within the 20 ms period at n = 1, but eval ran every engine at
+    # the policy's own chunk (100) only: the rule recommends what was measured, n = 100, and its success.
     assert [c.text for c in report.table("feasibility").rows[0][:2]] + [
         report.table("feasibility").rows[0][6].text
     ] == ["fp32", "1", "needs quantization"]
-    assert rec.row("precision")[1] == "int8"
-    assert rec.row("n_action_steps")[1] == "1"
+    assert (rec.row("n_action_steps")[1], rec.row("precision")[1]) == ("100", "int8")
+    assert "n = 1: int8: not evaluated at n = 1" in rec.row("n_action_steps")[3]
     assert rec.row("task success")[1] == "7/10 (70 %)"
+    assert "condition engine_int8;" in rec.row("task success")[3]
+    assert "n_action_steps = 100" in rec.row("task success")[3]
     assert "McNemar" in rec.row("precision")[2]
-    # Eight int8 failures on states the reference solved: significantly worse → excluded.
-    write_eval(smoke_artifacts, trial_outcomes(n=10, int8_failures=8))
+    # Measured at n = 1 as well: n = 1, and the success is the n = 1 condition's, not the chunk's.
+    ref = [True] * 8 + [False, False]
+    n1 = {**trial_outcomes(n=10), "act_torch_fp32_n1": ref, "engine_int8_n1": [False] * 3 + ref[3:]}
+    write_eval(smoke_artifacts, n1)
+    at_1, _ = _report(smoke_artifacts)
+    rec = at_1.table("recommendation")
+    assert (rec.row("n_action_steps")[1], rec.row("precision")[1]) == ("1", "int8")
+    assert rec.row("task success")[1] == "5/10 (50 %)"
+    assert "condition engine_int8_n1;" in rec.row("task success")[3]
+    assert "engine_int8_n1 5/10 vs act_torch_fp32_n1 8/10" in rec.row("precision")[3]
+    # Eight int8 failures at n = 1 on states the reference solved: significantly worse → excluded
+    # there; the next n eval measured (100) is recommended, with its own success.
+    write_eval(smoke_artifacts, {**n1, "engine_int8_n1": [False] * 8 + ref[8:]})
     worse, _ = _report(smoke_artifacts)
     rec = worse.table("recommendation")
-    # Without int8 nothing else is feasible before n = 100 (22 ms > 20 ms misses 1 step in n), where fp32 is.
-    assert (rec.row("n_action_steps")[1], rec.row("precision")[1]) == ("100", "fp32")
-    assert "int8: McNemar b/c = 8/0" in rec.row("precision")[3]
+    assert (rec.row("n_action_steps")[1], rec.row("precision")[1]) == ("100", "int8")
+    assert "McNemar b/c = 8/0, p = 0.00781 (worse)" in rec.row("n_action_steps")[3]
+    assert rec.row("task success")[1] == "7/10 (70 %)"
 
 
 def test_missing_stages_are_reported_not_crashed_on(tmp_path: Path) -> None:
@@ -334,3 +349,32 @@ def test_a_bad_train_select_or_engine_file_is_one_line_naming_it(
     with pytest.raises(DataError) as exc:
         _report(smoke_artifacts)
     assert str(exc.value).startswith(f"{path}: {key}") and "\n" not in str(exc.value)
+
+
+def test_zero_success_is_a_red_banner_and_the_default_profile_says_it_is_a_plumbing_check(
+    smoke_artifacts: Path, monkeypatch
+) -> None:
+    repo = Path(__file__).resolve().parents[2]
+    monkeypatch.chdir(repo)
+    report, _ = _report(smoke_artifacts)
+    assert [k for k, _ in report.banners] == ["info"]  # smoke: a plumbing check; 7/10 succeed: no alarm
+    outs = discover(smoke_artifacts)
+    plain = build_report(outs, CFG, None, profile="reference-small", draw_plots=False)
+    assert plain.banners == []
+    write_eval(smoke_artifacts, {c: [False] * 10 for c in trial_outcomes(n=10)})
+    outs = discover(smoke_artifacts)
+    zero = build_report(outs, CFG, None, profile="default", draw_plots=False)
+    kinds = [k for k, _ in zero.banners]
+    assert kinds == ["alarm", "info"]
+    assert zero.banners[0][1].startswith("0 % success: every closed-loop condition (5 conditions, 50 trials)")
+    assert "plumbing check" in zero.banners[1][1]
+    html, md = to_html(zero), to_markdown(zero)
+    assert md.splitlines()[2].startswith("> **ALARM:** 0 % success")
+    assert '<div class="banner-alarm">0 % success' in html
+    # The link to the committed competent results resolves from the report's folder.
+    href = re.search(r'<div class="banner-info">.*?<a href="([^"]+)"', html).group(1)
+    assert href.endswith("reference-small/report/report.html")
+    assert (
+        smoke_artifacts / "report" / href
+    ).resolve() == repo / "results/reference/reference-small/report/report.html"
+    assert (repo / "results/reference/reference-small/report/report.html").is_file()

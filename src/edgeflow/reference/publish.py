@@ -8,6 +8,16 @@ lists every file with its sha256 and the source stage output's manifest hash, so
 drifts from its artifacts is detectable.
 
 ``python -m edgeflow.reference.publish --artifacts artifacts --out results/reference/reference-cpu``
+
+The report of an already published folder is rebuilt from the published stage outputs alone (no
+artifacts, engines or MLflow store needed), with today's report code and the profile's params::
+
+    edgeflow config compose profile=reference-cpu -o /tmp/params-reference-cpu.yaml
+    python -m edgeflow.reference.publish --rebuild-report results/reference/reference-cpu \
+        --params /tmp/params-reference-cpu.yaml
+
+It replaces ``report/`` and updates those files' entries in ``published.json`` (``report_rebuilt``
+records the commit and the command); every other published file is left as it is.
 """
 
 from __future__ import annotations
@@ -35,7 +45,7 @@ SMALL_FILES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("fidelity/*", ("fidelity.json", "metrics.json")),
     ("benchmark/*", ("benchmark.json", "metrics.json")),
     ("feasibility", ("feasibility.json", "metrics.json", "*.md")),
-    ("camera-bench/*", ("metrics.json",)),
+    ("camera-bench/*", ("metrics.json", "runs.json", "cpu_per_core.csv")),
     (
         "eval",
         ("summary.json", "table.md", "trials.csv", "trials.jsonl", "lerobot_client.json", "metrics.json"),
@@ -80,7 +90,8 @@ def publish(artifacts: str | Path, out: str | Path, videos_per_condition: int = 
         for folder in sorted(artifacts.glob(folder_glob)):
             if not folder.is_dir() or folder.name == "checkpoints":
                 continue
-            for g in globs:
+            # Each stage output's manifest too: the report reads its host, versions and params.
+            for g in (*globs, "manifest.json"):
                 for f in sorted(folder.glob(g)):
                     if f.is_file():
                         copy(f)
@@ -106,15 +117,88 @@ def publish(artifacts: str | Path, out: str | Path, videos_per_condition: int = 
     return index
 
 
+REPORT_GLOBS = next(globs for folder, globs in SMALL_FILES if folder == "report")
+
+
+def rebuild_report(published: str | Path, params: str | Path) -> dict:
+    """Rebuild ``<published>/report/`` from the published stage outputs with the report's own code
+    (:func:`edgeflow.report.stage.write_report`, the report stage's body, without a stage run), and
+    update ``published.json``; returns the updated index."""
+    import dataclasses
+    import tempfile
+
+    from edgeflow.core.config import load_stage_config
+    from edgeflow.report.config import ReportStageConfig
+    from edgeflow.report.sources import RunLinker, discover, link_outputs
+    from edgeflow.report.stage import write_report
+
+    published = Path(published)
+    index_path = published / "published.json"
+    if not index_path.is_file() or not (published / "eval" / "summary.json").is_file():
+        raise DataError(
+            f"{published}: no published.json or eval/summary.json; not a published reference folder"
+        )
+    cfg = load_stage_config(ReportStageConfig, params)
+    cfg = dataclasses.replace(cfg, paths=dataclasses.replace(cfg.paths, artifacts=str(published)))
+    outs = discover(published, exclude=("report",))
+    linker = RunLinker(cfg.report.mlflow_ui_url)
+    link_outputs(outs, linker)
+    index = json.loads(index_path.read_text())
+    with tempfile.TemporaryDirectory(dir=published.parent) as tmp:
+        built = Path(tmp) / "report"
+        built.mkdir()
+        summary = write_report(outs, cfg, built, linker)
+        # What the report stage's run would record (run_stage writes it there).
+        (built / "metrics.json").write_text(json.dumps({"report": summary}, indent=1, sort_keys=True) + "\n")
+        kept = Path(tmp) / "kept"
+        files = {k: v for k, v in index["files"].items() if not k.startswith("report/")}
+        for g in REPORT_GLOBS:
+            for f in sorted(built.glob(g)):
+                dest = kept / f.relative_to(built)
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(f, dest)
+                files[f"report/{f.relative_to(built).as_posix()}"] = {
+                    "bytes": f.stat().st_size,
+                    "sha256": sha256_file(f),
+                }
+        shutil.rmtree(published / "report", ignore_errors=True)
+        kept.rename(published / "report")
+    index["files"] = files
+    index["report_rebuilt"] = {
+        "git_commit": _git_commit(Path.cwd()),
+        "profile": cfg.base.profile,
+        "from": "the published stage outputs (python -m edgeflow.reference.publish --rebuild-report)",
+    }
+    index_path.write_text(json.dumps(index, indent=1) + "\n")
+    return index
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m edgeflow.reference.publish", description=__doc__.splitlines()[0]
     )
-    p.add_argument("--artifacts", default="artifacts")
-    p.add_argument("--out", required=True)
+    p.add_argument("--artifacts", default="artifacts", help="the pipeline's artifacts root to publish")
+    p.add_argument(
+        "--out", help="the published folder to write (replaced), e.g. results/reference/reference-cpu"
+    )
     p.add_argument("--videos-per-condition", type=int, default=2)
+    p.add_argument(
+        "--rebuild-report",
+        metavar="FOLDER",
+        help="rebuild FOLDER/report from FOLDER's published stage outputs (needs --params)",
+    )
+    p.add_argument("--params", help="with --rebuild-report: the profile's composed params file")
     a = p.parse_args(argv)
     try:
+        if a.rebuild_report:
+            if not a.params:
+                p.error("--rebuild-report needs --params (edgeflow config compose profile=<profile> -o FILE)")
+            rebuilt = rebuild_report(a.rebuild_report, a.params)
+            n = sum(1 for k in rebuilt["files"] if k.startswith("report/"))
+            print(f"rebuilt {n} report files -> {Path(a.rebuild_report) / 'report'}")
+            return 0
+        if not a.out:
+            p.error("--out is required (or --rebuild-report FOLDER --params FILE)")
         index = publish(a.artifacts, a.out, a.videos_per_condition)
     except DataError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
+import os
 from collections.abc import Callable
+from pathlib import Path
 
 from edgeflow.report.closed_loop import (
     chunking_table,
@@ -34,10 +36,51 @@ from edgeflow.report.sections.inference import inference_table
 from edgeflow.report.sections.layers import layers_table
 from edgeflow.report.sections.select import select_table
 from edgeflow.report.sections.system import system_table
-from edgeflow.report.sections.trials import trials_table
+from edgeflow.report.sections.trials import conditions, trials_table
 from edgeflow.report.sources import PipelineOutputs, RunLinker
 
 log = logging.getLogger(__name__)
+
+# Profiles that check the plumbing (every stage runs end to end here), not the policy's skill.
+PLUMBING_PROFILES = ("default", "smoke")
+# The committed results of a policy that does the task (relative to the repository root).
+COMPETENT_RESULTS = (("reference-small", "results/reference/reference-small/report/report.md"),)
+
+
+def banners(
+    outs: PipelineOutputs, profile: str | None, repo_root: Path | None = None
+) -> list[tuple[str, str]]:
+    """What a reader must see before any number: every closed-loop condition at 0 % success (red), and
+    a plumbing-check profile's pointer to the committed competent results (links relative to the
+    report's folder, ``<artifacts>/report/``, found from ``repo_root``, default the working directory)."""
+    out: list[tuple[str, str]] = []
+    conds = {n: c for n, c in conditions(outs).items() if c.trials}
+    if conds and all(not c.successes for c in conds.values()):
+        total = sum(c.trials or 0 for c in conds.values())
+        out.append(
+            (
+                "alarm",
+                f"0 % success: every closed-loop condition ({len(conds)} conditions, {total} trials) failed "
+                "the task. The policy does not do the task, so the latency, fidelity and feasibility numbers "
+                "below describe engines of a policy that fails.",
+            )
+        )
+    if profile in PLUMBING_PROFILES:
+        root = Path.cwd() if repo_root is None else repo_root
+        report_dir = (root / outs.root / "report").resolve()
+        links = ", ".join(
+            f"[{name}]({os.path.relpath((root / path).resolve(), report_dir)})"
+            for name, path in COMPETENT_RESULTS
+        )
+        out.append(
+            (
+                "info",
+                f"Profile `{profile}` is a plumbing check: it shows every stage runs end to end on this "
+                "machine at a budget too small for the policy to learn the task. Results of policies that do "
+                f"the task are committed: {links} (an ACT trained on a GPU, measured on a CPU).",
+            )
+        )
+    return out
 
 
 def build_report(
@@ -126,8 +169,23 @@ def build_report(
     ]
     if tags.get("git_commit"):
         context.append(f"Code: git {tags['git_commit']}.")
+    named = [o for o in outs.outputs.values() if o.run_id]
+    linked = [o for o in named if o.url]
+    if not named:
+        context.append("MLflow: no stage output names a run (tracking off, or not published): no links.")
+    elif not linked:
+        context.append(
+            f"MLflow: the {len(named)} run{'s' if len(named) > 1 else ''} these outputs name "
+            f"{'are' if len(named) > 1 else 'is'} not in this clone's tracking store, so the numbers "
+            "carry no links."
+        )
+    else:
+        context.append(
+            f"MLflow: numbers link to their runs in this clone's tracking store ({len(linked)} of "
+            f"{len(named)} found); `edgeflow ui` serves them at {cfg.mlflow_ui_url}."
+        )
     if outs.missing:
         context.append("Not run (their tables are empty or partial): " + ", ".join(outs.missing) + ".")
     else:
         context.append("Every stage of the pipeline has run.")
-    return Report("edgeflow report", context, sections, list(outs.missing))
+    return Report("edgeflow report", context, sections, list(outs.missing), banners(outs, profile))

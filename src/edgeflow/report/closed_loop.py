@@ -18,7 +18,7 @@ from edgeflow.measure.results import FidelityResult
 from edgeflow.report.model import EMPTY, Cell, Table, cell, num
 from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, eval_summary
 
-# Column order of the chunking grid: what the loop does per chunk.
+# The usual chunkings of the grid (columns: ensembling, then every measured n in increasing order).
 CHUNKINGS = ("ensemble", 1, 10, 25, 50, 100)
 
 
@@ -55,11 +55,19 @@ def _success(s: ConditionSummary) -> str:
     return f"{s.successes}/{s.trials}{ci}"
 
 
+def _columns(rows: Any) -> list[Any]:
+    """The chunkings measured: ensembling first, then every n_action_steps in increasing order, also
+    one outside :data:`CHUNKINGS` (a policy's own chunk, such as Diffusion Policy's 32), so that every
+    measured condition gets its cell."""
+    present = {c for row in rows for c in row}
+    return [c for c in ("ensemble",) if c in present] + sorted(c for c in present if isinstance(c, int))
+
+
 def chunking_table(outs: PipelineOutputs) -> Table:
     """Success of every policy/precision at each deploy-time chunking, beside its duty cycle."""
     o, summary = _eval(outs)
     grid = _grid(summary)
-    cols = [c for c in CHUNKINGS if any(c in row for row in grid.values())]
+    cols = _columns(grid.values())
     t = Table(
         "chunking",
         "Precision × n_action_steps in real time: task success and duty cycle",
@@ -131,9 +139,7 @@ def fidelity_success_table(
     """Per engine precision: deviation from FP32 on held-out frames beside closed-loop success."""
     o, summary = _eval(outs)
     grid = _grid(summary)
-    cols = [
-        c for c in CHUNKINGS if any(c in row for label, row in grid.items() if label.startswith("engine "))
-    ]
+    cols = _columns(row for label, row in grid.items() if label.startswith("engine "))
     t = Table(
         "fidelity_success",
         "Fidelity vs task success",

@@ -116,6 +116,8 @@ class Report:
     sections: list[Section]
     # Stage outputs a full pipeline would have and this run lacks.
     missing: list[str]
+    # What a reader must see before any number: (kind, text), kind "alarm" (red) or "info".
+    banners: list[tuple[str, str]] = field(default_factory=list)
 
     def table(self, key: str) -> Table:
         for s in self.sections:

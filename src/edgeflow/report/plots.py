@@ -23,9 +23,12 @@ from edgeflow.report.sections.trials import conditions
 from edgeflow.report.series import cpu_per_core, latency_samples, loss_curve
 from edgeflow.report.sources import PipelineOutputs
 
+# One colour per precision (checked first: "act_torch_fp32" is drawn as fp32), then per policy and
+# camera backend.
 _COLORS = {
     "fp32": "#1f77b4",
     "fp16": "#ff7f0e",
+    "bf16": "#17becf",
     "int8": "#2ca02c",
     "act": "#1f77b4",
     "diffusion": "#d62728",

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import html
+import re
 
 from edgeflow.report.model import EMPTY, Cell, Plot, Report, Table
 
@@ -46,7 +47,10 @@ def plot_markdown(p: Plot, rel_dir: str = "plots") -> str:
 
 
 def to_markdown(report: Report) -> str:
-    out = [f"# {report.title}", "", *report.context, ""]
+    out = [f"# {report.title}", ""]
+    for kind, text in report.banners:
+        out += [f"> **{'ALARM' if kind == 'alarm' else 'Note'}:** {text}", ""]
+    out += [*report.context, ""]
     for s in report.sections:
         out += [f"## {s.title}", ""]
         if s.intro:
@@ -71,6 +75,8 @@ td a{color:#0645ad;text-decoration:none;border-bottom:1px dotted #0645ad}
 .note{font-size:12px;color:#555;margin:.2em 0}.caption{font-size:12px;color:#555}
 .context{font-size:13px;color:#444}img{max-width:100%;border:1px solid #eee}
 nav a{margin-right:12px;font-size:13px}
+.banner-alarm{background:#fde8e8;border:2px solid #c0262d;color:#8a1016;padding:8px 12px;margin:.6em 0;font-weight:600}
+.banner-info{background:#eef4fb;border-left:4px solid #2f6fb3;padding:6px 12px;margin:.6em 0}
 """
 
 
@@ -117,10 +123,25 @@ def plot_html(p: Plot) -> str:
     )
 
 
+def _linked(text: str) -> str:
+    """Escaped text whose Markdown links ``[label](href)`` become HTML links."""
+    out, pos = [], 0
+    for m in re.finditer(r"\[([^\]]+)\]\(([^)\s]+)\)", text):
+        out.append(html.escape(text[pos : m.start()]))
+        href = m.group(2)
+        if href.endswith("report/report.md"):  # the HTML report links the other HTML report
+            href = href.removesuffix(".md") + ".html"
+        out.append(f'<a href="{html.escape(href)}">{html.escape(m.group(1))}</a>')
+        pos = m.end()
+    out.append(html.escape(text[pos:]))
+    return "".join(out)
+
+
 def to_html(report: Report) -> str:
     nav = " ".join(f'<a href="#{s.key}">{html.escape(s.title)}</a>' for s in report.sections)
     body = [
         f"<h1>{html.escape(report.title)}</h1>",
+        *[f'<div class="banner-{kind}">{_linked(text)}</div>' for kind, text in report.banners],
         *[f'<p class="context">{html.escape(c)}</p>' for c in report.context],
         f"<nav>{nav}</nav>",
     ]

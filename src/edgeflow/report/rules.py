@@ -25,6 +25,7 @@ Rules (in order; later ones use earlier choices):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import PurePosixPath
 
 from edgeflow.core.stats import two_sided_z, wilson_interval
 from edgeflow.report.config import ReportConfig
@@ -34,8 +35,8 @@ from edgeflow.report.sections.common import PRECISIONS, precision_of
 from edgeflow.report.sections.feasibility import feasibility
 from edgeflow.report.sections.fidelity import fidelity_rows
 from edgeflow.report.sections.inference import bench_rows
-from edgeflow.report.sections.select import select_table, selected
-from edgeflow.report.sections.trials import conditions, mcnemar_vs
+from edgeflow.report.sections.select import competence, select_table, selected
+from edgeflow.report.sections.trials import conditions, eval_outputs, mcnemar_vs
 from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, eval_summary
 
 
@@ -114,21 +115,70 @@ def choose_policy(outs: PipelineOutputs) -> Choice:
     basis = sel.message if sel else "selected.json"
     if row:
         basis += f"; held-out success {row[2].text}; inference memory {row[4].text} MiB"
-    value = chosen if sel is None or sel.qualified else f"{chosen} (fallback: not qualified)"
+    value = f"{chosen}: {competence(sel, chosen)}"
+    if sel is not None and not sel.qualified:
+        value += "; select's convergence test not passed"
     return Choice("policy", value, rule, basis, src=outs.get("select"))
 
 
+@dataclass(frozen=True)
+class _Chunking:
+    """How an eval condition ran: what it ran and its deploy-time chunking."""
+
+    # The policy folder the condition ran (an engine folder or a pretrained_model folder).
+    policy: str
+    # Engine precision (None: a PyTorch policy).
+    precision: str | None
+    # Actions executed per inference, as the loop ran them (None: not recorded).
+    n_action_steps: int | None
+    # Temporal ensembling (n_action_steps 1).
+    ensemble: bool
+
+
+def _chunkings(outs: PipelineOutputs) -> dict[str, _Chunking]:
+    """Every eval condition's policy, engine precision and chunking (from eval's summary.json)."""
+    found: dict[str, _Chunking] = {}
+    for o in eval_outputs(outs).values():
+        summary = eval_summary(o)
+        for name, s in (summary.conditions if summary is not None else {}).items():
+            path = PurePosixPath(str(s.policy))
+            prec = path.name if path.parent.name == "build-engine" and path.name in PRECISIONS else None
+            found[name] = _Chunking(str(s.policy), prec, s.n_action_steps, bool(s.ensemble))
+    return found
+
+
+def _condition_at(chunks: dict[str, _Chunking], policy: str, n: int) -> str | None:
+    """The condition of ``policy`` that executed ``n`` actions per inference (at n = 1 a plain one
+    first, else temporal ensembling, which executes one action per inference too)."""
+    same = [k for k, c in chunks.items() if c.policy == policy and c.n_action_steps == n]
+    plain = [k for k in same if not chunks[k].ensemble]
+    return (plain or same or [None])[0]
+
+
+def _n_text(chunk: _Chunking | None, n: int) -> str:
+    return f"{n} (temporal ensembling)" if chunk is not None and chunk.ensemble else str(n)
+
+
 def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, Choice, str | None]:
-    """(n_action_steps choice, precision choice, eval condition of the chosen precision)."""
-    rule_n = "smallest n_action_steps of the feasibility grid at which an admissible precision is feasible"
+    """(n_action_steps choice, precision choice, the eval condition both describe).
+
+    A precision counts at an ``n_action_steps`` only where eval measured its engine at that chunking:
+    the success that admits it, the rate and the success the recommendation reports are that
+    condition's, compared with the reference policy at the same chunking where eval ran it.
+    """
+    rule_n = (
+        "smallest n_action_steps of the feasibility grid at which an admissible precision is feasible "
+        "and was evaluated in closed loop"
+    )
     rule_p = (
-        f"cheapest (lowest mean latency) precision feasible at that n_action_steps whose success is not worse "
-        f"than {cfg.reference_condition}'s (exact McNemar, alpha = {cfg.alpha:g}) and whose worst "
-        f"per-dimension deviation is ≤ {cfg.max_dim_deviation_pct:g} % of range"
+        f"cheapest (lowest mean latency) precision feasible at that n_action_steps whose success there is "
+        f"not worse than {cfg.reference_condition}'s at the same chunking (exact McNemar, alpha = "
+        f"{cfg.alpha:g}) and whose worst per-dimension deviation is ≤ {cfg.max_dim_deviation_pct:g} % of range"
     )
     fo, feas = feasibility(outs)
     rows = feas.rows if feas is not None else []
     conds = conditions(outs)
+    chunks = _chunkings(outs)
     fid = fidelity_rows(outs)
     benches = outs.items("benchmark")
     missing = []
@@ -138,66 +188,79 @@ def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, 
         missing.append("eval")
     if not benches:
         missing.append("benchmark")
-    ref = conds.get(cfg.reference_condition)
-    admissible: dict[str, str] = {}
-    reasons: list[str] = []
-    cond_of: dict[str, str] = {}
-    for p in PRECISIONS:
-        # The engine's own condition (engine_int8), not a PyTorch one that happens to be fp32.
-        names = [n for n in conds if precision_of(n) == p and "torch" not in n and "diffusion" not in n]
-        name = names[0] if names else None
-        if name is None:
-            reasons.append(f"{p}: no eval condition")
-            continue
-        cond_of[p] = name
-        c = conds[name]
-        if ref is None:
-            reasons.append(f"{p}: reference condition {cfg.reference_condition!r} not evaluated")
-            continue
-        why = []
-        if c is not ref:
-            m = mcnemar_vs(ref, c)
-            if m is None:
-                reasons.append(f"{p}: trials not paired with the reference")
-                continue
-            worse = m[3] < cfg.alpha and m[1] > m[2]
-            why.append(f"McNemar b/c = {m[1]}/{m[2]}, p = {m[3]:.3g}" + (" (worse)" if worse else ""))
-            if worse:
-                reasons.append(f"{p}: " + "; ".join(why))
-                continue
-        f = next((r for k, (_, r) in fid.items() if precision_of(k) == p), None)
-        dev = as_float(f.worst_dim_max_pct) if f is not None else (0.0 if p == "fp32" else None)
-        if dev is None:
-            reasons.append(f"{p}: no fidelity measured")
-            continue
-        if dev > cfg.max_dim_deviation_pct:
-            reasons.append(f"{p}: worst dimension deviates {dev:.3g} % of range")
-            continue
-        why.append(f"worst dim {dev:.3g} % of range")
-        admissible[p] = "; ".join(why)
+    ref_name = cfg.reference_condition
+    ref_chunk = chunks.get(ref_name)
+    engine_policy = {c.precision: c.policy for c in chunks.values() if c.precision is not None}
     lat = {}
     for p, r in bench_rows(outs)[0].items():
         v = as_float(r.summary.get("mean_ms"))
         if v is not None:
             lat[p] = (v, r.src)
+    tried: list[str] = []
     for n in sorted({r.n_action_steps for r in rows}):
         feasible = [r.precision for r in rows if r.n_action_steps == n and r.verdict == "feasible"]
-        pool = [p for p in feasible if p in admissible and p in lat]
-        if pool:
-            pick = min(pool, key=lambda p: lat[p][0])
-            basis_n = f"feasible and admissible at n = {n}: {', '.join(pool)}"
-            basis_p = (
-                f"{pick}: mean latency {lat[pick][0]:.3g} ms, {admissible[pick]}; candidates "
-                + ", ".join(f"{p} {lat[p][0]:.3g} ms" for p in pool)
-            )
-            if reasons:
-                basis_p += "; excluded: " + "; ".join(reasons)
-            return (
-                Choice("n_action_steps", str(n), rule_n, basis_n, src=fo),
-                Choice("precision", pick, rule_p, basis_p, src=lat[pick][1]),
-                cond_of.get(pick),
-            )
-    basis = "; ".join(reasons) or "no admissible precision is feasible at any n_action_steps"
+        reasons: list[str] = []
+        admissible: dict[str, tuple[str, str]] = {}
+        ref_at_n = _condition_at(chunks, ref_chunk.policy, n) if ref_chunk is not None else None
+        ref = conds.get(ref_at_n or ref_name)
+        for p in [q for q in PRECISIONS if q in feasible]:
+            name = _condition_at(chunks, engine_policy[p], n) if p in engine_policy else None
+            if name is None or name not in conds:
+                reasons.append(f"{p}: not evaluated at n = {n}")
+                continue
+            if ref is None:
+                reasons.append(f"{p}: reference condition {ref_name!r} not evaluated")
+                continue
+            why = []
+            c = conds[name]
+            if c is not ref:
+                m = mcnemar_vs(ref, c)
+                if m is None:
+                    reasons.append(f"{p}: trials not paired with {ref.name}")
+                    continue
+                worse = m[3] < cfg.alpha and m[1] > m[2]
+                why.append(
+                    f"{name} {c.successes}/{c.trials} vs {ref.name} {ref.successes}/{ref.trials}, "
+                    f"McNemar b/c = {m[1]}/{m[2]}, p = {m[3]:.3g}" + (" (worse)" if worse else "")
+                )
+                if worse:
+                    reasons.append(f"{p}: " + "; ".join(why))
+                    continue
+            f = next((r for k, (_, r) in fid.items() if precision_of(k) == p), None)
+            dev = as_float(f.worst_dim_max_pct) if f is not None else (0.0 if p == "fp32" else None)
+            if dev is None:
+                reasons.append(f"{p}: no fidelity measured")
+                continue
+            if dev > cfg.max_dim_deviation_pct:
+                reasons.append(f"{p}: worst dimension deviates {dev:.3g} % of range")
+                continue
+            if p not in lat:
+                reasons.append(f"{p}: no benchmark latency")
+                continue
+            why.append(f"worst dim {dev:.3g} % of range")
+            admissible[p] = (name, "; ".join(why))
+        if not admissible:
+            tried.append(f"n = {n}: " + ("; ".join(reasons) or "no precision feasible"))
+            continue
+        pool = list(admissible)
+        pick = min(pool, key=lambda p: lat[p][0])
+        cond_name = admissible[pick][0]
+        n_value = _n_text(chunks.get(cond_name), n)
+        basis_n = f"feasible, admissible and evaluated at n = {n_value}: {', '.join(pool)}"
+        if tried:
+            basis_n += "; smaller n: " + " | ".join(tried)
+        basis_p = (
+            f"{pick}: mean latency {lat[pick][0]:.3g} ms, {admissible[pick][1]}; candidates "
+            + ", ".join(f"{p} {lat[p][0]:.3g} ms" for p in pool)
+        )
+        if reasons:
+            basis_p += "; excluded: " + "; ".join(reasons)
+        return (
+            Choice("n_action_steps", n_value, rule_n, basis_n, src=fo),
+            Choice("precision", pick, rule_p, basis_p, src=lat[pick][1]),
+            cond_name,
+        )
+    basis = " | ".join(tried) or "no admissible precision is feasible at any n_action_steps"
     return (
         Choice("n_action_steps", None, rule_n, basis, src=fo, missing=missing),
         Choice("precision", None, rule_p, basis, missing=missing),
@@ -227,7 +290,7 @@ def recommend(outs: PipelineOutputs, cfg: ReportConfig) -> list[Choice]:
             (
                 r
                 for r in (feas.rows if feas is not None else [])
-                if r.precision == prec.value and str(r.n_action_steps) == n_choice.value
+                if r.precision == prec.value and str(r.n_action_steps) == n_choice.value.split()[0]
             ),
             None,
         )
@@ -250,7 +313,7 @@ def recommend(outs: PipelineOutputs, cfg: ReportConfig) -> list[Choice]:
             f"{c.successes}/{c.trials} ({100 * c.rate:.0f} %)",
             succ_rule,
             f"Wilson {100 * (1 - cfg.alpha):g} % [{100 * lo:.0f} %, {100 * hi:.0f} %], condition {cond_name}"
-            + _eval_setting_note(outs, n_choice.value),
+            + _eval_setting_note(outs, cond_name),
             src=c.src,
         )
     else:
@@ -260,20 +323,16 @@ def recommend(outs: PipelineOutputs, cfg: ReportConfig) -> list[Choice]:
     return [sensing, policy, n_choice, prec, rate, success]
 
 
-def _eval_setting_note(outs: PipelineOutputs, chosen_n: str | None) -> str:
-    """Under which loop setting eval measured the success, and whether it is the recommended one."""
+def _eval_setting_note(outs: PipelineOutputs, cond_name: str) -> str:
+    """The loop setting under which eval measured the condition (its rate and its own chunking)."""
     summary = eval_summary(outs.get("eval"))
     ctl = summary.control if summary is not None else None
-    if ctl is None:
-        return ""
-    n = ctl.n_action_steps
-    n_text = "the policy's own n_action_steps" if n is None else f"n_action_steps = {n}"
-    note = f"; measured at {ctl.rate_hz} Hz with {n_text}"
-    if ctl.temporal_ensemble_coeff is not None:
-        note += f", temporal ensembling {ctl.temporal_ensemble_coeff}"
-    if chosen_n is not None and n is not None and str(n) != chosen_n:
-        note += f" — not the recommended n_action_steps = {chosen_n}: rerun eval with control.n_action_steps={chosen_n}"
-    return note
+    chunk = _chunkings(outs).get(cond_name)
+    note = f"; measured at {ctl.rate_hz:g} Hz" if ctl is not None and ctl.rate_hz else "; measured"
+    if chunk is None or chunk.n_action_steps is None:
+        return note + " with the policy's own n_action_steps"
+    note += f" with n_action_steps = {chunk.n_action_steps}"
+    return note + (" and temporal ensembling" if chunk.ensemble else "")
 
 
 def recommendation_table(choices: list[Choice]) -> Table:

@@ -52,15 +52,13 @@ def loss_curve(o: StageOutput) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def latency_samples(o: StageOutput) -> np.ndarray | None:
-    """Per-call latencies (ms) of a benchmark's engine, every repeat (``benchmark.json``'s
-    ``results.<engine>.latencies_ms``); None when the output has no benchmark.json."""
+    """Per-call latencies (ms) of the engine a ``benchmark@<precision>`` output benchmarks, every
+    repeat (``benchmark.json``'s ``results.engine_<precision>.latencies_ms``, picked by name: the run
+    also times the fp32 comparison engine); None when the output has no benchmark.json."""
     rep = benchmark_result(o)
-    if rep is None:
+    if rep is None or not rep.engine.latencies_ms:
         return None
-    engines = [r for n, r in rep.results.items() if n != rep.baseline]
-    if not engines or not engines[0].latencies_ms:
-        return None
-    x = _floats(v for run in engines[0].latencies_ms for v in run)
+    x = _floats(v for run in rep.engine.latencies_ms for v in run)
     return x[np.isfinite(x)]
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 from edgeflow.report import paper
 from edgeflow.report.model import EMPTY, Table, cell, num, text
 from edgeflow.report.sections.common import yes_no
-from edgeflow.report.sections.select import selected
+from edgeflow.report.sections.select import competence, selected
 from edgeflow.report.sources import PipelineOutputs, dotted, train_summary
 
 
@@ -25,6 +25,7 @@ def convergence_table(outs: PipelineOutputs) -> Table:
             "steps run",
             "final loss",
             "loss flattened",
+            "competence (by success)",
             "steps/s",
             "device",
             "parameters",
@@ -46,6 +47,7 @@ def convergence_table(outs: PipelineOutputs) -> Table:
             num(info.steps if info else None, "{:.0f}", o),
             num(info.final_loss if info else None, "{:.4g}", o),
             text(yes_no(c.loss_flattened if c else None)),
+            competence(sel, name),
             num(info.steps_per_s if info else None, "{:.3g}", o),
             text(info.device if info else None),
             num(info.n_parameters if info else None, "{:,.0f}", o),
@@ -54,6 +56,9 @@ def convergence_table(outs: PipelineOutputs) -> Table:
         )
     t.notes.append(
         "Each policy trains at its own budget (the seed: ACT 100k steps, Diffusion Policy 200k). Held-out "
-        "success is select's closed-loop evaluation on seeds used neither by collect nor by eval."
+        "success is select's closed-loop evaluation on seeds used neither by collect nor by eval. "
+        "Competence is judged by that success (its Wilson 95 % interval against select's bar), not by "
+        "the loss: a loss that still falls says more steps may help; a flat loss does not mean the task "
+        "is learned."
     )
     return t

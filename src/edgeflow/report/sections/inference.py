@@ -66,11 +66,11 @@ def bench_rows(outs: PipelineOutputs) -> tuple[dict[str, BenchRow], dict[str, Be
     for item, o in outs.items("benchmark").items():
         rep = benchmark_result(o)
         if rep is not None:
-            for name, r in rep.results.items():
-                if name == rep.baseline or r.is_eager:
-                    eager[item] = BenchRow.of("PyTorch eager fp32", o, r)
-                else:
-                    engines[item] = BenchRow.of(name, o, r)
+            # By name: each benchmark@<p> also times the fp32 comparison engine (engine_fp32), which
+            # must not stand in for engine_<p>.
+            engines[item] = BenchRow.of(rep.engine_name, o, rep.engine)
+            if rep.eager is not None:
+                eager[item] = BenchRow.of("PyTorch eager fp32", o, rep.eager)
         else:  # an older benchmark without benchmark.json: the headline metrics only
             m = metric_root(o)
             if isinstance(m.get("engine"), Mapping):

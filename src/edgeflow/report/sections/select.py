@@ -15,6 +15,27 @@ def selected(outs: PipelineOutputs) -> tuple[StageOutput | None, SelectResult | 
     return o, select_result(o)
 
 
+def competence(sel: SelectResult | None, policy: str) -> str:
+    """A policy judged by its held-out closed-loop success interval against select's own bar
+    (``select.min_success_rate``), not by its loss curve: ``competent`` (its rate reaches the bar),
+    ``not competent`` (its whole Wilson interval is below the bar), ``undecided`` (below the bar, the
+    interval reaches it: more trials decide) or ``not measured``, with the numbers."""
+    c = sel.candidates.get(policy) if sel is not None else None
+    if c is None or not c.episodes:
+        return "not measured (no held-out closed-loop trials)"
+    bar = sel.criterion.min_success_rate
+    low, high = c.success_ci95
+    numbers = (
+        f"{c.successes}/{c.episodes} = {100 * c.success_rate:.0f} % "
+        f"[{100 * low:.0f}–{100 * high:.0f} %] vs the {100 * bar:.0f} % bar"
+    )
+    if c.success_rate >= bar:
+        return f"competent ({numbers})"
+    if high < bar:
+        return f"not competent ({numbers})"
+    return f"undecided ({numbers})"
+
+
 def select_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
     """The select decision (``selected.json``, edgeflow.training.select): each candidate, whether it
     qualified, its numbers and every reason."""
@@ -62,7 +83,9 @@ def select_table(outs: PipelineOutputs) -> tuple[Table, str | None]:
         )
     if sel and sel.fallback:
         t.notes.append(
-            "No policy qualified: select.allow_unqualified let the best one continue — downstream numbers "
-            "describe a policy that did NOT converge."
+            "No policy qualified: select.allow_unqualified let the best one continue. Judged by its "
+            f"closed-loop success, {chosen} is {competence(sel, chosen) if chosen else 'not measured'}. "
+            "Competence is judged by success, not by the loss: a loss that still falls says more steps "
+            "may help."
         )
     return t, chosen
