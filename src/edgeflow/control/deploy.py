@@ -38,6 +38,17 @@ from typing import Any
 
 log = logging.getLogger(__name__)
 
+# Where episode logs go by default: under the (git-ignored) artifacts folder, beside no DVC output.
+DEFAULT_LOG_ROOT = Path("artifacts", "deploy-logs")
+
+
+def overrun_text(overruns: int, worst_lateness_ms: float | None) -> str:
+    """``3 overruns (worst +4.2 ms late)``; no lateness for none (it is then the earliest finish)."""
+    if not overruns or worst_lateness_ms is None:
+        return f"{overruns} overruns"
+    return f"{overruns} overrun{'s' if overruns != 1 else ''} (worst {worst_lateness_ms:+.1f} ms late)"
+
+
 _EPILOG = """\
 what happens each control period (1/rate):
   observe (joints + cameras) -> ask for a new action chunk when the current one is used up
@@ -53,7 +64,9 @@ stops (the arm holds its position):
 
 SO-101: calibrate both arms with lerobot-calibrate first (deploy never starts a calibration),
 put the ports and camera devices in the task (conf/task/so101_beanbag.yaml, extra:), and compose
-params for it: edgeflow config compose task=so101_beanbag -o params-so101.yaml
+params for it, then pass them with --params:
+  edgeflow config compose task=so101_beanbag -o params-so101.yaml
+  edgeflow deploy --engine artifacts/build-engine/int8 --robot so101 --params params-so101.yaml
 """
 
 
@@ -126,7 +139,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "disable_torque_on_disconnect)",
     )
     p.add_argument("--threads", type=int, metavar="N", help="inference threads (ONNX Runtime intra-op)")
-    p.add_argument("--log-dir", metavar="DIR", help="where the episode logs go (default: deploy-logs/<time>)")
+    p.add_argument(
+        "--log-dir",
+        metavar="DIR",
+        help="where the episode logs go (default: artifacts/deploy-logs/<time>, ignored by git)",
+    )
     p.add_argument(
         "--video", action="store_true", help="sim: save each episode's first camera as an mp4 in the log dir"
     )
@@ -293,7 +310,7 @@ def _deploy(args: argparse.Namespace) -> int:
     policy = load_policy(args.engine, threads=args.threads, allow_unverified=args.allow_unverified)
     robot = make_robot(args.robot, task, options)
     max_steps = args.max_steps or task.episode_frames
-    log_dir = Path(args.log_dir or Path("deploy-logs") / time.strftime("%Y%m%d-%H%M%S"))
+    log_dir = Path(args.log_dir or DEFAULT_LOG_ROOT / time.strftime("%Y%m%d-%H%M%S"))
     log_dir.mkdir(parents=True, exist_ok=True)
     meta = {
         "policy": str(args.engine),
@@ -345,15 +362,14 @@ def _deploy(args: argparse.Namespace) -> int:
                     f.write(json.dumps(summary, sort_keys=True) + "\n")
                 inf = summary["inference_ms_p50"]
                 log.info(
-                    "episode %d: %s after %d steps, success=%s | %.2f Hz | %d overruns (worst %+.1f ms) | "
+                    "episode %d: %s after %d steps, success=%s | %.2f Hz | %s | "
                     "inference p50 %s ms | held %d",
                     ep + 1,
                     res.stop_reason,
                     res.n_steps,
                     res.success,
                     summary["achieved_rate_hz"],
-                    summary["overruns"],
-                    summary["worst_lateness_ms"],
+                    overrun_text(summary["overruns"], summary["worst_lateness_ms"]),
                     "–" if inf is None else f"{inf:.1f}",
                     summary["held_steps"],
                 )

@@ -208,16 +208,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = bsub.add_parser(
         "train", help="edgeflow's training step rate vs a bare LeRobot loop (goal ratio >= 0.95)"
     )
-    p.add_argument("--out", default="artifacts/bench")
-    p.add_argument("--policy", choices=["act", "diffusion"], default="act")
+    p.add_argument(
+        "--out", default="artifacts/bench", help="folder for train_<policy>.json (default: artifacts/bench)"
+    )
+    p.add_argument(
+        "--policy", choices=["act", "diffusion"], default="act", help="LeRobot policy to time (default: act)"
+    )
     p.add_argument("--steps", type=int, default=30, help="steps per round")
     p.add_argument("--repeats", type=int, default=3, help="interleaved rounds")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
     p.add_argument("--quick", action="store_true", help="smoke sizes")
     p.set_defaults(func=_run_train)
     e = bsub.add_parser("eval", help="closed-loop harness episode rate on CPU, smoke and default sizes")
-    e.add_argument("--out", default="artifacts/bench")
-    e.add_argument("--episodes", type=int, default=4)
+    e.add_argument("--out", default="artifacts/bench", help="folder for eval.json (default: artifacts/bench)")
+    e.add_argument("--episodes", type=int, default=4, help="episodes per size (default: 4)")
     e.add_argument("--quick", action="store_true", help="smoke size only")
     e.set_defaults(func=_run_eval)
 

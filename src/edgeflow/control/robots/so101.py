@@ -10,7 +10,8 @@ On the robot (the ports and cameras come from the task, ``conf/task/so101_beanba
 
     lerobot-calibrate --robot.type=bi_so_follower --robot.id=edgeflow_bi_so101 \\
         --robot.left_arm_config.port=/dev/ttyACM0 --robot.right_arm_config.port=/dev/ttyACM1
-    edgeflow deploy --engine artifacts/build-engine/int8 --robot so101 -S task=so101_beanbag
+    edgeflow config compose task=so101_beanbag -o params-so101.yaml
+    edgeflow deploy --engine artifacts/build-engine/int8 --robot so101 --params params-so101.yaml
 
 Calibrate first: ``connect`` never starts LeRobot's interactive calibration; it refuses an
 uncalibrated arm. A safe stop holds the present position with torque on (an arm whose reading is
@@ -126,6 +127,13 @@ def observation_to_vector(obs: Mapping[str, Any]) -> np.ndarray:
     return np.asarray([obs[k] for k in joint_keys()], dtype=np.float32)
 
 
+# How a user gets the SO-101 task into deploy: a params file composed for it, passed with --params.
+PARAMS_HINT = (
+    "compose params for the robot (edgeflow config compose task=so101_beanbag -o params-so101.yaml) "
+    "and pass them to deploy with --params params-so101.yaml"
+)
+
+
 def build_lerobot_config(task: TaskConfig, options: Mapping[str, Any]) -> Any:
     """LeRobot's ``BiSOFollowerConfig`` for ``task`` (ports and cameras from ``task.extra``)."""
     unknown = set(options) - set(_OPTIONS)
@@ -142,7 +150,7 @@ def build_lerobot_config(task: TaskConfig, options: Mapping[str, Any]) -> Any:
     for key in ("left_follower_port", "right_follower_port"):
         if not extra.get(key):
             raise ConfigError(
-                f"task.extra.{key}: missing; the so101 target needs both follower ports (task=so101_beanbag)"
+                f"task.extra.{key}: missing; the so101 target needs both follower ports: {PARAMS_HINT}"
             )
     fps = int(number_option(options, "camera_fps", task.record_fps))
 
@@ -189,7 +197,7 @@ class SO101Robot:
         if task.state_dim != 12 or task.action_dim != 12:
             raise ConfigError(
                 f"so101 robot: the pair has 12 joints; task {task.name} has "
-                f"{task.state_dim}/{task.action_dim} (use task=so101_beanbag)"
+                f"{task.state_dim}/{task.action_dim}: {PARAMS_HINT}"
             )
         self.task = task
         self.state_dim = self.action_dim = 12
