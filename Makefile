@@ -48,8 +48,7 @@ bench: setup ## run the benchmarks; JSON lands in artifacts/bench/
 	@$(BIN)/edgeflow bench all --out artifacts/bench
 
 ui: setup ## start the MLflow UI on the local store; open the link it prints (the pipeline's runs)
-	@$(PY) -c "from edgeflow.tracking.run import runs_link; print('edgeflow runs:', runs_link('http://127.0.0.1:5000'))"
-	@$(BIN)/mlflow ui --backend-store-uri sqlite:///$(abspath mlflow.db) --host 127.0.0.1 --port 5000
+	@$(BIN)/edgeflow ui
 
 lint: setup ## ruff check and format check
 	@$(BIN)/ruff check src tests && $(BIN)/ruff format --check src tests

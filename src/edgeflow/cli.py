@@ -35,6 +35,9 @@ COMMAND_MODULES = [
     "edgeflow.sensing.cli",
     "edgeflow.report.cli",
     "edgeflow.tracking.cli",
+    # "ui": links into the MLflow store, then its UI; "exp show": DVC's experiments, headline columns.
+    "edgeflow.tracking.ui",
+    "edgeflow.tracking.exp_show",
 ]
 
 

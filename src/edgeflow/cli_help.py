@@ -29,6 +29,8 @@ EXAMPLES: dict[str, str] = {
     "config check": "config check --params params.yaml",
     "config compose": "config compose profile=smoke collect.episodes=5",
     "config show": "config show collect",
+    "exp": "exp show",
+    "exp show": "exp show -n 3",
     "deploy": "deploy --engine models:/edgeflow-engine@recommended --robot sim --episodes 3",
     "device": "device check --host jetson",
     "device check": "device check --host jetson",
@@ -39,6 +41,7 @@ EXAMPLES: dict[str, str] = {
     "model list": "model list --name edgeflow-engine",
     "report": "report --artifacts artifacts",
     "stages": "stages --dvc-yaml dvc.yaml",
+    "ui": "ui --port 5001",
 }
 
 
