@@ -273,6 +273,18 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
     assert mv.tags["precision"] == "int8" and mv.tags["backend"] == "onnxruntime"
     assert {"fidelity_worst_dim_max_pct", "latency_p50_ms", "success", "n_action_steps"} <= set(mv.tags)
     assert float(mv.tags["latency_p50_ms"]) > 0 and "/" in mv.tags["success"]
+    # Every engine's own model page carries its measured results as metrics.
+    client = MlflowClient()
+    for precision in ("fp32", "int8"):
+        built = client.get_run(
+            read_json(smoke_artifacts / "build-engine" / precision / "mlflow_run.json")["run_id"]
+        )
+        model = client.get_logged_model(built.data.tags["edgeflow.model_id"])
+        metrics = {m.key: m.value for m in model.metrics}
+        fid = read_json(smoke_artifacts / "fidelity" / precision / "metrics.json")["fidelity"]
+        assert metrics["fidelity_worst_dim_max_pct"] == pytest.approx(fid["worst_dim_max_pct"])
+        assert metrics["latency_p50_ms"] > 0 and 0 <= metrics["success_rate"] <= 1
+        assert model.params["precision"] == precision and model.params["n_action_steps"] == "100"
 
     int4 = {r["capability"]: r for r in read_json(out / "int4_audit.json")}
     assert int4["4-bit weight-only quantizer (MatMulNBitsQuantizer)"]["outcome"] == "yes"

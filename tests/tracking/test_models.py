@@ -170,3 +170,79 @@ def test_a_fetched_engine_is_checked_at_every_resolve_and_load_and_cached_per_st
     with pytest.raises(IntegrityError, match=r"engine.json: the cached download of models:/t-fetch/") as exc:
         resolve_model_uri(f"models:/t-fetch/{v1.version}", cache_dir=cache)
     assert "\n" not in str(exc.value) and "fetch it again" in str(exc.value)
+
+
+def test_engines_compare_by_params_and_carry_their_measured_results(tmp_path, mlflow_uri):
+    """Precision and backend are params of the build-engine run and its LoggedModel (Compare tells
+    engines apart); a stage that consumes the engine records it as its model input; the report's
+    measured fidelity, latency and success land on the engine's model page as metrics."""
+    import mlflow
+
+    from edgeflow.tracking.models import log_engine_results
+
+    src = _engine_folder(tmp_path / "built")
+    out = tmp_path / "artifacts" / "build-engine" / "int8"
+
+    def build(cfg, ctx):
+        for p in src.iterdir():
+            shutil.copy2(p, ctx.out_dir / p.name)
+
+    run_stage("build-engine@int8", {"k": 1}, build, out_dir=out, experiment="t-compare")
+    client = MlflowClient(mlflow_uri)
+    run = client.get_run(read_json(out / "mlflow_run.json")["run_id"])
+    model_id = run.data.tags["edgeflow.model_id"]
+    assert {k: run.data.params[k] for k in ("precision", "backend")} == {
+        "precision": "int8",
+        "backend": "onnxruntime",
+    }
+    model = client.get_logged_model(model_id)
+    assert model.params == {"precision": "int8", "backend": "onnxruntime", "chunk_size": "1"}
+
+    fid_out = tmp_path / "artifacts" / "fidelity" / "int8"
+    run_stage(
+        "fidelity@int8",
+        {"k": 1},
+        lambda c, ctx: None,
+        out_dir=fid_out,
+        inputs={"engine": out},
+        experiment="t-compare",
+    )
+    fid_run = client.get_run(read_json(fid_out / "mlflow_run.json")["run_id"])
+    assert [m.model_id for m in fid_run.inputs.model_inputs] == [model_id]
+    assert fid_run.data.params["precision"] == "int8"
+
+    with mlflow.start_run(experiment_id=run.info.experiment_id) as report_run:
+        got = log_engine_results(
+            report_run.info.run_id,
+            out,
+            {
+                "fidelity_worst_dim_max_pct": 4.83,
+                "latency_p50_ms": 2.41,
+                "success_rate": 0.95,
+                "missing": None,
+            },
+            {"n_action_steps": "1 (temporal ensembling)"},
+        )
+    assert got == model_id
+    model = client.get_logged_model(model_id)
+    assert {m.key: m.value for m in model.metrics} == {
+        "fidelity_worst_dim_max_pct": 4.83,
+        "latency_p50_ms": 2.41,
+        "success_rate": 0.95,
+    }
+    assert model.params["n_action_steps"] == "1 (temporal ensembling)"
+
+
+def test_a_local_repo_url_is_not_recorded(mlflow_uri):
+    from edgeflow.tracking.run import _drop_local_repo_url
+
+    client = MlflowClient(mlflow_uri)
+    exp = client.create_experiment("t-repo-url")
+    for url, kept in (
+        ("/work/main", False),
+        ("file:///srv/git/edgeflow", False),
+        ("https://github.com/o/r", True),
+    ):
+        run = client.create_run(exp, tags={"mlflow.source.git.repoURL": url})
+        _drop_local_repo_url(run.info.run_id)
+        assert ("mlflow.source.git.repoURL" in client.get_run(run.info.run_id).data.tags) is kept, url

@@ -122,7 +122,7 @@ def choose_policy(outs: PipelineOutputs) -> Choice:
 
 
 @dataclass(frozen=True)
-class _Chunking:
+class Chunking:
     """How an eval condition ran: what it ran and its deploy-time chunking."""
 
     # The policy folder the condition ran (an engine folder or a pretrained_model folder).
@@ -135,19 +135,19 @@ class _Chunking:
     ensemble: bool
 
 
-def _chunkings(outs: PipelineOutputs) -> dict[str, _Chunking]:
+def chunkings(outs: PipelineOutputs) -> dict[str, Chunking]:
     """Every eval condition's policy, engine precision and chunking (from eval's summary.json)."""
-    found: dict[str, _Chunking] = {}
+    found: dict[str, Chunking] = {}
     for o in eval_outputs(outs).values():
         summary = eval_summary(o)
         for name, s in (summary.conditions if summary is not None else {}).items():
             path = PurePosixPath(str(s.policy))
             prec = path.name if path.parent.name == "build-engine" and path.name in PRECISIONS else None
-            found[name] = _Chunking(str(s.policy), prec, s.n_action_steps, bool(s.ensemble))
+            found[name] = Chunking(str(s.policy), prec, s.n_action_steps, bool(s.ensemble))
     return found
 
 
-def _condition_at(chunks: dict[str, _Chunking], policy: str, n: int) -> str | None:
+def condition_at(chunks: dict[str, Chunking], policy: str, n: int) -> str | None:
     """The condition of ``policy`` that executed ``n`` actions per inference (at n = 1 a plain one
     first, else temporal ensembling, which executes one action per inference too)."""
     same = [k for k, c in chunks.items() if c.policy == policy and c.n_action_steps == n]
@@ -155,7 +155,7 @@ def _condition_at(chunks: dict[str, _Chunking], policy: str, n: int) -> str | No
     return (plain or same or [None])[0]
 
 
-def _n_text(chunk: _Chunking | None, n: int) -> str:
+def _n_text(chunk: Chunking | None, n: int) -> str:
     return f"{n} (temporal ensembling)" if chunk is not None and chunk.ensemble else str(n)
 
 
@@ -178,7 +178,7 @@ def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, 
     fo, feas = feasibility(outs)
     rows = feas.rows if feas is not None else []
     conds = conditions(outs)
-    chunks = _chunkings(outs)
+    chunks = chunkings(outs)
     fid = fidelity_rows(outs)
     benches = outs.items("benchmark")
     missing = []
@@ -201,10 +201,10 @@ def choose_precision(outs: PipelineOutputs, cfg: ReportConfig) -> tuple[Choice, 
         feasible = [r.precision for r in rows if r.n_action_steps == n and r.verdict == "feasible"]
         reasons: list[str] = []
         admissible: dict[str, tuple[str, str]] = {}
-        ref_at_n = _condition_at(chunks, ref_chunk.policy, n) if ref_chunk is not None else None
+        ref_at_n = condition_at(chunks, ref_chunk.policy, n) if ref_chunk is not None else None
         ref = conds.get(ref_at_n or ref_name)
         for p in [q for q in PRECISIONS if q in feasible]:
-            name = _condition_at(chunks, engine_policy[p], n) if p in engine_policy else None
+            name = condition_at(chunks, engine_policy[p], n) if p in engine_policy else None
             if name is None or name not in conds:
                 reasons.append(f"{p}: not evaluated at n = {n}")
                 continue
@@ -327,7 +327,7 @@ def _eval_setting_note(outs: PipelineOutputs, cond_name: str) -> str:
     """The loop setting under which eval measured the condition (its rate and its own chunking)."""
     summary = eval_summary(outs.get("eval"))
     ctl = summary.control if summary is not None else None
-    chunk = _chunkings(outs).get(cond_name)
+    chunk = chunkings(outs).get(cond_name)
     note = f"; measured at {ctl.rate_hz:g} Hz" if ctl is not None and ctl.rate_hz else "; measured"
     if chunk is None or chunk.n_action_steps is None:
         return note + " with the policy's own n_action_steps"

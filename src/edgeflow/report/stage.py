@@ -43,7 +43,7 @@ from edgeflow.core.artifacts import write_json
 from edgeflow.report.build import build_report
 from edgeflow.report.config import ReportStageConfig
 from edgeflow.report.dvc_plots import plot_series, write_csv
-from edgeflow.report.registry import register_recommended
+from edgeflow.report.registry import log_engine_models, register_recommended
 from edgeflow.report.render import to_html, to_markdown
 from edgeflow.report.rules import recommend
 from edgeflow.report.sources import PipelineOutputs, RunLinker, discover, link_outputs
@@ -127,7 +127,10 @@ def report_stage(cfg: ReportStageConfig, args: argparse.Namespace | None = None)
         summary = write_report(outs, c, ctx.out_dir, linker)
         ctx.tracker.log_metrics({"report": summary})
         # The recommended engine as a Model Registry version (MLflow state, not a DVC output).
-        register_recommended(outs, recommend(outs, c.report), c.report, ctx.tracker)
+        choices = recommend(outs, c.report)
+        register_recommended(outs, choices, c.report, ctx.tracker)
+        # Each engine's fidelity, latency and success on its own MLflow model page.
+        log_engine_models(outs, choices, ctx.tracker)
         for name in ("report.html", "report.md"):
             ctx.tracker.log_artifact(ctx.out_dir / name)
         log.info("report: %s", json.dumps(summary))

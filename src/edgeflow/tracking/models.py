@@ -72,6 +72,25 @@ def model_digest(folder: str | os.PathLike[str]) -> str:
     return h.hexdigest()[:32]
 
 
+def model_params(folder: str | os.PathLike[str], kind: str) -> dict[str, str]:
+    """What tells models apart in MLflow's Compare view, as LoggedModel (and run) params: an engine's
+    precision, backend and chunk size; a policy's type, chunk size and training n_action_steps."""
+    folder = Path(folder)
+    if kind == "engine":
+        meta = json.loads((folder / "engine.json").read_text(encoding="utf-8"))
+        shape = next(iter(meta.get("outputs") or [{}]), {}).get("shape") or []
+        chunk = shape[-2] if len(shape) >= 2 else None
+        raw = {"precision": meta.get("precision"), "backend": meta.get("backend"), "chunk_size": chunk}
+    else:
+        meta = json.loads((folder / "config.json").read_text(encoding="utf-8"))
+        raw = {
+            "policy_type": meta.get("type"),
+            "chunk_size": meta.get("chunk_size") or meta.get("horizon"),
+            "n_action_steps": meta.get("n_action_steps"),
+        }
+    return {k: str(v) for k, v in raw.items() if v is not None}
+
+
 def _model_description(folder: Path, kind: str) -> tuple[str, dict[str, Any], dict[str, str]]:
     """(flavor, flavor metadata, tags) read from the folder's own description file."""
     if kind == "engine":
@@ -129,6 +148,7 @@ def log_model_folder(
         name=name,
         source_run_id=run_id,
         tags=tags,
+        params=model_params(folder, kind),
         model_type=f"edgeflow-{kind}",
         experiment_id=experiment_id,
     )
@@ -164,7 +184,77 @@ def log_stage_models(tracker: Any, stage: str, out_dir: str | os.PathLike[str]) 
     name = f"{spec.kind}-{item}" if item else spec.kind
     model_id = log_model_folder(folder, kind=spec.kind, name=name, run_id=tracker.run_id)
     tracker.set_tags({"edgeflow.model_id": model_id})
+    _log_run_params(tracker.run_id, model_params(folder, spec.kind))
     return model_id
+
+
+def _log_run_params(run_id: str, params: Mapping[str, str]) -> None:
+    """Params the run does not have yet (a run's param cannot change value)."""
+    import mlflow
+
+    client = mlflow.MlflowClient()
+    have = client.get_run(run_id).data.params
+    new = {k: v for k, v in params.items() if k not in have}
+    for k, v in new.items():
+        client.log_param(run_id, k, v)
+
+
+def model_folder_kind(path: str | os.PathLike[str]) -> str | None:
+    """``engine`` / ``policy`` for a folder that is one (engine.json; LeRobot's config.json beside its
+    weights), else None."""
+    p = Path(path)
+    if not p.is_dir():
+        return None
+    if (p / "engine.json").is_file():
+        return "engine"
+    if (p / "config.json").is_file() and (p / "model.safetensors").is_file():
+        return "policy"
+    return None
+
+
+def log_model_inputs(run_id: str, inputs: Mapping[str, str | os.PathLike[str]]) -> list[str]:
+    """Record each model folder among a stage's inputs (an engine, a trained policy) as a model input
+    of its run: the LoggedModel that an earlier stage logged with the same content. Returns their ids."""
+    import mlflow
+    from mlflow.entities import LoggedModelInput
+
+    client = mlflow.MlflowClient()
+    experiment_id = client.get_run(run_id).info.experiment_id
+    found = []
+    for path in inputs.values():
+        if model_folder_kind(path) is None:
+            continue
+        model = find_logged_model(model_digest(path), experiment_id)
+        if model is not None:
+            found.append(model.model_id)
+    if found:
+        client.log_inputs(run_id, models=[LoggedModelInput(m) for m in dict.fromkeys(found)])
+    return found
+
+
+def log_engine_results(
+    run_id: str,
+    folder: str | os.PathLike[str],
+    metrics: Mapping[str, float | None],
+    params: Mapping[str, str] | None = None,
+) -> str | None:
+    """Attach measured results (fidelity, latency, success …) to an engine's LoggedModel as model
+    metrics of run ``run_id`` (the report's), plus params it lacks; returns the model id (None when no
+    run logged that engine)."""
+    import mlflow
+
+    client = mlflow.MlflowClient()
+    experiment_id = client.get_run(run_id).info.experiment_id
+    model = find_logged_model(model_digest(folder), experiment_id)
+    if model is None:
+        return None
+    for key, value in metrics.items():
+        if value is not None:
+            client.log_metric(run_id, key, float(value), model_id=model.model_id)
+    new = {k: v for k, v in (params or {}).items() if k not in (model.params or {})}
+    if new:
+        mlflow.log_model_params(new, model_id=model.model_id)
+    return model.model_id
 
 
 def find_logged_model(digest: str, experiment_id: str) -> Any | None:

@@ -196,6 +196,25 @@ class StageRun:
             write_json(Path(path).with_name(HEADLINE_FILE), _nest(headline_metrics(self.stage, self.metrics)))
 
 
+# Matrix stages whose item is the engine precision (logged as the run's ``precision`` param).
+PRECISION_MATRIX_STAGES = ("build-engine", "fidelity", "benchmark")
+# MLflow's own git tags that name where the code came from.
+REPO_URL_TAGS = ("mlflow.source.git.repoURL", "mlflow.gitRepoURL")
+
+
+def _drop_local_repo_url(run_id: str) -> None:
+    """Remove MLflow's repo-URL tags when they name a local folder (a clone of a clone): a path on the
+    machine that made the run means nothing elsewhere; ``git_commit`` still says what ran."""
+    import mlflow
+
+    client = mlflow.MlflowClient()
+    tags = client.get_run(run_id).data.tags
+    for key in REPO_URL_TAGS:
+        url = tags.get(key)
+        if url is not None and (url.startswith("file:") or ("://" not in url and not url.startswith("git@"))):
+            client.delete_tag(run_id, key)
+
+
 def _tracking_enabled() -> bool:
     return os.environ.get("EDGEFLOW_TRACKING", "1") not in ("0", "false", "off")
 
@@ -343,7 +362,14 @@ def stage_run(
             import mlflow
 
             log_datasets(active.info.run_id, inputs or {}, input_hashes)
+            _drop_local_repo_url(active.info.run_id)
+            from edgeflow.tracking.models import log_model_inputs
+
+            log_model_inputs(active.info.run_id, inputs or {})  # the engine / policy it consumed
             flat = {k: str(v)[:500] for k, v in _flatten(params).items()}
+            base, _, item = stage.partition("@")
+            if base in PRECISION_MATRIX_STAGES and item and "precision" not in flat:
+                flat["precision"] = item  # the matrix item: what Compare must tell apart
             items = list(flat.items())
             for i in range(0, len(items), 100):  # MLflow caps a batch at 100 params
                 mlflow.log_params(dict(items[i : i + 100]))
