@@ -183,3 +183,38 @@ def test_engine_with_wrong_observation_shape_fails_with_one_line(built_engines):
     assert "built for [3, 48, 64]" in str(exc.value) and "\n" not in str(exc.value)
     with pytest.raises(DataError):
         load_engine_policy(built_engines["fp32"].parent / "missing")
+
+
+def test_fp16_conversion_reports_clamped_values_in_one_line(tmp_path, caplog):
+    """onnxconverter-common warns once per out-of-range initializer; the build says it in one line."""
+    import logging
+    import warnings
+
+    import numpy as np
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    from edgeflow.engines.build_ort import build_fp16
+
+    x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 4])
+    y = helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 4])
+    inits = [
+        numpy_helper.from_array(np.full((1, 4), v, np.float32), f"c{i}")
+        for i, v in enumerate((1e6, 1e-9, -1e6))
+    ]
+    nodes = [helper.make_node("Mul", ["x", "c0"], ["m0"]), helper.make_node("Mul", ["m0", "c1"], ["m1"])]
+    nodes.append(helper.make_node("Mul", ["m1", "c2"], ["y"]))
+    graph = helper.make_graph(nodes, "g", [x], [y], initializer=inits)
+    src = tmp_path / "model.onnx"
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), src)
+    with (
+        warnings.catch_warnings(record=True) as caught,
+        caplog.at_level(logging.INFO, "edgeflow.engines.build_ort"),
+    ):
+        warnings.simplefilter("always")
+        build_fp16(src, tmp_path / "fp16.onnx")
+    assert not [w for w in caught if "will be truncated" in str(w.message)]
+    lines = [r.getMessage() for r in caplog.records if "float16's range" in r.getMessage()]
+    assert lines == [
+        "fp16: 3 float32 values outside float16's range were clamped to it (onnxconverter-common)"
+    ]

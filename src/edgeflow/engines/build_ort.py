@@ -9,6 +9,7 @@ import logging
 import os
 import re
 import tempfile
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -47,9 +48,22 @@ def build_fp16(
     op_block = list(float16.DEFAULT_OP_BLOCK_LIST) + [
         o for o in block_ops if o not in float16.DEFAULT_OP_BLOCK_LIST
     ]
-    converted = float16.convert_float_to_float16(
-        model, keep_io_types=True, op_block_list=op_block, node_block_list=blocked
-    )
+    with warnings.catch_warnings(record=True) as caught:
+        # One "the float32 number … will be truncated" UserWarning per initializer beyond float16's
+        # range: counted into one line instead.
+        warnings.simplefilter("always")
+        converted = float16.convert_float_to_float16(
+            model, keep_io_types=True, op_block_list=op_block, node_block_list=blocked
+        )
+    truncated = [w for w in caught if "will be truncated" in str(w.message)]
+    for w in caught:
+        if w not in truncated:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    if truncated:
+        log.info(
+            "fp16: %d float32 values outside float16's range were clamped to it (onnxconverter-common)",
+            len(truncated),
+        )
     onnx.save(converted, str(dst))
     return {"fp16_blocked_nodes": blocked, "fp16_blocked_op_types": sorted(set(block_ops))}
 
