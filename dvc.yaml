@@ -375,9 +375,12 @@ plots:
       y:
         artifacts/camera-bench/legacy/cpu_per_core.csv: process_cpu_pct
         artifacts/camera-bench/gstreamer/cpu_per_core.csv: process_cpu_pct
-  - Training loss (mean over each log interval):
-      template: linear
+  # Log scale (.dvc/plots/linear_log.json: DVC's linear template, log y): ACT's L1 + KL and Diffusion
+  # Policy's noise MSE differ by orders of magnitude; on one linear axis DP is a flat line at the bottom.
+  - Training loss (mean over each log interval, log scale):
+      template: linear_log
       x: step
+      y_label: training loss (log scale)
       y:
         artifacts/train/act/loss.csv: loss
         artifacts/train/diffusion/loss.csv: loss

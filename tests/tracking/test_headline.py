@@ -132,3 +132,32 @@ def test_plot_titles_survive_dvc_plots_html():
     for plot in yaml.safe_load((REPO / "dvc.yaml").read_text())["plots"]:
         (title,) = plot
         assert not set(title) & set("'\"\\`"), title
+
+
+def test_dvc_plots_draws_the_loss_curves_on_a_log_axis(project):
+    """Through DVC itself (``dvc plots show --json`` in a copy of the pipeline): the loss plot's
+    template is the project's log-scale one, so ACT's and Diffusion Policy's losses both read."""
+    import json
+
+    from tests.conftest import run_cmd
+
+    for policy, scale in (("act", 1.0), ("diffusion", 0.01)):
+        path = project / "artifacts" / "train" / policy / "loss.csv"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("step,loss\n" + "".join(f"{s},{scale / (1 + s)}\n" for s in range(0, 100, 10)))
+    out = run_cmd(["dvc", "plots", "show", "--json"], cwd=project).stdout
+    plots = json.loads(out)["data"]  # (plus "errors": the other plots' files do not exist here)
+    loss = next(v for k, v in plots.items() if k.startswith("Training loss"))
+    spec = json.dumps(loss[0]["content"])
+    assert '"scale": {"type": "log"}' in spec and '"zero": false' not in spec
+
+
+def test_the_documented_dag_is_dvcs_own():
+    """docs/pipeline-dag.md carries `dvc dag --md` of this dvc.yaml (a stale copy fails here)."""
+    from tests.conftest import run_cmd
+
+    doc = (REPO / "docs" / "pipeline-dag.md").read_text()
+    now = run_cmd(["dvc", "dag", "--md"], cwd=REPO).stdout
+    head = doc[: doc.index("```mermaid")]
+    assert doc == head + now, "docs/pipeline-dag.md is stale: run the command it names"
+    assert len(head.splitlines()) == 9  # the regeneration command keeps exactly this header
