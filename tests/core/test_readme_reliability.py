@@ -1,5 +1,6 @@
-"""README's Reliability table is the project's promise: at least 40 rows, each naming a test that
-exists in the suite (so a renamed or deleted test breaks this one, not the promise)."""
+"""The Reliability table (docs/reliability.md, linked from README's Reliability section) is the
+project's promise: at least 40 rows, each naming a test that exists in the suite (so a renamed or
+deleted test breaks this one, not the promise)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ from tests.conftest import REPO
 
 
 def reliability_rows() -> list[tuple[str, str]]:
-    text = (REPO / "README.md").read_text(encoding="utf-8")
-    section = text.split("\n## Reliability\n", 1)[1].split("\n## ", 1)[0]
+    text = (REPO / "docs" / "reliability.md").read_text(encoding="utf-8")
+    section = text.split("# Reliability\n", 1)[1]
     rows = []
     for line in section.splitlines():
         m = re.match(r"^\|.*\| `([^`]+)::([A-Za-z0-9_]+)` \|$", line)
