@@ -31,6 +31,7 @@ policy:
     n_action_steps: 50
     vision_backbone: resnet18
     backbone_weights_path: null
+    backbone_norm: null
     dim_model: 256
     n_heads: 8
     dim_feedforward: 1024
@@ -133,6 +134,11 @@ train:
   launcher: none
   num_processes: 1
   lr_scaling: none
+  health_frames: 10
+  blind_checkpoints: 0
+  health_min_positive_fraction: 0.01
+  health_min_feature_spread: 0.01
+  health_min_chunk_spread_ratio: 0.1
 select:
   policies:
   - act

@@ -10,6 +10,10 @@ n_action_steps: 100
 vision_backbone: resnet18
 # Backbone init: null = random (nothing is downloaded); or a local torchvision ResNet state-dict file.
 backbone_weights_path: null
+# Backbone normalization: frozen (LeRobot's FrozenBatchNorm2d), batch (trainable BatchNorm2d, saved as
+# FrozenBatchNorm2d: a stock LeRobot ACT) or group (GroupNorm); null = batch from scratch, frozen with
+# backbone_weights_path.
+backbone_norm: null
 dim_model: 512
 n_heads: 8
 dim_feedforward: 3200

@@ -58,6 +58,8 @@ policy:
 train:
   checkpoint_every_steps: 50
   log_every_steps: 5
+  # a policy at this budget is blind by construction: the health check warns, never stops the stage
+  blind_checkpoints: 0
 select:
   eval_episodes: 4
   videos: 1

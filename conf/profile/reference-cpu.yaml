@@ -18,6 +18,9 @@ policy:
     steps: 5300
     dim_model: 256
     dim_feedforward: 1024
+    # the recipe this profile's competent ACT (and reference-small's) was trained with: LeRobot's
+    # FrozenBatchNorm2d backbone from scratch (at 120x160 it learnt to see; at 480x640 it did not)
+    backbone_norm: frozen
     # a random-init backbone needs 10x LeRobot's 1e-5 (the GPU run at 1e-5 had not learnt to see the cube)
     lr: 1.0e-4
     lr_backbone: 1.0e-4

@@ -79,6 +79,8 @@ policy:
 train:
   checkpoint_every_steps: 10
   log_every_steps: 2
+  # a policy at this budget is blind by construction: the health check warns, never stops the stage
+  blind_checkpoints: 0
 select:
   eval_episodes: 2
   workers: 1

@@ -26,3 +26,13 @@ train:
   num_processes: 1
   # Learning rate for the effective batch: none (policy.<name>.lr as given), linear (x num_processes), sqrt.
   lr_scaling: none
+  # Training health (ACT): at every checkpoint the policy runs on the first frames of this many held-out
+  # episodes; a checkpoint whose backbone is dead or whose first chunk ignores the image is "blind".
+  health_frames: 10
+  # Stop the stage after this many blind checkpoints in a row (0: only warn). Checkpoints are kept.
+  blind_checkpoints: 5
+  # Blind below: fraction of the feature map > 0; its spread across frames (std / mean |value|); the
+  # first chunk's spread across frames over the demonstrations' (edgeflow.training.health).
+  health_min_positive_fraction: 0.01
+  health_min_feature_spread: 0.01
+  health_min_chunk_spread_ratio: 0.1

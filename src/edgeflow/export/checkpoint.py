@@ -105,7 +105,9 @@ def load_checkpoint(path: str | os.PathLike[str], allow_unverified: bool = False
     try:
         cfg = PreTrainedConfig.from_pretrained(path)
         cfg.device = "cpu"
-        policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
+        from edgeflow.training.norm import build_for_checkpoint
+
+        policy = build_for_checkpoint(get_policy_class(cfg.type), cfg, str(path))
         # A checkpoint trained on a GPU names "cuda" in its device step; this host loads it on the CPU.
         pre = PolicyProcessorPipeline.from_pretrained(
             path, config_filename=PREPROCESSOR_FILE, overrides={"device_processor": {"device": "cpu"}}

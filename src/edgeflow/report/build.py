@@ -30,6 +30,7 @@ from edgeflow.report.sections.convergence import convergence_table
 from edgeflow.report.sections.export import export_table
 from edgeflow.report.sections.feasibility import feasibility_table
 from edgeflow.report.sections.fidelity import fidelity_rows, fidelity_table
+from edgeflow.report.sections.health import health_table
 from edgeflow.report.sections.inference import inference_table
 from edgeflow.report.sections.layers import layers_table
 from edgeflow.report.sections.select import select_table
@@ -81,7 +82,7 @@ def build_report(
         Section(
             "training",
             "Training and selection: ACT vs Diffusion Policy",
-            tables=[convergence_table(outs), sel],
+            tables=[convergence_table(outs), health_table(outs), sel],
             plots=[draw(loss_plot)],
         ),
         Section(

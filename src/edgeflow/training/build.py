@@ -218,6 +218,11 @@ def build_training(
     policy = get_policy_class(cfg.type)(config=cfg, dataset_stats=stats)
     if policy_cfg.backbone_weights_path:
         load_backbone_weights(policy, policy_cfg.backbone_weights_path)
+    if isinstance(policy_cfg, ACTPolicyConfig):
+        from edgeflow.training.norm import apply_backbone_norm
+
+        # after the weights (their statistics carry over), before the optimizer (it takes the new layers)
+        apply_backbone_norm(policy, policy_cfg.backbone_norm)
     policy.to(device)
     preprocessor, postprocessor = make_pre_post_processors(cfg, dataset_stats=stats)
     optim_cfg = cfg.get_optimizer_preset()

@@ -23,6 +23,11 @@ from edgeflow.core.sections import BaseConfig, PathsConfig
 PolicyName = Literal["act", "diffusion"]
 POLICY_NAMES: tuple[str, ...] = ("act", "diffusion")
 _BACKBONES = ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
+# How ACT's ResNet normalizes (policy.act.backbone_norm). frozen: LeRobot's FrozenBatchNorm2d (fixed
+# statistics: right for pretrained weights, the identity from scratch); batch: trainable BatchNorm2d,
+# saved back as FrozenBatchNorm2d with the learned affine and running statistics (a stock LeRobot ACT);
+# group: GroupNorm (channels // 16 groups), saved as GroupNorm (edgeflow's loaders rebuild it).
+BACKBONE_NORMS: tuple[str, ...] = ("frozen", "batch", "group")
 
 
 def _check_backbone(vision_backbone: str, backbone_weights_path: str | None) -> None:
@@ -49,6 +54,10 @@ class ACTPolicyConfig:
     vision_backbone: str = "resnet18"
     # Local torchvision state-dict file (.pth or .safetensors) for the backbone; null = random init.
     backbone_weights_path: str | None = None
+    # Normalization of the backbone (BACKBONE_NORMS): frozen | batch | group; null = batch for a
+    # random-init backbone (frozen statistics from scratch are the identity and the feature map dies),
+    # frozen with backbone_weights_path (keep the weights' statistics).
+    backbone_norm: Literal["frozen", "batch", "group"] | None = None
     # Transformer width.
     dim_model: int = 512
     # Attention heads (must divide dim_model).
@@ -99,6 +108,10 @@ class ACTPolicyConfig:
         if self.dim_model % self.n_heads:
             raise ValueError(f"n_heads ({self.n_heads}) must divide dim_model ({self.dim_model})")
         _check_backbone(self.vision_backbone, self.backbone_weights_path)
+        if self.backbone_norm is None:
+            # resolved here so that asdict (the run key, the manifest, MLflow) names the norm trained
+            object.__setattr__(self, "backbone_norm", "frozen" if self.backbone_weights_path else "batch")
+        validate_choice("backbone_norm", self.backbone_norm, BACKBONE_NORMS)
 
     @property
     def executed_steps(self) -> int:
@@ -301,8 +314,32 @@ class TrainConfig:
     # Learning rate for the effective batch: "none" = policy.<name>.lr as given; "linear" = x num_processes;
     # "sqrt" = x sqrt(num_processes). policy.<name>.lr is the rate for one process's batch.
     lr_scaling: Literal["none", "linear", "sqrt"] = "none"
+    # Training health (edgeflow.training.health), ACT only: at every checkpoint, the policy on the first
+    # frames of this many held-out episodes (topped up from train episodes when fewer; 0 = no check).
+    health_frames: int = 10
+    # Stop the stage after this many consecutive blind checkpoints (0 = only warn). A stopped run keeps
+    # its checkpoints; fix the recipe and retrain.
+    blind_checkpoints: int = 0
+    # Blind when less than this fraction of the backbone's final feature map is positive (dead: 0).
+    health_min_positive_fraction: float = 0.01
+    # ... or its spread across the frames (per-element std / mean |value|) is under this.
+    health_min_feature_spread: float = 0.01
+    # ... or the first predicted chunk's spread across the frames is under this fraction of the
+    # demonstrations' (a policy that ignores the image predicts one chunk for every cube position).
+    health_min_chunk_spread_ratio: float = 0.1
 
     def __post_init__(self) -> None:
+        if self.health_frames < 0 or self.blind_checkpoints < 0:
+            raise ValueError("health_frames and blind_checkpoints must be >= 0 (0 = off)")
+        if self.health_frames == 1:
+            raise ValueError("health_frames must be 0 (no check) or >= 2: a spread needs two frames")
+        for name in (
+            "health_min_positive_fraction",
+            "health_min_feature_spread",
+            "health_min_chunk_spread_ratio",
+        ):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         require_positive(
             checkpoint_every_steps=self.checkpoint_every_steps,
             log_every_steps=self.log_every_steps,

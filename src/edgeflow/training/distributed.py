@@ -352,6 +352,17 @@ def broadcast_checkpoint(accelerator: Any, ckpt: Path | None) -> Path | None:
     return Path(box[0]) if box[0] else None
 
 
+def broadcast_message(accelerator: Any, message: str | None) -> str | None:
+    """The main process's message (a decision such as a stop), on every rank."""
+    if accelerator.num_processes == 1:
+        return message
+    from accelerate.utils import broadcast_object_list
+
+    box = [message]
+    broadcast_object_list(box, from_process=0)
+    return box[0]
+
+
 def distributed_summary(accelerator: Any) -> dict[str, Any]:
     """What train.json says about the processes."""
     backend = ""

@@ -82,6 +82,8 @@ class TrainResult:
     # Factor applied to the policy's learning rates (train.lr_scaling) and the resulting main lr.
     lr_scale: float = 1.0
     lr: float = 0.0
+    # The training-health curve: one check per checkpoint (edgeflow.training.health; ACT only).
+    health: list = field(default_factory=list)
 
     @property
     def steps_per_s_with_checkpoints(self) -> float:
@@ -130,6 +132,7 @@ def save_checkpoint(
     keep: int,
     num_processes: int = 1,
     rank_rng_states: dict | None = None,
+    health: list | None = None,
 ) -> Path:
     """Write LeRobot's checkpoint layout for ``step`` atomically; update ``last.json``; prune old ones.
 
@@ -154,7 +157,10 @@ def save_checkpoint(
     final = run_dir / name
     tmp = run_dir / f".tmp-{name}-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
-    parts.policy.save_pretrained(tmp / PRETRAINED)
+    from edgeflow.training.norm import frozen_layout
+
+    with frozen_layout(parts.policy):  # backbone_norm=batch: saved as LeRobot's FrozenBatchNorm2d
+        parts.policy.save_pretrained(tmp / PRETRAINED)
     parts.preprocessor.save_pretrained(tmp / PRETRAINED)
     parts.postprocessor.save_pretrained(tmp / PRETRAINED)
     save_training_state(
@@ -165,6 +171,10 @@ def save_checkpoint(
 
         save_rank_rng_states(tmp / "training_state", rank_rng_states)
     _write_history(tmp / HISTORY, history)
+    if health is not None:
+        from edgeflow.training.health import HEALTH_CSV, write_health_csv
+
+        write_health_csv(tmp / HEALTH_CSV, health)
     for p in tmp.rglob("*"):  # make the bytes durable before the rename publishes them
         if p.is_file():
             with open(p, "rb") as f:
@@ -240,9 +250,10 @@ def _resume(
     from safetensors.torch import load_file
 
     from edgeflow.training.distributed import load_rank_rng_state, sampler_state
+    from edgeflow.training.norm import load_state_for_training
 
     state = load_file(str(ckpt / PRETRAINED / "model.safetensors"), device=str(parts.device))
-    parts.policy.load_state_dict(state, strict=True)
+    load_state_for_training(parts.policy, state)
     step, parts.optimizer, parts.scheduler = load_training_state(ckpt, parts.optimizer, parts.scheduler)
     saved_batch = load_training_batch_size(ckpt) or batch_size
     if saved_batch != batch_size:
@@ -344,6 +355,7 @@ def _train(
 
     from edgeflow.training.distributed import (
         broadcast_checkpoint,
+        broadcast_message,
         distributed_summary,
         gather_rng_states,
         reduce_step,
@@ -380,6 +392,7 @@ def _train(
     elif accelerator.process_index > 0:
         reseed_rank(seed, accelerator.process_index)
     resumed_from = step
+    probe, health = _health_probe(parts, train_cfg, dataset_root, split_path, ckpt) if main else (None, [])
     total = policy_cfg.steps
     if step > total:
         raise DataError(
@@ -513,7 +526,12 @@ def _train(
             if step % train_cfg.checkpoint_every_steps == 0 or step == total or out_of_time:
                 t_pause = time.perf_counter()
                 rank_states = gather_rng_states(accelerator)  # a collective: every rank takes part
+                blind_stop = None
                 if main:
+                    if probe is not None:
+                        blind_stop = _check_health(
+                            probe, step, health, policy_cfg.name, train_cfg, log_metrics
+                        )
                     last_ckpt = save_checkpoint(
                         run_dir,
                         step,
@@ -523,8 +541,12 @@ def _train(
                         train_cfg.keep_checkpoints,
                         num_processes=n_procs,
                         rank_rng_states=rank_states,
+                        health=health if probe is not None else None,
                     )
                 accelerator.wait_for_everyone()
+                blind_stop = broadcast_message(accelerator, blind_stop)
+                if blind_stop:
+                    raise BlindPolicyError(blind_stop)
                 paused = time.perf_counter() - t_pause
                 window_t0 += paused  # checkpoint I/O is not step time
                 run_t0 += paused
@@ -540,7 +562,10 @@ def _train(
         if last_ckpt is not None and (last_ckpt / PRETRAINED).is_dir():
             shutil.copytree(last_ckpt / PRETRAINED, dest, dirs_exist_ok=True)
         else:  # zero-step budget left and no checkpoint: save what we have
-            policy.save_pretrained(dest)
+            from edgeflow.training.norm import frozen_layout
+
+            with frozen_layout(policy):
+                policy.save_pretrained(dest)
             parts.preprocessor.save_pretrained(dest)
             parts.postprocessor.save_pretrained(dest)
     dist = distributed_summary(accelerator)
@@ -562,7 +587,78 @@ def _train(
         effective_batch_size=effective_batch,
         lr_scale=train_cfg.lr_scale,
         lr=float(policy_cfg.lr) * train_cfg.lr_scale,
+        health=health,
     )
+
+
+class BlindPolicyError(DataError):
+    """``train.blind_checkpoints`` checkpoints in a row did not see (edgeflow.training.health)."""
+
+
+def _health_probe(parts: TrainingParts, train_cfg: TrainConfig, dataset_root, split_path, ckpt) -> tuple:
+    """The run's health probe (None when off or not an ACT) and its curve so far (resumed)."""
+    from edgeflow.training.health import HEALTH_CSV, HealthBounds, HealthProbe, read_health_csv
+
+    if train_cfg.health_frames == 0 or not hasattr(getattr(parts.policy, "model", None), "backbone"):
+        return None, []
+    held: list[int] = []
+    if split_path is not None and Path(split_path).is_file():
+        held = [e for e in read_json(split_path).get("heldout_episodes", []) if isinstance(e, int)]
+    episodes = sorted(held)[: train_cfg.health_frames]
+    if len(episodes) < train_cfg.health_frames:  # top up from the train split (still first frames)
+        episodes += list(parts.dataset.episodes or [])[: train_cfg.health_frames - len(episodes)]
+    if len(episodes) < 2:
+        log.warning("training health not checked: fewer than 2 episodes to take first frames from")
+        return None, []
+    bounds = HealthBounds(
+        min_positive_fraction=train_cfg.health_min_positive_fraction,
+        min_feature_spread=train_cfg.health_min_feature_spread,
+        min_chunk_spread_ratio=train_cfg.health_min_chunk_spread_ratio,
+    )
+    probe = HealthProbe(parts, dataset_root, episodes, bounds)
+    log.info(
+        "training health: first frames of episodes %s (held-out: %s)",
+        probe.episodes,
+        sorted(held)[: len(episodes)],
+    )
+    health = []
+    if ckpt is not None and (ckpt / HEALTH_CSV).is_file():
+        health = read_health_csv(ckpt / HEALTH_CSV)
+    return probe, health
+
+
+def _check_health(
+    probe, step: int, health: list, name: str, train_cfg: TrainConfig, log_metrics
+) -> str | None:
+    """Run the probe at ``step``, append to ``health``, log; the one-line stop message when the run
+    has been blind for ``train.blind_checkpoints`` checkpoints in a row, else None."""
+    from edgeflow.training.health import consecutive_blind
+
+    check = probe.check(step)
+    health.append(check)
+    if log_metrics is not None:
+        log_metrics(
+            {
+                "health.positive_fraction": check.positive_fraction,
+                "health.feature_spread": check.feature_spread,
+                "health.chunk_spread": check.chunk_spread,
+                "health.chunk_spread_ratio": check.chunk_spread_ratio,
+                "health.blind": float(check.blind),
+            },
+            step,
+        )
+    n = consecutive_blind(health)
+    if not check.blind:
+        log.info("%s step %d sees: %s", name, step, check.summary())
+        return None
+    log.warning("%s step %d is BLIND (%s): %s", name, step, ", ".join(check.reasons), check.summary())
+    if train_cfg.blind_checkpoints and n >= train_cfg.blind_checkpoints:
+        return (
+            f"train@{name}: blind at {n} checkpoints in a row (steps {health[-n].step}-{step}: "
+            f"{', '.join(check.reasons)}; {check.summary()}); the policy ignores the image — change the recipe "
+            f"(policy.{name}.backbone_norm, lr, kl_weight) or set train.blind_checkpoints=0 to go on"
+        )
+    return None
 
 
 def write_loss_csv(path: str | os.PathLike[str], history: list[dict[str, float]]) -> None:

@@ -118,7 +118,9 @@ def load_torch_policy(
     cfg = PreTrainedConfig.from_pretrained(str(path))
     cfg.device = device
     cfg.pretrained_path = str(path)
-    policy = get_policy_class(cfg.type).from_pretrained(str(path), config=cfg)
+    from edgeflow.training.norm import build_for_checkpoint
+
+    policy = build_for_checkpoint(get_policy_class(cfg.type), cfg, str(path))
     policy.to(device)
     pre, post = make_pre_post_processors(
         cfg, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": device}}

@@ -11,7 +11,8 @@ code, the files carry no version key. Standard library only (importing it loads 
 
 Older layouts: a train.json written before multi-process training has no ``launcher``,
 ``num_processes``, ``distributed_type``, ``backend``, ``batch_size_per_process``,
-``effective_batch_size``, ``lr_scaling``, ``lr_scale`` or ``lr`` (those fields are None).
+``effective_batch_size``, ``lr_scaling``, ``lr_scale`` or ``lr`` (those fields are None); one written
+before the training-health check has no ``backbone_norm`` or ``health``.
 """
 
 from __future__ import annotations
@@ -63,6 +64,8 @@ _TRAIN_OPTIONAL: tuple[tuple[str, Any], ...] = (
     ("lr_scaling", str),
     ("lr_scale", NUMBER),
     ("lr", NUMBER),
+    ("backbone_norm", str),
+    ("health", dict),
 )
 
 
@@ -106,6 +109,11 @@ class TrainSummary:
     lr_scaling: str | None = None
     lr_scale: float | None = None
     lr: float | None = None
+    # ACT's backbone normalization (policy.act.backbone_norm; None: Diffusion Policy or an older run).
+    backbone_norm: str | None = None
+    # The training-health curve's summary (edgeflow.training.health.health_summary: the last check,
+    # first blind step, most consecutive blind checkpoints); None: not checked.
+    health: Mapping[str, Any] | None = None
     # adopted_from, weights_dtype … (edgeflow reference pack adopt), as written.
     extra: Mapping[str, Any] = field(default_factory=dict)
 

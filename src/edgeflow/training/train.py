@@ -83,6 +83,13 @@ def train_body(cfg: TrainRunConfig, ctx: StageContext) -> None:
         log_metrics=lambda m, step: ctx.tracker.log_metrics(m, step=step),
     )
     write_loss_csv(ctx.out_dir / "loss.csv", result.history)
+    health = None
+    if result.health:
+        from edgeflow.training.health import HEALTH_CSV, health_summary, write_health_csv
+
+        write_health_csv(ctx.out_dir / HEALTH_CSV, result.health)
+        health = health_summary(result.health)
+        ctx.tracker.log_metrics({"health": {k: v for k, v in health.items() if isinstance(v, (int, float))}})
     final_loss = result.history[-1]["loss"] if result.history else float("nan")
     summary = TrainSummary(
         policy=cfg.policy.name,
@@ -113,6 +120,8 @@ def train_body(cfg: TrainRunConfig, ctx: StageContext) -> None:
         lr=result.lr,
         chunk_size=cfg.policy.chunk_size,
         n_action_steps=cfg.policy.executed_steps,
+        backbone_norm=getattr(cfg.policy, "backbone_norm", None),
+        health=health,
     )
     write_json(ctx.out_dir / TRAIN_JSON, summary.to_json())
     ctx.tracker.set_tags({"device": result.device, "policy": cfg.policy.name})
