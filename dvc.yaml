@@ -93,6 +93,8 @@ stages:
       # reads select's selected.json as its typed result
       - src/edgeflow/training/__init__.py
       - src/edgeflow/training/results.py
+      # a GroupNorm-backbone checkpoint loads through the training norm helper
+      - src/edgeflow/training/norm.py
       - src/edgeflow/export
       - src/edgeflow/engines
       - src/edgeflow/data
@@ -180,6 +182,8 @@ stages:
       - src/edgeflow/results.py
       - src/edgeflow/measure
       - src/edgeflow/export
+      - src/edgeflow/training/__init__.py
+      - src/edgeflow/training/norm.py
       - src/edgeflow/engines
       - src/edgeflow/data
       - src/edgeflow/sim
@@ -227,6 +231,8 @@ stages:
       - src/edgeflow/measure
       - src/edgeflow/engines
       - src/edgeflow/export
+      - src/edgeflow/training/__init__.py
+      - src/edgeflow/training/norm.py
       - artifacts/fidelity-golden
       - artifacts/build-engine/${item.precision}
       - artifacts/build-engine/fp32
