@@ -299,3 +299,74 @@ class HealthProbe:
         chunks = actions.detach().float().cpu().numpy()
         feats = np.concatenate([m.reshape(m.shape[0], -1) for m in maps], axis=1)
         return judge(step, feats, chunks, self.demo_chunks, self.bounds)
+
+
+def check_checkpoint(
+    pretrained_dir: str | os.PathLike[str],
+    dataset_root: str | os.PathLike[str],
+    split_path: str | os.PathLike[str],
+    frames: int,
+    bounds: HealthBounds,
+    step: int = -1,
+) -> HealthCheck:
+    """The health of a saved ACT ``pretrained_model`` folder (a trained, adopted or packed policy) on
+    the first frames of up to ``frames`` held-out episodes of the dataset it was trained on."""
+    from types import SimpleNamespace
+
+    from edgeflow.core.artifacts import read_json
+    from edgeflow.training.build import open_metadata
+    from edgeflow.training.policy import load_torch_policy
+
+    loaded = load_torch_policy(pretrained_dir, allow_unverified=True)
+    if not hasattr(getattr(loaded.policy, "model", None), "backbone"):
+        raise DataError(f"{pretrained_dir}: not an ACT checkpoint; the health check reads ACT's backbone")
+    meta = open_metadata(dataset_root)
+    split = read_json(split_path)
+    episodes = sorted(split.get("heldout_episodes", []))[:frames]
+    episodes += sorted(split.get("train_episodes", []))[: max(0, frames - len(episodes))]
+    parts = SimpleNamespace(
+        lerobot_config=loaded.policy.config,
+        dataset=SimpleNamespace(meta=meta),
+        policy=loaded.policy,
+        preprocessor=loaded.preprocessor,
+        postprocessor=loaded.postprocessor,
+    )
+    return HealthProbe(parts, dataset_root, episodes, bounds).check(step)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m edgeflow.training.health PRETRAINED_DIR [--artifacts artifacts]``: one check, as JSON."""
+    import argparse
+    import json
+
+    from edgeflow.core.entry import run_main
+
+    p = argparse.ArgumentParser(
+        prog="python -m edgeflow.training.health", description=__doc__.splitlines()[0]
+    )
+    p.add_argument("pretrained_dir", help="an ACT pretrained_model folder")
+    p.add_argument(
+        "--artifacts", default="artifacts", help="the artifacts root holding collect/dataset and dataset/"
+    )
+    p.add_argument("--frames", type=int, default=10)
+    p.add_argument("--min-positive-fraction", type=float, default=0.01)
+    p.add_argument("--min-feature-spread", type=float, default=0.01)
+    p.add_argument("--min-chunk-spread-ratio", type=float, default=0.1)
+    args = p.parse_args(argv)
+
+    def body() -> None:
+        art = Path(args.artifacts)
+        check = check_checkpoint(
+            args.pretrained_dir,
+            art / "collect" / "dataset",
+            art / "dataset" / "split.json",
+            args.frames,
+            HealthBounds(args.min_positive_fraction, args.min_feature_spread, args.min_chunk_spread_ratio),
+        )
+        print(json.dumps(check.to_row()))
+
+    run_main(body, prog="python -m edgeflow.training.health")
+
+
+if __name__ == "__main__":
+    main()
