@@ -137,3 +137,51 @@ def test_train_stage_writes_the_health_curve_and_its_summary(trained: Path):
         h["chunk_spread_ratio"]
     )
     assert "health" not in json.loads((trained / "train" / "diffusion" / "train.json").read_text())
+
+
+@pytest.mark.slow
+def test_report_health_table_and_the_checkpoint_cli(trained: Path):
+    import subprocess
+    import sys
+
+    from edgeflow.report.sections.health import health_table
+    from edgeflow.report.sources import discover
+
+    t = health_table(discover(trained))
+    row = t.row("act")
+    assert row[1] == "batch" and row[2] == "2" and row[3] == "6" and row[9] in ("yes", "no")
+    assert "diffusion" not in t.column("policy")
+    # the same check on the saved checkpoint, from the command line: JSON with the four measures
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "edgeflow.training.health",
+            str(trained / "train" / "act" / "pretrained_model"),
+            "--artifacts",
+            str(trained),
+            "--frames",
+            "3",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    got = json.loads(out.strip().splitlines()[-1])
+    assert set(got) >= {"positive_fraction", "feature_spread", "chunk_spread_ratio", "blind"}
+    assert got["chunk_spread_ratio"] == pytest.approx(
+        read_health_csv(trained / "train" / "act" / "health.csv")[-1].chunk_spread_ratio, rel=1e-4
+    )
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "edgeflow.training.health",
+            str(trained / "train" / "diffusion" / "pretrained_model"),
+            "--artifacts",
+            str(trained),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode == 2 and "not an ACT checkpoint" in bad.stderr.strip().splitlines()[-1]
