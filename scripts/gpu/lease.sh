@@ -20,6 +20,9 @@
 #                               checkpoint; bf16, no VAE encoder, ~45 MiB for the reference ACT), its
 #                               train.json or history and the log's tail -> $OUT (6 files at most)
 set -uo pipefail
+# carried folders are named relative to where this is called from (the device's checkout root), which
+# need not be the copy of the repository this script lives in
+CALLER=$PWD
 cd "$(dirname "$0")/../.."
 PY=${PY:-python3}
 L=${LEASE_HOME:-/root/lease}
@@ -33,11 +36,11 @@ PARAMS=${PARAMS:-$L/g/cfg/params.yaml}
 
 case "${1:-}" in
   install)
-    $PY -m pip install -q --no-index --no-deps --no-compile --disable-pip-version-check --target "$L/site" "$OLDPWD/$2"/*.whl
-    echo "installed $(ls "$OLDPWD/$2" | wc -l) wheels from $2"; du -sh "$L/site" ;;
+    $PY -m pip install -q --no-index --no-deps --no-compile --disable-pip-version-check --target "$L/site" "$CALLER/$2"/*.whl
+    echo "installed $(ls "$CALLER/$2" | wc -l) wheels from $2"; du -sh "$L/site" ;;
   stage)
     shift
-    for d in "$@"; do cp -r "$OLDPWD/$d" "$L/g/"; echo "staged $d"; done; ls "$L/g" ;;
+    for d in "$@"; do cp -r "$CALLER/$d" "$L/g/" || { echo "stage: $d not found under $CALLER; carry it" >&2; exit 1; }; echo "staged $d"; done; ls "$L/g" ;;
   check)
     nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader; nproc; free -g | head -2
     $PY - <<'PY'
