@@ -210,6 +210,8 @@ DETERMINISTIC = {
     "steps": 6,
     "lr": 1e-3,
     "lr_backbone": 1e-3,
+    # BatchNorm's batch statistics differ per shard (README: ACT's backbone_norm=batch under DDP)
+    "backbone_norm": "frozen",
 }
 
 
