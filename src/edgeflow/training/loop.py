@@ -615,7 +615,17 @@ def _health_probe(parts: TrainingParts, train_cfg: TrainConfig, dataset_root, sp
         min_feature_spread=train_cfg.health_min_feature_spread,
         min_chunk_spread_ratio=train_cfg.health_min_chunk_spread_ratio,
     )
-    probe = HealthProbe(parts, dataset_root, episodes, bounds)
+    import random
+
+    import numpy as np
+    import torch
+
+    # building the probe must draw from no random stream: a resumed run continues from the restored state
+    states = random.getstate(), np.random.get_state()
+    with torch.random.fork_rng(devices=[]):
+        probe = HealthProbe(parts, dataset_root, episodes, bounds)
+    random.setstate(states[0])
+    np.random.set_state(states[1])
     log.info(
         "training health: first frames of episodes %s (held-out: %s)",
         probe.episodes,
