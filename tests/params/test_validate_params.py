@@ -231,6 +231,8 @@ def test_values_that_make_no_physical_sense_are_refused_at_config_check(edit, me
     with pytest.raises(ConfigError) as info:
         validate_params(params, None)
     assert message in str(info.value) and "(read by stage" in str(info.value) and "\n" not in str(info.value)
+
+
 @pytest.mark.parametrize(
     ("override", "fps"),
     [("control.rate_hz=20", 10), ("profile=smoke control.rate_hz=10", 50)],

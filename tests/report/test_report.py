@@ -179,7 +179,11 @@ def test_precision_rule_follows_paired_success(smoke_artifacts: Path) -> None:
     assert "non-inferiority" in rec.row("precision")[2] and "10 points" in rec.row("precision")[2]
     # Measured at n = 1 as well: n = 1, and the success is the n = 1 condition's, not the chunk's.
     ref = [True] * 58 + [False, False]
-    n1 = {**trial_outcomes(n=60, int8_failures=1), "act_torch_fp32_n1": ref, "engine_int8_n1": [False] * 3 + ref[3:]}
+    n1 = {
+        **trial_outcomes(n=60, int8_failures=1),
+        "act_torch_fp32_n1": ref,
+        "engine_int8_n1": [False] * 3 + ref[3:],
+    }
     write_eval(smoke_artifacts, n1)
     at_1, _ = _report(smoke_artifacts)
     rec = at_1.table("recommendation")
@@ -193,7 +197,10 @@ def test_precision_rule_follows_paired_success(smoke_artifacts: Path) -> None:
     worse, _ = _report(smoke_artifacts)
     rec = worse.table("recommendation")
     assert (rec.row("n_action_steps")[1], rec.row("precision")[1]) == ("100", "int8")
-    assert "int8: engine_int8_n1 50/60 vs act_torch_fp32_n1 58/60, non-inferiority 60 pairs, lower bound -22.2 pts" in rec.row("n_action_steps")[3]
+    assert (
+        "int8: engine_int8_n1 50/60 vs act_torch_fp32_n1 58/60, non-inferiority 60 pairs, lower bound -22.2 pts"
+        in rec.row("n_action_steps")[3]
+    )
     assert rec.row("task success")[1] == "57/60 (95 %)"
 
 
