@@ -246,3 +246,36 @@ def test_a_local_repo_url_is_not_recorded(mlflow_uri):
         run = client.create_run(exp, tags={"mlflow.source.git.repoURL": url})
         _drop_local_repo_url(run.info.run_id)
         assert ("mlflow.source.git.repoURL" in client.get_run(run.info.run_id).data.tags) is kept, url
+
+
+def test_select_records_the_trained_policies_it_judged_as_model_inputs(tmp_path, mlflow_uri):
+    """select's inputs are train output folders (the policy in pretrained_model/): its run lists the
+    policy LoggedModel the train run logged, found by content."""
+    out = tmp_path / "artifacts" / "train" / "act"
+
+    def train(cfg, ctx):
+        folder = ctx.out_dir / "pretrained_model"
+        folder.mkdir()
+        write_json(folder / "config.json", {"type": "act", "chunk_size": 10, "n_action_steps": 10})
+        (folder / "model.safetensors").write_bytes(b"weights")
+
+    run_stage("train@act", {"k": 1}, train, out_dir=out, experiment="t-select-inputs")
+    client = MlflowClient(mlflow_uri)
+    train_run = client.get_run(read_json(out / "mlflow_run.json")["run_id"])
+    policy_id = train_run.data.tags["edgeflow.model_id"]
+    assert client.get_logged_model(policy_id).params == {
+        "policy_type": "act",
+        "chunk_size": "10",
+        "n_action_steps": "10",
+    }
+    sel = tmp_path / "artifacts" / "select"
+    run_stage(
+        "select",
+        {"k": 1},
+        lambda c, ctx: None,
+        out_dir=sel,
+        inputs={"act": out},
+        experiment="t-select-inputs",
+    )
+    sel_run = client.get_run(read_json(sel / "mlflow_run.json")["run_id"])
+    assert [m.model_id for m in sel_run.inputs.model_inputs] == [policy_id]

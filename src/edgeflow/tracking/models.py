@@ -222,6 +222,9 @@ def log_model_inputs(run_id: str, inputs: Mapping[str, str | os.PathLike[str]]) 
     experiment_id = client.get_run(run_id).info.experiment_id
     found = []
     for path in inputs.values():
+        # A train output folder (select's input) holds its policy in pretrained_model/.
+        nested = Path(path) / STAGE_MODELS["train"].subdir
+        path = nested if model_folder_kind(path) is None and model_folder_kind(nested) else path
         if model_folder_kind(path) is None:
             continue
         model = find_logged_model(model_digest(path), experiment_id)
