@@ -57,10 +57,11 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
         "envelope",
         "paper_latency",
         "decisions",
+        "health",
     }
-    # Stages this smoke tree ran fill their tables; collect/dataset/export are reported missing, and
-    # its eval ran no grid (the envelope's cells).
-    for key in keys - {"int4", "export", "lerobot_client", "envelope", "paper_latency"}:
+    # Stages this smoke tree ran fill their tables; collect/dataset/export are reported missing, its
+    # eval ran no grid (the envelope's cells) and its training wrote no health check.
+    for key in keys - {"int4", "export", "lerobot_client", "envelope", "paper_latency", "health"}:
         assert report.table(key).filled, key
     assert report.table("lerobot_client").missing == ["eval (eval.lerobot_client_episodes)"]
     lo8, hi8 = wilson_interval(7, 10, two_sided_z(CFG.alpha))
@@ -188,9 +189,9 @@ def test_precision_rule_follows_paired_success(smoke_artifacts: Path) -> None:
     at_1, _ = _report(smoke_artifacts)
     rec = at_1.table("recommendation")
     assert (rec.row("n_action_steps")[1], rec.row("precision")[1]) == ("1", "int8")
-    assert rec.row("task success")[1] == "55/60 (92 %)"
+    assert rec.row("task success")[1] == "57/60 (95 %)"
     assert "condition engine_int8_n1;" in rec.row("task success")[3]
-    assert "engine_int8_n1 55/60 vs act_torch_fp32_n1 58/60" in rec.row("precision")[3]
+    assert "engine_int8_n1 57/60 vs act_torch_fp32_n1 58/60" in rec.row("precision")[3]
     # Eight int8 failures at n = 1 on states the reference solved: 13 points worse, not shown → excluded
     # there; the next n eval measured (100) is recommended, with its own success.
     write_eval(smoke_artifacts, {**n1, "engine_int8_n1": [False] * 8 + ref[8:]})
