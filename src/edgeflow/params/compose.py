@@ -70,9 +70,9 @@ def validate_params(params: dict[str, Any], dvc_yaml: str | os.PathLike[str] | N
     """
     from edgeflow.core.config import load_stage_config, stage_sections
     from edgeflow.pipeline import STAGES, stage_config_class
-    from edgeflow.training.config import POLICY_NAMES, policy_config
 
-    read: set[str] = set()
+    read: set[str] = {"precision"}  # the deployed precision's name (conf/precision), checked below
+    checked: set[type] = set()
     for stage in STAGES:
         cls = stage_config_class(stage)
         read.update(stage_sections(cls))
@@ -80,24 +80,18 @@ def validate_params(params: dict[str, Any], dvc_yaml: str | os.PathLike[str] | N
             load_stage_config(cls, params)
         except ConfigError as exc:
             raise ConfigError(f"{exc} (read by stage {stage})") from None
-    # Sections no stage Config declares: train@<policy> reads its policy.<name> itself at its start
-    # (after DVC deleted its output), and precision is the deployed precision's name.
-    for name in POLICY_NAMES:
-        try:
-            policy_config(name, params)
-        except ConfigError as exc:
-            raise ConfigError(f"{exc} (read by stage train@{name})") from None
+        # Sections a stage reads beyond its Config's fields (train: its policy.<name>, at its start,
+        # after DVC deleted its output), through the config class's own check.
+        read.update(getattr(cls, "EXTRA_SECTIONS", ()))
+        check = getattr(cls, "check_extra_sections", None)
+        if check is not None and cls not in checked:
+            checked.add(cls)
+            check(params)
     check_precision_section(params.get("precision"))
-    known = read | {"policy", "precision"}
-    unknown = sorted(str(k) for k in params if k not in known)
+    unknown = sorted(str(k) for k in params if k not in read)
     if unknown:
         raise ConfigError(
-            f"{unknown[0]}: a section no stage reads (a typo?); valid sections: {', '.join(sorted(known))}"
-        )
-    extra = sorted(str(k) for k in (params.get("policy") or {}) if k not in POLICY_NAMES)
-    if extra:
-        raise ConfigError(
-            f"policy.{extra[0]}: not a policy edgeflow trains; valid: {', '.join(POLICY_NAMES)}"
+            f"{unknown[0]}: a section no stage reads (a typo?); valid sections: {', '.join(sorted(read))}"
         )
     if dvc_yaml is not None and Path(dvc_yaml).is_file():
         check_artifacts_root(params, Path(dvc_yaml))

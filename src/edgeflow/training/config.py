@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from edgeflow.core.config import from_dict, require_finite, require_positive, require_range, validate_choice
 from edgeflow.core.errors import ConfigError
@@ -365,3 +365,21 @@ class TrainStageConfig:
     base: BaseConfig
     paths: PathsConfig
     train: TrainConfig
+
+    # Sections read beyond the fields: train@<policy> reads its own policy.<policy> at its start,
+    # after DVC deleted its output, so `edgeflow config check` checks them here first.
+    EXTRA_SECTIONS: ClassVar[tuple[str, ...]] = ("policy",)
+
+    @classmethod
+    def check_extra_sections(cls, params: dict[str, Any]) -> None:
+        """Validate ``policy.<name>`` of every policy; a one-line ConfigError naming train@<name>."""
+        for name in POLICY_NAMES:
+            try:
+                policy_config(name, params)
+            except ConfigError as exc:
+                raise ConfigError(f"{exc} (read by stage train@{name})") from None
+        extra = sorted(str(k) for k in (params.get("policy") or {}) if k not in POLICY_NAMES)
+        if extra:
+            raise ConfigError(
+                f"policy.{extra[0]}: not a policy edgeflow trains; valid: {', '.join(POLICY_NAMES)}"
+            )
