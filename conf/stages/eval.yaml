@@ -25,6 +25,46 @@ eval:
   schedule_seed: ${base.seed}
   # Commands per trial; null: the task's episode length at its record rate.
   max_steps: null
+  # sim: simulated time is the master clock (the world advances one control period per tick; each
+  # inference is computed for real and lands after eval.latency; deterministic, no sleeping);
+  # wall: real time, the deployment's loop (a late tick costs the world the frames that passed).
+  clock: sim
+  # Inference latency on the simulated clock (a condition may set its own `latency:`).
+  latency:
+    # measured (this host's compute time per call), fixed (fixed_ms), trace (a benchmark.json's
+    # per-call latencies, any machine's), paper (the paper's Jetson Orin Nano TensorRT latencies).
+    model: measured
+    # ms per inference (model=fixed).
+    fixed_ms: 0.0
+    # benchmark.json (or its folder) to draw from (model=trace), and its candidate (null: its engine).
+    trace_path: null
+    trace_candidate: null
+    # Precision of the paper's latencies (model=paper; null: the condition's engine precision).
+    precision: null
+    # Device profile of model=paper.
+    paper_device: orin_nano
+    # Seed of the draws (each trial draws from this and its initial-state seed).
+    seed: ${base.seed}
+  # The deployability envelope: a precision x latency x n_action_steps x prefetch grid of conditions
+  # (grid_<precision>_<latency>_<n>[_pfNN]), paired with the others; trials 0 turns it off.
+  grid:
+    # precision -> policy (engine folder or checkpoint).
+    policies:
+      fp32: ${paths.artifacts}/build-engine/fp32
+      fp16: ${paths.artifacts}/build-engine/fp16
+      int8: ${paths.artifacts}/build-engine/int8
+    # Fixed latencies (ms) of the envelope's x axis.
+    latency_ms: [0, 20, 50, 100, 200, 400]
+    # Each precision at the paper's Jetson Orin Nano latency, and at this host's measured compute time.
+    paper: true
+    measured: false
+    # n_action_steps of the grid (1 runs with temporal ensembling at this coefficient).
+    n_action_steps: [1, 10, 25, 50, 100]
+    temporal_ensemble_coeff: 0.01
+    # Prefetch thresholds (0: off).
+    prefetch_thresholds: [0.0]
+    # Paired trials per cell; 0: no grid.
+    trials: 0
   # Simulator processes running trials in parallel (0: one per two CPU cores).
   workers: 0
   # Trials per condition saved as video, and the camera shown.

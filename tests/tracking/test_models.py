@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 from mlflow.tracking import MlflowClient
@@ -170,3 +171,187 @@ def test_a_fetched_engine_is_checked_at_every_resolve_and_load_and_cached_per_st
     with pytest.raises(IntegrityError, match=r"engine.json: the cached download of models:/t-fetch/") as exc:
         resolve_model_uri(f"models:/t-fetch/{v1.version}", cache_dir=cache)
     assert "\n" not in str(exc.value) and "fetch it again" in str(exc.value)
+
+
+def _loose_version(tmp_path, name: str, extra: dict[str, str]):
+    """A registered version made straight from a folder (no LoggedModel, no edgeflow.digest tag)."""
+    src = _engine_folder(tmp_path / f"loose-{name}")
+    (src / "MLmodel").write_text("flavors: {}\n")
+    for file, text in extra.items():
+        (src / file).write_text(text)
+    client = MlflowClient()
+    client.create_registered_model(name)
+    return src, client.create_model_version(name, source=str(src))
+
+
+def test_a_version_without_a_digest_is_refused_unless_allowed_and_only_engine_files_are_accepted(
+    tmp_path, mlflow_uri
+):
+    """A version with no edgeflow.digest tag cannot be checked: refused (``--allow-unverified`` takes it,
+    logged); a version holding a file no engine folder holds is refused even then."""
+    import mlflow
+
+    from edgeflow.core.integrity import IntegrityError
+
+    mlflow.set_tracking_uri(mlflow_uri)
+    cache = tmp_path / "cache"
+    src, v = _loose_version(tmp_path, "t-untagged", {"run-me.sh": "rm -rf ~\n"})
+    uri = f"models:/t-untagged/{v.version}"
+    with pytest.raises(
+        IntegrityError, match="has no edgeflow.digest tag, so its files cannot be checked"
+    ) as err:
+        resolve_model_uri(uri, cache_dir=cache)
+    assert "--allow-unverified" in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(DataError, match="holds 'run-me.sh', which is no file of an engine folder"):
+        resolve_model_uri(uri, cache_dir=cache, allow_unverified=True)
+    assert not list(cache.rglob("MLmodel")), "a refused version was cached"
+    proc = run_cmd(["edgeflow", "model", "fetch", uri, "--cache-dir", str(cache)], cwd=tmp_path, check=False)
+    assert proc.returncode == 2 and "has no edgeflow.digest tag" in proc.stderr
+
+    (src / "run-me.sh").unlink()
+    proc = run_cmd(
+        ["edgeflow", "model", "fetch", uri, "--cache-dir", str(cache), "--allow-unverified"], cwd=tmp_path
+    )
+    got = Path(proc.stdout.strip().splitlines()[-1])
+    assert sorted(p.name for p in got.iterdir()) == ["MLmodel", "engine.json", "manifest.json", "model.onnx"]
+
+    # engine.json naming a model file outside its folder is refused too
+    eng = read_json(src / "engine.json")
+    _, w = _loose_version(tmp_path, "t-outside", {})
+    write_json(tmp_path / "loose-t-outside" / "engine.json", {**eng, "model_file": "/etc/passwd"})
+    with pytest.raises(DataError, match="engine.json names the model file '/etc/passwd'"):
+        resolve_model_uri(f"models:/t-outside/{w.version}", cache_dir=cache, allow_unverified=True)
+
+
+def test_a_cache_folder_without_mlmodel_or_a_concurrent_resolve_ends_in_the_engine_folder(
+    tmp_path, mlflow_uri
+):
+    """A cached folder left without its MLmodel is downloaded again (it was an OSError at every resolve);
+    several resolves of one version at once all get the same checked folder."""
+    import threading
+
+    import mlflow
+
+    from edgeflow.tracking.models import cache_folder
+    from edgeflow.tracking.run import default_tracking_uri
+
+    mlflow.set_tracking_uri(mlflow_uri)
+    folder = tmp_path / "artifacts" / "build-engine" / "fp32"
+    run_stage(
+        "build-engine@fp32",
+        {},
+        lambda cfg, ctx: [
+            shutil.copy2(p, ctx.out_dir / p.name) for p in _engine_folder(tmp_path / "e").iterdir()
+        ],
+        out_dir=folder,
+        experiment="t-cache",
+    )
+    exp_id = MlflowClient(mlflow_uri).get_experiment_by_name("t-cache").experiment_id
+    v = register_engine(
+        folder, registered_name="t-cache", alias=None, tags={}, run_id=None, experiment_id=exp_id
+    )
+    cache = tmp_path / "cache"
+    dest = cache_folder(cache, default_tracking_uri(), "t-cache", str(v.version), model_digest(folder))
+    dest.mkdir(parents=True)
+    (dest / "model.onnx").write_bytes(b"half a download")
+    got = resolve_model_uri(f"models:/t-cache/{v.version}", cache_dir=cache)
+    assert got == dest and (got / "MLmodel").is_file() and model_digest(got) == model_digest(folder)
+
+    results: list[object] = []
+    barrier = threading.Barrier(6)
+
+    def resolve(root):
+        barrier.wait()
+        try:
+            results.append(resolve_model_uri(f"models:/t-cache/{v.version}", cache_dir=root))
+        except Exception as exc:  # noqa: BLE001 - the test reports every failure
+            results.append(exc)
+
+    for attempt in range(3):
+        root = tmp_path / f"cache-{attempt}"
+        threads = [threading.Thread(target=resolve, args=(root,)) for _ in range(6)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    errors = [r for r in results if isinstance(r, Exception)]
+    assert not errors, errors[0]
+    assert len({str(r) for r in results}) == 3 and all(
+        model_digest(r) == model_digest(folder) for r in results
+    )
+
+
+def test_engines_compare_by_params_and_carry_their_measured_results(tmp_path, mlflow_uri):
+    """Precision and backend are params of the build-engine run and its LoggedModel (Compare tells
+    engines apart); a stage that consumes the engine records it as its model input; the report's
+    measured fidelity, latency and success land on the engine's model page as metrics."""
+    import mlflow
+
+    from edgeflow.tracking.models import log_engine_results
+
+    src = _engine_folder(tmp_path / "built")
+    out = tmp_path / "artifacts" / "build-engine" / "int8"
+
+    def build(cfg, ctx):
+        for p in src.iterdir():
+            shutil.copy2(p, ctx.out_dir / p.name)
+
+    run_stage("build-engine@int8", {"k": 1}, build, out_dir=out, experiment="t-compare")
+    client = MlflowClient(mlflow_uri)
+    run = client.get_run(read_json(out / "mlflow_run.json")["run_id"])
+    model_id = run.data.tags["edgeflow.model_id"]
+    assert {k: run.data.params[k] for k in ("precision", "backend")} == {
+        "precision": "int8",
+        "backend": "onnxruntime",
+    }
+    model = client.get_logged_model(model_id)
+    assert model.params == {"precision": "int8", "backend": "onnxruntime", "chunk_size": "1"}
+
+    fid_out = tmp_path / "artifacts" / "fidelity" / "int8"
+    run_stage(
+        "fidelity@int8",
+        {"k": 1},
+        lambda c, ctx: None,
+        out_dir=fid_out,
+        inputs={"engine": out},
+        experiment="t-compare",
+    )
+    fid_run = client.get_run(read_json(fid_out / "mlflow_run.json")["run_id"])
+    assert [m.model_id for m in fid_run.inputs.model_inputs] == [model_id]
+    assert fid_run.data.params["precision"] == "int8"
+
+    with mlflow.start_run(experiment_id=run.info.experiment_id) as report_run:
+        got = log_engine_results(
+            report_run.info.run_id,
+            out,
+            {
+                "fidelity_worst_dim_max_pct": 4.83,
+                "latency_p50_ms": 2.41,
+                "success_rate": 0.95,
+                "missing": None,
+            },
+            {"n_action_steps": "1 (temporal ensembling)"},
+        )
+    assert got == model_id
+    model = client.get_logged_model(model_id)
+    assert {m.key: m.value for m in model.metrics} == {
+        "fidelity_worst_dim_max_pct": 4.83,
+        "latency_p50_ms": 2.41,
+        "success_rate": 0.95,
+    }
+    assert model.params["n_action_steps"] == "1 (temporal ensembling)"
+
+
+def test_a_local_repo_url_is_not_recorded(mlflow_uri):
+    from edgeflow.tracking.run import _drop_local_repo_url
+
+    client = MlflowClient(mlflow_uri)
+    exp = client.create_experiment("t-repo-url")
+    for url, kept in (
+        ("/work/main", False),
+        ("file:///srv/git/edgeflow", False),
+        ("https://github.com/o/r", True),
+    ):
+        run = client.create_run(exp, tags={"mlflow.source.git.repoURL": url})
+        _drop_local_repo_url(run.info.run_id)
+        assert ("mlflow.source.git.repoURL" in client.get_run(run.info.run_id).data.tags) is kept, url

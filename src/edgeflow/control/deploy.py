@@ -46,6 +46,17 @@ from typing import Any, Literal
 
 log = logging.getLogger(__name__)
 
+# Where episode logs go by default: under the (git-ignored) artifacts folder, beside no DVC output.
+DEFAULT_LOG_ROOT = Path("artifacts", "deploy-logs")
+
+
+def overrun_text(overruns: int, worst_lateness_ms: float | None) -> str:
+    """``3 overruns (worst +4.2 ms late)``; no lateness for none (it is then the earliest finish)."""
+    if not overruns or worst_lateness_ms is None:
+        return f"{overruns} overruns"
+    return f"{overruns} overrun{'s' if overruns != 1 else ''} (worst {worst_lateness_ms:+.1f} ms late)"
+
+
 _EPILOG = """\
 what happens each control period (1/rate):
   observe (joints + cameras) -> ask for a new action chunk when the current one is used up
@@ -63,7 +74,9 @@ stops (the arm holds its position):
 
 SO-101: calibrate both arms with lerobot-calibrate first (deploy never starts a calibration),
 put the ports and camera devices in the task (conf/task/so101_beanbag.yaml, extra:), and compose
-params for it: edgeflow config compose task=so101_beanbag -o params-so101.yaml
+params for it, then pass them with --params:
+  edgeflow config compose task=so101_beanbag -o params-so101.yaml
+  edgeflow deploy --engine artifacts/build-engine/int8 --robot so101 --params params-so101.yaml
 """
 
 
@@ -136,7 +149,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "disable_torque_on_disconnect)",
     )
     p.add_argument("--threads", type=int, metavar="N", help="inference threads (ONNX Runtime intra-op)")
-    p.add_argument("--log-dir", metavar="DIR", help="where the episode logs go (default: deploy-logs/<time>)")
+    p.add_argument(
+        "--log-dir",
+        metavar="DIR",
+        help="where the episode logs go (default: artifacts/deploy-logs/<time>, ignored by git)",
+    )
     p.add_argument(
         "--video", action="store_true", help="sim: save each episode's first camera as an mp4 in the log dir"
     )
@@ -170,7 +187,7 @@ def _robot_options(pairs: list[str]) -> dict[str, str]:
 
 def load_deploy_config(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     """(task, control, render) from params.yaml and the flags."""
-    from edgeflow.control.config import ControlConfig
+    from edgeflow.control.config import ControlConfig, check_rates
     from edgeflow.core.config import from_dict, read_params
     from edgeflow.core.errors import ConfigError
     from edgeflow.core.sections import TaskConfig
@@ -190,6 +207,10 @@ def load_deploy_config(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     if args.stats:
         control_dict["safety"] = {**control_dict.get("safety", {}), "stats_path": args.stats}
     control = from_dict(ControlConfig, control_dict, prefix="control")
+    try:
+        check_rates(control.rate_hz, task.record_fps)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     render_dict = params.get("eval", {}).get("render") or params.get("collect", {}).get("render") or {}
     render = from_dict(RenderConfig, render_dict, prefix="render")
     return task, control, render
@@ -287,7 +308,7 @@ def _write_deploy_json(log_dir: Path, meta: dict[str, Any]) -> None:
     os.replace(tmp, log_dir / "deploy.json")
 
 
-def _resolve_registered(uri: str) -> Any:
+def _resolve_registered(uri: str, allow_unverified: bool = False) -> Any:
     """The registered version behind a Model Registry URI and its local engine folder
     (:class:`edgeflow.tracking.models.ResolvedModel`; needs mlflow: the host's side)."""
     from edgeflow.core.errors import MissingDependencyError
@@ -299,7 +320,7 @@ def _resolve_registered(uri: str) -> Any:
             f"{uri}: resolving a registered model needs mlflow, which this machine (the device side) does not "
             f"have; on the host run 'edgeflow model fetch {uri} --host <device>' and deploy the folder it prints"
         )
-    return resolve_registered_model(uri)
+    return resolve_registered_model(uri, allow_unverified=allow_unverified)
 
 
 def _deploy(args: argparse.Namespace) -> int:
@@ -318,7 +339,7 @@ def _deploy(args: argparse.Namespace) -> int:
     task, control, render = load_deploy_config(args)
     registered = None
     if str(args.engine).startswith("models:/"):
-        resolved = _resolve_registered(args.engine)
+        resolved = _resolve_registered(args.engine, args.allow_unverified)
         registered = resolved.record()
         args.engine = str(resolved.folder)
     kind = policy_kind(args.engine)
@@ -333,7 +354,7 @@ def _deploy(args: argparse.Namespace) -> int:
     policy = load_policy(args.engine, threads=args.threads, allow_unverified=args.allow_unverified)
     robot = make_robot(args.robot, task, options)
     max_steps = args.max_steps or task.episode_frames
-    log_dir = Path(args.log_dir or Path("deploy-logs") / time.strftime("%Y%m%d-%H%M%S"))
+    log_dir = Path(args.log_dir or DEFAULT_LOG_ROOT / time.strftime("%Y%m%d-%H%M%S"))
     log_dir.mkdir(parents=True, exist_ok=True)
     meta = {
         "policy": str(args.engine),
@@ -387,15 +408,14 @@ def _deploy(args: argparse.Namespace) -> int:
                     f.write(json.dumps(summary, sort_keys=True) + "\n")
                 inf = summary["inference_ms_p50"]
                 log.info(
-                    "episode %d: %s after %d steps, success=%s | %.2f Hz | %d overruns (worst %+.1f ms) | "
+                    "episode %d: %s after %d steps, success=%s | %.2f Hz | %s | "
                     "inference p50 %s ms | held %d",
                     ep + 1,
                     res.stop_reason,
                     res.n_steps,
                     res.success,
                     summary["achieved_rate_hz"],
-                    summary["overruns"],
-                    summary["worst_lateness_ms"],
+                    overrun_text(summary["overruns"], summary["worst_lateness_ms"]),
                     "–" if inf is None else f"{inf:.1f}",
                     summary["held_steps"],
                 )

@@ -72,6 +72,25 @@ def model_digest(folder: str | os.PathLike[str]) -> str:
     return h.hexdigest()[:32]
 
 
+def model_params(folder: str | os.PathLike[str], kind: str) -> dict[str, str]:
+    """What tells models apart in MLflow's Compare view, as LoggedModel (and run) params: an engine's
+    precision, backend and chunk size; a policy's type, chunk size and training n_action_steps."""
+    folder = Path(folder)
+    if kind == "engine":
+        meta = json.loads((folder / "engine.json").read_text(encoding="utf-8"))
+        shape = next(iter(meta.get("outputs") or [{}]), {}).get("shape") or []
+        chunk = shape[-2] if len(shape) >= 2 else None
+        raw = {"precision": meta.get("precision"), "backend": meta.get("backend"), "chunk_size": chunk}
+    else:
+        meta = json.loads((folder / "config.json").read_text(encoding="utf-8"))
+        raw = {
+            "policy_type": meta.get("type"),
+            "chunk_size": meta.get("chunk_size") or meta.get("horizon"),
+            "n_action_steps": meta.get("n_action_steps"),
+        }
+    return {k: str(v) for k, v in raw.items() if v is not None}
+
+
 def _model_description(folder: Path, kind: str) -> tuple[str, dict[str, Any], dict[str, str]]:
     """(flavor, flavor metadata, tags) read from the folder's own description file."""
     if kind == "engine":
@@ -129,6 +148,7 @@ def log_model_folder(
         name=name,
         source_run_id=run_id,
         tags=tags,
+        params=model_params(folder, kind),
         model_type=f"edgeflow-{kind}",
         experiment_id=experiment_id,
     )
@@ -161,10 +181,82 @@ def log_stage_models(tracker: Any, stage: str, out_dir: str | os.PathLike[str]) 
     folder = Path(out_dir) / spec.subdir
     if not folder.is_dir():
         return None
+    if spec.kind == "engine" and not (folder / "engine.json").is_file():
+        return None  # a precision this CPU cannot run: unsupported.json, no model to log
     name = f"{spec.kind}-{item}" if item else spec.kind
     model_id = log_model_folder(folder, kind=spec.kind, name=name, run_id=tracker.run_id)
     tracker.set_tags({"edgeflow.model_id": model_id})
+    _log_run_params(tracker.run_id, model_params(folder, spec.kind))
     return model_id
+
+
+def _log_run_params(run_id: str, params: Mapping[str, str]) -> None:
+    """Params the run does not have yet (a run's param cannot change value)."""
+    import mlflow
+
+    client = mlflow.MlflowClient()
+    have = client.get_run(run_id).data.params
+    new = {k: v for k, v in params.items() if k not in have}
+    for k, v in new.items():
+        client.log_param(run_id, k, v)
+
+
+def model_folder_kind(path: str | os.PathLike[str]) -> str | None:
+    """``engine`` / ``policy`` for a folder that is one (engine.json; LeRobot's config.json beside its
+    weights), else None."""
+    p = Path(path)
+    if not p.is_dir():
+        return None
+    if (p / "engine.json").is_file():
+        return "engine"
+    if (p / "config.json").is_file() and (p / "model.safetensors").is_file():
+        return "policy"
+    return None
+
+
+def log_model_inputs(run_id: str, inputs: Mapping[str, str | os.PathLike[str]]) -> list[str]:
+    """Record each model folder among a stage's inputs (an engine, a trained policy) as a model input
+    of its run: the LoggedModel that an earlier stage logged with the same content. Returns their ids."""
+    import mlflow
+    from mlflow.entities import LoggedModelInput
+
+    client = mlflow.MlflowClient()
+    experiment_id = client.get_run(run_id).info.experiment_id
+    found = []
+    for path in inputs.values():
+        if model_folder_kind(path) is None:
+            continue
+        model = find_logged_model(model_digest(path), experiment_id)
+        if model is not None:
+            found.append(model.model_id)
+    if found:
+        client.log_inputs(run_id, models=[LoggedModelInput(m) for m in dict.fromkeys(found)])
+    return found
+
+
+def log_engine_results(
+    run_id: str,
+    folder: str | os.PathLike[str],
+    metrics: Mapping[str, float | None],
+    params: Mapping[str, str] | None = None,
+) -> str | None:
+    """Attach measured results (fidelity, latency, success …) to an engine's LoggedModel as model
+    metrics of run ``run_id`` (the report's), plus params it lacks; returns the model id (None when no
+    run logged that engine)."""
+    import mlflow
+
+    client = mlflow.MlflowClient()
+    experiment_id = client.get_run(run_id).info.experiment_id
+    model = find_logged_model(model_digest(folder), experiment_id)
+    if model is None:
+        return None
+    for key, value in metrics.items():
+        if value is not None:
+            client.log_metric(run_id, key, float(value), model_id=model.model_id)
+    new = {k: v for k, v in (params or {}).items() if k not in (model.params or {})}
+    if new:
+        mlflow.log_model_params(new, model_id=model.model_id)
+    return model.model_id
 
 
 def find_logged_model(digest: str, experiment_id: str) -> Any | None:
@@ -305,13 +397,54 @@ def verify_cached_model(folder: Path, what: str, expected: str | None) -> None:
         )
 
 
-def resolve_model_uri(uri: str, cache_dir: str | os.PathLike[str] | None = None) -> Path:
+# The files a downloaded engine version may hold besides the files its engine.json names.
+ENGINE_FOLDER_FILES = frozenset({"MLmodel", "engine.json", "layers.json"})
+
+
+def _plain_name(name: object) -> bool:
+    return isinstance(name, str) and name not in ("", ".", "..") and "/" not in name and "\\" not in name
+
+
+def check_engine_files(folder: Path, uri: str, also: tuple[str, ...] = ()) -> None:
+    """A downloaded version holds an engine folder and nothing else: ``MLmodel``, ``engine.json``,
+    ``layers.json`` and the model and weights files its ``engine.json`` names, all plain files
+    (``model fetch --host`` sends the whole folder to the device)."""
+    try:
+        meta = json.loads((folder / "engine.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise DataError(
+            f"{uri}: the version has no readable engine.json ({exc}); it is not an engine"
+        ) from exc
+    if not isinstance(meta, dict):
+        raise DataError(f"{uri}: its engine.json is not an object; it is not an engine")
+    named = {meta.get("model_file"), meta.get("weights_file")} - {None}
+    bad_names = sorted(str(n) for n in named if not _plain_name(n))
+    if bad_names or meta.get("model_file") is None:
+        raise DataError(
+            f"{uri}: engine.json names the model file {(bad_names or [None])[0]!r:.80}; expected a file name "
+            "in the engine folder: register the engine again (dvc repro report)"
+        )
+    allowed = ENGINE_FOLDER_FILES | named | set(also)
+    for p in sorted(folder.rglob("*")):
+        rel = p.relative_to(folder).as_posix()
+        if p.is_symlink() or not p.is_file() or rel not in allowed:
+            raise DataError(
+                f"{uri}: the version holds {rel!r:.80}, which is no file of an engine folder "
+                f"({', '.join(sorted(allowed))}); refusing it: register the engine again (dvc repro report)"
+            )
+
+
+def resolve_model_uri(
+    uri: str, cache_dir: str | os.PathLike[str] | None = None, allow_unverified: bool = False
+) -> Path:
     """The local folder of the model behind ``models:/<name>/<version>`` or ``models:/<name>@<alias>``
     (:func:`resolve_registered_model`'s ``folder``)."""
-    return resolve_registered_model(uri, cache_dir).folder
+    return resolve_registered_model(uri, cache_dir, allow_unverified=allow_unverified).folder
 
 
-def resolve_registered_model(uri: str, cache_dir: str | os.PathLike[str] | None = None) -> ResolvedModel:
+def resolve_registered_model(
+    uri: str, cache_dir: str | os.PathLike[str] | None = None, allow_unverified: bool = False
+) -> ResolvedModel:
     """Download the model behind ``models:/<name>/<version>`` or ``models:/<name>@<alias>`` (host side).
 
     Returns the version it resolved to and a local folder holding the model's files (the engine folder
@@ -319,7 +452,9 @@ def resolve_registered_model(uri: str, cache_dir: str | os.PathLike[str] | None 
     cached under ``cache_dir`` (default :func:`model_cache_dir`) by store, name, version and digest
     (:func:`cache_folder`): a cached one is reused after its files are checked again
     (:func:`verify_cached_model`); a new one is downloaded aside, checked against its digest tag and
-    renamed into place.
+    renamed into place. A version without an ``edgeflow.digest`` tag cannot be checked and is refused
+    unless ``allow_unverified`` (logged); a version holding any file an engine folder does not
+    (:func:`check_engine_files`) is refused always.
     """
     from edgeflow.core.optional import require
 
@@ -354,15 +489,34 @@ def resolve_registered_model(uri: str, cache_dir: str | os.PathLike[str] | None 
             f"{uri}: no such registered model version in {default_tracking_uri()} "
             f"({type(exc).__name__}); registered models: {known} (dvc repro report registers one)"
         ) from exc
+    from edgeflow.core.integrity import IntegrityError
+
     root = Path(cache_dir) if cache_dir else model_cache_dir()
     expected = (mv.tags or {}).get(DIGEST_TAG)
+    if not expected:
+        if not allow_unverified:
+            raise IntegrityError(
+                f"{uri}: version {mv.version} has no {DIGEST_TAG} tag, so its files cannot be checked; "
+                "register the engine again (dvc repro report) or pass --allow-unverified"
+            )
+        log.warning(
+            "%s: version %s has no %s tag: its files are not verified (--allow-unverified)",
+            uri,
+            mv.version,
+            DIGEST_TAG,
+        )
     dest = cache_folder(root, default_tracking_uri(), name, str(mv.version), expected)
     resolved = ResolvedModel(
         uri=uri, name=name, version=str(mv.version), alias=alias, digest=expected, folder=dest
     )
+    what = f"models:/{name}/{mv.version}"
     if (dest / "MLmodel").is_file():
-        verify_cached_model(dest, f"models:/{name}/{mv.version}", expected)
+        verify_cached_model(dest, what, expected)
+        check_engine_files(dest, uri, also=(MANIFEST,))  # the manifest: the cache's own file
         return resolved
+    if dest.exists():  # an earlier resolve left it incomplete (a folder lands whole, with its MLmodel)
+        log.warning("%s: the cached folder %s has no MLmodel (incomplete): downloading it again", uri, dest)
+        _remove_aside(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{mv.version}-", dir=dest.parent))
     try:
@@ -373,6 +527,7 @@ def resolve_registered_model(uri: str, cache_dir: str | os.PathLike[str] | None 
         )
         if not (tmp / "MLmodel").is_file():
             raise DataError(f"{uri}: version {mv.version} has no MLmodel file; it is not an edgeflow model")
+        check_engine_files(tmp, uri)
         if expected and model_digest(tmp) != expected:
             raise DataError(
                 f"{uri}: the downloaded files of version {mv.version} do not match its {DIGEST_TAG} tag; "
@@ -390,8 +545,26 @@ def resolve_registered_model(uri: str, cache_dir: str | os.PathLike[str] | None 
                 "files": file_hashes(tmp, exclude=[MANIFEST]),
             },
         )
-        os.replace(tmp, dest)
+        try:
+            os.replace(tmp, dest)
+        except OSError:
+            if not (dest / "MLmodel").is_file():
+                raise DataError(
+                    f"{uri}: cannot put the download in place at {dest}; delete that folder and fetch again"
+                ) from None
+            # another resolve of the same version put its download in place first: use that one, checked
+            verify_cached_model(dest, what, expected)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     log.info("%s -> version %s, %s", uri, mv.version, dest)
     return resolved
+
+
+def _remove_aside(folder: Path) -> None:
+    """Rename ``folder`` aside, then delete it (a concurrent reader never sees it half deleted)."""
+    aside = folder.with_name(f".{folder.name}.stale-{os.getpid()}")
+    try:
+        os.replace(folder, aside)
+    except OSError:
+        return  # already gone (another resolve removed or replaced it)
+    shutil.rmtree(aside, ignore_errors=True)

@@ -10,7 +10,7 @@ from typing import Any
 from edgeflow.measure.results import CandidateResult
 from edgeflow.report import paper
 from edgeflow.report.model import EMPTY, Cell, Table, num
-from edgeflow.report.sections.common import PRECISIONS, order, spread_cell
+from edgeflow.report.sections.common import PRECISIONS, add_not_supported, order, spread_cell
 from edgeflow.report.sources import PipelineOutputs, StageOutput, as_float, benchmark_result, metric_root
 
 
@@ -66,11 +66,11 @@ def bench_rows(outs: PipelineOutputs) -> tuple[dict[str, BenchRow], dict[str, Be
     for item, o in outs.items("benchmark").items():
         rep = benchmark_result(o)
         if rep is not None:
-            for name, r in rep.results.items():
-                if name == rep.baseline or r.is_eager:
-                    eager[item] = BenchRow.of("PyTorch eager fp32", o, r)
-                else:
-                    engines[item] = BenchRow.of(name, o, r)
+            # By name: each benchmark@<p> also times the fp32 comparison engine (engine_fp32), which
+            # must not stand in for engine_<p>.
+            engines[item] = BenchRow.of(rep.engine_name, o, rep.engine)
+            if rep.eager is not None:
+                eager[item] = BenchRow.of("PyTorch eager fp32", o, rep.eager)
         else:  # an older benchmark without benchmark.json: the headline metrics only
             m = metric_root(o)
             if isinstance(m.get("engine"), Mapping):
@@ -105,7 +105,8 @@ def inference_table(outs: PipelineOutputs) -> Table:
     )
     if not engines:
         t.missing.append("benchmark")
-    t.missing += [f"benchmark@{p}" for p in PRECISIONS if engines and p not in engines]
+    skipped = outs.unsupported("benchmark")
+    t.missing += [f"benchmark@{p}" for p in PRECISIONS if engines and p not in engines and p not in skipped]
     base = eager.get("fp32") or next(iter(eager.values()), None)
     if base is not None:
         s = base.summary
@@ -153,6 +154,7 @@ def inference_table(outs: PipelineOutputs) -> Table:
             num(r.peak_rss_mb, "{:.0f}", r.src),
             f"{paper.SPEEDUP_VS_EAGER[prec]:g}×" if prec in paper.SPEEDUP_VS_EAGER else EMPTY,
         )
+    add_not_supported(t, outs, "benchmark")
     first = next(iter(outs.items("benchmark").values()), None)
     first_rep = benchmark_result(first)
     proto = first_rep.protocol if first_rep is not None else None
