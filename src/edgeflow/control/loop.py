@@ -12,15 +12,17 @@ One tick per control period (``control.rate_hz``), scheduled on absolute times `
    While no fresh action exists the loop keeps executing what is left of the current chunk (or of
    the ensemble), or holds the last command (``on_late``).
 3. **act**: the action passes :class:`~edgeflow.control.safety.SafetyFilter` (joint limits from
-   the dataset + margin, per-step change); a non-finite action stops the loop before it is sent.
+   the dataset + margin, a joint speed limit per second); a non-finite action stops the loop
+   before it is sent.
 
 Every tick records its schedule and timestamps (:class:`StepRecord`), so overruns, lateness,
 achieved rate and inference time come from the loop's own clock; fault tests assert against them.
 Ctrl-C, a stop event, a stale camera, a robot I/O error, a non-finite measured state or a
 non-finite action end the episode with a safe hold and a ``stop_reason``; whatever its source
 (policy, ensemble, hold, the measured state), every command that reaches ``robot.act`` is finite
-and (in real time, behind the filter) inside the joint limits. With fast inference the actions are exactly those of LeRobot's synchronous
-``select_action`` (queue or ``ACTTemporalEnsembler``).
+and (in real time, behind the filter) inside the joint limits, or one speed-limited step closer to
+them for a robot that started outside them. With fast inference the actions are exactly those of
+LeRobot's synchronous ``select_action`` (queue or ``ACTTemporalEnsembler``).
 
 **Lockstep** (``ControlLoop.lockstep``): the same ticks on a :class:`LockstepClock`, a simulated clock
 that moves only from one tick's start to the next, with :class:`LockstepInference` calling the
