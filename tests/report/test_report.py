@@ -183,7 +183,7 @@ def test_precision_rule_follows_paired_success(smoke_artifacts: Path) -> None:
     n1 = {
         **trial_outcomes(n=60, int8_failures=1),
         "act_torch_fp32_n1": ref,
-        "engine_int8_n1": [False] * 3 + ref[3:],
+        "engine_int8_n1": [False] + ref[1:],
     }
     write_eval(smoke_artifacts, n1)
     at_1, _ = _report(smoke_artifacts)
