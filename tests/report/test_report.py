@@ -334,3 +334,21 @@ def test_a_bad_train_select_or_engine_file_is_one_line_naming_it(
     with pytest.raises(DataError) as exc:
         _report(smoke_artifacts)
     assert str(exc.value).startswith(f"{path}: {key}") and "\n" not in str(exc.value)
+
+
+def test_raw_html_from_a_device_is_escaped_in_the_markdown_report(
+    smoke_artifacts: Path, tmp_path: Path
+) -> None:
+    """A host name reaches the report from every stage's manifest (a device names itself): report.md
+    shows it as text, never as HTML a Markdown viewer would render (report.html escaped it already)."""
+    root = smoke_artifacts
+    evil = '<img src=x onerror="alert(1)"><script>alert(2)</script>'
+    for path in root.rglob("manifest.json"):
+        m = read_json(path)
+        if isinstance(m.get("host"), dict):
+            write_json(path, {**m, "host": {**m["host"], "hostname": evil}})
+    report, _ = _report(root)
+    md, page = to_markdown(report), to_html(report)
+    assert "&lt;img src=x" in md and "&lt;script&gt;" in md
+    assert "<img" not in md and "<script" not in md
+    assert "<img src=x" not in page and "&lt;script&gt;" in page

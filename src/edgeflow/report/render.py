@@ -15,47 +15,65 @@ def _repro_hint(missing: list[str]) -> str:
     return f"dvc repro {' '.join(names)}" if names else "dvc repro"
 
 
+def _md_text(s: str) -> str:
+    """Text as Markdown shows it, never as HTML: what a report holds comes partly from outside the host
+    (a device's host name), and Markdown viewers render raw HTML."""
+    return str(s).replace("<", "&lt;").replace(">", "&gt;")
+
+
 def _md_escape(s: str) -> str:
-    return s.replace("|", "\\|").replace("\n", " ")
+    return _md_text(s).replace("|", "\\|").replace("\n", " ")
+
+
+def _md_url(url: str) -> str | None:
+    """A link target that cannot end the link or carry a script: http(s) only, brackets encoded."""
+    if not url.startswith(("http://", "https://")):
+        return None
+    for ch, enc in ((" ", "%20"), ("(", "%28"), (")", "%29"), ("<", "%3C"), (">", "%3E"), ("|", "%7C")):
+        url = url.replace(ch, enc)
+    return url
 
 
 def _md_cell(c: Cell) -> str:
     t = _md_escape(c.text)
-    return f"[{t}]({c.url})" if c.url and c.text != EMPTY else t
+    url = _md_url(c.url) if c.url and c.text != EMPTY else None
+    return f"[{t}]({url})" if url else t
 
 
 def table_markdown(t: Table, heading: bool = True) -> str:
-    lines = [f"### {t.title}", ""] if heading else []
+    lines = [f"### {_md_text(t.title)}", ""] if heading else []
     if t.missing:
-        lines += [f"> Missing: {', '.join(t.missing)} — `{_repro_hint(t.missing)}` fills it.", ""]
+        lines += [f"> Missing: {_md_text(', '.join(t.missing))} — `{_repro_hint(t.missing)}` fills it.", ""]
     if t.rows:
         lines.append("| " + " | ".join(_md_escape(c) for c in t.columns) + " |")
         lines.append("| " + " | ".join("---" for _ in t.columns) + " |")
         for r in t.rows:
             lines.append("| " + " | ".join(_md_cell(c) for c in r) + " |")
         lines.append("")
-    lines += [f"_{n}_" if i == 0 else n for i, n in enumerate(t.notes)]
+    lines += [f"_{_md_text(n)}_" if i == 0 else _md_text(n) for i, n in enumerate(t.notes)]
     return "\n".join(lines).rstrip() + "\n"
 
 
 def plot_markdown(p: Plot, rel_dir: str = "plots") -> str:
+    title = _md_text(p.title)
     if p.png is None:
-        return f"**{p.title}**: not drawn — missing {', '.join(p.missing) or 'data'}.\n"
+        return f"**{title}**: not drawn — missing {_md_text(', '.join(p.missing) or 'data')}.\n"
     extra = f" (partial: missing {', '.join(p.missing)})" if p.missing else ""
-    return f"![{p.title}]({rel_dir}/{p.key}.png)\n\n_{p.caption}{extra}_\n"
+    alt = title.replace("[", "(").replace("]", ")")
+    return f"![{alt}]({rel_dir}/{p.key}.png)\n\n_{_md_text(p.caption + extra)}_\n"
 
 
 def to_markdown(report: Report) -> str:
-    out = [f"# {report.title}", "", *report.context, ""]
+    out = [f"# {_md_text(report.title)}", "", *map(_md_text, report.context), ""]
     for s in report.sections:
-        out += [f"## {s.title}", ""]
+        out += [f"## {_md_text(s.title)}", ""]
         if s.intro:
-            out += [f"**{s.intro}**", ""]
+            out += [f"**{_md_text(s.intro)}**", ""]
         for t in s.tables:
             out += [table_markdown(t, heading=t.title != s.title), ""]
         for p in s.plots:
             out += [plot_markdown(p), ""]
-        out += [*s.paragraphs]
+        out += [_md_text(x) for x in s.paragraphs]
     return "\n".join(out).rstrip() + "\n"
 
 
