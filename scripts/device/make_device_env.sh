@@ -76,7 +76,8 @@ cp -r pyproject.toml README.md src "$build/"
 rm -rf "$OUT/wheelhouse.tmp" && mkdir -p "$OUT/wheelhouse.tmp"
 whl=$(ls "$build"/dist/edgeflow-*.whl)
 # `pip wheel`, not download: PyGObject (the sensing extra) is an sdist, built here once for 3.10.
-"$py" -m pip wheel -q --disable-pip-version-check -w "$OUT/wheelhouse.tmp" "${whl}[device]" 2>&1 | grep -v "is ignored: it is neither" || true
+# Pinned by requirements/device.lock (what `device setup --online` pins the device to as well).
+"$py" -m pip wheel -q --disable-pip-version-check -c requirements/device.lock -w "$OUT/wheelhouse.tmp" "${whl}[device]" 2>&1 | grep -v "is ignored: it is neither" || true
 test -n "$(ls "$OUT"/wheelhouse.tmp/onnxruntime-*.whl 2>/dev/null)" || { say "building the device wheelhouse failed (see above)"; exit 1; }
 rm -f "$OUT"/wheelhouse.tmp/edgeflow-*.whl   # edgeflow's own wheel is built fresh by `device setup`
 if ls "$OUT"/wheelhouse.tmp | grep -Eiq '^(torch|lerobot|mlflow)-'; then

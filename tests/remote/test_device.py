@@ -102,6 +102,48 @@ def test_device_setup_rebuilds_and_reinstalls_the_wheel(device_params, tmp_path,
     assert "[device] Successfully installed edgeflow-0.1.0" in proc.stderr
 
 
+@pytest.mark.slow
+def test_online_setup_uses_the_wheelhouse_and_pins_every_dependency(device_params, tmp_path, device_venv):
+    """`device setup --wheelhouse DIR --online`: the wheels are used first (the index only for what they
+    lack) and every dependency is pinned by requirements/device.lock (it was whatever the index had)."""
+    from tests.remote.conftest import DEVICE_ENV
+
+    data = yaml.safe_load(device_params.read_text())
+    data["device"]["workdir"] = str(DEVICE_ENV / "device-work")
+    device_params.write_text(yaml.safe_dump(data))
+    proc = run_cmd(
+        [
+            str(VENV_BIN / "edgeflow"),
+            "device",
+            "setup",
+            "--params",
+            str(device_params),
+            "--wheelhouse",
+            str(DEVICE_ENV / "wheelhouse"),
+            "--online",
+        ],
+        cwd=tmp_path,
+        timeout=300,
+    )
+    wheels = DEVICE_ENV / "device-work" / "wheels"
+    deps = next(
+        ln for ln in proc.stderr.splitlines() if "$ " in ln and "[device]" in ln and "--no-deps" not in ln
+    )
+    assert f"--find-links {wheels}" in deps and f"-c {wheels / 'constraints.txt'}" in deps, deps
+    assert "--no-index" not in deps
+    pins = (wheels / "constraints.txt").read_text().splitlines()
+    assert "onnxruntime==1.23.2" in pins and "numpy==2.2.6" in pins and all("==" in p for p in pins)
+    assert json.loads(proc.stdout)["edgeflow"] == "0.1.0"
+    # a wheelhouse's own version wins over the lock's
+    from edgeflow.remote.provision import device_constraints
+
+    lock = "numpy==2.2.6\nonnx==1.23.2  # a comment\n"
+    assert device_constraints(lock, ["numpy-2.3.0-cp310-cp310-linux_aarch64.whl"]).splitlines() == [
+        "numpy==2.3.0",
+        "onnx==1.23.2",
+    ]
+
+
 def test_setup_needs_a_wheelhouse_or_online(device_params, tmp_path):
     proc = subprocess.run(
         [str(VENV_BIN / "edgeflow"), "device", "setup", "--params", str(device_params)],

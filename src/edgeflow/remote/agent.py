@@ -578,8 +578,11 @@ def install(req):
     pip = [py, "-m", "pip", "install", "--disable-pip-version-check", "--no-input"]
     if req.get("offline"):
         pip += ["--no-index", "--find-links", wheels_dir]
+    elif req.get("find_links"):  # online with a wheelhouse: its wheels first, the index for the rest
+        pip += ["--find-links", wheels_dir]
     main_wheel = os.path.join(wheels_dir, req["edgeflow_wheel"])
-    steps.append(pip + [main_wheel + "[" + req.get("extras", "device") + "]"])
+    deps = pip + (["-c", os.path.join(wheels_dir, req["constraints"])] if req.get("constraints") else [])
+    steps.append(deps + [main_wheel + "[" + req.get("extras", "device") + "]"])
     # Same version, new code: reinstall edgeflow itself without touching its dependencies.
     steps.append(pip + ["--no-deps", "--force-reinstall", main_wheel])
     out = sys.stdout.buffer

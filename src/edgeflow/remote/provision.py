@@ -3,6 +3,7 @@ device runtime (a venv with edgeflow's wheel and only its ``device`` extra: no t
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import re
@@ -172,6 +173,32 @@ def check_device(device: DeviceConfig) -> dict[str, Any]:
     return report
 
 
+DEVICE_LOCK = Path("requirements") / "device.lock"
+CONSTRAINTS = "constraints.txt"
+
+
+def _canonical(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def device_constraints(lock_text: str, wheel_names: list[str]) -> str:
+    """pip constraints for the device install: the device lock's pins, a wheelhouse's own wheels'
+    versions replacing the lock's for the packages they hold (``name-version-…whl``)."""
+    pins: dict[str, str] = {}
+    for line in lock_text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            name, sep, version = line.partition("==")
+            if not sep or not version.strip():
+                raise DeviceError(f"{DEVICE_LOCK}: {line!r} is not a name==version pin")
+            pins[_canonical(name)] = version.strip()
+    for wheel in wheel_names:
+        parts = wheel[: -len(".whl")].split("-") if wheel.endswith(".whl") else []
+        if len(parts) >= 2:
+            pins[_canonical(parts[0])] = parts[1]
+    return "".join(f"{name}=={version}\n" for name, version in sorted(pins.items()))
+
+
 def setup_device(
     device: DeviceConfig, wheelhouse: Path | None = None, online: bool = False
 ) -> dict[str, Any]:
@@ -181,7 +208,9 @@ def setup_device(
         device: a remote device config.
         wheelhouse: local folder of wheels for the device's Python and platform (``make device-env``
             builds one for 3.10 / x86_64); with it the device installs offline (``--no-index``).
-        online: let the device's pip reach its package index for what the wheelhouse lacks.
+        online: let the device's pip reach its package index for what the wheelhouse lacks (the
+            wheelhouse's wheels are still used first); every dependency is pinned to
+            ``requirements/device.lock`` (the wheelhouse's versions where it has the package).
     """
     system = probe(device, python=device.python)
     version = python_version(system)
@@ -206,7 +235,14 @@ def setup_device(
                 if not w.name.startswith("edgeflow-"):
                     files[w.name] = w
         shas = {name: sha256_file(p) for name, p in files.items()}
-        session.push({shas[name]: p for name, p in files.items()})
+        blobs: dict[str, Path | bytes] = {shas[name]: p for name, p in files.items()}
+        lock = source_root() / DEVICE_LOCK
+        if not lock.is_file():
+            raise DeviceError(f"{lock}: missing; the device's pinned dependencies live there")
+        constraints = device_constraints(lock.read_text(encoding="utf-8"), sorted(files)).encode()
+        shas[CONSTRAINTS] = hashlib.sha256(constraints).hexdigest()
+        blobs[shas[CONSTRAINTS]] = constraints
+        session.push(blobs)
         tail = LogTail(40)
 
         def install(_: int) -> dict[str, Any]:
@@ -219,6 +255,8 @@ def setup_device(
                         "python": device.python,
                         "wheels": shas,
                         "edgeflow_wheel": wheel.name,
+                        "constraints": CONSTRAINTS,
+                        "find_links": wheelhouse is not None,
                         "offline": not online,
                         "extras": "device",
                     }
