@@ -53,9 +53,17 @@ META = "pack.json"
 # Parameter-name prefixes used only in training (ACT's conditional VAE encoder).
 TRAINING_ONLY_PREFIXES = ("model.vae_encoder",)
 FORMAT = 1
-# The files of a pretrained_model/ folder, besides the weights, that a pack may carry (files/).
+# The files of a pretrained_model/ folder, besides the weights, that a pack may carry (files/);
+# edgeflow_pack.json: an adopted policy packed again (unpack writes its own over it).
 MODEL_FILES = frozenset(
-    {"config.json", "train_config.json", "README.md", "policy_preprocessor.json", "policy_postprocessor.json"}
+    {
+        "config.json",
+        "train_config.json",
+        "README.md",
+        "policy_preprocessor.json",
+        "policy_postprocessor.json",
+        "edgeflow_pack.json",
+    }
 )
 PROCESSOR_FILES = ("policy_preprocessor.json", "policy_postprocessor.json")
 # A processor step's saved state, as LeRobot's save_pretrained names it.

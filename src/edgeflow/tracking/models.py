@@ -306,7 +306,7 @@ def verify_cached_model(folder: Path, what: str, expected: str | None) -> None:
 
 
 # The files a downloaded engine version may hold besides the files its engine.json names.
-ENGINE_FOLDER_FILES = frozenset({"MLmodel", "engine.json", "layers.json"})
+ENGINE_FOLDER_FILES = frozenset({"MLmodel", "engine.json", "layers.json", "inspector.json"})
 
 
 def _plain_name(name: object) -> bool:
@@ -315,7 +315,8 @@ def _plain_name(name: object) -> bool:
 
 def check_engine_files(folder: Path, uri: str, also: tuple[str, ...] = ()) -> None:
     """A downloaded version holds an engine folder and nothing else: ``MLmodel``, ``engine.json``,
-    ``layers.json`` and the model and weights files its ``engine.json`` names, all plain files
+    ``layers.json`` (TensorRT: ``inspector.json``) and the files the engine loads (the model and
+    weights files its ``engine.json`` names, an ONNX model's external data), all plain files
     (``model fetch --host`` sends the whole folder to the device)."""
     try:
         meta = json.loads((folder / "engine.json").read_text(encoding="utf-8"))
@@ -332,7 +333,11 @@ def check_engine_files(folder: Path, uri: str, also: tuple[str, ...] = ()) -> No
             f"{uri}: engine.json names the model file {(bad_names or [None])[0]!r:.80}; expected a file name "
             "in the engine folder: register the engine again (dvc repro report)"
         )
-    allowed = ENGINE_FOLDER_FILES | named | set(also)
+    from edgeflow.engines.manifest import engine_files
+
+    # the model's own external data (a large ONNX model's weights) too
+    loaded = {f.relative_to(folder.resolve()).as_posix() for f in engine_files(folder.resolve(), meta)}
+    allowed = ENGINE_FOLDER_FILES | named | loaded | set(also)
     for p in sorted(folder.rglob("*")):
         rel = p.relative_to(folder).as_posix()
         if p.is_symlink() or not p.is_file() or rel not in allowed:
