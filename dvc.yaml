@@ -93,6 +93,8 @@ stages:
       # reads select's selected.json as its typed result
       - src/edgeflow/training/__init__.py
       - src/edgeflow/training/results.py
+      # a GroupNorm-backbone checkpoint loads through the training norm helper
+      - src/edgeflow/training/norm.py
       - src/edgeflow/export
       - src/edgeflow/engines
       - src/edgeflow/data
@@ -180,6 +182,8 @@ stages:
       - src/edgeflow/results.py
       - src/edgeflow/measure
       - src/edgeflow/export
+      - src/edgeflow/training/__init__.py
+      - src/edgeflow/training/norm.py
       - src/edgeflow/engines
       - src/edgeflow/data
       - src/edgeflow/sim
@@ -227,6 +231,8 @@ stages:
       - src/edgeflow/measure
       - src/edgeflow/engines
       - src/edgeflow/export
+      - src/edgeflow/training/__init__.py
+      - src/edgeflow/training/norm.py
       - artifacts/fidelity-golden
       - artifacts/build-engine/${item.precision}
       - artifacts/build-engine/fp32
@@ -246,6 +252,8 @@ stages:
       - src/edgeflow/core
       - src/edgeflow/results.py
       - src/edgeflow/measure
+      # build-engine's unsupported-precision record (a CPU that cannot run one), carried by benchmark
+      - src/edgeflow/engines
       - artifacts/benchmark/fp32
       - artifacts/benchmark/fp16
       - artifacts/benchmark/bf16
@@ -267,6 +275,8 @@ stages:
       - src/edgeflow/core
       - src/edgeflow/results.py
       - src/edgeflow/control
+      - src/edgeflow/measure/__init__.py
+      - src/edgeflow/measure/results.py
       - src/edgeflow/sim
       - src/edgeflow/engines
       - src/edgeflow/training
@@ -302,6 +312,7 @@ stages:
       - src/edgeflow/control/__init__.py
       - src/edgeflow/control/config.py
       - src/edgeflow/control/failures.py
+      - src/edgeflow/control/latency.py
       - src/edgeflow/control/results.py
       - src/edgeflow/sensing/__init__.py
       - src/edgeflow/sensing/camera.py
@@ -375,9 +386,12 @@ plots:
       y:
         artifacts/camera-bench/legacy/cpu_per_core.csv: process_cpu_pct
         artifacts/camera-bench/gstreamer/cpu_per_core.csv: process_cpu_pct
-  - Training loss (mean over each log interval):
-      template: linear
+  # Log scale (.dvc/plots/linear_log.json: DVC's linear template, log y): ACT's L1 + KL and Diffusion
+  # Policy's noise MSE differ by orders of magnitude; on one linear axis DP is a flat line at the bottom.
+  - Training loss (mean over each log interval, log scale):
+      template: linear_log
       x: step
+      y_label: training loss (log scale)
       y:
         artifacts/train/act/loss.csv: loss
         artifacts/train/diffusion/loss.csv: loss

@@ -17,7 +17,7 @@ task:
   - right_wrist
   image_height_px: 96
   image_width_px: 128
-  record_fps: 50
+  record_fps: 10
   sim_fps: 50
   episode_length_s: 8.0
   success_reward: 4.0
@@ -31,6 +31,7 @@ policy:
     n_action_steps: 50
     vision_backbone: resnet18
     backbone_weights_path: null
+    backbone_norm: null
     dim_model: 256
     n_heads: 8
     dim_feedforward: 1024
@@ -91,6 +92,7 @@ device:
   backoff_max_s: 30.0
   keep_runs: 3
   stage_timeout_s: 14400.0
+  orphan_timeout_s: 0
 camera:
   backend: gstreamer
   source: http_mjpeg
@@ -133,6 +135,11 @@ train:
   launcher: none
   num_processes: 1
   lr_scaling: none
+  health_frames: 10
+  blind_checkpoints: 0
+  health_min_positive_fraction: 0.01
+  health_min_feature_spread: 0.01
+  health_min_chunk_spread_ratio: 0.1
 select:
   policies:
   - act
@@ -193,7 +200,7 @@ build_engine:
       method: default
       preset: performance
       model_type: transformer
-      float_precision: bf16
+      float_precision: auto
       ignored_scopes: []
       accuracy_control: blocks
       max_dim_deviation_pct: 4.0
@@ -225,7 +232,7 @@ benchmark:
     - 1024
     min_duration_s: 0.5
 feasibility:
-  control_rate_hz: 10.0
+  control_rate_hz: 10
   n_action_steps_grid:
   - 1
   - 10
@@ -252,6 +259,8 @@ camera_bench:
 report:
   mlflow_ui_url: http://127.0.0.1:5000
   alpha: 0.05
+  noninferiority_margin: 0.1
+  power: 0.8
   reference_condition: act_torch_fp32
   camera_cpu_tolerance_pct: 0.0
   max_dim_deviation_pct: 5.0
@@ -260,17 +269,19 @@ report:
   registered_model: edgeflow-engine
   registry_alias: recommended
 control:
-  rate_hz: 10.0
+  rate_hz: 10
   n_action_steps: null
   temporal_ensemble_coeff: null
   on_late: continue
   inference_budget_fraction: 0.7
   camera_timeout_s: 0.5
   inference_drain_timeout_s: 30.0
+  prefetch_threshold: 0.0
+  aggregate: weighted_average
   safety:
     stats_path: artifacts/dataset/stats.json
     joint_margin_fraction: 0.05
-    max_step_change_fraction: 0.1
+    max_joint_speed_fraction_per_s: 1.0
 eval:
   conditions:
     act_torch_fp32:
@@ -291,6 +302,39 @@ eval:
   first_seed: 100000
   schedule_seed: 0
   max_steps: null
+  clock: sim
+  latency:
+    model: measured
+    fixed_ms: 0.0
+    trace_path: null
+    trace_candidate: null
+    precision: null
+    paper_device: orin_nano
+    seed: 0
+  grid:
+    policies:
+      fp32: artifacts/build-engine/fp32
+      fp16: artifacts/build-engine/fp16
+      int8: artifacts/build-engine/int8
+    latency_ms:
+    - 0
+    - 20
+    - 50
+    - 100
+    - 200
+    - 400
+    paper: true
+    measured: false
+    n_action_steps:
+    - 1
+    - 10
+    - 25
+    - 50
+    - 100
+    temporal_ensemble_coeff: 0.01
+    prefetch_thresholds:
+    - 0.0
+    trials: 0
   workers: 0
   videos_per_condition: 1
   video_camera: top

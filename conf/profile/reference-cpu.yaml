@@ -18,6 +18,9 @@ policy:
     steps: 5300
     dim_model: 256
     dim_feedforward: 1024
+    # the recipe this profile's competent ACT (and reference-small's) was trained with: LeRobot's
+    # FrozenBatchNorm2d backbone from scratch (at 120x160 it learnt to see; at 480x640 it did not)
+    backbone_norm: frozen
     # a random-init backbone needs 10x LeRobot's 1e-5 (the GPU run at 1e-5 had not learnt to see the cube)
     lr: 1.0e-4
     lr_backbone: 1.0e-4
@@ -43,6 +46,9 @@ camera_bench:
   runs: 3
 control:
   rate_hz: 50.0
+  safety:
+    # 0.1 of a joint's range per tick at 50 Hz: the speed limit this profile's results were run with
+    max_joint_speed_fraction_per_s: 5.0
 feasibility:
   control_rate_hz: 50.0
 eval:

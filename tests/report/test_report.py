@@ -54,9 +54,13 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
         "outcomes",
         "fidelity_success",
         "lerobot_client",
+        "envelope",
+        "paper_latency",
+        "decisions",
     }
-    # Stages this smoke tree ran fill their tables; collect/dataset/export are reported missing.
-    for key in keys - {"int4", "export", "lerobot_client"}:
+    # Stages this smoke tree ran fill their tables; collect/dataset/export are reported missing, and
+    # its eval ran no grid (the envelope's cells).
+    for key in keys - {"int4", "export", "lerobot_client", "envelope", "paper_latency"}:
         assert report.table(key).filled, key
     assert report.table("lerobot_client").missing == ["eval (eval.lerobot_client_episodes)"]
     lo8, hi8 = wilson_interval(7, 10, two_sided_z(CFG.alpha))
@@ -76,8 +80,11 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
     assert sel.row("diffusion")[1] == "no" and "< the 80 % threshold" in sel.row("diffusion")[6]
     conv = report.table("convergence")
     assert conv.row("act")[1:4] == ["200", "200", f"{loss_history('act')[-1]['loss']:.4g}"]
-    assert conv.row("diffusion")[4] == "no" and conv.row("diffusion")[9] == "0/10 at 200k steps"
-    assert report.table("recommendation").row("policy")[1] == "act"
+    assert conv.row("diffusion")[4] == "no" and conv.row("diffusion")[10] == "0/10 at 200k steps"
+    # Competence by success against select's 80 % bar, beside the loss test.
+    assert conv.row("act")[5] == "competent (9/10 = 90 % [60–98 %] vs the 80 % bar)"
+    assert conv.row("diffusion")[5].startswith("not competent (0/10 = 0 % [0–")
+    assert report.table("recommendation").row("policy")[1].startswith("act: competent (9/10")
 
     cam = report.table("camera")
     legacy = read_json(smoke_artifacts / "camera-bench/legacy/metrics.json")["camera_bench"]
@@ -151,25 +158,50 @@ def test_changing_a_metric_changes_the_table(smoke_artifacts: Path) -> None:
 
 
 def test_precision_rule_follows_paired_success(smoke_artifacts: Path) -> None:
+    # 10 pairs cannot show non-inferiority at a 10-point margin: nothing is admissible
+    report, _ = _report(smoke_artifacts)
+    assert report.table("recommendation").row("precision")[1].endswith("(not derivable)")
+    assert "power" in report.table("recommendation").row("precision")[3]
+    write_eval(smoke_artifacts, trial_outcomes(n=60, int8_failures=1))
     report, _ = _report(smoke_artifacts)
     rec = report.table("recommendation")
-    # int8 (11 ms) is the only precision within the 20 ms period at n = 1, its one extra failure is not
-    # significant and its fidelity is within 5 %: the smallest n and the cheapest precision.
-    assert report.table("feasibility").rows[0][0].text == "fp32"
+    # int8 (11 ms) is the only precision within the 20 ms period at n = 1, but eval ran every engine at
+    # the policy's own chunk (100) only: the rule recommends what was measured, n = 100, and its success;
+    # 60 pairs show int8's success within 10 points of the reference's, its fidelity is within 5 %.
     assert [c.text for c in report.table("feasibility").rows[0][:2]] + [
         report.table("feasibility").rows[0][6].text
     ] == ["fp32", "1", "needs quantization"]
-    assert rec.row("precision")[1] == "int8"
-    assert rec.row("n_action_steps")[1] == "1"
-    assert rec.row("task success")[1] == "7/10 (70 %)"
-    assert "McNemar" in rec.row("precision")[2]
-    # Eight int8 failures on states the reference solved: significantly worse → excluded.
-    write_eval(smoke_artifacts, trial_outcomes(n=10, int8_failures=8))
+    assert (rec.row("n_action_steps")[1], rec.row("precision")[1]) == ("100", "int8")
+    assert "n = 1: int8: not evaluated at n = 1" in rec.row("n_action_steps")[3]
+    assert rec.row("task success")[1] == "57/60 (95 %)"
+    assert "condition engine_int8;" in rec.row("task success")[3]
+    assert "n_action_steps = 100" in rec.row("task success")[3]
+    assert "non-inferiority" in rec.row("precision")[2] and "10 points" in rec.row("precision")[2]
+    # Measured at n = 1 as well: n = 1, and the success is the n = 1 condition's, not the chunk's.
+    ref = [True] * 58 + [False, False]
+    n1 = {
+        **trial_outcomes(n=60, int8_failures=1),
+        "act_torch_fp32_n1": ref,
+        "engine_int8_n1": [False] * 3 + ref[3:],
+    }
+    write_eval(smoke_artifacts, n1)
+    at_1, _ = _report(smoke_artifacts)
+    rec = at_1.table("recommendation")
+    assert (rec.row("n_action_steps")[1], rec.row("precision")[1]) == ("1", "int8")
+    assert rec.row("task success")[1] == "55/60 (92 %)"
+    assert "condition engine_int8_n1;" in rec.row("task success")[3]
+    assert "engine_int8_n1 55/60 vs act_torch_fp32_n1 58/60" in rec.row("precision")[3]
+    # Eight int8 failures at n = 1 on states the reference solved: 13 points worse, not shown → excluded
+    # there; the next n eval measured (100) is recommended, with its own success.
+    write_eval(smoke_artifacts, {**n1, "engine_int8_n1": [False] * 8 + ref[8:]})
     worse, _ = _report(smoke_artifacts)
     rec = worse.table("recommendation")
-    # Without int8 nothing else is feasible before n = 100 (22 ms > 20 ms misses 1 step in n), where fp32 is.
-    assert (rec.row("n_action_steps")[1], rec.row("precision")[1]) == ("100", "fp32")
-    assert "int8: McNemar b/c = 8/0" in rec.row("precision")[3]
+    assert (rec.row("n_action_steps")[1], rec.row("precision")[1]) == ("100", "int8")
+    assert (
+        "int8: engine_int8_n1 50/60 vs act_torch_fp32_n1 58/60, non-inferiority 60 pairs, lower bound -22.2 pts"
+        in rec.row("n_action_steps")[3]
+    )
+    assert rec.row("task success")[1] == "57/60 (95 %)"
 
 
 def test_missing_stages_are_reported_not_crashed_on(tmp_path: Path) -> None:
@@ -215,6 +247,7 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
     from edgeflow.report.stage import report_stage
 
     monkeypatch.chdir(tmp_path)
+    write_eval(smoke_artifacts, trial_outcomes(n=60))  # enough pairs to show int8 non-inferior
     cfg = load_stage_config(
         ReportStageConfig,
         {
@@ -249,7 +282,9 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
     }
     rec = {r["setting"]: r for r in read_json(out / "recommendation.json")}
     assert rec["precision"]["choice"] == "int8" and rec["precision"]["rule"]
-    assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 14
+    assert (
+        json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 15
+    )  # + decisions (no grid: no envelope)
     assert (out / "manifest.json").is_file() and (out / "mlflow_run.json").is_file()
     # The recommended engine is a Model Registry version, tagged with what it was chosen on.
     from mlflow.tracking import MlflowClient
@@ -258,6 +293,18 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
     assert mv.tags["precision"] == "int8" and mv.tags["backend"] == "onnxruntime"
     assert {"fidelity_worst_dim_max_pct", "latency_p50_ms", "success", "n_action_steps"} <= set(mv.tags)
     assert float(mv.tags["latency_p50_ms"]) > 0 and "/" in mv.tags["success"]
+    # Every engine's own model page carries its measured results as metrics.
+    client = MlflowClient()
+    for precision in ("fp32", "int8"):
+        built = client.get_run(
+            read_json(smoke_artifacts / "build-engine" / precision / "mlflow_run.json")["run_id"]
+        )
+        model = client.get_logged_model(built.data.tags["edgeflow.model_id"])
+        metrics = {m.key: m.value for m in model.metrics}
+        fid = read_json(smoke_artifacts / "fidelity" / precision / "metrics.json")["fidelity"]
+        assert metrics["fidelity_worst_dim_max_pct"] == pytest.approx(fid["worst_dim_max_pct"])
+        assert metrics["latency_p50_ms"] > 0 and 0 <= metrics["success_rate"] <= 1
+        assert model.params["precision"] == precision and model.params["n_action_steps"] == "100"
 
     int4 = {r["capability"]: r for r in read_json(out / "int4_audit.json")}
     assert int4["4-bit weight-only quantizer (MatMulNBitsQuantizer)"]["outcome"] == "yes"
@@ -336,9 +383,7 @@ def test_a_bad_train_select_or_engine_file_is_one_line_naming_it(
     assert str(exc.value).startswith(f"{path}: {key}") and "\n" not in str(exc.value)
 
 
-def test_raw_html_from_a_device_is_escaped_in_the_markdown_report(
-    smoke_artifacts: Path, tmp_path: Path
-) -> None:
+def test_raw_html_from_a_device_is_escaped_in_the_markdown_report(smoke_artifacts: Path) -> None:
     """A host name reaches the report from every stage's manifest (a device names itself): report.md
     shows it as text, never as HTML a Markdown viewer would render (report.html escaped it already)."""
     root = smoke_artifacts
@@ -352,3 +397,32 @@ def test_raw_html_from_a_device_is_escaped_in_the_markdown_report(
     assert "&lt;img src=x" in md and "&lt;script&gt;" in md
     assert "<img" not in md and "<script" not in md
     assert "<img src=x" not in page and "&lt;script&gt;" in page
+
+
+def test_zero_success_is_a_red_banner_and_the_default_profile_says_it_is_a_plumbing_check(
+    smoke_artifacts: Path, monkeypatch
+) -> None:
+    repo = Path(__file__).resolve().parents[2]
+    monkeypatch.chdir(repo)
+    report, _ = _report(smoke_artifacts)
+    assert [k for k, _ in report.banners] == ["info"]  # smoke: a plumbing check; 7/10 succeed: no alarm
+    outs = discover(smoke_artifacts)
+    plain = build_report(outs, CFG, None, profile="reference-small", draw_plots=False)
+    assert plain.banners == []
+    write_eval(smoke_artifacts, {c: [False] * 10 for c in trial_outcomes(n=10)})
+    outs = discover(smoke_artifacts)
+    zero = build_report(outs, CFG, None, profile="default", draw_plots=False)
+    kinds = [k for k, _ in zero.banners]
+    assert kinds == ["alarm", "info"]
+    assert zero.banners[0][1].startswith("0 % success: every closed-loop condition (5 conditions, 50 trials)")
+    assert "plumbing check" in zero.banners[1][1]
+    html, md = to_html(zero), to_markdown(zero)
+    assert md.splitlines()[2].startswith("> **ALARM:** 0 % success")
+    assert '<div class="banner-alarm">0 % success' in html
+    # The link to the committed competent results resolves from the report's folder.
+    href = re.search(r'<div class="banner-info">.*?<a href="([^"]+)"', html).group(1)
+    assert href.endswith("reference-small/report/report.html")
+    assert (
+        smoke_artifacts / "report" / href
+    ).resolve() == repo / "results/reference/reference-small/report/report.html"
+    assert (repo / "results/reference/reference-small/report/report.html").is_file()

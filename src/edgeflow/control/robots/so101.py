@@ -10,14 +10,17 @@ On the robot (the ports and cameras come from the task, ``conf/task/so101_beanba
 
     lerobot-calibrate --robot.type=bi_so_follower --robot.id=edgeflow_bi_so101 \\
         --robot.left_arm_config.port=/dev/ttyACM0 --robot.right_arm_config.port=/dev/ttyACM1
-    edgeflow deploy --engine artifacts/build-engine/int8 --robot so101 -S task=so101_beanbag
+    edgeflow config compose task=so101_beanbag -o params-so101.yaml
+    edgeflow deploy --engine artifacts/build-engine/int8 --robot so101 --params params-so101.yaml
 
 Calibrate first: ``connect`` never starts LeRobot's interactive calibration; it refuses an
 uncalibrated arm. A safe stop holds the present position with torque on (an arm whose reading is
 not finite gets no goal: it keeps its last one, logged). After a normal end torque
 is released on close when ``disable_torque_on_disconnect`` is set (LeRobot's default: the arms go
-limp); after a fault (stale camera, robot error, NaN) the arms keep holding their pose with torque
-on (:meth:`SO101Robot.close_holding`) unless ``release_torque_on_fault=true`` is given.
+limp); after a fault (stale camera, robot error, NaN) or the operator's stop (Ctrl-C) the arms keep
+holding their pose with torque on (:meth:`SO101Robot.close_holding`, chosen by
+:func:`edgeflow.control.deploy.close_mode`) unless ``release_torque_on_fault=true`` (or, for Ctrl-C,
+deploy's ``--release-on-stop``) is given.
 
 Cameras are read here, not through LeRobot's ``get_observation``: each frame keeps the capture time
 LeRobot's reader thread stamped it with (on the loop's clock, ``time.perf_counter``), so the loop's
@@ -126,6 +129,13 @@ def observation_to_vector(obs: Mapping[str, Any]) -> np.ndarray:
     return np.asarray([obs[k] for k in joint_keys()], dtype=np.float32)
 
 
+# How a user gets the SO-101 task into deploy: a params file composed for it, passed with --params.
+PARAMS_HINT = (
+    "compose params for the robot (edgeflow config compose task=so101_beanbag -o params-so101.yaml) "
+    "and pass them to deploy with --params params-so101.yaml"
+)
+
+
 def build_lerobot_config(task: TaskConfig, options: Mapping[str, Any]) -> Any:
     """LeRobot's ``BiSOFollowerConfig`` for ``task`` (ports and cameras from ``task.extra``)."""
     unknown = set(options) - set(_OPTIONS)
@@ -142,7 +152,7 @@ def build_lerobot_config(task: TaskConfig, options: Mapping[str, Any]) -> Any:
     for key in ("left_follower_port", "right_follower_port"):
         if not extra.get(key):
             raise ConfigError(
-                f"task.extra.{key}: missing; the so101 target needs both follower ports (task=so101_beanbag)"
+                f"task.extra.{key}: missing; the so101 target needs both follower ports: {PARAMS_HINT}"
             )
     fps = int(number_option(options, "camera_fps", task.record_fps))
 
@@ -189,7 +199,7 @@ class SO101Robot:
         if task.state_dim != 12 or task.action_dim != 12:
             raise ConfigError(
                 f"so101 robot: the pair has 12 joints; task {task.name} has "
-                f"{task.state_dim}/{task.action_dim} (use task=so101_beanbag)"
+                f"{task.state_dim}/{task.action_dim}: {PARAMS_HINT}"
             )
         self.task = task
         self.state_dim = self.action_dim = 12
@@ -318,8 +328,9 @@ class SO101Robot:
             self._connected = False
 
     def close_holding(self) -> None:
-        """Close after a fault: the buses disconnect with torque ON, so the arms keep the pose the
-        loop's hold commanded instead of dropping (unless ``release_torque_on_fault`` was given)."""
+        """Close after a fault or the operator's stop: the buses disconnect with torque ON, so the arms
+        keep the pose the loop's hold commanded instead of dropping (unless ``release_torque_on_fault``
+        was given)."""
         if not self._connected:
             return
         if self.release_torque_on_fault:
@@ -336,6 +347,7 @@ class SO101Robot:
                     cam.disconnect()
         self._connected = False
         log.warning(
-            "the SO-101 arms keep holding their pose with torque on after the fault; support them "
-            "before powering down (--robot-option release_torque_on_fault=true releases torque instead)"
+            "the SO-101 arms keep holding their pose with torque on after the stop; support them "
+            "before powering down (--release-on-stop after Ctrl-C, or --robot-option "
+            "release_torque_on_fault=true, releases torque instead)"
         )
