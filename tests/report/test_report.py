@@ -384,6 +384,22 @@ def test_a_bad_train_select_or_engine_file_is_one_line_naming_it(
     assert str(exc.value).startswith(f"{path}: {key}") and "\n" not in str(exc.value)
 
 
+def test_raw_html_from_a_device_is_escaped_in_the_markdown_report(smoke_artifacts: Path) -> None:
+    """A host name reaches the report from every stage's manifest (a device names itself): report.md
+    shows it as text, never as HTML a Markdown viewer would render (report.html escaped it already)."""
+    root = smoke_artifacts
+    evil = '<img src=x onerror="alert(1)"><script>alert(2)</script>'
+    for path in root.rglob("manifest.json"):
+        m = read_json(path)
+        if isinstance(m.get("host"), dict):
+            write_json(path, {**m, "host": {**m["host"], "hostname": evil}})
+    report, _ = _report(root)
+    md, page = to_markdown(report), to_html(report)
+    assert "&lt;img src=x" in md and "&lt;script&gt;" in md
+    assert "<img" not in md and "<script" not in md
+    assert "<img src=x" not in page and "&lt;script&gt;" in page
+
+
 def test_zero_success_is_a_red_banner_and_the_default_profile_says_it_is_a_plumbing_check(
     smoke_artifacts: Path, monkeypatch
 ) -> None:
