@@ -18,7 +18,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 @pytest.mark.sim
 def test_bench_control_with_the_mlp_standin_reports_every_mode(tmp_path):
-    params = yaml.safe_load(compose_params(["profile=smoke"], conf_dir=REPO / "conf"))
+    # the loop runs at the task's record rate: 10 fps (over the 50 Hz physics) leaves each tick 100 ms
+    params = yaml.safe_load(compose_params(["profile=smoke", "task.record_fps=10"], conf_dir=REPO / "conf"))
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     edgeflow = str(Path(sys.executable).parent / "edgeflow")
     proc = subprocess.run(
