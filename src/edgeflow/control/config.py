@@ -86,7 +86,8 @@ class LatencyConfig:
 class ControlConfig:
     """The fixed-rate loop: observe → infer (when due) → act, with deadlines and safety."""
 
-    # Control rate in Hz: one observation and one command per period (the seed's cell: 10 Hz).
+    # Control rate in Hz: one observation and one command per period (the seed's cell: 10 Hz). Must
+    # equal task.record_fps, the rate the policy's actions were recorded at (check_rates).
     rate_hz: float = 10.0
     # Actions executed from each chunk before the next inference (LeRobot's n_action_steps);
     # null: the policy's whole chunk. Must be 1 with temporal ensembling.
