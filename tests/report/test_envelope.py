@@ -3,9 +3,11 @@ non-inferiority decisions, from a real eval stage output holding grid conditions
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
-from edgeflow.control.trials import EvalGridConfig
+from edgeflow.control.trials import ConditionConfig, EvalConfig, EvalGridConfig
 from edgeflow.report.config import ReportConfig
 from edgeflow.report.sections.envelope import (
     decisions_table,
@@ -50,7 +52,7 @@ def test_grid_config_names_one_paired_condition_per_cell():
     conds = grid.conditions()
     # 2 precisions x 3 latencies x (te + n10 + n10 prefetched): ensembling takes no prefetch
     assert len(conds) == 2 * 3 * 3
-    c = conds["grid_int8_paper_te"]
+    c = c_te = conds["grid_int8_paper_te"]
     assert (c.n_action_steps, c.temporal_ensemble_coeff, c.latency.model, c.latency.precision) == (
         1,
         0.01,
@@ -60,6 +62,14 @@ def test_grid_config_names_one_paired_condition_per_cell():
     c = conds["grid_fp32_l50_10_pf50"]
     assert (c.latency.model, c.latency.fixed_ms, c.prefetch_threshold, c.trials) == ("fixed", 50.0, 0.5, 7)
     assert EvalGridConfig(policies={"fp32": "x"}, latency_ms=[0]).conditions() == {}  # trials 0: off
+    # the eval config holds the cells beside its own conditions; a copy with a cell switched off
+    # (an engine this CPU cannot run) keeps it off, and a condition named like a cell is refused
+    ev = EvalConfig(conditions={"ref": ConditionConfig(policy="r", trials=3)}, grid=grid)
+    assert set(ev.conditions) == {"ref", *conds}
+    off = {**ev.conditions, "grid_int8_paper_te": dataclasses.replace(c_te, trials=0)}
+    assert dataclasses.replace(ev, conditions=off).conditions["grid_int8_paper_te"].trials == 0
+    with pytest.raises(ValueError, match="also a grid cell"):
+        EvalConfig(conditions={"grid_fp32_l0_te": ConditionConfig(policy="other", trials=1)}, grid=grid)
 
 
 def test_envelope_table_lines_up_success_against_latency_per_n_action_steps(outs):

@@ -253,10 +253,16 @@ class EvalConfig:
         if grid:
             if self.clock != "sim":
                 raise ValueError("eval.grid runs on simulated time: set eval.clock=sim or eval.grid.trials=0")
-            clash = sorted(set(grid) & set(self.conditions))
-            if clash:
-                raise ValueError(f"condition '{clash[0]}' is also a grid cell; rename it")
-            object.__setattr__(self, "conditions", {**self.conditions, **grid})
+            merged = dict(self.conditions)
+            for name, cell in grid.items():
+                have = merged.get(name)
+                if have is None:
+                    merged[name] = cell
+                # A copy of this config (dataclasses.replace) holds the cells already, maybe with
+                # trials changed (a precision not supported here): keep those.
+                elif dataclasses.replace(have, trials=cell.trials) != cell:
+                    raise ValueError(f"condition '{name}' is also a grid cell; rename it")
+            object.__setattr__(self, "conditions", merged)
         if not self.conditions:
             raise ValueError("conditions must name at least one policy")
         for name in self.conditions:
