@@ -28,7 +28,11 @@ def cpu_label() -> str:
         return platform.processor() or "unknown"
     info = dict(line.split(":", 1) for line in out.splitlines() if ":" in line)
     flags = set(info.get("Flags", "").split())
-    keep = [f for f in ("avx2", "fma", "f16c", "avx512f", "avx512_vnni", "avx_vnni", "amx_tile", "amx_bf16") if f in flags]
+    keep = [
+        f
+        for f in ("avx2", "fma", "f16c", "avx512f", "avx512_vnni", "avx_vnni", "amx_tile", "amx_bf16")
+        if f in flags
+    ]
     return f"{info.get('Model name', '?').strip()} ({os.cpu_count()} cores; {' '.join(keep)})"
 
 
@@ -83,7 +87,11 @@ def main() -> None:
     try:
         for label, n, te in (("n_action_steps 100", 100, None), ("1 + TE", 1, 0.01)):
             cfg = ControlConfig(rate_hz=50.0, n_action_steps=n, temporal_ensemble_coeff=te)
-            for clock, latency in (("sim (measured)", MeasuredLatency()), ("sim (paper fp32)", PaperLatency("fp32")), ("wall", None)):
+            for clock, latency in (
+                ("sim (measured)", MeasuredLatency()),
+                ("sim (paper fp32)", PaperLatency("fp32")),
+                ("wall", None),
+            ):
                 walls, summaries = [], []
                 for i in range(args.trials):
                     loop = (
