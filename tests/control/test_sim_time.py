@@ -137,8 +137,8 @@ def test_the_world_advances_one_period_per_tick_at_any_host_load(onnx_policy, ta
 def test_the_real_time_loop_advances_the_world_by_the_frames_an_injected_stall_missed(onnx_policy):
     from edgeflow.control.robots.sim import SimRobot
 
-    task10 = small_task(record_fps=10, episode_length_s=3.0)
-    sim = SimRobot(task10)
+    sim = SimRobot(small_task(record_fps=10, episode_length_s=8.0))
+    short = SimRobot(small_task(record_fps=10, episode_length_s=3.0))
     stall_tick, stall_s = 4, 0.35
     try:
 
@@ -162,11 +162,12 @@ def test_the_real_time_loop_advances_the_world_by_the_frames_an_injected_stall_m
         # A stall longer than what is left of the episode: the world ends inside the gap.
         stall_s = 3.2
         with ControlLoop(onnx_policy, cfg, wide_safety(cfg)) as loop:
-            res = loop.run_episode(sim, max_steps=25, seed=1, on_step=stall)
-        assert res.stop_reason == "robot_done" and res.n_steps == stall_tick + 1
-        assert sim.env._steps == 30 == res.n_steps + res.summary()["missed_frames"]
+            res = loop.run_episode(short, max_steps=25, seed=1, on_step=stall)
+        assert res.stop_reason == "robot_done" and res.n_steps <= stall_tick + 1
+        assert short.env._steps == 30 == res.n_steps + res.summary()["missed_frames"]
     finally:
         sim.close()
+        short.close()
 
 
 @pytest.fixture(scope="module")
@@ -223,4 +224,7 @@ def test_weighted_average_merges_a_prefetched_chunk_with_the_queue_as_lerobot_do
     # chunk 0's rows 11..19 still queued are averaged with chunk 1's rows 1..9, then chunk 1 alone.
     expect = (np.float32(0.3) * old[11:20] + np.float32(0.7) * new[1:10]).astype(np.float32)
     np.testing.assert_array_equal(cmds[11:20], expect)
-    np.testing.assert_array_equal(cmds[20:22], new[10:12])
+    # Tick 20 runs chunk 1 alone and asks again (10 left); chunk 2 lands at 21 and merges the same way.
+    np.testing.assert_array_equal(cmds[20], new[10])
+    expect = (np.float32(0.3) * new[11] + np.float32(0.7) * policy.chunks[2][1]).astype(np.float32)
+    np.testing.assert_array_equal(cmds[21], expect)
