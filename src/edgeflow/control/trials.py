@@ -413,7 +413,8 @@ class TrialRunner:
             success=bool(res.success),
             stop_reason=s["stop_reason"],
             steps=s["steps"],
-            held_steps=s["held_steps"],
+            # no fresh action existed: stalls, and the wait for the first chunk
+            held_steps=s["held_steps"] + s["start_steps"],
             rewards=self.robot.rewards,
             object_z_m=self.robot.object_z_m,
         )
