@@ -257,7 +257,7 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
     }
     rec = {r["setting"]: r for r in read_json(out / "recommendation.json")}
     assert rec["precision"]["choice"] == "int8" and rec["precision"]["rule"]
-    assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 14
+    assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 15
     assert (out / "manifest.json").is_file() and (out / "mlflow_run.json").is_file()
     # The recommended engine is a Model Registry version, tagged with what it was chosen on.
     from mlflow.tracking import MlflowClient
