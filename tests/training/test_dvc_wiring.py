@@ -33,5 +33,12 @@ def test_act_budget_change_reruns_only_train_act_and_dependents(project: Path):
     status = json.loads(run_cmd(["dvc", "status", "--json", *UPSTREAM], cwd=project).stdout)
     assert set(status) == {"train@act"}, status
     assert '"policy.act": "modified"' in json.dumps(status["train@act"])
+    # the backbone's normalization is part of the policy: changing it retrains train@act alone
+    run_cmd(["dvc", "commit", "-f", "-q", "train@act"], cwd=project)
+    run_cmd(
+        ["edgeflow", "config", "compose", "policy.act.steps=7", "policy.act.backbone_norm=group"], cwd=project
+    )
+    status = json.loads(run_cmd(["dvc", "status", "--json", *UPSTREAM], cwd=project).stdout)
+    assert set(status) == {"train@act"}, status
     dag = run_cmd(["dvc", "dag", "--md", "select"], cwd=project).stdout
     assert "train@act" in dag and "train@diffusion" in dag  # select depends on both trainings
