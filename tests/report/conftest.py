@@ -373,25 +373,6 @@ def loss_history(policy: str, steps: int = 200) -> list[dict[str, float]]:
     return rows
 
 
-# train.json's health summary of an ACT that sees (edgeflow.training.health.health_summary's keys)
-ACT_HEALTH = {
-    "backbone_norm": "batch",
-    "health": {
-        "checks": 2,
-        "last_step": 200,
-        "blind": False,
-        "reasons": [],
-        "positive_fraction": 0.41,
-        "feature_spread": 0.19,
-        "chunk_spread": 0.126,
-        "demo_spread": 0.128,
-        "chunk_spread_ratio": 0.98,
-        "first_blind_step": 100,
-        "most_consecutive_blind": 1,
-    },
-}
-
-
 def write_train(root: Path, policy: str, steps: int = 200) -> Path:
     from edgeflow.training.loop import write_loss_csv
 
@@ -416,7 +397,6 @@ def write_train(root: Path, policy: str, steps: int = 200) -> Path:
             final_loss=history[-1]["loss"],
             n_parameters=1_234_567 if policy == "act" else 2_345_678,
             checkpoint_bytes=5_000_000,
-            **(ACT_HEALTH if policy == "act" else {}),
         ).to_json()
         write_json(ctx.out_dir / "train.json", summary)
         ctx.tracker.log_metrics({"train": {k: v for k, v in summary.items() if isinstance(v, (int, float))}})

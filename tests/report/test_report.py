@@ -41,7 +41,6 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
         "system",
         "camera",
         "convergence",
-        "health",
         "select",
         "trials",
         "inference",
@@ -66,13 +65,6 @@ def test_every_table_present_and_filled_from_the_metrics(smoke_artifacts: Path) 
     assert chunking.row("engine int8")[1] == f"7/10 [{100 * lo8:.0f}–{100 * hi8:.0f} %] (duty 0.01, held 0)"
     outcomes = report.table("outcomes")
     assert outcomes.row("engine_int8")[1:] == ["7", "0", "0", "2", "1", "0"]  # success … timeout
-    health = report.table("health")
-    assert health.row("act")[1:4] == ["batch", "2", "200"] and health.row("act")[8:] == [
-        "0.98",
-        "no",
-        "100",
-        "1",
-    ]
     fs = report.table("fidelity_success")
     fid8 = FidelityResult.from_json(read_json(smoke_artifacts / "fidelity/int8/fidelity.json"))
     assert fs.row("int8")[1] == f"{fid8.worst_dim_max_pct:.3g}" and fs.row("int8")[3].startswith("7/10 [")
@@ -257,7 +249,7 @@ def test_stage_writes_a_self_contained_report(smoke_artifacts: Path, tmp_path: P
     }
     rec = {r["setting"]: r for r in read_json(out / "recommendation.json")}
     assert rec["precision"]["choice"] == "int8" and rec["precision"]["rule"]
-    assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 15
+    assert json.loads((out / "metrics.json").read_text())["report"]["tables_filled"] == 14
     assert (out / "manifest.json").is_file() and (out / "mlflow_run.json").is_file()
     # The recommended engine is a Model Registry version, tagged with what it was chosen on.
     from mlflow.tracking import MlflowClient
