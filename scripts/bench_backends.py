@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -50,7 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     from edgeflow.measure.inference import benchmark_engines, headline, machine_load
 
     setup_logging()
-    art = Path(args.project) / "artifacts"
+    # the project's own files name each other relative to its folder (golden.json's checkpoint)
+    out = Path(args.out).resolve()
+    os.chdir(args.project)
+    art = Path("artifacts")
     export_dir, calib, golden_dir = art / "export-onnx", art / "calibrate", art / "fidelity-golden"
     for need in (export_dir / "model.onnx", calib / "calibration.json", golden_dir / GOLDEN_JSON):
         if not need.is_file():
@@ -63,9 +67,12 @@ def main(argv: list[str] | None = None) -> int:
     # the project's own NNCF settings (its params.yaml), so OpenVINO int8 is the engine the pipeline builds
     import yaml
 
-    params_file = Path(args.project) / "params.yaml"
+    params_file = Path("params.yaml")
     params = yaml.safe_load(params_file.read_text()) if params_file.is_file() else {}
     ov_int8 = ((params.get("build_engine") or {}).get("openvino") or {}).get("int8") or {}
+    # the float layers of OpenVINO's int8: auto (bf16 where the CPU has it, else fp32), whatever an older
+    # params.yaml fixed, so the pair is the one this CPU runs
+    ov_int8 = {**ov_int8, "float_precision": "auto"}
     cpu = cpu_info()
     started, load_start = time.time(), machine_load()
     not_supported: dict[str, str] = {}
@@ -113,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "cpu": {**cpu.as_dict(), "label": cpu.label()},
         "backend_selection_auto": resolve_backend("auto"),
-        "project": str(Path(args.project).resolve()),
+        "project": str(Path.cwd()),
         "policy": export.get("policy"),
         "headline": head,
         "fidelity_worst_dim_max_pct": {n: r["worst_dim_max_pct"] for n, r in fidelity.items()},
@@ -125,7 +132,6 @@ def main(argv: list[str] | None = None) -> int:
         "wall_s": round(time.time() - started, 1),
         "command": "python scripts/bench_backends.py " + " ".join(sys.argv[1:] if argv is None else argv),
     }
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "backends.json", result)
     md = [

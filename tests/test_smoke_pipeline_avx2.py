@@ -2,7 +2,7 @@
 
 ``EDGEFLOW_CPU_FLAGS=avx2`` masks the detected CPU flags (and caps oneDNN's ISA) so that an Intel host
 with AMX runs the pipeline as an AMD Zen 3 or a laptop would: ``build_engine.backend=auto`` picks ONNX
-Runtime, ``build-engine@bf16`` records "not supported on this CPU" instead of failing, every later
+Runtime (OpenVINO for int8), ``build-engine@bf16`` records "not supported on this CPU" instead of failing, every later
 stage carries that through, the report shows it, and a second `dvc repro` runs nothing. On an AVX2
 host the mask changes nothing, which is the point: the same test passes on both.
 """
@@ -41,7 +41,9 @@ def test_smoke_pipeline_runs_end_to_end_with_an_avx2_only_cpu(project):
     assert "bf16" in rec["reason"] and not (art / "build-engine" / "bf16" / "engine.json").exists()
     for p in ("fp32", "fp16", "int8"):
         eng = json.loads((art / "build-engine" / p / "engine.json").read_text())
-        assert eng["backend"] == "onnxruntime" and eng["backend_selection"]["cpu"]["flags"] == ["avx2"]
+        # auto on an AVX2-only CPU: ONNX Runtime, but OpenVINO (accuracy-controlled NNCF) for int8
+        assert eng["backend"] == ("openvino" if p == "int8" else "onnxruntime"), (p, eng["backend"])
+        assert eng["backend_selection"]["cpu"]["flags"] == ["avx2"]
         assert (art / "benchmark" / p / "benchmark.json").is_file()
     for stage in ("fidelity", "benchmark"):
         carried = json.loads((art / stage / "bf16" / "unsupported.json").read_text())

@@ -77,6 +77,18 @@ def test_support_matrix_per_cpu_family():
     why = precision_support("openvino", "bf16", c["zen3"])[1]
     assert "amx_bf16" in why and "avx512_bf16" in why and "AMD EPYC" in why and "avx2" in why
     assert "no bf16 kernels" in precision_support("onnxruntime", "bf16", c["spr"])[1]
+    # auto, by measurement: OpenVINO with AMX/VNNI; on AVX2 alone OpenVINO for int8 only; ONNX Runtime on ARM64
+    from edgeflow.engines.cpu import default_backend
+
+    picks = {(n, p): default_backend(cpu, p)[0] for n, cpu in c.items() for p in ("fp32", "fp16", "int8")}
+    assert {picks[("spr", p)] for p in ("fp32", "fp16", "int8")} == {"openvino"}
+    assert [picks[("zen3", p)] for p in ("fp32", "fp16", "int8")] == [
+        "onnxruntime",
+        "onnxruntime",
+        "openvino",
+    ]
+    assert "accuracy control" in default_backend(c["zen3"], "int8")[1]
+    assert {picks[("orin", p)] for p in ("fp32", "fp16", "int8")} == {"onnxruntime"}
     with pytest.raises(ValueError, match="unknown backend"):
         precision_support("tflite", "fp32", c["spr"])
 

@@ -160,7 +160,7 @@ def unsupported_engine(backend: str, precision: str) -> UnsupportedEngine | None
     when that backend cannot run ``precision`` on this CPU (None: it can)."""
     from edgeflow.engines.cpu import precision_support, resolve_backend
 
-    selection = resolve_backend(backend)
+    selection = resolve_backend(backend, precision=precision)
     ok, reason = precision_support(selection["backend"], precision)
     if ok:
         return None
@@ -214,7 +214,7 @@ def build_engine(
 
     cfg = cfg or BuildEngineConfig()
     PRECISIONS.get(precision)
-    selection = resolve_backend(cfg.backend)
+    selection = resolve_backend(cfg.backend, precision=precision)
     backend = selection["backend"]
     builder = BACKENDS.get(backend)
     unsupported = unsupported_engine(cfg.backend, precision)

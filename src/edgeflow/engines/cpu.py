@@ -202,23 +202,37 @@ def precision_support(backend: str, precision: str, info: CpuInfo | None = None)
     )
 
 
-def default_backend(info: CpuInfo | None = None) -> tuple[str, str]:
-    """``(backend, reason)``: openvino where the CPU has AMX or VNNI, onnxruntime otherwise."""
+def default_backend(info: CpuInfo | None = None, precision: str | None = None) -> tuple[str, str]:
+    """``(backend, reason)`` of ``build_engine.backend=auto``, by measurement on both CPU families.
+
+    OpenVINO where the CPU has AMX or VNNI; on an x86 CPU with AVX2 but neither, OpenVINO for int8
+    (its NNCF int8 with the accuracy control held a trained ACT's worst action dimension at 3.2 % of
+    range where ONNX Runtime's QDQ int8 reached 90 %, results/bench/backends-reference-small-amd-avx2.md)
+    and ONNX Runtime for the rest (it builds fp16 there, OpenVINO does not); ONNX Runtime elsewhere.
+    """
     info = info or cpu_info()
     units = [f for f in OPENVINO_DEFAULT_FLAGS if f in info.flags]
     if units:
         return "openvino", f"CPU has {', '.join(units)} (AMX/VNNI): OpenVINO uses them"
+    if precision == "int8" and "avx2" in info.flags:
+        return "openvino", (
+            "CPU has avx2 but no AMX or VNNI: int8 through OpenVINO, whose accuracy control keeps the "
+            "fidelity bound where ONNX Runtime's QDQ int8 did not on this CPU family"
+        )
     return "onnxruntime", (
         f"CPU ({info.machine}) has no AMX or VNNI ({', '.join(OPENVINO_DEFAULT_FLAGS)}): "
         "ONNX Runtime, the portable backend"
     )
 
 
-def resolve_backend(requested: str, info: CpuInfo | None = None) -> dict[str, Any]:
-    """What ``build_engine.backend`` resolves to here: ``{"requested", "backend", "reason", "cpu"}``."""
+def resolve_backend(
+    requested: str, info: CpuInfo | None = None, precision: str | None = None
+) -> dict[str, Any]:
+    """What ``build_engine.backend`` resolves to here (for ``precision``, when given):
+    ``{"requested", "backend", "reason", "cpu"}``."""
     info = info or cpu_info()
     if requested == "auto":
-        backend, reason = default_backend(info)
+        backend, reason = default_backend(info, precision)
     else:
         backend, reason = requested, f"forced by build_engine.backend={requested}"
     return {"requested": requested, "backend": backend, "reason": reason, "cpu": info.as_dict()}
