@@ -245,7 +245,7 @@ def test_ctrl_c_in_an_episode_closes_the_robot_holding_unless_release_on_stop(
             "--max-steps",
             "100000",
             "--rate-hz",
-            "4",  # the smoke task's 100 steps take 25 s: Ctrl-C comes inside the episode
+            "10",  # the task's record rate: its 8 s episode lasts 8 s of wall time, Ctrl-C comes inside it
             "--log-dir",
             "logs",
             "--quiet",

@@ -61,6 +61,11 @@ def smoke_params(tmp_path):
     }
     params["control"]["safety"]["stats_path"] = str(tmp_path / "stats.json")
     params["paths"]["artifacts"] = str(tmp_path / "artifacts")
+    # inference lands in its own tick on the simulated clock (a fixed latency of 0): the trials do not
+    # depend on this host's load, which the default (measured) charges each call
+    # (the default, measured, charges each call its compute time, which a loaded host stretches)
+    params["eval"]["latency"]["model"] = "fixed"
+    params["eval"]["latency"]["fixed_ms"] = 0.0
     return params
 
 
@@ -84,7 +89,7 @@ def test_eval_stage_on_the_smoke_profile_writes_the_trial_table_with_intervals(
         # chunk 10 and 20 commands: 2 inferences; mlp_b executes 5 per chunk: 4
         assert t["achieved_rate_hz"] > 0 and t["inferences"] == {"mlp_a": 2, "mlp_b": 4}[t["condition"]]
         assert t["n_action_steps"] == {"mlp_a": 10, "mlp_b": 5}[t["condition"]] and t["ensemble"] is False
-        assert 0 < t["duty_cycle"] < 1
+        assert t["duty_cycle"] == 0.0  # no latency charged: the loop never waits for a chunk
         # a random MLP never lifts the cube: the privileged state says so
         assert (t["outcome"], t["max_reward"]) == ("never_grasped", 0.0) and abs(t["final_lift_m"]) < 0.01
     data = read_json(out / "summary.json")
