@@ -37,7 +37,7 @@ def test_smoke_pipeline_runs_end_to_end_with_an_avx2_only_cpu(project):
     art = project / "artifacts"
     rec = json.loads((art / "build-engine" / "bf16" / "unsupported.json").read_text())
     assert rec["status"] == "unsupported" and rec["backend"] == "onnxruntime" and rec["precision"] == "bf16"
-    assert rec["cpu"]["flags"] == ["avx2"] and rec["cpu"].get("masked", False) in (True, False)
+    assert rec["cpu"]["flags"] == ["avx2"] and rec["cpu"]["masked"] is True
     assert "bf16" in rec["reason"] and not (art / "build-engine" / "bf16" / "engine.json").exists()
     for p in ("fp32", "fp16", "int8"):
         eng = json.loads((art / "build-engine" / p / "engine.json").read_text())
